@@ -98,9 +98,10 @@ def _provenance(result, unit, i):
 
 
 def solver_name(options) -> str:
-    return ("optimistix.LevenbergMarquardt" if options.method == "optimistix"
-            else "gazeshare.fitting Levenberg-Marquardt (vmapped, forward-mode Jacobian), "
-                 "polished on the exact piecewise model")
+    del options
+    return ("optimistix.least_squares, Levenberg-Marquardt (gazeshare.fitting ShareLM: "
+            "Marquardt-scaled damping, step cap, statistical stopping rule; vmapped), "
+            "polished on the exact piecewise model")
 
 
 def identification_extra(result, i) -> dict:

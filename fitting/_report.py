@@ -496,8 +496,7 @@ def report_markdown(result, validation, figures, *, group_stats=None, files=()) 
     for note in result.notes:
         out.append(f"- Note: {note}")
     n_bad = int((~result.converged).sum())
-    method = ("optimistix Levenberg-Marquardt" if result.options.method == "optimistix" else
-              "Levenberg-Marquardt (our vmapped loop; optimistix's with method='optimistix')")
+    method = "Levenberg-Marquardt (optimistix.least_squares with our damping and stopping rule)"
     out.append(f"- Solver: {method} on the smooth share model, annealed "
                f"over {', '.join(f'{t:g}' for t in result.options.temperatures_deg)} deg, "
                "then polished on the exact piecewise model (the reported optimum), "

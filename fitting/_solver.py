@@ -7,14 +7,17 @@ unit of a fit (and every start of every unit) goes through ONE compiled
 covariance); nothing loops over subjects in Python except over fixed-size
 chunks of units (``_share_fit.CHUNK_UNITS``), which reuse one compile.
 
-The Levenberg-Marquardt loop is our own (:func:`_lm_stage`): a forward-mode
-Jacobian (``jacfwd``: 8 tangents, far cheaper than reverse mode over the
-~1,400 residuals of a unit), Marquardt-scaled damping floored at the mean
-curvature, a step cap, 8 x 8 Cholesky on the normal equations, and the
-statistical stopping rule below, so a warm-started stage that is already
-converged costs one Jacobian. ``SolverOptions(method="optimistix")`` runs
-:func:`optimistix.least_squares` instead (the first implementation; kept for
-comparison, it runs every stage to ``max_steps`` under ``vmap``).
+Every solve (:func:`_stage`) is :func:`optimistix.least_squares` with
+:class:`gazeshare.fitting._optx_lm.ShareLM`, an ``optimistix.AbstractGaussNewton``
+built like ``optimistix.LevenbergMarquardt`` from a descent and a search:
+Marquardt-scaled damping floored at the mean curvature on the 8 x 8 normal
+equations (lineax Cholesky) with a step cap (the descent), Nielsen's damping
+update on the gain ratio (the search), and the statistical stopping rule below as
+its termination, so a warm-started stage that is already converged costs one
+Jacobian. optimistix owns the loop, ``max_steps``, ``throw=False`` and the
+(implicit) adjoint. There is one solver: the hand-written loop it replaced ran
+the same arithmetic (``benchmarks/_old_lm.py`` keeps it for
+``bench_fitting.py``'s side-by-side figures only).
 
 Parameter vector (natural, degrees and weights), in this order::
 
@@ -145,14 +148,14 @@ class SolverOptions:
     estimate_sigma: bool = True
     polish_steps: int = 8
     linear_solver: str = "normal_cholesky"
-    method: str = "lm"
     exact_grid: bool = True
     exact_polish: bool = True
     stage_gap_tol: float = 0.5 * GAP_TOL
 
     def __post_init__(self):
-        if self.method not in ("lm", "optimistix"):
-            raise ValueError(f"method must be 'lm' or 'optimistix', got {self.method!r}")
+        if self.linear_solver not in ("normal_cholesky", "qr"):
+            raise ValueError("linear_solver must be 'normal_cholesky' or 'qr', got "
+                             f"{self.linear_solver!r}")
         if self.loss not in ("huber", "cauchy", "linear"):
             raise ValueError(f"loss must be 'huber', 'cauchy' or 'linear', got {self.loss!r}")
         if not self.temperatures_deg:
@@ -370,6 +373,7 @@ def _raw_residuals(y, args, opts, exact=False):
 
 
 def _linear_solver(name):
+    """lineax solver for ``optimistix.LevenbergMarquardt`` (the timing fit, ``_timing.py``)."""
     import lineax as lx
 
     # Normal equations (8 x 8 Cholesky) instead of a QR of the tall (n + 8) x 8
@@ -378,33 +382,33 @@ def _linear_solver(name):
     return {"normal_cholesky": lambda: lx.Normal(lx.Cholesky()), "qr": lx.QR}[name]()
 
 
-def _lm_stage_optimistix(raw0, data, temperature, free, fixed, opts, max_steps, exact):
-    """One :func:`optimistix.least_squares` Levenberg-Marquardt solve (``method="optimistix"``)."""
-    import optimistix as optx  # imported when traced: a cached solver needs no import
+def _step_solver(name):
+    """lineax solver of the damped 8 x 8 normal equations of a step."""
+    import lineax as lx
 
-    solver = optx.LevenbergMarquardt(rtol=opts.rtol, atol=opts.atol,
-                                     linear_solver=_linear_solver(opts.linear_solver))
-    fn = functools.partial(_raw_residuals, opts=opts, exact=exact)
-    sol = optx.least_squares(fn, solver, raw0, args=(data, temperature, free, fixed),
-                             max_steps=max_steps, throw=False)
-    raw = jnp.where(free, sol.value, 0.0)
-    ok = sol.result == optx.RESULTS.successful
-    return raw, sol.stats["num_steps"], ok
+    return {"normal_cholesky": lx.Cholesky, "qr": lx.QR}[name]()
 
 
-def _normal_eqs(y, args, free, opts, exact=False):
-    """Loss, gradient and Gauss-Newton matrix at raw ``y``: one forward-mode Jacobian.
+def _stage(raw0, data, temperature, free, fixed, opts, max_steps, tol=None, exact=False):
+    """One Levenberg-Marquardt solve at a fixed temperature: :class:`._optx_lm.ShareLM`
+    run by :func:`optimistix.least_squares`.
 
-    ``jacfwd`` pushes 8 tangents through the residuals (one per parameter): far
-    cheaper than reverse mode over the ~1,400 residuals of a unit.
+    Marquardt-scaled damping on the 8 x 8 normal equations, a step cap, and the
+    statistical stopping rule: a unit stops when the Gauss-Newton step still on
+    offer is worth less than ``tol`` (default ``GAP_TOL / 2``, whitened units), or
+    after ``max_steps`` trial steps. A warm start that already satisfies this costs
+    one Jacobian and no step. ``exact``: the exact piecewise model instead of the
+    smooth one (the final polish). Returns ``(raw, steps, ok)``.
     """
-    def fn(z):
-        r = _raw_residuals(z, args, opts, exact)
-        return r, r
+    from . import _optx_lm  # imports optimistix: only when the solver is traced
 
-    jac, r = jax.jacfwd(fn, has_aux=True)(y)
-    jac = jac * free
-    return 0.5 * (r @ r), jac.T @ r, jac.T @ jac
+    tol = 0.5 * GAP_TOL if tol is None else tol
+    fn = functools.partial(_raw_residuals, opts=opts, exact=exact)
+    y0 = jnp.where(free, raw0, 0.0)
+    y, steps, ok = _optx_lm.solve(fn, y0, (data, temperature, free, fixed), free, tol,
+                                  max_steps, max_step=_MAX_STEP,
+                                  linear_solver=_step_solver(opts.linear_solver))
+    return jnp.where(free, y, 0.0), steps, ok
 
 
 def _newton_gap(g, h, free):
@@ -412,61 +416,6 @@ def _newton_gap(g, h, free):
     a = h + jnp.diag(jnp.where(free, 1e-9 * (1.0 + jnp.diag(h)), 1.0))
     c = jax.scipy.linalg.cho_factor(a)
     return 0.5 * g @ jax.scipy.linalg.cho_solve(c, g)
-
-
-def _lm_stage(raw0, data, temperature, free, fixed, opts, max_steps, tol=None, exact=False):
-    """One Levenberg-Marquardt solve at a fixed temperature (own loop, see below).
-
-    Marquardt-scaled damping on the 8 x 8 normal equations (Cholesky); a step is
-    taken when the loss falls by at least 1e-4 of the predicted decrease; a unit
-    stops when the Gauss-Newton step still on offer is worth less than
-    ``tol`` (default ``GAP_TOL / 2``, whitened units), or after ``max_steps``. A
-    warm start that already satisfies this costs one Jacobian and no step.
-    ``exact``: the exact piecewise model instead of the smooth one (the final polish).
-    """
-    if opts.method == "optimistix":
-        return _lm_stage_optimistix(raw0, data, temperature, free, fixed, opts, max_steps,
-                                    exact)
-    args = (data, temperature, free, fixed)
-    y0 = jnp.where(free, raw0, 0.0)
-    f0, g0, h0 = _normal_eqs(y0, args, free, opts, exact)
-    tol = 0.5 * GAP_TOL if tol is None else tol
-    done0 = _newton_gap(g0, h0, free) < tol
-    lam0 = jnp.asarray(1e-3, dtype=f0.dtype)
-
-    def cond(s):
-        i, _, _, _, _, _, done = s
-        return (i < max_steps) & ~done
-
-    def body(s):
-        i, y, f, g, h, lam, done = s
-        dg = jnp.diag(h)
-        # Marquardt scaling, floored at the mean curvature: a direction the data
-        # hardly see (a saturated weight, a breakpoint at its floor) is damped like
-        # a typical one, not sent off to infinity.
-        floor = jnp.sum(dg * free) / jnp.maximum(jnp.sum(free), 1) + 1e-9
-        damp = lam * jnp.maximum(dg, floor)
-        a = h + jnp.diag(jnp.where(free, damp, 1.0))
-        step = -jax.scipy.linalg.cho_solve(jax.scipy.linalg.cho_factor(a), g) * free
-        step = jnp.where(jnp.isfinite(step), step, 0.0)
-        # and no step longer than _MAX_STEP raw units (~30 deg) in any coordinate
-        step = step * jnp.minimum(1.0, _MAX_STEP / (jnp.max(jnp.abs(step)) + 1e-12))
-        y1 = y + step
-        f1, g1, h1 = _normal_eqs(y1, args, free, opts, exact)
-        pred = -(g @ step + 0.5 * step @ (h @ step))
-        rho = (f - f1) / jnp.maximum(pred, 1e-30)
-        take = jnp.isfinite(f1) & (rho > 1e-4) & (pred > 0)
-        y, f, g, h = (jnp.where(take, new, old) for new, old in
-                      ((y1, y), (f1, f), (g1, g), (h1, h)))
-        lam = jnp.where(take, lam * jnp.maximum(1.0 / 3.0, 1.0 - (2.0 * rho - 1.0) ** 3),
-                        lam * 4.0)
-        lam = jnp.clip(lam, 1e-9, 1e12)
-        done = (_newton_gap(g, h, free) < tol) | (lam >= 1e12) | (pred <= 0) & (lam > 1e3)
-        return i + 1, y, f, g, h, lam, done
-
-    i, y, _, _, _, _, done = jax.lax.while_loop(
-        cond, body, (jnp.asarray(0), y0, f0, g0, h0, lam0, done0))
-    return jnp.where(free, y, 0.0), i, done
 
 
 def _loss(raw, data, temperature, opts, exact=False, free=None, fixed=None):
@@ -533,7 +482,7 @@ def _solve_unit(starts_raw, data, free, fixed, opts: SolverOptions):
         # stage_gap_tol: looser values (e.g. 0.5, ~1 standard error) stop the
         # annealing stages earlier but leave more units unconverged after the polish.
         tol = opts.stage_gap_tol
-        raw, n, good = _lm_stage(raw, d, t, free, fixed, opts, opts.max_steps, tol)
+        raw, n, good = _stage(raw, d, t, free, fixed, opts, opts.max_steps, tol)
         if opts.estimate_sigma:  # the next stage weighs channels by their noise
             inv_sigma = _channel_sigma(theta_from_raw(raw, free, fixed), d, t, inv_sigma)
         return (raw, inv_sigma, steps + n, good), None
@@ -542,7 +491,7 @@ def _solve_unit(starts_raw, data, free, fixed, opts: SolverOptions):
     (raw, inv_sigma, steps, ok), _ = jax.lax.scan(body, init, temps)
     if opts.estimate_sigma and opts.polish_steps:
         # One more solve at the final temperature with the final noise weights.
-        raw, n, ok = _lm_stage(raw, _with_inv_sigma(data, inv_sigma), temps[-1], free,
+        raw, n, ok = _stage(raw, _with_inv_sigma(data, inv_sigma), temps[-1], free,
                                fixed, opts, opts.polish_steps)
         steps = steps + n
     exact = bool(opts.exact_polish)
@@ -552,7 +501,7 @@ def _solve_unit(starts_raw, data, free, fixed, opts: SolverOptions):
         # The reported estimate is the optimum of the exact piecewise model (eq. 3-8 as
         # printed): a last Gauss-Newton polish on it from the coolest smooth optimum
         # (the smooth |A| sits about T below |A|, which biases every breakpoint by -T).
-        raw, n, ok = _lm_stage(raw, data, t_final, free, fixed, opts,
+        raw, n, ok = _stage(raw, data, t_final, free, fixed, opts,
                                max(opts.polish_steps, 12), exact=True)
         steps = steps + n
     theta = theta_from_raw(raw, free, fixed)

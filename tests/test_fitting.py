@@ -348,13 +348,13 @@ def test_masked_median_is_the_exact_median_of_valid_entries():
 
 
 def test_solver_reports_steps_and_converges(truth4):
-    """The own LM stops early (statistical rule) and every unit ends converged."""
+    """The optimistix-built LM stops early (statistical rule) and every unit ends converged."""
     r = fit(make_table(truth4, seed=16, noise_deg=1.0), by="subject", pooling="none")
     assert r.converged.all()
-    with pytest.raises(ValueError, match="method"):
+    with pytest.raises(ValueError, match="linear_solver"):
         from gazeshare.fitting import SolverOptions
 
-        SolverOptions(method="newton")
+        SolverOptions(linear_solver="lu")
 
 
 def test_goodness_of_fit_names_data_the_model_does_not_describe(truth4):

@@ -1,0 +1,161 @@
+"""The share solver's Levenberg-Marquardt, built from optimistix's parts.
+
+:class:`ShareLM` is an :class:`optimistix.AbstractGaussNewton` (the pattern of
+``optimistix.LevenbergMarquardt``: a search and a descent), run by
+:func:`optimistix.least_squares`, which owns the loop, ``max_steps``,
+``throw=False`` and the adjoint. Its three parts:
+
+- :class:`MarquardtDescent` (the descent): the damped 8 x 8 normal equations
+  ``(J'J + lambda D) d = -J'r`` solved with lineax, ``D`` the Marquardt scaling
+  ``diag(J'J)`` floored at the mean curvature (a direction the data hardly see, a
+  saturated weight or a breakpoint at its floor, is damped like a typical one
+  instead of being sent off to infinity), held parameters untouched, and no step
+  longer than ``max_step`` raw units (~30 deg) in any coordinate. When a point is
+  accepted it also prices the Gauss-Newton step still on offer, ``0.5 g' H^-1 g``
+  (the *gap*), for the termination.
+- :class:`GainRatioSearch` (the search): accepts a step when the loss falls by at
+  least ``1e-4`` of the decrease the Gauss-Newton model predicted, and moves the
+  damping ``lambda`` by Nielsen's rule (``x max(1/3, 1 - (2 rho - 1)^3)`` after an
+  accepted step, ``x 4`` after a rejected one). The step size it hands the descent is
+  ``1 / lambda``, as for ``optimistix.DampedNewtonDescent``.
+- :meth:`ShareLM.terminate` (the termination): the statistical stopping rule. A
+  solve stops when the gap is below ``gap_tol`` (whitened units: the estimate is
+  within about 0.1 standard error of the optimum), or when the damping has run away
+  (``lambda >= 1e12``, or no decrease predicted with ``lambda > 1e3``): a stalled
+  solve. A warm start that already satisfies the rule costs one Jacobian.
+
+``optimistix.least_squares`` counts the first evaluation as a step; :func:`solve`
+passes ``max_steps + 1`` and reports the trial steps (``num_steps - 1``).
+
+This module imports optimistix; :mod:`gazeshare.fitting._solver` imports it only when
+the solver is traced (a cached, exported solver needs neither).
+"""
+
+from __future__ import annotations
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import lineax as lx
+import optimistix as optx
+from jaxtyping import Array, Bool, Float, Scalar
+
+from ._solver import _newton_gap as newton_gap
+
+_LAMBDA0 = 1e-3
+_LAMBDA_MIN, _LAMBDA_MAX = 1e-9, 1e12
+_ACCEPT = 1e-4  # accept when the actual decrease is >= this fraction of the predicted one
+
+
+class _DescentState(eqx.Module):
+    grad: Float[Array, " p"]  # J'r at the accepted point (held coordinates 0)
+    hess: Float[Array, "p p"]  # J'J there
+    gap: Scalar  # 0.5 g' H^-1 g there
+
+
+class MarquardtDescent(optx.AbstractDescent):
+    """Damped Gauss-Newton step on the normal equations, Marquardt-scaled and capped."""
+
+    free: Bool[Array, " p"]
+    max_step: float = 3.0
+    linear_solver: lx.AbstractLinearSolver = lx.Cholesky()
+
+    def init(self, y, f_info_struct):
+        del f_info_struct
+        p = y.shape[-1]
+        return _DescentState(jnp.zeros_like(y), jnp.zeros((p, p), y.dtype),
+                             jnp.asarray(jnp.inf, y.dtype))
+
+    def query(self, y, f_info, state):
+        del y, state
+        jac = f_info.jac.as_matrix() * self.free  # (n_residuals, p)
+        g = jac.T @ f_info.residual
+        h = jac.T @ jac
+        return _DescentState(g, h, newton_gap(g, h, self.free))
+
+    def step(self, step_size, state):
+        free = self.free
+        lam = 1.0 / step_size
+        dg = jnp.diag(state.hess)
+        floor = jnp.sum(dg * free) / jnp.maximum(jnp.sum(free), 1) + 1e-9
+        damp = jnp.where(free, lam * jnp.maximum(dg, floor), 1.0)
+        op = lx.MatrixLinearOperator(state.hess + jnp.diag(damp), lx.positive_semidefinite_tag)
+        sol = lx.linear_solve(op, state.grad, self.linear_solver, throw=False)
+        d = jnp.where(free & jnp.isfinite(sol.value), -sol.value, 0.0)
+        d = d * jnp.minimum(1.0, self.max_step / (jnp.max(jnp.abs(d)) + 1e-12))
+        return d, optx.RESULTS.successful
+
+
+class _SearchState(eqx.Module):
+    lam: Scalar
+    stalled: Bool[Array, ""]
+
+
+class GainRatioSearch(optx.AbstractSearch):
+    """Accept on the gain ratio; Nielsen's damping update; step size ``1 / lambda``."""
+
+    lambda0: float = _LAMBDA0
+
+    def init(self, y, f_info_struct):
+        del f_info_struct
+        return _SearchState(jnp.asarray(self.lambda0, y.dtype), jnp.array(False))
+
+    def step(self, first_step, y, y_eval, f_info, f_eval_info, state):
+        d = y_eval - y
+        jd = f_info.jac.mv(d)
+        # predicted decrease -(g'd + d'J'Jd / 2), written without 0.5|r|^2 - 0.5|r+Jd|^2
+        # (which cancels in float32 when the loss is large and the step small)
+        pred = -(f_info.residual @ jd + 0.5 * jd @ jd)
+        f, f1 = f_info.as_min(), f_eval_info.as_min()
+        rho = (f - f1) / jnp.maximum(pred, 1e-30)
+        take = jnp.isfinite(f1) & (rho > _ACCEPT) & (pred > 0)
+        lam = jnp.where(take, state.lam * jnp.maximum(1.0 / 3.0, 1.0 - (2.0 * rho - 1.0) ** 3),
+                        state.lam * 4.0)
+        lam = jnp.clip(lam, _LAMBDA_MIN, _LAMBDA_MAX)
+        stalled = (lam >= _LAMBDA_MAX) | (pred <= 0) & (lam > 1e3)
+        # the first call only evaluates the starting point: take it, keep lambda
+        lam = jnp.where(first_step, state.lam, lam)
+        accept = first_step | take
+        stalled = ~first_step & stalled
+        return 1.0 / lam, accept, optx.RESULTS.successful, _SearchState(lam, stalled)
+
+
+class ShareLM(optx.AbstractGaussNewton):
+    """Levenberg-Marquardt with our damping, step cap and statistical stopping rule."""
+
+    rtol: float
+    atol: float
+    norm: object
+    descent: MarquardtDescent
+    search: GainRatioSearch
+    verbose: object
+    gap_tol: float
+
+    def __init__(self, free, gap_tol, *, max_step=3.0, linear_solver=None):
+        self.rtol = self.atol = 0.0  # unused: terminate() is the statistical rule
+        self.norm = optx.max_norm
+        self.descent = MarquardtDescent(free, max_step,
+                                        lx.Cholesky() if linear_solver is None else linear_solver)
+        self.search = GainRatioSearch()
+        self.verbose = lambda **kw: None
+        self.gap_tol = gap_tol
+
+    def terminate(self, fn, y, args, options, state, tags):
+        del fn, y, args, options, tags
+        done = (state.descent_state.gap < self.gap_tol) | state.search_state.stalled
+        return ~state.first_step & done, state.result
+
+
+def solve(fn, y0, args, free, gap_tol, max_steps, *, max_step=3.0, linear_solver=None):
+    """One solve of ``fn`` (residuals of raw parameters) from ``y0``.
+
+    Returns ``(y, trial_steps, ok)``: ``ok`` when the stopping rule fired (converged
+    or stalled) before ``max_steps`` trial steps, with a finite result.
+    """
+    solver = ShareLM(free, gap_tol, max_step=max_step, linear_solver=linear_solver)
+    sol = optx.least_squares(fn, solver, y0, args=args, max_steps=max_steps + 1, throw=False)
+    steps = jnp.maximum(sol.stats["num_steps"] - 1, 0)
+    return sol.value, steps, sol.result == optx.RESULTS.successful
+
+
+__all__ = ["GainRatioSearch", "MarquardtDescent", "ShareLM", "newton_gap", "solve"]
