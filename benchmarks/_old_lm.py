@@ -3,8 +3,8 @@ build (gazeshare.fitting._optx_lm), kept here for bench_fitting.py's side-by-sid
 comparison only. Copied from fitting/_solver.py at commit 5452c5d (``_normal_eqs``,
 ``_lm_stage``); nothing in gazeshare imports it.
 
-``old_loop()`` swaps it in for ``_solver._stage`` (the per-temperature solve) and
-retraces the solver; on leaving, the optimistix build is back.
+``old_loop()`` swaps it in for ``_solver._stage`` (the per-temperature solve), with a
+separately compiled ``solve_units``; on leaving, the optimistix build is back.
 """
 
 from __future__ import annotations
@@ -89,14 +89,20 @@ def _old_stage(raw0, data, temperature, free, fixed, opts, max_steps, tol=None, 
     return _lm_stage(raw0, data, temperature, free, fixed, opts, max_steps, tol, exact)
 
 
+_old_solve_units = jax.jit(
+    lambda starts_raw, data, free, fixed, opts: _SOLVE_UNITS(starts_raw, data, free, fixed, opts),
+    static_argnames=("opts",))
+"""A jitted copy of ``solve_units`` with its own compile cache: traced (once per shape)
+while ``old_loop`` has swapped the hand-written loop in, so both builds stay compiled."""
+_SOLVE_UNITS = S.solve_units.__wrapped__
+
+
 @contextlib.contextmanager
 def old_loop():
     """Within: fit_share runs the hand-written loop (same stages, same residuals)."""
-    new = S._stage
-    S._stage = _old_stage
-    S.solve_units.clear_cache()
+    stage, units = S._stage, S.solve_units
+    S._stage, S.solve_units = _old_stage, _old_solve_units
     try:
         yield
     finally:
-        S._stage = new
-        S.solve_units.clear_cache()
+        S._stage, S.solve_units = stage, units

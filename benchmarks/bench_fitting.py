@@ -8,8 +8,11 @@ measured in this one run on the same data and printed as tables:
    median absolute breakpoint and weight errors, 95% interval coverage;
 2. speed after compilation: one subject, and 1,000 subjects x 200 trials in
    one batched solve (chunks of 32 units, one compile); compile time
-   separately; the first implementation (``method="optimistix"``) on the same
-   1,000 subjects, for comparison (skipped with --quick);
+   separately; the solver (optimistix.least_squares with ShareLM,
+   fitting/_optx_lm.py) against the hand-written Levenberg-Marquardt loop it
+   replaced (benchmarks/_old_lm.py, kept here only for this comparison) on the
+   same 1,000 subjects: convergence, accuracy, agreement and seconds (best of
+   alternating runs; skipped with --quick);
 3. baselines on the same subjects: scipy.optimize.least_squares looping over
    subjects on the same (exact) model with the same Huber loss, and pwlf
    fitting each component's share curve on its own (breakpoints only);
@@ -36,6 +39,8 @@ def _args():
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--quick", action="store_true", help="smaller sizes (a smoke run)")
     p.add_argument("--x64", action="store_true", help="float64 (default: JAX's float32)")
+    p.add_argument("--no-devices", action="store_true",
+                   help="skip section 5 (the 1- and 2-device subprocess runs)")
     p.add_argument("--devices-only", action="store_true",
                    help="only section 5 (10,000 subjects x 200 trials on 1 and 2 devices)")
     p.add_argument("--scale-child", type=int, default=0, metavar="N", help=argparse.SUPPRESS)
@@ -243,17 +248,28 @@ def main():
     rb, t_big = timed(lambda: fit_share(big, info=binfo, by="subject", pooling="none"))
     big_err = np.abs(rb.theta - truth_matrix(cb, rb.ids))
     old_row = None
-    if not quick:  # the first implementation (optimistix LM, every stage to max_steps)
-        from gazeshare.fitting import SolverOptions
+    if not quick:  # the hand-written loop the optimistix build replaced, same subjects
+        import _old_lm
 
-        o = SolverOptions(method="optimistix")
-        _, t_old_first = timed(lambda: fit_share(big, info=binfo, by="subject", pooling="none",
-                                                 options=o))
-        ro, t_old = timed(lambda: fit_share(big, info=binfo, by="subject", pooling="none",
-                                            options=o))
+        def fit_big():
+            return fit_share(big, info=binfo, by="subject", pooling="none")
+
+        with _old_lm.old_loop():
+            _, t_old_first = timed(fit_big)
+        t_new, t_old = [t_big], []
+        for _ in range(2):  # alternate, so both see the same load
+            with _old_lm.old_loop():
+                ro, t = timed(fit_big)
+            t_old.append(t)
+            rb, t = timed(fit_big)
+            t_new.append(t)
+        t_big = min(t_new)
+        big_err = np.abs(rb.theta - truth_matrix(cb, rb.ids))
         e_old = np.abs(ro.theta - truth_matrix(cb, ro.ids))
-        old_row = (t_old_first, t_old, np.median(e_old[:, :6]), np.median(e_old[:, 6:]),
-                   ro.converged.mean())
+        diff = np.abs(rb.theta - ro.theta)
+        old_row = (t_old_first, min(t_old), np.median(e_old[:, :6]), np.median(e_old[:, 6:]),
+                   ro.converged.mean(), float(np.nanmax(diff[:, :6])),
+                   float(np.nanmax(diff[:, 6:])), float((rb.converged == ro.converged).mean()))
     print("\n## 2. Speed (after compilation; fit_share = batched solve in chunks of "
           "32 units + covariance)")
     print("| case | seconds | target |")
@@ -265,12 +281,14 @@ def main():
     print(f"| (accuracy there: median bp error {np.median(big_err[:, :6]):.3f}, "
           f"weights {np.median(big_err[:, 6:]):.4f}, converged {rb.converged.mean():.3f}) | | |")
     if old_row is not None:
-        print(f"| same, method='optimistix' (first implementation), first call | "
+        print(f"| same, hand-written LM loop (before the optimistix build), first call | "
               f"{old_row[0]:.2f} | |")
-        print(f"| same, method='optimistix' | {old_row[1]:.2f} (ours {old_row[1] / t_big:.1f}x "
-              f"faster) | |")
+        print(f"| same, hand-written LM loop | {old_row[1]:.2f} (optimistix build / loop: "
+              f"{t_big / old_row[1]:.2f}x the time) | optimistix within 1.2x |")
         print(f"| (accuracy there: median bp error {old_row[2]:.3f}, weights {old_row[3]:.4f}, "
               f"converged {old_row[4]:.3f}) | | |")
+        print(f"| (optimistix build vs loop: max abs difference breakpoints {old_row[5]:.4f} deg, "
+              f"weights {old_row[6]:.5f}; same converged flag {old_row[7]:.3f}) | | |")
 
     # 3. baselines on the same subjects ------------------------------------------
     n_base = 5 if quick else 20
@@ -341,6 +359,8 @@ def main():
     print(f"| **max abs latency error** | | {np.nanmax(lat):.1f} ms (target <= 10) | | |")
 
     # 5. devices ------------------------------------------------------------------
+    if ARGS.no_devices:
+        return None
     devices_section(1000 if quick else ARGS.scale_subjects)
 
 
