@@ -15,7 +15,8 @@ import jax
 import jax.numpy as jnp
 
 from gazeshare.fitting import _solver as S
-from gazeshare.fitting._solver import GAP_TOL, _MAX_STEP, _newton_gap, _raw_residuals
+from gazeshare.fitting._optx_lm import newton_gap as _newton_gap
+from gazeshare.fitting._solver import GAP_TOL, _MAX_STEP, _raw_residuals
 
 
 def _normal_eqs(y, args, free, opts, exact=False):

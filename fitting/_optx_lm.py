@@ -33,30 +33,35 @@ the solver is traced (a cached, exported solver needs neither).
 
 from __future__ import annotations
 
-import equinox as eqx
+from typing import NamedTuple
+
 import jax
 import jax.numpy as jnp
 import lineax as lx
 import optimistix as optx
-from jaxtyping import Array, Bool, Float, Scalar
-
-from ._solver import _newton_gap as newton_gap
 
 _LAMBDA0 = 1e-3
 _LAMBDA_MIN, _LAMBDA_MAX = 1e-9, 1e12
 _ACCEPT = 1e-4  # accept when the actual decrease is >= this fraction of the predicted one
 
 
-class _DescentState(eqx.Module):
-    grad: Float[Array, " p"]  # J'r at the accepted point (held coordinates 0)
-    hess: Float[Array, "p p"]  # J'J there
-    gap: Scalar  # 0.5 g' H^-1 g there
+def newton_gap(g, h, free):
+    """``0.5 g' H^-1 g``: the loss decrease the Gauss-Newton step still offers."""
+    a = h + jnp.diag(jnp.where(free, 1e-9 * (1.0 + jnp.diag(h)), 1.0))
+    c = jax.scipy.linalg.cho_factor(a)
+    return 0.5 * g @ jax.scipy.linalg.cho_solve(c, g)
+
+
+class _DescentState(NamedTuple):
+    grad: jax.Array  # (p,) J'r at the accepted point (held coordinates 0)
+    hess: jax.Array  # (p, p) J'J there
+    gap: jax.Array  # 0.5 g' H^-1 g there
 
 
 class MarquardtDescent(optx.AbstractDescent):
     """Damped Gauss-Newton step on the normal equations, Marquardt-scaled and capped."""
 
-    free: Bool[Array, " p"]
+    free: jax.Array  # (p,) bool: the parameters this unit fits
     max_step: float = 3.0
     linear_solver: lx.AbstractLinearSolver = lx.Cholesky()
 
@@ -67,10 +72,10 @@ class MarquardtDescent(optx.AbstractDescent):
                              jnp.asarray(jnp.inf, y.dtype))
 
     def query(self, y, f_info, state):
-        del y, state
+        del state
         jac = f_info.jac.as_matrix() * self.free  # (n_residuals, p)
-        g = jac.T @ f_info.residual
-        h = jac.T @ jac
+        g = (jac.T @ f_info.residual).astype(y.dtype)
+        h = (jac.T @ jac).astype(y.dtype)
         return _DescentState(g, h, newton_gap(g, h, self.free))
 
     def step(self, step_size, state):
@@ -86,9 +91,9 @@ class MarquardtDescent(optx.AbstractDescent):
         return d, optx.RESULTS.successful
 
 
-class _SearchState(eqx.Module):
-    lam: Scalar
-    stalled: Bool[Array, ""]
+class _SearchState(NamedTuple):
+    lam: jax.Array  # the damping lambda
+    stalled: jax.Array  # bool: the damping ran away
 
 
 class GainRatioSearch(optx.AbstractSearch):

@@ -413,9 +413,9 @@ def _stage(raw0, data, temperature, free, fixed, opts, max_steps, tol=None, exac
 
 def _newton_gap(g, h, free):
     """0.5 g' H^-1 g: the loss decrease the Gauss-Newton step still offers."""
-    a = h + jnp.diag(jnp.where(free, 1e-9 * (1.0 + jnp.diag(h)), 1.0))
-    c = jax.scipy.linalg.cho_factor(a)
-    return 0.5 * g @ jax.scipy.linalg.cho_solve(c, g)
+    from ._optx_lm import newton_gap
+
+    return newton_gap(g, h, free)
 
 
 def _loss(raw, data, temperature, opts, exact=False, free=None, fixed=None):
