@@ -16,6 +16,18 @@ endpoint CSV; default 8 x 300):
    ratios A/B are printed (pairs taken in turn, so a drift in the machine's speed
    hits both).
 
+Bytecode: the README's install (``pip install -e .``) byte-compiles every dependency
+it installs (pip's default), and Python writes the ``.pyc`` of gazeshare's own modules
+on their first import. By default (``--bytecode install``) the children reproduce that
+in a folder of their own (``PYTHONPYCACHEPREFIX`` under the temporary folder, so the
+venv's ``__pycache__`` and an inherited ``PYTHONDONTWRITEBYTECODE`` play no part):
+before the first run ``python -m compileall`` compiles the standard library and
+site-packages into it (the install step, timed apart, not counted); gazeshare's own
+modules are compiled by the first run. ``--bytecode none`` runs every child with
+``PYTHONDONTWRITEBYTECODE=1`` and no prefix: whatever bytecode the environment holds,
+nothing written (how the figures before 2026-12-18 were measured, on a venv installed
+by uv, which does not byte-compile: every run compiled the dependencies' sources).
+
 Targets (issue 13): first run <= 15 s; warm calibrate <= 2x the scipy script.
 """
 
@@ -26,6 +38,7 @@ import os
 import resource
 import statistics
 import subprocess
+import sysconfig
 import sys
 import tempfile
 import time
@@ -39,7 +52,26 @@ def _args():
     p.add_argument("--runs", type=int, default=7, help="counted pairs (default 7)")
     p.add_argument("--subjects", type=int, default=8)
     p.add_argument("--trials", type=int, default=300)
+    p.add_argument("--bytecode", choices=("install", "none"), default="install",
+                   help="install: dependencies byte-compiled as pip installs them (default); "
+                   "none: no bytecode written or read from a prefix (PYTHONDONTWRITEBYTECODE=1)")
     return p.parse_args()
+
+
+def child_env(tmp: Path, bytecode: str) -> tuple[dict, float]:
+    """The children's environment and the seconds the install-time compile took."""
+    env = dict(os.environ)
+    if bytecode == "none":
+        env["PYTHONDONTWRITEBYTECODE"] = "1"
+        env.pop("PYTHONPYCACHEPREFIX", None)
+        return env, 0.0
+    env.pop("PYTHONDONTWRITEBYTECODE", None)
+    env["PYTHONPYCACHEPREFIX"] = str(tmp / "pycache")
+    roots = sorted({sysconfig.get_paths()[k] for k in ("stdlib", "purelib", "platlib")})
+    t = time.perf_counter()
+    subprocess.run([sys.executable, "-m", "compileall", "-q", "-j", "0", *roots], env=env,
+                   stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)  # some test files
+    return env, time.perf_counter() - t  # of packages do not compile: as with pip
 
 
 def timed(cmd, env=None):
@@ -62,21 +94,24 @@ def main():
     load0 = os.getloadavg()
     with tempfile.TemporaryDirectory(prefix="bench_small_") as tmp:
         tmp = Path(tmp)
+        base, install_s = child_env(tmp, args.bytecode)
         subprocess.run(gz + ["synth", "-o", str(tmp / "cohort"), "--subjects",
                              str(args.subjects), "--trials", str(args.trials), "--endpoints",
-                             "--format", "csv", "--no-lab-formats", "--quiet"], check=True)
+                             "--format", "csv", "--no-lab-formats", "--quiet"], check=True,
+                       env=dict(base, PYTHONPYCACHEPREFIX=str(tmp / "synth_pycache"))
+                       if args.bytecode == "install" else base)
         table = tmp / "cohort" / "endpoints.csv"
-        env = dict(os.environ, GAZESHARE_CACHE_DIR=str(tmp / "cache"))
+        env = dict(base, GAZESHARE_CACHE_DIR=str(tmp / "cache"))
         a_cmd = gz + ["calibrate", str(table), "-o", str(tmp / "calibration"), "--quiet",
                       "--force"]
         b_cmd = [sys.executable, str(HERE / "scipy_share_fit.py"), str(table),
                  str(tmp / "scipy_fit.csv")]
         first = timed(a_cmd, env)
         second = timed(a_cmd, env)
-        timed(b_cmd)  # warm-up: the OS file cache holds scipy's files too
+        timed(b_cmd, base)  # warm-up: the OS file cache holds scipy's files too
         rows = []
         for _ in range(args.runs):
-            rows.append((timed(a_cmd, env), timed(b_cmd)))
+            rows.append((timed(a_cmd, env), timed(b_cmd, base)))
         figures = sorted(p.name for p in (tmp / "calibration" / "figures").iterdir())
     load1 = os.getloadavg()
 
@@ -90,6 +125,11 @@ def main():
     print(f"# bench_small_study: {args.subjects} subjects x {args.trials} trials from CSV, "
           f"{os.cpu_count()} CPUs, load average {load0[0]:.2f} {load0[1]:.2f} {load0[2]:.2f} "
           f"before, {load1[0]:.2f} {load1[1]:.2f} {load1[2]:.2f} after")
+    if args.bytecode == "install":
+        print(f"bytecode: standard library and site-packages compiled at 'install' "
+              f"({install_s:.1f} s, not counted); gazeshare's own by the first run")
+    else:
+        print("bytecode: none written (PYTHONDONTWRITEBYTECODE=1), none read from a prefix")
     print(f"calibrate writes report.md, parameter files, tables and figures: {', '.join(figures)}")
     print("| case | wall s (median) | CPU s (median) | target |")
     print("|---|---|---|---|")

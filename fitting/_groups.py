@@ -76,9 +76,9 @@ class RandomEffects:
     def interval(self, level=LEVEL):
         if self.k < 2 or not np.isfinite(self.var):
             return float("nan"), float("nan")
-        from scipy import stats
+        from ._quantiles import t_ppf
 
-        h = float(stats.t.ppf(0.5 + level / 2, self.df)) * np.sqrt(self.var)
+        h = float(t_ppf(0.5 + level / 2, self.df)) * np.sqrt(self.var)
         return self.mean - h, self.mean + h
 
 
@@ -111,11 +111,13 @@ def _q_gen(y, v, tau2):
 def _q_profile(y, v, level=LEVEL):
     """Q-profile interval for tau^2: where the generalised Q statistic meets the
     chi-square quantiles with k - 1 degrees of freedom (Q falls as tau^2 grows)."""
-    from scipy import optimize, stats
+    from scipy import optimize
+
+    from ._quantiles import chi2_ppf
 
     k = len(y)
-    lo_q = float(stats.chi2.ppf(0.5 + level / 2, k - 1))  # Q = this at the lower bound
-    hi_q = float(stats.chi2.ppf(0.5 - level / 2, k - 1))  # ... and this at the upper
+    lo_q = float(chi2_ppf(0.5 + level / 2, k - 1))  # Q = this at the lower bound
+    hi_q = float(chi2_ppf(0.5 - level / 2, k - 1))  # ... and this at the upper
     big = 100.0 * (float(np.var(y, ddof=1)) + float(np.max(v))) + 1e-12
 
     def root(target):
@@ -160,15 +162,15 @@ def welch_difference(a: RandomEffects, b: RandomEffects, level=LEVEL):
     nan = float("nan")
     if a.k < 2 or b.k < 2:
         return (a.mean - b.mean if a.k and b.k else nan), nan, nan, nan, nan, nan
-    from scipy import stats
+    from ._quantiles import t_ppf, t_sf
 
     d = a.mean - b.mean
     var = a.var + b.var
     df = var ** 2 / (a.var ** 2 / a.df + b.var ** 2 / b.df)
     se = np.sqrt(var)
-    h = float(stats.t.ppf(0.5 + level / 2, df)) * se
+    h = float(t_ppf(0.5 + level / 2, df)) * se
     t = d / se
-    p = float(2.0 * stats.t.sf(abs(t), df))
+    p = float(2.0 * t_sf(abs(t), df))
     return d, d - h, d + h, float(df), float(t), p
 
 

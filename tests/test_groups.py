@@ -194,3 +194,19 @@ def test_known_age_effect_is_recovered(cohorts):
         found.append(d["verdict"] == "differs")
     assert abs(np.mean(est) - true) < 0.6
     assert np.mean(cov) >= 0.8 and np.mean(found) >= 0.75
+
+
+def test_quantiles_equal_scipy_stats():
+    """fitting._quantiles (no scipy.stats import) gives scipy.stats' values bit for bit."""
+    from scipy import stats
+
+    from gazeshare.fitting._quantiles import chi2_ppf, t_ppf, t_sf
+
+    for df in [1, 2, 3, 7, 19, 1.37, 4.5, 63.2, 250.0]:
+        for q in (0.025, 0.5 + 0.95 / 2, 0.999):
+            assert t_ppf(q, df) == stats.t.ppf(q, df)
+            assert chi2_ppf(q, df) == stats.chi2.ppf(q, df)
+        for x in (0.0, 0.3, 2.1, 8.0):
+            assert t_sf(x, df) == stats.t.sf(x, df)
+    q = np.array([1, 2, 5])
+    assert np.array_equal(chi2_ppf(0.999, q), stats.chi2.ppf(0.999, q))
