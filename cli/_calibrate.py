@@ -80,6 +80,24 @@ def configure(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args) -> int:
+    from ._overwrite import check_folder
+
+    check_folder(args.out, force=args.force)
+    worker = None
+    if not args.no_figures:
+        # before JAX is imported: a second process imports matplotlib and draws the
+        # figures while this one fits (cli/_figure_worker.py; the same files)
+        from ._figure_worker import start
+
+        worker = start()
+    try:
+        return _run(args, worker)
+    finally:
+        if worker is not None:
+            worker.close()
+
+
+def _run(args, worker) -> int:
     from tqdm import tqdm
 
     from gazeshare.fitting import SolverOptions, calibrate, validate_against_paper
@@ -93,9 +111,8 @@ def run(args) -> int:
         timing = True
     steps = ["loaded", "shares"] + (["timing"] if timing else []) + [
         "parameter files", "tables", "figures", "report"]
-    from ._overwrite import check_folder, record_folder
+    from ._overwrite import record_folder
 
-    check_folder(args.out, force=args.force)
     bar = None  # drawn once the input is loaded and checked (the first step)
 
     def progress(name):
@@ -111,9 +128,10 @@ def run(args) -> int:
                            bootstrap=args.bootstrap, seed=args.seed, format=args.format,
                            options=SolverOptions(loss=args.loss), progress=progress,
                            exclude_flags=args.exclude_flags, all_starts=args.all_starts,
-                           max_start_deg=args.max_start_deg)
+                           max_start_deg=args.max_start_deg,
+                           on_share_fit=worker.prefetch if worker is not None else None)
         out = write_calibration(result, args.out, figures=not args.no_figures,
-                                progress=progress, replace=True)
+                                progress=progress, replace=True, worker=worker)
     finally:
         if bar is not None:
             bar.close()

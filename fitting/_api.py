@@ -269,7 +269,7 @@ def calibrate(data=None, *, by: str = "subject", pooling: str | None = None,
               timing: bool | None = None, bootstrap: int = 0, seed: int = 0,
               format: str = "auto", options=None, timing_options=None, progress=None,
               exclude_flags=EXCLUDE_FLAGS, all_starts: bool = False,
-              max_start_deg: float = MAX_START_DEG):
+              max_start_deg: float = MAX_START_DEG, on_share_fit=None):
     """The whole job: load ``data`` (paths, a DataFrame, or ``None`` for the default
     cohort), fit the shares at level ``by``, fit timing (default: only for the
     default cohort; ``timing=True`` needs recordings: a recording table or raw lab
@@ -280,7 +280,9 @@ def calibrate(data=None, *, by: str = "subject", pooling: str | None = None,
     ``exclude_flags`` (see :func:`load_measurements`). Tables that record each
     trial's start are fitted on the trials that start near rest, unless
     ``all_starts`` (threshold ``max_start_deg``; :mod:`gazeshare.fitting._starts`).
-    ``progress``: optional callable ``progress(step_name)``.
+    ``progress``: optional callable ``progress(step_name)``; ``on_share_fit``: optional
+    callable ``on_share_fit(result)``, called once the share fit is done, before the
+    group statistics and the timing (the CLI's figure worker starts drawing then).
     """
     from ._share_fit import fit_share
 
@@ -316,6 +318,8 @@ def calibrate(data=None, *, by: str = "subject", pooling: str | None = None,
                          "raw lab files); this is an endpoint table")
     result = fit_share(table, by=by, pooling=pooling, info=info, options=options,
                        bootstrap=bootstrap, seed=seed)
+    if on_share_fit is not None:
+        on_share_fit(result)
     result.group_stats = _group_stats(result, table, info, options, bootstrap, seed)
     result.inputs = inputs
     if timing_rec is not None:

@@ -151,18 +151,20 @@ def _prepare_target(out_dir: Path, replace: bool = False):
 
 
 def write_calibration(result, out_dir, *, figures: bool = True, progress=None,
-                      replace: bool = False) -> Path:
+                      replace: bool = False, worker=None) -> Path:
     """Write the calibration of ``result`` into ``out_dir`` (see module doc); return it.
 
     ``progress``: optional callable ``progress(step_name)`` (the CLI's bar). An existing
     non-empty ``out_dir`` that is not an earlier calibration is refused unless ``replace``
-    (the CLI decides with its overwrite rule, docs/conventions.md).
+    (the CLI decides with its overwrite rule, docs/conventions.md). ``worker``: an
+    optional figure worker that draws the figures in another process (see
+    :func:`gazeshare.fitting._report.write_figures`); the files are the same.
     """
     out_dir = Path(out_dir)
     _prepare_target(out_dir, replace)
     tmp = new_temp_dir(out_dir)
     try:
-        files = _write_all(result, tmp, figures=figures, progress=progress)
+        files = _write_all(result, tmp, figures=figures, progress=progress, worker=worker)
         _swap_in(tmp, out_dir, replace)
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)
@@ -170,7 +172,7 @@ def write_calibration(result, out_dir, *, figures: bool = True, progress=None,
     return out_dir
 
 
-def _write_all(result, tmp: Path, *, figures, progress):
+def _write_all(result, tmp: Path, *, figures, progress, worker=None):
     step = progress or (lambda name: None)
     files = []
     if result.level == "pooled":
@@ -208,7 +210,7 @@ def _write_all(result, tmp: Path, *, figures, progress):
     if figures:
         from ._report import write_figures
 
-        fig_names = write_figures(result, tmp / "figures", group_table=gt)
+        fig_names = write_figures(result, tmp / "figures", group_table=gt, worker=worker)
         files += [f"figures/{n}" for n in fig_names]
     step("figures")
     from ._report import report_markdown

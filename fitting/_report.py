@@ -1,6 +1,7 @@
 """The calibration report: Markdown with PNG figures, readable on its own.
 
-Figures (written by :func:`write_figures`, matplotlib Agg):
+Figures (written by :func:`write_figures`; drawn from plain payloads by
+:mod:`gazeshare.fitting._draw`, matplotlib Agg):
 
 - ``share_yaw.png`` / ``share_pitch.png``: measured eye/head/torso angles
   against the target (fig. 5/6 of the paper), the fitted curves of up to four
@@ -22,43 +23,11 @@ import numpy as np
 from ._share_fit import PARAM_LABELS
 from ._solver import CHANNELS, PAPER_THETA
 
-_JOINT_COLOURS = {"eye": "tab:blue", "head": "tab:orange", "torso": "tab:green",
-                  "root": "tab:purple"}
 _UNIT_COLOURS = ("tab:blue", "tab:orange", "tab:green", "tab:red", "tab:purple", "tab:brown",
                  "tab:pink", "tab:olive", "tab:cyan", "#1a1a1a")
 """Distinct colours for the units with most trials (one per unit, at most 10); the rest
 are drawn light grey and counted in the legend."""
 _OTHER = "0.72"
-_PAPER_STYLE = dict(color="k", ls="--", lw=1.0)
-_AXIS_LABELS = ("b1 (deg)", "b2 (deg)", "b3 (deg)", "b4 (deg)", "c1 (deg)", "c2 (deg)",
-                "alpha (eye share, 0-1)", "beta (head share, 0-1)")
-_TITLES = ("b1: eye share starts to fall", "b2: eye share reaches 0", "b3: torso joins",
-           "b4: root turns beyond", "c1: eye pitch share falls", "c2: eye pitch share 0",
-           "alpha: eye weight", "beta: head weight")
-_DPI = 100
-
-
-def _figure(rows, cols, size, right):
-    """A matplotlib Figure on the Agg canvas (no pyplot) with fixed margins; ``right``:
-    inches kept free at the right for the figure legend."""
-    from matplotlib.backends.backend_agg import FigureCanvasAgg
-    from matplotlib.figure import Figure
-
-    fig = Figure(figsize=size, dpi=_DPI)
-    FigureCanvasAgg(fig)
-    axes = fig.subplots(rows, cols, squeeze=False)
-    w, h = size
-    fig.subplots_adjust(left=0.75 / w, right=1.0 - (right + 0.15) / w, bottom=0.75 / h,
-                        top=1.0 - 0.45 / h, wspace=0.42 * 4.2 / (w / cols) if cols > 1 else 0.2,
-                        hspace=0.55)
-    return fig, axes
-
-
-def _save(fig, path):
-    from gazeshare.model import atomic_path
-
-    with atomic_path(path) as tmp:
-        fig.savefig(tmp, dpi=_DPI, format="png", pil_kwargs={"compress_level": 3})
 
 
 def _shown_units(result, k=4):
@@ -77,44 +46,31 @@ def _colours(result):
     return {u: _UNIT_COLOURS[i] for i, u in enumerate(units)}
 
 
-def _legend(fig, handles, title=None):
-    fig.legend(handles=handles, loc="upper right", bbox_to_anchor=(0.995, 0.97), fontsize=7,
-               title=title, title_fontsize=7, frameon=False)
-
-
-def _unit_handles(result, colours, marker=".", line=True, n_other=None):
-    from matplotlib.lines import Line2D
-
-    hs = [Line2D([], [], color=c, marker=marker, ms=6, ls="-" if line else "none", lw=1.2,
-                 label=str(u)) for u, c in colours.items()]
-    n_other = len(result.ids) - len(colours) if n_other is None else n_other
-    if n_other > 0:
-        hs.append(Line2D([], [], color=_OTHER, marker=marker, ms=6, ls="none",
-                         label=f"other {_unit_word(result)}s ({n_other})"))
-    return hs
-
-
-def _paper_handle(label="paper's model"):
-    from matplotlib.lines import Line2D
-
-    return Line2D([], [], label=label, **_PAPER_STYLE)
+def _legend_units(result, colours):
+    """The unit entries of a figure legend (see :func:`gazeshare.fitting._draw._unit_handles`)."""
+    return {"units": [(str(u), c) for u, c in colours.items()],
+            "n_other": len(result.ids) - len(colours), "word": _unit_word(result)}
 
 
 def _points_by_colour(result, colours, x, y, ok):
-    """Yield (colour, xs, ys, is_coloured): one artist per coloured unit, one for the rest."""
-    others_x, others_y = [], []
+    """[(colour, xs, ys, is_coloured)]: one artist per coloured unit, one for the rest."""
+    out, others_x, others_y = [], [], []
     for ui, unit in enumerate(result.ids):
         m = ok[ui]
         if unit in colours:
-            yield colours[unit], x[ui, m], y[ui, m], True
+            out.append((colours[unit], x[ui, m], y[ui, m], True))
         elif m.any():
             others_x.append(x[ui, m])
             others_y.append(y[ui, m])
     if others_x:
-        yield _OTHER, np.concatenate(others_x), np.concatenate(others_y), False
+        out.append((_OTHER, np.concatenate(others_x), np.concatenate(others_y), False))
+    return out
 
 
-def _share_figure(result, axis, path):
+# Each figure: a payload of arrays and labels (here, from the fit), drawn by
+# gazeshare.fitting._draw (in this process or in a figure worker).
+
+def _share_data(result, axis):
     from gazeshare.model import share_angles
 
     units = result.units
@@ -124,217 +80,146 @@ def _share_figure(result, axis, path):
     span = float(np.nanmax(np.abs(ang))) if ang.size else lim
     grid = np.linspace(-min(span, lim), min(span, lim), 361)
     zeros = np.zeros_like(grid)
-    fig, axes = _figure(1, len(chans), (3.3 * len(chans) + 1.6, 3.4), right=1.6)
     colours = _colours(result)
     rows = np.arange(units.obs.shape[1])[None, :] < np.asarray(units.n_trials)[:, None]
     a = share_angles(grid, zeros) if axis == "yaw" else share_angles(zeros, grid)
     preds = {u: (result.predict(u, grid, zeros) if axis == "yaw"
                  else result.predict(u, zeros, grid)) for u in colours}
-    for ax, c in zip(axes[0], chans):
+    panels = []
+    for c in chans:
         joint = CHANNELS[c].split("_")[0]
         ok = units.valid[..., c] & rows
         # offsets_deg is the mean of measured - model per channel: the tracker's zero
         y = units.obs[..., c] - result.offsets_deg[:, None, c]
-        if not ok.any():
-            ax.text(0.5, 0.5, "not measured\nin this table", ha="center", va="center",
-                    transform=ax.transAxes, color="0.4")
-        for col, xs, ys, coloured in _points_by_colour(result, colours, ang, y, ok):
-            ax.plot(xs, ys, ".", ms=2.5 if coloured else 1.5, alpha=0.35 if coloured else 0.3,
-                    color=col, zorder=2 if coloured else 1)
-        for u, col in colours.items():
-            ax.plot(grid, preds[u][:, c], "-", lw=1.3, color=col, zorder=3)
         paper = {0: a.eye_yaw_deg, 1: a.head_yaw_deg, 2: a.torso_yaw_deg, 3: a.eye_pitch_deg,
                  4: a.head_pitch_deg, 5: a.torso_pitch_deg, 6: a.root_yaw_deg}[c]
         if result.fold_torso and c in (1, 4):
             paper = paper + (a.torso_yaw_deg if c == 1 else a.torso_pitch_deg)
-        ax.plot(grid, paper, zorder=4, **_PAPER_STYLE)
         name = f"{joint} {axis}"
         if result.fold_torso and c in (1, 4):
             name += " (+ torso)"
-        ax.set_title(name, fontsize=10)
-        ax.set_xlabel(f"target {axis} (deg)")
-        ax.set_ylabel(f"{name} (deg)")
-        ax.grid(alpha=0.3)
-    _legend(fig, _unit_handles(result, colours) + [_paper_handle()],
-            title=f"{_unit_word(result)}: dots measured\n(offsets removed),\nline fitted")
-    _save(fig, path)
+        panels.append({"measured": bool(ok.any()),
+                       "points": _points_by_colour(result, colours, ang, y, ok),
+                       "lines": [(col, preds[u][:, c]) for u, col in colours.items()],
+                       "paper": paper, "name": name})
+    return {"axis": axis, "grid": grid, "size": (3.3 * len(chans) + 1.6, 3.4),
+            "panels": panels, "legend": _legend_units(result, colours)}
 
 
-def _residual_figure(result, path):
-    from matplotlib.lines import Line2D
-
+def _residual_data(result):
     units = result.units
     resid = np.full(units.obs.shape, np.nan)
     for i, unit in enumerate(result.ids):
         pred = result.predict(unit, units.yaw[i], units.pitch[i], units.importance[i])
         resid[i] = units.obs[i] - result.offsets_deg[i] - pred
     colours = _colours(result)
-    fig, axes = _figure(2, 4, (14.0, 6.0), right=0.0)
-    for k, c in enumerate([0, 1, 2, 6, 3, 4, 5]):
-        ax = axes.flat[k]
+    panels = []
+    for c in [0, 1, 2, 6, 3, 4, 5]:
         axis = "yaw" if c in (0, 1, 2, 6) else "pitch"
         ang = units.yaw if axis == "yaw" else units.pitch
         r = resid[..., c]
         ok = np.isfinite(r)
-        for col, xs, ys, coloured in _points_by_colour(result, colours, ang, r, ok):
-            ax.plot(xs, ys, ".", ms=2 if coloured else 1.5, alpha=0.5 if coloured else 0.3,
-                    color=col, zorder=2 if coloured else 1)
-        ax.axhline(0, color="k", lw=0.8)
-        name = CHANNELS[c].replace("_deg", "").replace("_", " ")
-        ax.set_title(name, fontsize=10)
-        ax.set_xlabel(f"target {axis} (deg)")
-        ax.set_ylabel(f"{name}: measured - fit (deg)", fontsize=8)
-        ax.grid(alpha=0.3)
+        ylim = None
         if ok.any():
             q = np.nanpercentile(np.abs(r[ok]), 99.5)
-            ax.set_ylim(-max(q, 1.0) * 1.2, max(q, 1.0) * 1.2)
-        else:
-            ax.text(0.5, 0.5, "not measured\nin this table", ha="center", va="center",
-                    transform=ax.transAxes, color="0.4")
-    legend_ax = axes.flat[-1]
-    legend_ax.axis("off")
-    hs = _unit_handles(result, colours, line=False)
-    hs.append(Line2D([], [], color="k", lw=0.8, label="zero (measured = fit)"))
-    legend_ax.legend(handles=hs, loc="center", fontsize=7, frameon=False,
-                     title=f"{_unit_word(result)} (dots: residuals,\nmeasured - fitted, "
-                     "offsets removed)", title_fontsize=7)
-    _save(fig, path)
+            ylim = (-max(q, 1.0) * 1.2, max(q, 1.0) * 1.2)
+        panels.append({"points": _points_by_colour(result, colours, ang, r, ok), "axis": axis,
+                       "name": CHANNELS[c].replace("_deg", "").replace("_", " "),
+                       "ylim": ylim})
+    return {"panels": panels, "legend": _legend_units(result, colours)}
 
 
-def _breakpoint_figure(result, path):
-    from matplotlib.lines import Line2D
-
+def _breakpoint_data(result):
     groups = [result.group_of.get(u, "") for u in result.ids]
     names = list(dict.fromkeys(groups))
     gi = np.array([names.index(g) for g in groups])
     colours = _colours(result)
-    col = [colours.get(u, _OTHER) for u in result.ids]
-    fig, axes = _figure(1, 8, (17.5, 3.8), right=1.5)
     rng = np.random.default_rng(0)  # jitter only, fixed
-    x = gi + rng.uniform(-0.18, 0.18, len(gi))
-    any_prior = False
-    col = np.array(col, dtype=object)
-    for k, ax in enumerate(axes[0]):
-        ident = result.identified[:, k]
-        # one artist for the bars and one for the points of each panel (cheap to draw)
-        half = 1.96 * np.nan_to_num(result.std[:, k])
-        ax.vlines(x[ident], (result.theta[:, k] - half)[ident],
-                  (result.theta[:, k] + half)[ident], colors=list(col[ident]), lw=0.8)
-        ax.scatter(x[ident], result.theta[ident, k], s=14, c=list(col[ident]), zorder=3)
-        if (~ident).any():
-            any_prior = True
-            ax.plot(x[~ident], result.theta[~ident, k], "o", ms=4, mfc="none", mec="0.35",
-                    mew=0.8)
-        _style_parameter_axis(ax, k, names)
-    hs = _unit_handles(result, colours, marker="o", line=False)
-    hs.append(Line2D([], [], color="0.3", marker="o", ms=4, ls="-", lw=0.8,
-                     label="estimate, 95% interval"))
-    if any_prior:
-        hs.append(Line2D([], [], color="0.35", marker="o", mfc="none", ms=4, ls="none",
-                         label="not identified\n(prior value kept)"))
-    hs.append(_paper_handle("paper's value"))
-    _legend(fig, hs, title=f"{_unit_word(result)}")
-    _save(fig, path)
+    return {"x": gi + rng.uniform(-0.18, 0.18, len(gi)), "names": names,
+            "colours": np.array([colours.get(u, _OTHER) for u in result.ids], dtype=object),
+            "theta": np.asarray(result.theta), "std": np.asarray(result.std),
+            "identified": np.asarray(result.identified), "paper": list(map(float, PAPER_THETA)),
+            "legend": _legend_units(result, colours)}
 
 
-def _style_parameter_axis(ax, k, names):
-    """One parameter per panel: the paper's value dashed, one tick per group, y unit."""
-    ax.axhline(PAPER_THETA[k], **_PAPER_STYLE)
-    ax.set_xticks(range(len(names)))
-    ax.set_xticklabels(names, rotation=45, fontsize=7)
-    ax.set_xlim(-0.6, len(names) - 0.4)
-    ax.set_title(_TITLES[k], fontsize=8)
-    ax.set_ylabel(_AXIS_LABELS[k], fontsize=8)
-    ax.set_xlabel("group", fontsize=8)
-    ax.grid(alpha=0.3)
-
-
-def _group_figure(group_table, path):
-    from matplotlib.lines import Line2D
-
+def _group_data(group_table):
     names = list(dict.fromkeys(group_table["unit"]))
-    fig, axes = _figure(1, 8, (17.5, 3.8), right=1.5)
-    no_ci = False
     pos = {g: i for i, g in enumerate(names)}
-    for k, ax in enumerate(axes[0]):
+    panels = []
+    for k in range(len(PARAM_LABELS)):
         rows = group_table[group_table["parameter"] == PARAM_LABELS[k]]
         rows = rows.drop_duplicates("unit")
-        gx = rows["unit"].map(pos).to_numpy(float)
-        y = rows["fitted"].to_numpy(float)
-        lo = rows["ci95_low"].to_numpy(float)
-        hi = rows["ci95_high"].to_numpy(float)
-        ci = np.isfinite(lo) & np.isfinite(hi)
-        ax.vlines(gx[ci], lo[ci], hi[ci], colors="tab:blue", lw=1.0)
-        ax.plot(gx[ci], y[ci], "s", ms=5, color="tab:blue", zorder=3)
-        if (~ci).any():
-            no_ci = True
-            ax.plot(gx[~ci], y[~ci], "s", ms=5, mfc="none", mec="tab:blue", zorder=3)
-        _style_parameter_axis(ax, k, names)
-    hs = [Line2D([], [], color="tab:blue", marker="s", ms=5, ls="-", lw=1,
-                 label="group estimate,\n95% interval")]
-    if no_ci:
-        hs.append(Line2D([], [], color="tab:blue", marker="s", mfc="none", ms=5, ls="none",
-                         label="no interval\n(see groups.csv)"))
-    hs.append(_paper_handle("paper's value"))
-    _legend(fig, hs)
-    _save(fig, path)
+        panels.append((rows["unit"].map(pos).to_numpy(float), rows["fitted"].to_numpy(float),
+                       rows["ci95_low"].to_numpy(float), rows["ci95_high"].to_numpy(float)))
+    return {"names": names, "panels": panels, "paper": list(map(float, PAPER_THETA))}
 
 
-def _timecourse_figure(result, path):
-    from matplotlib.lines import Line2D
-
+def _timecourse_data(result):
     timing = result.timing
     unit = next((u for u in _shown_units(result, len(result.ids)) if u in timing.example), None)
     if unit is None:
-        return False
+        return None
     ex = timing.example[unit]
-    fig, axes = _figure(1, 2, (12.0, 3.9), right=1.4)
-    for ax, chans, title in ((axes[0, 0], [0, 1, 2, 6], "yaw"), (axes[0, 1], [3, 4, 5], "pitch")):
-        for c in chans:
-            joint = CHANNELS[c].split("_")[0]
-            m = np.isfinite(ex["measured"][:, c])
-            if not m.any():
-                continue
-            ax.plot(ex["times"][m], ex["measured"][m, c], ".", ms=3, alpha=0.5,
-                    color=_JOINT_COLOURS[joint])
-            ax.plot(ex["times"], ex["model"][:, c], "-", lw=1.4, color=_JOINT_COLOURS[joint])
-        gaze = np.nansum(ex["model"][:, chans], axis=1)
-        ax.plot(ex["times"], gaze, "k:", lw=1)
-        ax.set_title(f"{unit}: target {title} {ex['target'][0 if title == 'yaw' else 1]:.1f} deg",
-                     fontsize=10)
-        ax.set_xlabel("time from target onset (s)")
-        ax.set_ylabel(f"{title} angle (deg)")
-        ax.grid(alpha=0.3)
-    hs = [Line2D([], [], color=_JOINT_COLOURS[j], marker=".", ms=6, lw=1.4, label=j)
-          for j in ("eye", "head", "torso", "root")]
-    hs.append(Line2D([], [], color="0.4", marker=".", ls="none", ms=6, label="dots: measured"))
-    hs.append(Line2D([], [], color="0.4", lw=1.4, label="line: fitted model"))
-    hs.append(Line2D([], [], color="k", ls=":", lw=1, label="gaze (model sum)"))
-    _legend(fig, hs)
-    _save(fig, path)
-    return True
+    return {"unit": str(unit), "channels": list(CHANNELS),
+            "example": {k: np.asarray(ex[k]) for k in ("times", "measured", "model", "target")}}
 
 
-def write_figures(result, folder, *, group_table=None) -> list:
-    """Write the report's figures into ``folder``; return their file names."""
+def figure_payloads(result, *, group_table=None, which=None) -> list:
+    """[(file name, kind, payload)] of the report's figures, in the report's order.
+
+    ``which``: restrict to these file names (the others are not computed)."""
+    want = (lambda name: True) if which is None else (lambda name: name in which)
+    out = []
+    if want("share_yaw.png"):
+        out.append(("share_yaw.png", "share", _share_data(result, "yaw")))
+    if want("share_pitch.png") and np.isfinite(result.units.obs[..., 3:6]).any():
+        out.append(("share_pitch.png", "share", _share_data(result, "pitch")))
+    if want("residuals.png"):
+        out.append(("residuals.png", "residuals", _residual_data(result)))
+    if want("breakpoints.png") and result.level == "subject" and len(result.ids) > 1:
+        out.append(("breakpoints.png", "breakpoints", _breakpoint_data(result)))
+    if want("groups.png") and group_table is not None and len(set(group_table["unit"])) > 1:
+        out.append(("groups.png", "groups", _group_data(group_table)))
+    if want("timecourse.png") and result.timing is not None:
+        d = _timecourse_data(result)
+        if d is not None:
+            out.append(("timecourse.png", "timecourse", d))
+    return out
+
+
+_ORDER = ("share_yaw.png", "share_pitch.png", "residuals.png", "breakpoints.png", "groups.png",
+          "timecourse.png")
+FIT_FIGURES = _ORDER[:4]
+"""The figures drawn from the share fit alone (no group statistics, no timing): a figure
+worker can start on them as soon as the fit is done."""
+
+
+def write_figures(result, folder, *, group_table=None, worker=None) -> list:
+    """Write the report's figures into ``folder``; return their file names.
+
+    ``worker``: an optional figure worker (:class:`gazeshare.cli._figure_worker.FigureWorker`)
+    that draws them in another process; figures it already holds (``worker.submitted``)
+    are taken from it, the rest are sent to it. Without one they are drawn here. The
+    files are the same either way (the same drawing code, :mod:`._draw`)."""
+    from . import _draw
+    from gazeshare.model._atomic import atomic_write_bytes
+
     folder = Path(folder)
     folder.mkdir(parents=True, exist_ok=True)
-    names = []
-    _share_figure(result, "yaw", folder / "share_yaw.png")
-    names.append("share_yaw.png")
-    if np.isfinite(result.units.obs[..., 3:6]).any():
-        _share_figure(result, "pitch", folder / "share_pitch.png")
-        names.append("share_pitch.png")
-    _residual_figure(result, folder / "residuals.png")
-    names.append("residuals.png")
-    if result.level == "subject" and len(result.ids) > 1:
-        _breakpoint_figure(result, folder / "breakpoints.png")
-        names.append("breakpoints.png")
-    if group_table is not None and len(set(group_table["unit"])) > 1:
-        _group_figure(group_table, folder / "groups.png")
-        names.append("groups.png")
-    if result.timing is not None and _timecourse_figure(result, folder / "timecourse.png"):
-        names.append("timecourse.png")
+    if worker is None:
+        names = []
+        for name, kind, data in figure_payloads(result, group_table=group_table):
+            _draw._save(_draw.render(kind, data), folder / name)
+            names.append(name)
+        return names
+    names = [name for name in FIT_FIGURES if name in worker.submitted]
+    rest = [name for name in _ORDER if name not in names]
+    for name, kind, data in figure_payloads(result, group_table=group_table, which=set(rest)):
+        worker.submit(name, kind, data)
+        names.append(name)
+    names.sort(key=_ORDER.index)
+    for name in names:
+        atomic_write_bytes(folder / name, worker.fetch(name))
     return names
 
 

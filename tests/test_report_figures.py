@@ -10,7 +10,7 @@ import pytest
 
 from gazeshare.data_synthetic import sample_cohort
 from gazeshare.fitting import calibrate
-from gazeshare.fitting import _report
+from gazeshare.fitting import _draw, _report
 
 
 @pytest.fixture(scope="module")
@@ -25,7 +25,7 @@ def drawn(fitted, tmp_path_factory):
     """The figures of ``fitted``, drawn once: {file name: matplotlib Figure}."""
     figs = {}
     with pytest.MonkeyPatch.context() as mp:
-        mp.setattr(_report, "_save", lambda fig, path: figs.__setitem__(path.name, fig))
+        mp.setattr(_draw, "_save", lambda fig, path: figs.__setitem__(path.name, fig))
         figs["names"] = _report.write_figures(fitted, tmp_path_factory.mktemp("figs"),
                                               group_table=fitted.group_stats.figure_table())
     return figs
@@ -104,3 +104,45 @@ def test_report_says_what_to_expect(fitted, tmp_path):
         fitted.inputs = []
     assert "these subjects are synthetic (written by gazeshare synth in" in text
     assert "drawn from its group's distribution" in text
+
+
+def test_figure_worker_draws_the_same_files(fitted, tmp_path):
+    """The CLI's figure worker (a forked process, cli/_figure_worker.py) writes PNGs
+    byte-identical to the in-process drawing; a payload it cannot draw is drawn again
+    in-process, so the error is the one the in-process drawing raises."""
+    import pickle
+    import subprocess
+    import sys
+
+    from gazeshare.cli import _figure_worker
+
+    assert _figure_worker.start() is None  # this process has imported JAX: no fork
+    payloads = _report.figure_payloads(fitted, group_table=fitted.group_stats.figure_table())
+    assert [n for n, _, _ in payloads] == ["share_yaw.png", "share_pitch.png",
+                                           "residuals.png", "breakpoints.png", "groups.png"]
+    (tmp_path / "payloads.pkl").write_bytes(pickle.dumps(payloads))
+    code = (
+        "import pickle, sys\n"
+        "from pathlib import Path\n"
+        "from gazeshare.cli._figure_worker import start\n"
+        "out = Path(sys.argv[1])\n"
+        "w = start()\n"
+        "assert w is not None and 'jax' not in sys.modules\n"
+        "payloads = pickle.loads((out / 'payloads.pkl').read_bytes())\n"
+        "for name, kind, data in payloads:\n"
+        "    w.submit(name, kind, data)\n"
+        "w.submit('broken.png', 'share', {'panels': []})\n"
+        "for name, _, _ in payloads:\n"
+        "    (out / name).write_bytes(w.fetch(name))\n"
+        "try:\n"
+        "    w.fetch('broken.png')\n"
+        "except KeyError as exc:\n"
+        "    print('in-process error', exc)\n"
+        "w.close()\n"
+        "assert not w._proc.is_alive()\n")
+    run = subprocess.run([sys.executable, "-c", code, str(tmp_path)], capture_output=True,
+                         text=True, timeout=300)
+    assert run.returncode == 0, run.stderr
+    assert "in-process error 'size'" in run.stdout
+    for name, kind, data in payloads:
+        assert (tmp_path / name).read_bytes() == _draw.png_bytes(_draw.render(kind, data)), name

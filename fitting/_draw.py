@@ -1,0 +1,256 @@
+"""Drawing the calibration report's figures from plain data (numpy arrays, strings).
+
+:mod:`gazeshare.fitting._report` turns a fit into one *payload* per figure (a dict of
+arrays and labels, see its ``_*_data`` functions); :func:`render` draws a payload on
+a matplotlib Figure (Agg canvas, no pyplot, fixed margins) and :func:`png_bytes`
+encodes it. This module imports neither JAX nor pandas, so a separate process can
+draw the figures while the fit goes on (``gazeshare calibrate``,
+:mod:`gazeshare.cli._figure_worker`); the same code draws them in-process, so the
+PNG files are the same either way.
+"""
+
+from __future__ import annotations
+
+import io
+
+import numpy as np
+
+_JOINT_COLOURS = {"eye": "tab:blue", "head": "tab:orange", "torso": "tab:green",
+                  "root": "tab:purple"}
+_OTHER = "0.72"
+_PAPER_STYLE = dict(color="k", ls="--", lw=1.0)
+_AXIS_LABELS = ("b1 (deg)", "b2 (deg)", "b3 (deg)", "b4 (deg)", "c1 (deg)", "c2 (deg)",
+                "alpha (eye share, 0-1)", "beta (head share, 0-1)")
+_TITLES = ("b1: eye share starts to fall", "b2: eye share reaches 0", "b3: torso joins",
+           "b4: root turns beyond", "c1: eye pitch share falls", "c2: eye pitch share 0",
+           "alpha: eye weight", "beta: head weight")
+_DPI = 100
+_TITLE_Y = 1.0
+"""Titles sit just above their panel (where matplotlib's automatic placement puts them
+when, as here, no tick labels are at the top); a fixed position spares the automatic
+placement, which measures every tick label of the panel at each draw (a fifth of the
+figures' drawing time)."""
+
+
+def preload() -> None:
+    """Import the parts of matplotlib the figures use (a figure worker does this while
+    the fit runs)."""
+    from matplotlib.backends.backend_agg import FigureCanvasAgg  # noqa: F401
+    from matplotlib.figure import Figure  # noqa: F401
+    from matplotlib.lines import Line2D  # noqa: F401
+
+
+def _figure(rows, cols, size, right):
+    """A matplotlib Figure on the Agg canvas (no pyplot) with fixed margins; ``right``:
+    inches kept free at the right for the figure legend."""
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    fig = Figure(figsize=size, dpi=_DPI)
+    FigureCanvasAgg(fig)
+    axes = fig.subplots(rows, cols, squeeze=False)
+    w, h = size
+    fig.subplots_adjust(left=0.75 / w, right=1.0 - (right + 0.15) / w, bottom=0.75 / h,
+                        top=1.0 - 0.45 / h, wspace=0.42 * 4.2 / (w / cols) if cols > 1 else 0.2,
+                        hspace=0.55)
+    return fig, axes
+
+
+def png_bytes(fig) -> bytes:
+    """The figure as PNG file contents."""
+    buf = io.BytesIO()
+    fig.savefig(buf, dpi=_DPI, format="png", pil_kwargs={"compress_level": 3})
+    return buf.getvalue()
+
+
+def _save(fig, path):
+    from gazeshare.model._atomic import atomic_write_bytes
+
+    atomic_write_bytes(path, png_bytes(fig))
+
+
+def _legend(fig, handles, title=None):
+    fig.legend(handles=handles, loc="upper right", bbox_to_anchor=(0.995, 0.97), fontsize=7,
+               title=title, title_fontsize=7, frameon=False)
+
+
+def _unit_handles(legend, marker=".", line=True):
+    """Legend entries of the coloured units and, if any, the grey rest.
+
+    ``legend``: ``{"units": [(label, colour)], "n_other": int, "word": "subject"}``."""
+    from matplotlib.lines import Line2D
+
+    hs = [Line2D([], [], color=c, marker=marker, ms=6, ls="-" if line else "none", lw=1.2,
+                 label=label) for label, c in legend["units"]]
+    if legend["n_other"] > 0:
+        hs.append(Line2D([], [], color=_OTHER, marker=marker, ms=6, ls="none",
+                         label=f"other {legend['word']}s ({legend['n_other']})"))
+    return hs
+
+
+def _paper_handle(label="paper's model"):
+    from matplotlib.lines import Line2D
+
+    return Line2D([], [], label=label, **_PAPER_STYLE)
+
+
+def _not_measured(ax):
+    ax.text(0.5, 0.5, "not measured\nin this table", ha="center", va="center",
+            transform=ax.transAxes, color="0.4")
+
+
+def _share(d):
+    """``share_yaw.png`` / ``share_pitch.png``."""
+    fig, axes = _figure(1, len(d["panels"]), d["size"], right=1.6)
+    grid, axis = d["grid"], d["axis"]
+    for ax, p in zip(axes[0], d["panels"]):
+        if not p["measured"]:
+            _not_measured(ax)
+        for col, xs, ys, coloured in p["points"]:
+            ax.plot(xs, ys, ".", ms=2.5 if coloured else 1.5, alpha=0.35 if coloured else 0.3,
+                    color=col, zorder=2 if coloured else 1)
+        for col, y in p["lines"]:
+            ax.plot(grid, y, "-", lw=1.3, color=col, zorder=3)
+        ax.plot(grid, p["paper"], zorder=4, **_PAPER_STYLE)
+        ax.set_title(p["name"], fontsize=10, y=_TITLE_Y)
+        ax.set_xlabel(f"target {axis} (deg)")
+        ax.set_ylabel(f"{p['name']} (deg)")
+        ax.grid(alpha=0.3)
+    _legend(fig, _unit_handles(d["legend"]) + [_paper_handle()],
+            title=f"{d['legend']['word']}: dots measured\n(offsets removed),\nline fitted")
+    return fig
+
+
+def _residuals(d):
+    """``residuals.png``."""
+    from matplotlib.lines import Line2D
+
+    fig, axes = _figure(2, 4, (14.0, 6.0), right=0.0)
+    for k, p in enumerate(d["panels"]):
+        ax = axes.flat[k]
+        for col, xs, ys, coloured in p["points"]:
+            ax.plot(xs, ys, ".", ms=2 if coloured else 1.5, alpha=0.5 if coloured else 0.3,
+                    color=col, zorder=2 if coloured else 1)
+        ax.axhline(0, color="k", lw=0.8)
+        ax.set_title(p["name"], fontsize=10, y=_TITLE_Y)
+        ax.set_xlabel(f"target {p['axis']} (deg)")
+        ax.set_ylabel(f"{p['name']}: measured - fit (deg)", fontsize=8)
+        ax.grid(alpha=0.3)
+        if p["ylim"] is not None:
+            ax.set_ylim(*p["ylim"])
+        else:
+            _not_measured(ax)
+    legend_ax = axes.flat[-1]
+    legend_ax.axis("off")
+    hs = _unit_handles(d["legend"], line=False)
+    hs.append(Line2D([], [], color="k", lw=0.8, label="zero (measured = fit)"))
+    legend_ax.legend(handles=hs, loc="center", fontsize=7, frameon=False,
+                     title=f"{d['legend']['word']} (dots: residuals,\nmeasured - fitted, "
+                     "offsets removed)", title_fontsize=7)
+    return fig
+
+
+def _style_parameter_axis(ax, k, names, paper):
+    """One parameter per panel: the paper's value dashed, one tick per group, y unit."""
+    ax.axhline(paper, **_PAPER_STYLE)
+    ax.set_xticks(range(len(names)))
+    ax.set_xticklabels(names, rotation=45, fontsize=7)
+    ax.set_xlim(-0.6, len(names) - 0.4)
+    ax.set_title(_TITLES[k], fontsize=8, y=_TITLE_Y)
+    ax.set_ylabel(_AXIS_LABELS[k], fontsize=8)
+    ax.set_xlabel("group", fontsize=8)
+    ax.grid(alpha=0.3)
+
+
+def _breakpoints(d):
+    """``breakpoints.png``: per-subject estimates by group."""
+    from matplotlib.lines import Line2D
+
+    fig, axes = _figure(1, 8, (17.5, 3.8), right=1.5)
+    x, col, theta, std, identified = d["x"], d["colours"], d["theta"], d["std"], d["identified"]
+    any_prior = False
+    for k, ax in enumerate(axes[0]):
+        ident = identified[:, k]
+        # one artist for the bars and one for the points of each panel (cheap to draw)
+        half = 1.96 * np.nan_to_num(std[:, k])
+        ax.vlines(x[ident], (theta[:, k] - half)[ident], (theta[:, k] + half)[ident],
+                  colors=list(col[ident]), lw=0.8)
+        ax.scatter(x[ident], theta[ident, k], s=14, c=list(col[ident]), zorder=3)
+        if (~ident).any():
+            any_prior = True
+            ax.plot(x[~ident], theta[~ident, k], "o", ms=4, mfc="none", mec="0.35", mew=0.8)
+        _style_parameter_axis(ax, k, d["names"], d["paper"][k])
+    hs = _unit_handles(d["legend"], marker="o", line=False)
+    hs.append(Line2D([], [], color="0.3", marker="o", ms=4, ls="-", lw=0.8,
+                     label="estimate, 95% interval"))
+    if any_prior:
+        hs.append(Line2D([], [], color="0.35", marker="o", mfc="none", ms=4, ls="none",
+                         label="not identified\n(prior value kept)"))
+    hs.append(_paper_handle("paper's value"))
+    _legend(fig, hs, title=d["legend"]["word"])
+    return fig
+
+
+def _groups(d):
+    """``groups.png``: group estimates with their intervals."""
+    from matplotlib.lines import Line2D
+
+    fig, axes = _figure(1, 8, (17.5, 3.8), right=1.5)
+    no_ci = False
+    for k, ax in enumerate(axes[0]):
+        gx, y, lo, hi = d["panels"][k]
+        ci = np.isfinite(lo) & np.isfinite(hi)
+        ax.vlines(gx[ci], lo[ci], hi[ci], colors="tab:blue", lw=1.0)
+        ax.plot(gx[ci], y[ci], "s", ms=5, color="tab:blue", zorder=3)
+        if (~ci).any():
+            no_ci = True
+            ax.plot(gx[~ci], y[~ci], "s", ms=5, mfc="none", mec="tab:blue", zorder=3)
+        _style_parameter_axis(ax, k, d["names"], d["paper"][k])
+    hs = [Line2D([], [], color="tab:blue", marker="s", ms=5, ls="-", lw=1,
+                 label="group estimate,\n95% interval")]
+    if no_ci:
+        hs.append(Line2D([], [], color="tab:blue", marker="s", mfc="none", ms=5, ls="none",
+                         label="no interval\n(see groups.csv)"))
+    hs.append(_paper_handle("paper's value"))
+    _legend(fig, hs)
+    return fig
+
+
+def _timecourse(d):
+    """``timecourse.png``: one measured gaze shift against the fitted transition model."""
+    from matplotlib.lines import Line2D
+
+    ex, unit = d["example"], d["unit"]
+    fig, axes = _figure(1, 2, (12.0, 3.9), right=1.4)
+    for ax, chans, title in ((axes[0, 0], [0, 1, 2, 6], "yaw"), (axes[0, 1], [3, 4, 5], "pitch")):
+        for c in chans:
+            joint = d["channels"][c].split("_")[0]
+            m = np.isfinite(ex["measured"][:, c])
+            if not m.any():
+                continue
+            ax.plot(ex["times"][m], ex["measured"][m, c], ".", ms=3, alpha=0.5,
+                    color=_JOINT_COLOURS[joint])
+            ax.plot(ex["times"], ex["model"][:, c], "-", lw=1.4, color=_JOINT_COLOURS[joint])
+        gaze = np.nansum(ex["model"][:, chans], axis=1)
+        ax.plot(ex["times"], gaze, "k:", lw=1)
+        ax.set_title(f"{unit}: target {title} {ex['target'][0 if title == 'yaw' else 1]:.1f} deg",
+                     fontsize=10, y=_TITLE_Y)
+        ax.set_xlabel("time from target onset (s)")
+        ax.set_ylabel(f"{title} angle (deg)")
+        ax.grid(alpha=0.3)
+    hs = [Line2D([], [], color=_JOINT_COLOURS[j], marker=".", ms=6, lw=1.4, label=j)
+          for j in ("eye", "head", "torso", "root")]
+    hs.append(Line2D([], [], color="0.4", marker=".", ls="none", ms=6, label="dots: measured"))
+    hs.append(Line2D([], [], color="0.4", lw=1.4, label="line: fitted model"))
+    hs.append(Line2D([], [], color="k", ls=":", lw=1, label="gaze (model sum)"))
+    _legend(fig, hs)
+    return fig
+
+
+KINDS = {"share": _share, "residuals": _residuals, "breakpoints": _breakpoints,
+         "groups": _groups, "timecourse": _timecourse}
+
+
+def render(kind, data):
+    """The matplotlib Figure of one payload (``kind`` one of :data:`KINDS`)."""
+    return KINDS[kind](data)
