@@ -29,6 +29,32 @@ def configure(p: argparse.ArgumentParser) -> None:
     add_force(p, "output folders")
 
 
+def _renamed(obj, old: str, new: str):
+    if isinstance(obj, str):
+        return new + obj[len(old):] if obj.startswith(old) else obj.replace(f" {old}", f" {new}")
+    if isinstance(obj, dict):
+        return {_renamed(k, old, new): _renamed(v, old, new) for k, v in obj.items()}
+    if isinstance(obj, list):
+        return [_renamed(v, old, new) for v in obj]
+    return obj
+
+
+def _name_output(tmp, out, summary):
+    """The summary as the output folder's: the live sources are named after the media
+    files they read (``camera DIR/media/user.avi``), which lay in the temporary folder."""
+    import json
+    import os
+
+    from gazeshare.model import atomic_write_text
+
+    old, new = os.fspath(tmp), os.fspath(out)
+    path = os.path.join(old, "summary.json")
+    with open(path, encoding="utf-8") as fh:
+        doc = json.load(fh)
+    atomic_write_text(path, json.dumps(_renamed(doc, old, new), indent=1) + "\n")
+    return _renamed(summary, old, new)
+
+
 def run(args) -> int:
     from gazeshare.sensors import run_demo
 
@@ -46,18 +72,29 @@ def run(args) -> int:
 
     from gazeshare.runtime import default_scene
 
+    import shutil
+
+    from gazeshare.model._atomic import new_temp_dir, swap_in_dir
+
     view = open_view(args, default_scene(), "demo",
                      titles=("reactive attention", "recognition only"))
+    # written into a temporary folder beside the output, which then replaces the output
+    # as a whole (one atomic exchange): nothing of an earlier folder stays, and an
+    # interrupted run leaves the earlier output as it was
+    tmp = new_temp_dir(args.out)
     try:
-        summary = run_demo(args.out, speed=args.speed, seed=args.seed, rate_hz=args.rate,
+        summary = run_demo(tmp, speed=args.speed, seed=args.seed, rate_hz=args.rate,
                            params=params, use_espeak=False if args.no_espeak else None,
                            progress=say, view=view)
+        summary = _name_output(tmp, args.out, summary)
+        swap_in_dir(tmp, args.out)
     except OSError as exc:  # a device or tool missing on this machine (espeak-ng, OpenCV ...)
         if isinstance(exc, (FileNotFoundError, IsADirectoryError, PermissionError)):
             raise
         print(f"gazeshare demo: error: {exc}", file=sys.stderr)
         return 1
     finally:
+        shutil.rmtree(tmp, ignore_errors=True)
         if view is not None:
             view.close()
     record_folder(args.out)

@@ -376,20 +376,14 @@ def _write_lab_files(cohort, folder: Path) -> dict:
 
 
 def _move_into(tmp: Path, out: Path, written: list) -> None:
+    """Put the complete cohort folder ``tmp`` at ``out``: a new or empty ``out`` is renamed
+    into place; an existing one (``overwrite``: the CLI's rule allowed it, or --force) is
+    replaced as a whole in one atomic exchange, so nothing of what was there before stays
+    (a file of an earlier cohort, or with --force one gazeshare did not write)."""
+    from gazeshare.model._atomic import swap_in_dir
+
+    del written  # every file is in tmp
     if not out.exists() or (out.is_dir() and not any(out.iterdir())):
         os.replace(tmp, out)  # the whole folder appears at once
         return
-    # overwrite: move each file in atomically (manifest last), then remove the files a
-    # previous cohort's manifest lists that this one does not write
-    old = []
-    with contextlib.suppress(OSError, ValueError, AttributeError):
-        old = list(json.loads((out / "manifest.json").read_text("utf-8"))["files"])
-    for rel in written:
-        dst = out / rel
-        dst.parent.mkdir(parents=True, exist_ok=True)
-        os.replace(tmp / rel, dst)
-    keep = set(written)
-    for rel in old:
-        path = out / rel
-        if rel not in keep and ".." not in Path(rel).parts and path.is_file():
-            path.unlink()
+    swap_in_dir(tmp, out, durable=False)  # the caller has synced the files

@@ -176,3 +176,23 @@ def test_recorded_cues_replay_to_the_same_trace(demo, tmp_path):
         assert replay == live
     ts = [json.loads(line)["t"] for line in (out / "reactive" / "cues.jsonl").open()]
     assert ts == sorted(ts) and not any(math.isnan(t) for t in ts)
+
+
+def test_demo_force_replaces_the_whole_folder(tmp_path, capsys):
+    """The overwrite rule: a folder with a file gazeshare did not write is refused; --force
+    replaces the folder as a whole (atomic exchange), so the foreign file is gone, and the
+    summary names the output folder, not the temporary one it was written in."""
+    from gazeshare.cli.main import main
+
+    out = tmp_path / "demo"
+    out.mkdir()
+    (out / "notes.txt").write_text("precious")
+    assert main(["demo", "-o", str(out), "--speed", "10"]) == 1
+    assert "notes.txt" in capsys.readouterr().err
+    assert (out / "notes.txt").read_text() == "precious"
+    with contextlib.redirect_stdout(io.StringIO()):
+        assert main(["demo", "-o", str(out), "--speed", "10", "--force"]) == 0
+    assert not (out / "notes.txt").exists() and (out / "latency.csv").is_file()
+    text = (out / "summary.json").read_text()
+    assert "gz-tmp" not in text and f"camera {out}/media/user.avi" in text
+    assert [p.name for p in tmp_path.iterdir()] == ["demo"]

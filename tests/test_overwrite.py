@@ -65,7 +65,14 @@ def test_synth_folder_rule_and_progress_counts(tmp_path, capsys):
     assert main(args) == 1
     (line,) = _err_lines(capsys)
     assert "holds files gazeshare did not write" in line and "my_notes.txt" in line
+    (out / "old").mkdir()
+    (out / "old" / "stale.csv").write_text("an earlier study")
     assert main(args + ["--force"]) == 0
+    # --force replaces the folder as a whole: nothing that was there before stays
+    manifest = json.loads((out / "manifest.json").read_text())
+    assert sorted(p.relative_to(out).as_posix() for p in out.rglob("*") if p.is_file()) == \
+        sorted(list(manifest["files"]) + ["manifest.json"])
+    assert not list(tmp_path.glob(".*tmp*"))  # no temporary folder left beside it
 
 
 def test_calibrate_checks_its_input_before_any_bar(tmp_path, capsys):
