@@ -195,4 +195,5 @@ def test_demo_force_replaces_the_whole_folder(tmp_path, capsys):
     assert not (out / "notes.txt").exists() and (out / "latency.csv").is_file()
     text = (out / "summary.json").read_text()
     assert "gz-tmp" not in text and f"camera {out}/media/user.avi" in text
-    assert [p.name for p in tmp_path.iterdir()] == ["demo"]
+    # beside it only the overwrite rule's record: no temporary folder left
+    assert sorted(p.name for p in tmp_path.iterdir()) == [".gazeshare-written.json", "demo"]
