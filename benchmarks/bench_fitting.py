@@ -46,6 +46,8 @@ def _args():
     p.add_argument("--scale-child", type=int, default=0, metavar="N", help=argparse.SUPPRESS)
     p.add_argument("--scale-subjects", type=int, default=10000, metavar="S",
                    help="subjects of section 5 (default 10000)")
+    p.add_argument("--scale-repeats", type=int, default=2, metavar="R",
+                   help="timed fits after the first in section 5 (best of R; default 2)")
     return p.parse_args()
 
 
@@ -154,13 +156,27 @@ def scale_child(n_subjects):
 
     import jax
 
-    c, table, info = cohort_table(7, n_subjects, 200)
+    load0 = os.getloadavg()[0]
     t = time.perf_counter()
+    c, table, info = cohort_table(7, n_subjects, 200)
+    draw = time.perf_counter() - t
+    t, cpu = time.perf_counter(), time.process_time()
     fit_share(table, info=info, by="subject", pooling="none")
     first = time.perf_counter() - t
-    r, best = timed(lambda: fit_share(table, info=info, by="subject", pooling="none"), 2)
+    first_cpu = time.process_time() - cpu
+    cpus = []
+
+    def fit():
+        c0 = time.process_time()
+        out = fit_share(table, info=info, by="subject", pooling="none")
+        cpus.append(time.process_time() - c0)
+        return out
+
+    r, best = timed(fit, max(ARGS.scale_repeats, 1))
     err = np.abs(r.theta - truth_matrix(c, r.ids))
     print(json.dumps({"devices": len(jax.devices()), "first": first, "fit": best,
+                      "first_cpu": first_cpu, "fit_cpu": min(cpus), "draw": draw,
+                      "load": [load0, os.getloadavg()[0]],
                       "theta_sha": hashlib.sha256(np.ascontiguousarray(r.theta).tobytes())
                       .hexdigest()[:16], "bp_err": float(np.median(err[:, :6])),
                       "converged": float(r.converged.mean())}))
@@ -174,7 +190,8 @@ def devices_section(n_subjects):
     rows = []
     for n in (1, 2):
         cmd = [sys.executable, __file__, "--scale-child", str(n), "--scale-subjects",
-               str(n_subjects)] + (["--x64"] if ARGS.x64 else [])
+               str(n_subjects), "--scale-repeats", str(ARGS.scale_repeats)] + (
+            ["--x64"] if ARGS.x64 else [])
         out = subprocess.run(cmd, capture_output=True, text=True, check=True,
                              env=dict(os.environ, GAZESHARE_CACHE_DIR="off"))
         rows.append(json.loads(out.stdout.strip().splitlines()[-1]))
@@ -182,15 +199,17 @@ def devices_section(n_subjects):
     print(f"\n## 5. Devices: {n_subjects} subjects x 200 trials, the unit axis sharded over "
           f"every JAX device (host devices: XLA_FLAGS=--xla_force_host_platform_device_count; "
           f"{os.cpu_count()} CPUs, load {os.getloadavg()[0]:.1f})")
-    print("| devices | first call (compile) s | fit s | speed-up | median bp error | "
-          "converged | theta (sha256) |")
-    print("|---|---|---|---|---|---|---|")
+    print("| devices | first call (compile) s | fit s | fit CPU s | speed-up | median bp error | "
+          "converged | theta (sha256) | load during |")
+    print("|---|---|---|---|---|---|---|---|---|")
     for r in rows:
-        print(f"| {r['devices']} | {r['first']:.2f} | {r['fit']:.2f} | "
+        print(f"| {r['devices']} | {r['first']:.2f} | {r['fit']:.2f} | {r['fit_cpu']:.2f} | "
               f"{one['fit'] / r['fit']:.2f}x | {r['bp_err']:.3f} | {r['converged']:.3f} | "
-              f"{r['theta_sha']} |")
+              f"{r['theta_sha']} | {r['load'][0]:.1f} -> {r['load'][1]:.1f} |")
     print(f"| identical theta on 1 and 2 devices | {one['theta_sha'] == two['theta_sha']} "
-          "| | | | | |")
+          "| | | | | | | |")
+    print(f"(fit: best of {ARGS.scale_repeats} after the first call; drawing the cohort took "
+          f"{one['draw']:.0f} s per child, not counted)")
 
 
 def main():
