@@ -125,6 +125,10 @@ class GainRatioSearch(optx.AbstractSearch):
         return 1.0 / lam, accept, optx.RESULTS.successful, _SearchState(lam, stalled)
 
 
+def _quiet(**kwargs):
+    del kwargs
+
+
 class ShareLM(optx.AbstractGaussNewton):
     """Levenberg-Marquardt with our damping, step cap and statistical stopping rule."""
 
@@ -142,7 +146,7 @@ class ShareLM(optx.AbstractGaussNewton):
         self.descent = MarquardtDescent(free, max_step,
                                         lx.Cholesky() if linear_solver is None else linear_solver)
         self.search = GainRatioSearch()
-        self.verbose = lambda **kw: None
+        self.verbose = _quiet
         self.gap_tol = gap_tol
 
     def terminate(self, fn, y, args, options, state, tags):
