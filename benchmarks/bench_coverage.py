@@ -1,7 +1,7 @@
 """Coverage matrix of the calibration's 95% intervals, and the bias of its estimates.
 
 Run: ``nice python benchmarks/bench_coverage.py [--subjects N] [--cells NAME,...]
-[--bias N]``. Every cell draws ``N`` synthetic subjects (default 256) with
+[--bias N] [--intervals profile|wald] [--groups 2,5,20] [--min-intervals 200]``. Every cell draws ``N`` synthetic subjects (default 256) with
 :func:`gazeshare.data_synthetic.sample_cohort` and fits them as ``gazeshare
 calibrate`` does (one batched solve per cell; cohorts of 8 subjects, so partial
 pooling shrinks each subject toward a group of its own cohort, as a lab's run
@@ -28,7 +28,7 @@ import numpy as np
 import pandas as pd
 
 from gazeshare.data_synthetic import NoiseModel, sample_cohort
-from gazeshare.fitting import check_table, fit_share
+from gazeshare.fitting import PARAM_LABELS, check_table, fit_share
 from _truth import truth_matrix  # benchmarks/ is the script's folder on sys.path
 
 NAMES = ("b1", "b2", "b3", "b4", "c1", "c2", "alpha", "beta")
@@ -65,6 +65,14 @@ def _args():
     p.add_argument("--bias", type=int, default=1000,
                    help="subjects of the bias table (default 1000; 0 skips it)")
     p.add_argument("--seed", type=int, default=1)
+    p.add_argument("--intervals", choices=("profile", "wald"), default="profile",
+                   help="interval method of the fits (default: profile, as calibrate)")
+    p.add_argument("--groups", default="2,5,20",
+                   help="group sizes of the by-group cells ('' skips them; default 2,5,20)")
+    p.add_argument("--min-intervals", type=int, default=MIN_INTERVALS,
+                   help=f"draw more subjects (up to {MAX_SUBJECTS}) until every parameter "
+                   f"identified in >= 15%% of them has this many intervals (default "
+                   f"{MIN_INTERVALS}; 0: exactly --subjects)")
     return p.parse_args()
 
 
@@ -103,18 +111,34 @@ def cohort_table(cell, n_subjects, seed):
     return df, truth
 
 
-def run_cell(name, cell, n_subjects, seed):
-    df, truth = cohort_table(cell, n_subjects, seed)
-    clean, info = check_table(df, name, csv=False)
-    t = time.perf_counter()
-    r = fit_share(clean, info=info, by="subject", pooling=cell["pooling"])
-    secs = time.perf_counter() - t
+MIN_INTERVALS = 200
+MAX_SUBJECTS = 1024
+
+
+def run_cell(name, cell, n_subjects, seed, intervals="profile", min_intervals=0):
+    """Fit one cell; with ``min_intervals``, draw more subjects (up to MAX_SUBJECTS) until
+    every parameter identified in at least 15% of them has that many intervals."""
+    while True:
+        df, truth = cohort_table(cell, n_subjects, seed)
+        clean, info = check_table(df, name, csv=False)
+        t = time.perf_counter()
+        r = fit_share(clean, info=info, by="subject", pooling=cell["pooling"],
+                      intervals=intervals)
+        secs = time.perf_counter() - t
+        n_id = r.identified.sum(axis=0)
+        share = n_id / len(r.ids)
+        short = (share >= 0.15) & (n_id < min_intervals)
+        if not short.any() or n_subjects >= MAX_SUBJECTS:
+            break
+        need = int(np.ceil(1.1 * min_intervals / share[short].min()))
+        n_subjects = min(MAX_SUBJECTS, -(-max(need, n_subjects + 8) // 8) * 8)
     tm = np.array([truth[u] for u in r.ids])
     hit = (tm >= r.ci_low) & (tm <= r.ci_high)
     z = (r.theta - tm) / r.std
     inadequate = np.mean([g["verdict"] == "inadequate" for g in r.goodness])
     return dict(ident=r.identified, hit=hit, z=z, secs=secs, inadequate=inadequate,
-                failed=int(np.sum(r.failed)), converged=float(np.mean(r.converged)))
+                failed=int(np.sum(r.failed)), converged=float(np.mean(r.converged)),
+                subjects=len(r.ids))
 
 
 def main():
@@ -131,11 +155,11 @@ def main():
           f"{os.cpu_count()} CPUs, load {os.getloadavg()[0]:.1f} at the start; "
           f"{args.subjects} subjects per cell)")
     print("\n## Coverage of the 95% intervals (identified parameters; target 0.92-0.98)")
-    print("| cell | " + " | ".join(NAMES) + " | min n | inadequate | s |")
-    print("|---|" + "---|" * (len(NAMES) + 3))
+    print("| cell | " + " | ".join(NAMES) + " | min n | subjects | inadequate | s |")
+    print("|---|" + "---|" * (len(NAMES) + 4))
     t_all = time.perf_counter()
     for name, cell in cells.items():
-        res = run_cell(name, cell, args.subjects, args.seed)
+        res = run_cell(name, cell, args.subjects, args.seed, args.intervals, args.min_intervals)
         parts, ns = [], []
         for k in range(len(NAMES)):
             m = res["ident"][:, k]
@@ -148,14 +172,42 @@ def main():
             parts.append(f"{cov:.3f}{flag} ({n})")
             ns.append(n)
         print(f"| {name} | " + " | ".join(parts) + f" | {min(ns) if ns else 0} | "
-              f"{res['inadequate']:.3f} | {res['secs']:.0f} |", flush=True)
+              f"{res['subjects']} | {res['inadequate']:.3f} | {res['secs']:.0f} |", flush=True)
     print(f"\n(* outside 0.92-0.98; (n) intervals; n.i.: not identified in any subject; "
           f"inadequate: share of units the goodness-of-fit check calls inadequate, all "
           f"false here; total {time.perf_counter() - t_all:.0f} s)")
 
+    sizes = [int(x) for x in args.groups.split(",") if x.strip()]
+    if sizes:
+        from bench_groups import run_cohorts
+
+        # 4 population-mean intervals per cohort pair (2 groups x null/effect cohorts)
+        counts = {n: -(-args.min_intervals // 4) if args.min_intervals else 50 for n in sizes}
+        t = time.perf_counter()
+        res = run_cohorts(sizes, counts, log=lambda *a: None)
+        m = res[res["row"] == "mean"]
+        print("\n## By group: coverage of the population-mean 95% interval "
+              "(`--by group` statistics; target 0.92-0.98)")
+        print("| cell | " + " | ".join(NAMES) + " | min n |")
+        print("|---|" + "---|" * (len(NAMES) + 1))
+        for n in sizes:
+            x = m[m["n"] == n]
+            parts, ns = [], []
+            for p in PARAM_LABELS:
+                y = x[x["parameter"] == p]["covered"].dropna()
+                if not len(y):
+                    parts.append("n.i.")
+                    continue
+                flag = "" if 0.92 <= y.mean() <= 0.98 else "*"
+                parts.append(f"{y.mean():.3f}{flag} ({len(y)})")
+                ns.append(len(y))
+            print(f"| by group, {n} subjects | " + " | ".join(parts) + f" | "
+                  f"{min(ns) if ns else 0} |", flush=True)
+        print(f"({time.perf_counter() - t:.0f} s; cohorts of benchmarks/bench_groups.py)")
+
     if args.bias:
         cell = {**BASE, "pooling": "none"}
-        res = run_cell("bias", cell, args.bias, args.seed + 7)
+        res = run_cell("bias", cell, args.bias, args.seed + 7, args.intervals)
         print(f"\n## Bias over {args.bias} subjects (CLI-default design, no pooling): "
               "mean error in standard errors (target |x| < 0.1)")
         print("| parameter | mean (est - truth) / SE | SE of that mean | sd of z | n |")

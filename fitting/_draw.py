@@ -167,14 +167,14 @@ def _breakpoints(d):
     from matplotlib.lines import Line2D
 
     fig, axes = _figure(1, 8, (17.5, 3.8), right=1.5)
-    x, col, theta, std, identified = d["x"], d["colours"], d["theta"], d["std"], d["identified"]
+    x, col, theta, identified = d["x"], d["colours"], d["theta"], d["identified"]
     any_prior = False
     for k, ax in enumerate(axes[0]):
         ident = identified[:, k]
         # one artist for the bars and one for the points of each panel (cheap to draw)
-        half = 1.96 * np.nan_to_num(std[:, k])
-        ax.vlines(x[ident], (theta[:, k] - half)[ident], (theta[:, k] + half)[ident],
-                  colors=list(col[ident]), lw=0.8)
+        # the file's interval (profile likelihood: not always symmetric)
+        lo, hi = d["ci_low"][:, k], d["ci_high"][:, k]
+        ax.vlines(x[ident], lo[ident], hi[ident], colors=list(col[ident]), lw=0.8)
         ax.scatter(x[ident], theta[ident, k], s=14, c=list(col[ident]), zorder=3)
         if (~ident).any():
             any_prior = True

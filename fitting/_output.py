@@ -62,6 +62,18 @@ def group_table(result) -> pd.DataFrame | None:
     return None if stats is None else stats.figure_table()
 
 
+def _held_sd(result, i):
+    """How uncertain each held value was taken to be (its spread went into the other
+    parameters' intervals), with where that spread came from."""
+    sd = getattr(result, "held_sd", None)
+    if sd is None or result.free is None:
+        return {}
+    from ._share_fit import PARAM_LABELS
+
+    return {PARAM_LABELS[k]: {"sd": float(sd[i, k]), "from": result.held_source[k]}
+            for k in range(len(PARAM_LABELS)) if not result.free[i, k] and np.isfinite(sd[i, k])}
+
+
 def _provenance(result, unit, i):
     info = result.info
     counts = {"trials": int(result.n_trials[i]),
@@ -83,7 +95,10 @@ def _provenance(result, unit, i):
              "group": result.group_of.get(unit, ""),
              "measured_joints": list(info.joints) if info is not None else [],
              "torso_folded_into_head": bool(result.fold_torso),
-             "uncertainty": ("parametric bootstrap" if result.bootstrap else "gauss-newton"),
+             "uncertainty": ("parametric bootstrap" if result.bootstrap else
+                             "profile likelihood" if getattr(result, "profile", None) is not None
+                             else "gauss-newton"),
+             "held_parameter_sd": _held_sd(result, i),
              "bootstrap_refits": int(result.bootstrap),
              "noise_sigma_deg": {c: float(s) for c, s in
                                  zip(("eye_yaw", "head_yaw", "torso_yaw", "eye_pitch",

@@ -138,6 +138,7 @@ def _breakpoint_data(result):
     return {"x": gi + rng.uniform(-0.18, 0.18, len(gi)), "names": names,
             "colours": np.array([colours.get(u, _OTHER) for u in result.ids], dtype=object),
             "theta": np.asarray(result.theta), "std": np.asarray(result.std),
+            "ci_low": np.asarray(result.ci_low), "ci_high": np.asarray(result.ci_high),
             "identified": np.asarray(result.identified), "paper": list(map(float, PAPER_THETA)),
             "legend": _legend_units(result, colours)}
 
@@ -387,8 +388,15 @@ def report_markdown(result, validation, figures, *, group_stats=None, files=()) 
                "then polished on the exact piecewise model (the reported optimum), "
                f"{result.options.loss} loss; units not converged (a Gauss-Newton step would still "
                f"lower the whitened loss by more than 0.01): {n_bad}")
-    unc = (f"parametric bootstrap ({result.bootstrap} refits, percentile intervals)"
-           if result.bootstrap else "Gauss-Newton covariance at the optimum")
+    if result.bootstrap:
+        unc = f"parametric bootstrap ({result.bootstrap} refits, percentile intervals)"
+    elif getattr(result, "profile", None) is not None:
+        unc = ("95% profile-likelihood intervals (each parameter fixed on a grid, the others "
+               "refitted; robust likelihood ratio against chi-square(1)), widened by what the "
+               "held parameters leave uncertain")
+    else:
+        unc = ("Gauss-Newton covariance at the optimum, widened by what the held parameters "
+               "leave uncertain")
     out.append(f"- Uncertainty: {unc}; a parameter this unit's data do not constrain is "
                "marked *not identified* (with the reason) and held at the prior in the solve "
                "(the paper's value, or the group's under partial pooling)")

@@ -463,6 +463,66 @@ def _covariance(out, free, n_valid, n_offsets=0):
     return std
 
 
+def held_spread(theta, std, ident, free, held_value):
+    """How uncertain each held value is (U, 8), in the parameter's units, and where it comes from.
+
+    A held parameter is not known, only assumed: where at least :data:`MIN_POOL_SUBJECTS`
+    units of this fit identify it, its spread is measured from them, ``sqrt(tau^2 +
+    (held - median)^2)`` (``tau^2`` = their spread minus their own squared standard
+    errors), so a held value away from this cohort's centre counts as uncertain by that
+    much too; otherwise the plausible human range :data:`HUMAN_RANGE` is read as +-2 SD.
+    Returns ``(sd, source)`` with ``source`` (8,) "cohort" or "human range"."""
+    sd = np.full(theta.shape, np.nan)
+    source = []
+    for k in range(S.N_PARAMS):
+        sel = ident[:, k] & free[:, k] & np.isfinite(theta[:, k]) & np.isfinite(std[:, k])
+        wide = (HUMAN_RANGE[k, 1] - HUMAN_RANGE[k, 0]) / 4.0
+        if sel.sum() >= MIN_POOL_SUBJECTS:
+            x = theta[sel, k]
+            med = float(np.median(x))
+            spread = 1.4826 * float(np.median(np.abs(x - med)))
+            if sel.sum() < 10:
+                spread = float(np.std(x, ddof=1))
+            t2 = max(spread ** 2 - float(np.median(std[sel, k] ** 2)), TAU_FLOOR[k] ** 2)
+            sd[:, k] = np.sqrt(t2 + (held_value[:, k] - med) ** 2)
+            source.append("cohort")
+        else:
+            sd[:, k] = wide
+            source.append("human range")
+    return sd, source
+
+
+def _held_variance(out, free, n_valid, n_off, held_sd):
+    """Variance (U, 8) the held parameters add to the free ones' estimates.
+
+    Holding ``h`` at a value that is off by ``d`` moves the free estimates by ``G d``,
+    ``G = -I_ff^-1 I_fh`` (``I`` the information of the fit: data and pooling prior);
+    a held value uncertain by ``held_sd`` adds ``G diag(held_sd^2) G^T`` to their
+    covariance (linear propagation). The data's own curvature along a held parameter is
+    not used to narrow ``held_sd``: it is held because that curvature is not trusted (a
+    kink with too few trials on one side)."""
+    u = free.shape[0]
+    extra = np.zeros((u, S.N_PARAMS))
+    n_off = np.broadcast_to(np.asarray(n_off), (u,))
+    for i in range(u):
+        f = free[i]
+        h = ~f & np.isfinite(held_sd[i]) & (held_sd[i] > 0)
+        if not f.any() or not h.any():
+            continue
+        dof = max(int(n_valid[i]) - int(f.sum()) - int(n_off[i]), 1)
+        m = max(float(out["dpsi_mean"][i]), 1e-3)
+        s2 = max(float(out["psi2"][i]) / dof / m ** 2, 1e-12)
+        info = np.asarray(out["jtj_data"][i], dtype=float) / s2
+        i_ff = info[np.ix_(f, f)] + np.diag(np.asarray(out["prior_info"][i], dtype=float)[f])
+        i_fh = info[np.ix_(f, h)]
+        try:
+            g = -np.linalg.solve(i_ff, i_fh)
+        except np.linalg.LinAlgError:
+            g = -np.linalg.pinv(i_ff) @ i_fh
+        extra[i, f] = (g ** 2) @ (held_sd[i, h] ** 2)
+    return extra
+
+
 def _intervals(theta, std):
     lo = theta - 1.959963984540054 * std
     hi = theta + 1.959963984540054 * std
@@ -475,7 +535,7 @@ def _intervals(theta, std):
 def fit_share(table, *, by: str = "subject", pooling: str | None = None, info=None,
               options: S.SolverOptions | None = None, starts=None, bootstrap: int = 0,
               seed: int = 0, pad_trials: int | None = None,
-              pad_units: int | None = None) -> FitResult:
+              pad_units: int | None = None, intervals: str = "profile") -> FitResult:
     """Fit the share parameters of eq. 3-8 to a measurement table.
 
     ``table``: a checked endpoint frame, a raw frame (checked here), or a
@@ -603,6 +663,7 @@ def fit_share(table, *, by: str = "subject", pooling: str | None = None, info=No
                                       "is written")
 
     group_of = dict(zip(units.ids, units.group))
+    mu_p, isd_p = zeros, zeros
     if pooling == "partial":
         mu, tau = _group_prior(out["theta"], std, ident, units.group)
         has_mu = np.isfinite(mu)
@@ -610,8 +671,8 @@ def fit_share(table, *, by: str = "subject", pooling: str | None = None, info=No
         # held parameters take the group's value where the group has one
         prior_theta = np.where(~free & has_mu & ~held_rejected[:, None], mu, prior_theta)
         warm = _warm(np.where(free, out["theta"], prior_theta), starts_u)
-        out = _run(units, free, prior_theta, 1.0 / sigma, np.where(has_mu, mu, 0.0), isd,
-                   warm, opts)
+        mu_p, isd_p = np.where(has_mu, mu, 0.0), isd
+        out = _run(units, free, prior_theta, 1.0 / sigma, mu_p, isd_p, warm, opts)
         std = _covariance(out, free, n_valid, n_off)
         for i, k in zip(*np.nonzero(~free & has_mu & ~held_rejected[:, None])):
             reasons[i, k] += "; held at its group's median"
@@ -621,12 +682,57 @@ def fit_share(table, *, by: str = "subject", pooling: str | None = None, info=No
     theta = np.array(out["theta"], dtype=float)
     failed = ~np.isfinite(theta).all(axis=1) | ~np.isfinite(out["loss"]) | (
         np.asarray(out["gap"]) > FAILED_GAP)
+    # Channel noise known only from this unit's residuals: the sandwich says how much
+    # wider a parameter's interval must be than the pooled scale makes it.
+    from ._profile import sandwich_ratio
+
+    fit_sigma = np.asarray(out.get("sigma", sigma), dtype=float)
+    inflate = sandwich_ratio(units, np.asarray(out["theta"], float), free, 1.0 / fit_sigma,
+                             np.asarray(out["prior_info"], float), opts, opts.fit_offsets)
+    inflate = np.where(np.isfinite(inflate), np.maximum(inflate, 1.0), 1.0)
+    # What the held values leave uncertain goes into the free parameters' intervals.
+    std_data = std * np.sqrt(inflate)
+    std = std_data
+    held_sd, held_source = held_spread(theta, std, ident, free, prior_theta)
+    held_var = _held_variance(out, free, n_valid, n_off, held_sd)
+    std = np.sqrt(std ** 2 + held_var)
+    # Identified means constrained by the data: not when the interval is mostly what the
+    # held values leave open (more than HELD_DOMINATES x the data's own variance).
+    widened = free & ident & ((std > UNIDENTIFIED_STD) | (held_var > HELD_DOMINATES * std_data ** 2))
+    for i, k in zip(*np.nonzero(widened)):
+        ident[i, k] = False
+        names = " and ".join(PARAM_LABELS[j] for j in np.nonzero(~free[i])[0]
+                             if np.isfinite(held_sd[i, j]))
+        unit = " deg" if k < 6 else ""
+        if std[i, k] > UNIDENTIFIED_STD[k]:
+            reasons[i, k] = (f"with the held {names} uncertain, its 95% interval is wider than "
+                             f"+-{1.959963984540054 * UNIDENTIFIED_STD[k]:.3g}{unit}")
+        else:
+            reasons[i, k] = (f"its value rests on the held {names} more than on the data "
+                             f"(interval +-{1.959963984540054 * std[i, k]:.3g}{unit} with "
+                             f"{names} uncertain, +-{1.959963984540054 * std_data[i, k]:.3g}"
+                             f"{unit} if they were known)")
     shown = ident & free & ~failed[:, None]
     std = np.where(shown & np.isfinite(std), std, np.nan)
     theta[:, 6:] = np.clip(theta[:, 6:], 0.0, 1.0)
     lo, hi = _intervals(theta, std)
     lo = np.where(np.isfinite(std), lo, np.nan)
     hi = np.where(np.isfinite(std), hi, np.nan)
+    profile = None
+    if intervals == "profile":
+        from ._profile import profile_intervals
+
+        profile = profile_intervals(_run, units, _subset_units, np.asarray(out["theta"], float),
+                                    std_data / np.sqrt(inflate), free, shown, prior_theta,
+                                    1.0 / fit_sigma, mu_p,
+                                    isd_p,
+                                    out, n_valid, n_off, opts)
+        pm = np.isfinite(profile.lo) & np.isfinite(profile.hi)
+        z2 = 1.959963984540054 ** 2 * held_var
+        lo = np.where(pm, theta - np.sqrt(inflate * (theta - profile.lo) ** 2 + z2), lo)
+        hi = np.where(pm, theta + np.sqrt(inflate * (profile.hi - theta) ** 2 + z2), hi)
+        lo[:, 6:] = np.clip(lo[:, 6:], 0.0, 1.0)
+        hi[:, 6:] = np.clip(hi[:, 6:], 0.0, 1.0)
     out_of_range = free & ((theta < HUMAN_RANGE[:, 0]) | (theta > HUMAN_RANGE[:, 1]))
 
     resid, _, offsets = _residuals(units, theta, opts)
@@ -640,6 +746,13 @@ def fit_share(table, *, by: str = "subject", pooling: str | None = None, info=No
         fold_torso=units.fold,
         endpoints=table, recordings=recordings, notes=notes)
     result.free = free
+    result.profile = profile
+    result._final = dict(out=out, inv_sigma=1.0 / np.asarray(out.get("sigma", sigma), float),
+                         mu=mu_p, isd=isd_p, n_valid=n_valid, n_off=n_off)
+    result.std_data = np.where(shown, std_data, np.nan)
+    result.sandwich_ratio = inflate
+    result.held_sd, result.held_source = held_sd, held_source
+    result.wald_low, result.wald_high = _intervals(theta, std)
     result.reasons = reasons
     result.failed = failed
     result.out_of_range = out_of_range
@@ -667,6 +780,11 @@ def _warm(theta, starts_u):
     warm[:, 0, :] = theta
     return warm
 
+
+HELD_DOMINATES = 3.0
+"""A free parameter is not identified when the variance the held parameters add to it
+exceeds this multiple of the variance its own data leave (its interval is then more
+than twice as wide as the data alone would make it)."""
 
 MIN_POOL_SUBJECTS = 5
 """Partial pooling needs this many subjects identifying a parameter in a group: a

@@ -209,7 +209,14 @@ def test_held_parameters_stay_held_in_the_solve():
     r = fit(make_table(truth, seed=12, noise_deg=1.0, yaw_max=80.0), by="pooled")
     assert not r.identified[0, 3] and r.theta[0, 3] == 130.0 and not r.free[0, 3]
     assert "no trial beyond 80 deg" in r.reasons[0, 3]
-    assert r.identified[0, 2] and abs(r.theta[0, 2] - truth[0, 2]) < 1.0
+    assert r.free[0, 2] and abs(r.theta[0, 2] - truth[0, 2]) < 1.0
+    # ... but the ramp above b3 is read through the held b4, so whether b3 counts as
+    # identified depends on how much b4's uncertainty (one unit: the human range) moves it
+    # against the data's own precision; either way the reason names b4.
+    if not r.identified[0, 2]:
+        assert "held b4_deg" in r.reasons[0, 2], r.reasons[0, 2]
+    else:
+        assert r.std[0, 2] ** 2 <= (1 + 3.0) * r.std_data[0, 2] ** 2 + 1e-12
 
 
 def test_interval_coverage():

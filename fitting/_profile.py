@@ -1,0 +1,221 @@
+"""Profile-likelihood intervals for the share parameters.
+
+A Gauss-Newton (Wald) interval ``theta +- 1.96 se`` assumes the loss is quadratic
+in every parameter out to two standard errors. For a breakpoint of the piecewise
+model informed by a handful of trials, or by noisy ones, it is not: the loss is
+flat on one side and steep on the other, and Wald intervals undercover (measured
+in ``benchmarks/bench_coverage.py``: 0.83 for c1 at 40 trials, 0.89 for b2 at 3 deg
+noise). The profile interval asks the data directly: parameter ``k`` is fixed at a
+grid of values around the estimate, every other free parameter (and the channel
+offsets) is refitted, and the interval is where the robust likelihood-ratio
+statistic stays below the chi-square(1) 95% point.
+
+Statistic (Huber's M-estimator; Ronchetti 1982's drop in dispersion):
+``LR(v) = 2 [L(v) - L(theta_hat)] / (s^2 mean(psi'))`` with ``L`` the whitened
+robust loss (plus the partial-pooling prior) at the fit's final noise weights and
+``s^2`` the same residual scale as the Wald covariance, so that LR equals the Wald
+``z^2`` wherever the loss is quadratic. Each side's bound is where the signed root
+``sign(v - theta_hat) sqrt(LR)`` crosses +-1.96, interpolated between grid points.
+
+All profile fits of all units go through one batched solve (the unit axis carries
+unit x parameter x grid point), warm-started from the estimate with the exact
+piecewise model, so they cost a fraction of the fit itself.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+
+from . import _solver as S
+
+Z95 = 1.959963984540054
+GRID_SE = np.array([0.8, 1.6, 2.4, 3.5, 6.0])
+"""Grid of the profile, in Wald standard errors on each side of the estimate."""
+_DOMAIN = np.array([[S._B_MIN, 179.0]] * 4 + [[S._B_MIN, 89.0]] * 2 + [[S._W_LOW + 1e-3,
+                                                                            S._W_HIGH - 1e-3]] * 2)
+
+
+@dataclasses.dataclass
+class Profile:
+    lo: np.ndarray  # (U, 8) lower bound (NaN where not profiled)
+    hi: np.ndarray  # (U, 8)
+    lo_open: np.ndarray  # (U, 8) bool: the statistic never reached 1.96 below (bound = grid end)
+    hi_open: np.ndarray
+    better: np.ndarray  # (U,) lowest loss found by any profile fit minus the estimate's (< 0: a better optimum)
+    better_theta: np.ndarray  # (U, 8) the parameters of that lowest profile fit
+
+
+def profile_opts(opts: S.SolverOptions) -> S.SolverOptions:
+    """Solver options of a profile fit: warm start, final noise weights held, exact model."""
+    return dataclasses.replace(opts, temperatures_deg=(opts.temperatures_deg[-1],),
+                               estimate_sigma=False, polish_steps=0, exact_grid=True,
+                               exact_polish=True)
+
+
+def profile_intervals(run, units, subset, theta, std, free, shown, prior_theta, inv_sigma, mu,
+                      prior_isd, out, n_valid, n_off, opts) -> Profile:
+    """Profile intervals of every ``shown`` (U, 8) parameter.
+
+    ``run(units, free, fixed, inv_sigma, mu, prior_isd, starts, opts)`` is the batched
+    solve and ``subset(units, idx)`` picks (repeated) units; ``theta``/``std`` the
+    estimate and its Wald standard errors; ``out`` the final solve's output (loss,
+    psi2, dpsi_mean) at the noise weights ``inv_sigma``.
+    """
+    u = theta.shape[0]
+    lo = np.full(theta.shape, np.nan)
+    hi = np.full(theta.shape, np.nan)
+    lo_open = np.zeros(theta.shape, dtype=bool)
+    hi_open = np.zeros(theta.shape, dtype=bool)
+    better = np.zeros(u)
+    better_theta = np.array(theta, dtype=float, copy=True)
+    cells = np.argwhere(shown & np.isfinite(std) & (std > 0))
+    if len(cells) == 0:
+        return Profile(lo, hi, lo_open, hi_open, better, better_theta)
+    steps = np.concatenate([-GRID_SE[::-1], GRID_SE])  # (G,)
+    g = len(steps)
+    ui = np.repeat(cells[:, 0], g)
+    ki = np.repeat(cells[:, 1], g)
+    vals = theta[ui, ki] + np.tile(steps, len(cells)) * std[ui, ki]
+    vals = np.clip(vals, _DOMAIN[ki, 0], _DOMAIN[ki, 1])
+    # One extra free refit per unit from the estimate: the reference loss at exactly
+    # these weights and options (and a check that the estimate is the optimum).
+    units_p = np.concatenate([ui, np.arange(u)])
+    free_p = np.array(free[units_p], copy=True)
+    fixed_p = np.array(prior_theta[units_p], dtype=float, copy=True)
+    start = np.array(theta[units_p], dtype=float, copy=True)
+    r = np.arange(len(ui))
+    free_p[r, ki] = False
+    fixed_p[r, ki] = vals
+    start[r, ki] = vals
+    # other free breakpoints of the chain are pushed off the fixed value (ordering)
+    _order(start, free_p, fixed_p)
+    sub = subset(units, units_p)
+    o = run(sub, free_p, fixed_p, inv_sigma[units_p], mu[units_p], prior_isd[units_p],
+            start[:, None, :], profile_opts(opts))
+    loss = np.asarray(o["loss"], dtype=float)
+    ref = np.minimum(loss[len(ui):], np.asarray(out["loss"], dtype=float))
+    p = free.sum(axis=1)
+    dof = np.maximum(n_valid - p - n_off, 1)
+    m = np.maximum(np.asarray(out["dpsi_mean"], dtype=float), 1e-3)
+    scale = np.maximum(np.asarray(out["psi2"], dtype=float) / dof / m, 1e-12)  # s^2 mean(psi')
+    prof = loss[: len(ui)].reshape(len(cells), g)
+    ok = np.isfinite(prof)
+    lowest = np.where(ok, prof, np.inf).min(axis=1)
+    for c, (i, k) in enumerate(cells):
+        d = np.where(ok[c], prof[c] - ref[i], np.nan)
+        lr = 2.0 * np.maximum(d, 0.0) / scale[i]
+        root = np.sqrt(lr)
+        v = vals[c * g:(c + 1) * g]
+        half = g // 2
+        # lower side: from the estimate outward (grid points half-1 ... 0)
+        lo[i, k], lo_open[i, k] = _crossing(theta[i, k], v[:half][::-1], root[:half][::-1])
+        hi[i, k], hi_open[i, k] = _crossing(theta[i, k], v[half:], root[half:])
+        if lowest[c] - ref[i] < better[i]:
+            better[i] = lowest[c] - ref[i]
+            j = int(np.nanargmin(np.where(ok[c], prof[c], np.inf)))
+            better_theta[i] = np.asarray(o["theta"])[c * g + j]
+    return Profile(lo, hi, lo_open, hi_open, better, better_theta)
+
+
+def _crossing(est, v, root):
+    """First point outward where the signed root reaches 1.96 (linear interpolation).
+
+    Returns (bound, open): open is True when the grid ends first (the bound is then
+    the last grid value, a conservative limit of what was explored)."""
+    prev_v, prev_r = est, 0.0
+    for vj, rj in zip(v, root):
+        if not np.isfinite(rj):
+            continue
+        if rj >= Z95:
+            if rj - prev_r <= 1e-12:
+                return float(vj), False
+            return float(prev_v + (Z95 - prev_r) * (vj - prev_v) / (rj - prev_r)), False
+        prev_v, prev_r = vj, max(rj, prev_r)
+    return float(prev_v), True
+
+
+def _order(start, free, fixed):
+    """Nudge free breakpoints of a start so the chain stays ordered around held ones."""
+    for idx in ((0, 1, 2, 3), (4, 5)):
+        for j in range(len(idx)):
+            k = idx[j]
+            for m in range(j + 1, len(idx)):  # below a held one: under it
+                km = idx[m]
+                cap = np.where(~free[:, km], fixed[:, km] - (m - j) * (S._MIN_GAP + 0.5), np.inf)
+                start[:, k] = np.where(free[:, k], np.minimum(start[:, k], cap), start[:, k])
+            for m in range(j):  # above a held one: over it
+                km = idx[m]
+                floor = np.where(~free[:, km], fixed[:, km] + (j - m) * (S._MIN_GAP + 0.5),
+                                 -np.inf)
+                start[:, k] = np.where(free[:, k], np.maximum(start[:, k], floor), start[:, k])
+
+
+def sandwich_ratio(units, theta, free, inv_sigma, prior_info, opts, fit_offsets=True):
+    """Per parameter, the robust (sandwich, HC2) variance over the model-based one (U, 8).
+
+    The model-based variance assumes every channel's whitened residuals have the one
+    pooled scale. With few trials, each channel's noise sigma is itself uncertain (a MAD
+    of 40 residuals is good to about +-20%), so a parameter informed by one channel can be
+    more uncertain than the pooled scale says. The sandwich ``A^-1 B A^-1`` (``A`` the
+    expected Hessian of the robust loss, ``B`` the outer product of the per-sample scores,
+    each divided by ``1 - h`` for its leverage ``h``: MacKinnon & White 1985's HC2, unbiased
+    when the noise is homoscedastic)
+    measures it from the residuals themselves. Returned: ``diag(sandwich) / diag(model)``
+    (NaN where not free)."""
+    from ._exact import exact_channels
+
+    th = np.asarray(theta, dtype=float)
+    u = th.shape[0]
+    valid = units.valid
+    obs = np.where(valid, units.obs, 0.0)
+    w = valid.astype(float)
+
+    def whitened(t):
+        pred = exact_channels(t, units.yaw, units.pitch, units.importance, units.fold)
+        r = np.where(valid, pred - obs, 0.0)
+        if fit_offsets:
+            n = np.maximum(w.sum(axis=1, keepdims=True), 1.0)
+            r = r - w * (r.sum(axis=1, keepdims=True) / n)
+        return r * inv_sigma[:, None, :] * w
+
+    r0 = whitened(th)
+    jac = np.zeros(r0.shape + (S.N_PARAMS,))
+    for k in range(S.N_PARAMS):
+        h = 1e-4 if k < 6 else 1e-5
+        tp, tm = th.copy(), th.copy()
+        tp[:, k] += h
+        tm[:, k] -= h
+        jac[..., k] = (whitened(tp) - whitened(tm)) / (2 * h)
+    ratio = np.full((u, S.N_PARAMS), np.nan)
+    k_h = opts.loss_scale
+    for i in range(u):
+        f = np.asarray(free[i], dtype=bool)
+        if not f.any():
+            continue
+        m = valid[i].reshape(-1)
+        r = r0[i].reshape(-1)[m]
+        j = jac[i].reshape(-1, S.N_PARAMS)[m][:, f]
+        if opts.loss == "huber":
+            psi = np.clip(r, -k_h, k_h)
+            dpsi = (np.abs(r) <= k_h).astype(float)
+        else:  # squared (and, approximately, any other loss)
+            psi, dpsi = r, np.ones_like(r)
+        p_info = np.diag(np.asarray(prior_info[i], dtype=float)[f])
+        a = (j * dpsi[:, None]).T @ j + p_info
+        try:
+            a_inv = np.linalg.inv(a)
+        except np.linalg.LinAlgError:
+            continue
+        lev = np.clip(dpsi * np.einsum("ij,jk,ik->i", j, a_inv, j), 0.0, 0.99)
+        sc = j * (psi / np.sqrt(1.0 - lev))[:, None]
+        b = sc.T @ sc
+        v_sand = a_inv @ b @ a_inv
+        n_eff = max(float(dpsi.sum()), 1.0)
+        dof = max(len(r) - int(f.sum()) - (S.N_CHANNELS if fit_offsets else 0), 1)
+        mbar = max(n_eff / len(r), 1e-3)
+        s2 = float(np.sum(psi ** 2)) / dof / mbar ** 2
+        v_model = np.linalg.inv(j.T @ j / s2 + p_info)
+        ratio[i, f] = np.diag(v_sand) / np.maximum(np.diag(v_model), 1e-300)
+    return ratio
