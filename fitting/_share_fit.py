@@ -498,11 +498,12 @@ def _held_variance(out, free, n_valid, n_off, held_sd):
     Holding ``h`` at a value that is off by ``d`` moves the free estimates by ``G d``,
     ``G = -I_ff^-1 I_fh`` (``I`` the information of the fit: data and pooling prior);
     a held value uncertain by ``held_sd`` adds ``G diag(held_sd^2) G^T`` to their
-    covariance (linear propagation). The data's own curvature along a held parameter is
+    covariance (linear propagation). Returned per held parameter: (U, 8 free, 8 held)
+    variances, summed over the last axis for the total. The data's own curvature along a held parameter is
     not used to narrow ``held_sd``: it is held because that curvature is not trusted (a
     kink with too few trials on one side)."""
     u = free.shape[0]
-    extra = np.zeros((u, S.N_PARAMS))
+    extra = np.zeros((u, S.N_PARAMS, S.N_PARAMS))  # [unit, free parameter, held parameter]
     n_off = np.broadcast_to(np.asarray(n_off), (u,))
     for i in range(u):
         f = free[i]
@@ -519,7 +520,7 @@ def _held_variance(out, free, n_valid, n_off, held_sd):
             g = -np.linalg.solve(i_ff, i_fh)
         except np.linalg.LinAlgError:
             g = -np.linalg.pinv(i_ff) @ i_fh
-        extra[i, f] = (g ** 2) @ (held_sd[i, h] ** 2)
+        extra[i, np.ix_(f, h)[0], np.ix_(f, h)[1]] = (g ** 2) * (held_sd[i, h] ** 2)[None, :]
     return extra
 
 
@@ -694,15 +695,16 @@ def fit_share(table, *, by: str = "subject", pooling: str | None = None, info=No
     std_data = std * np.sqrt(inflate)
     std = std_data
     held_sd, held_source = held_spread(theta, std, ident, free, prior_theta)
-    held_var = _held_variance(out, free, n_valid, n_off, held_sd)
+    held_parts = _held_variance(out, free, n_valid, n_off, held_sd)
+    held_var = held_parts.sum(axis=2)
     std = np.sqrt(std ** 2 + held_var)
     # Identified means constrained by the data: not when the interval is mostly what the
     # held values leave open (more than HELD_DOMINATES x the data's own variance).
     widened = free & ident & ((std > UNIDENTIFIED_STD) | (held_var > HELD_DOMINATES * std_data ** 2))
     for i, k in zip(*np.nonzero(widened)):
         ident[i, k] = False
-        names = " and ".join(PARAM_LABELS[j] for j in np.nonzero(~free[i])[0]
-                             if np.isfinite(held_sd[i, j]))
+        big = [j for j in np.argsort(-held_parts[i, k]) if held_parts[i, k, j] > 0.1 * held_var[i, k]]
+        names = " and ".join(PARAM_LABELS[j] for j in big[:3])
         unit = " deg" if k < 6 else ""
         if std[i, k] > UNIDENTIFIED_STD[k]:
             reasons[i, k] = (f"with the held {names} uncertain, its 95% interval is wider than "

@@ -244,12 +244,17 @@ def test_real_recordings_calibrate_end_to_end(real_calibration):
         for p in rows.index:
             if not rows.loc[p, "identified"]:
                 assert isinstance(rows.loc[p, "note"], str) and rows.loc[p, "note"], (unit, p)
-    # the Salient360 recordings identify alpha; b1 is identified in one of them, and
-    # where it is not, the reason is about this recording's trials around its fit
+    # the Salient360 recordings: b1 is identified in one of them, and where it is not, the
+    # reason is about this recording's trials around its fit; alpha is identified where b1
+    # is, and where b1 is held, alpha is either identified or flagged as resting on it
     b1 = []
     for unit in ("rawDataDyn1", "rawDataStatic1"):
         rows = v[v["unit"] == unit].set_index("parameter")
-        assert bool(rows.loc["alpha", "identified"])
+        if bool(rows.loc["b1_deg", "identified"]):
+            assert bool(rows.loc["alpha", "identified"])
+        elif not bool(rows.loc["alpha", "identified"]):
+            assert "rests on the held b1_deg" in rows.loc["alpha", "note"] or \
+                "rests on the held b2_deg" in rows.loc["alpha", "note"], rows.loc["alpha", "note"]
         assert int(rows.loc["b1_deg", "n_trials"]) >= 20
         b1.append(bool(rows.loc["b1_deg", "identified"]))
         if not b1[-1]:

@@ -1,0 +1,69 @@
+"""A small coverage matrix: 95% intervals cover the truth in the designs where simpler
+intervals were measured to undercover (benchmarks/bench_coverage.py runs the full one).
+
+Synthetic cohorts with the realistic noise model (offsets, drift, outliers, lost eye
+samples), fitted as ``gazeshare calibrate --by subject`` does. Each cell pools the intervals
+of every identified parameter; the bounds are binomial (about 4 standard errors at 0.95).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import numpy as np
+import pytest
+
+from gazeshare.data_synthetic import NoiseModel, sample_cohort
+from gazeshare.fitting import check_table, fit_share
+
+CELLS = {
+    # few trials: Wald intervals read c1 0.83, alpha 0.84 here (held b1/b2 bias alpha, c1)
+    "40 trials": dict(trials=40, yaw=180.0, noise=None, eye_head=False),
+    # noisy kinks: Wald 0.88-0.91 for b1, b2, c1, c2
+    "3 deg noise": dict(trials=200, yaw=180.0, noise=3.0, eye_head=False),
+    # b4 out of reach: holding it at the paper's value read b3 0.63 (now flagged or widened)
+    "yaw +-60": dict(trials=100, yaw=60.0, noise=None, eye_head=False),
+}
+N_COHORTS = 3  # x 8 subjects
+
+
+def _cohort(cell, c):
+    noise = NoiseModel()
+    if cell["noise"] is not None:
+        noise = dataclasses.replace(noise, endpoint_eye_sd_deg=cell["noise"],
+                                    endpoint_mocap_sd_deg=cell["noise"])
+    co = sample_cohort(7000 + c, 8, cell["trials"], endpoints_only=True,
+                       yaw_range_deg=(-cell["yaw"], cell["yaw"]), noise=noise)
+    df = co.endpoints.copy()
+    df["subject"] = [f"c{c}-{s}" for s in df["subject"].astype(str)]
+    truth = {f"c{c}-{s}": co.truth[s].share for s in co.truth}
+    return df, truth
+
+
+@pytest.mark.parametrize("name", list(CELLS))
+def test_intervals_cover_in_hard_designs(name):
+    import pandas as pd
+
+    cell = CELLS[name]
+    parts = [_cohort(cell, c) for c in range(N_COHORTS)]
+    df = pd.concat([p[0] for p in parts], ignore_index=True)
+    truth = {k: v for p in parts for k, v in p[1].items()}
+    clean, info = check_table(df, name, csv=False)
+    r = fit_share(clean, info=info, by="subject", pooling="none", pad_trials=224, pad_units=8)
+    tm = np.array([[*truth[u].yaw_breakpoints_deg, *truth[u].pitch_breakpoints_deg,
+                    truth[u].alpha, truth[u].beta] for u in r.ids])
+    ident = r.identified
+    assert ident.sum() >= 100, f"{name}: only {ident.sum()} identified parameters"
+    hit = ((tm >= r.ci_low) & (tm <= r.ci_high))[ident]
+    n = hit.size
+    sd = math.sqrt(0.95 * 0.05 / n)
+    cov = hit.mean()
+    assert 0.95 - 4 * sd <= cov <= 0.995, f"{name}: coverage {cov:.3f} over {n} intervals"
+    # Every interval contains its estimate, and an unidentified parameter has none.
+    inside = (r.ci_low <= r.theta + 1e-9) & (r.theta <= r.ci_high + 1e-9)
+    assert inside[ident].all()
+    assert np.isnan(r.ci_low[~ident]).all()
+    # A parameter flagged because its value rests on a held one names it.
+    for i, k in zip(*np.nonzero(r.free & ~ident)):
+        assert r.reasons[i, k], (r.ids[i], k)
