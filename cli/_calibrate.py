@@ -52,7 +52,8 @@ def configure(parser: argparse.ArgumentParser) -> None:
                         help="do not fit timing even for the default cohort")
     parser.add_argument("--bootstrap", type=_count, default=0, metavar="N",
                         help="parametric bootstrap with N refits for the intervals (default: "
-                        "Gauss-Newton intervals)")
+                        "profile-likelihood intervals, widened by what the held parameters "
+                        "leave uncertain)")
     parser.add_argument("--seed", type=_count, default=0, metavar="S",
                         help="seed of the bootstrap (default 0)")
     parser.add_argument("--format", default="auto",

@@ -253,8 +253,8 @@ def test_real_recordings_calibrate_end_to_end(real_calibration):
         if bool(rows.loc["b1_deg", "identified"]):
             assert bool(rows.loc["alpha", "identified"])
         elif not bool(rows.loc["alpha", "identified"]):
-            assert "rests on the held b1_deg" in rows.loc["alpha", "note"] or \
-                "rests on the held b2_deg" in rows.loc["alpha", "note"], rows.loc["alpha", "note"]
+            note = rows.loc["alpha", "note"]
+            assert "held" in note and ("b1_deg" in note or "b2_deg" in note), note
         assert int(rows.loc["b1_deg", "n_trials"]) >= 20
         b1.append(bool(rows.loc["b1_deg", "identified"]))
         if not b1[-1]:
