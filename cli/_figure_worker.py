@@ -28,6 +28,8 @@ def _serve(conn, folder):
 
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is the main process's to handle
     try:
+        import pickle
+
         from gazeshare.fitting import _draw
 
         _draw.preload()
@@ -38,8 +40,11 @@ def _serve(conn, folder):
                 return
             if job is None:
                 return
-            name, kind, data = job
+            name, job_path = job
             try:
+                with open(job_path, "rb") as fh:
+                    kind, data = pickle.load(fh)
+                os.unlink(job_path)
                 # a file, not the pipe: a PNG larger than the pipe's buffer would wait
                 # for the main process to read it before the next figure is drawn
                 path = os.path.join(folder, name)
@@ -72,12 +77,20 @@ class FigureWorker:
         self._alive = True
 
     def submit(self, name, kind, data) -> None:
+        import pickle
+
         self.submitted[name] = (kind, data)
         if self._alive:
             try:
-                self._conn.send((name, kind, data))
+                # the payload as a file and only its name through the pipe: a payload
+                # larger than the pipe's buffer would hold this process until the worker
+                # reads it (it may still be importing matplotlib, or drawing)
+                job = os.path.join(self._folder, f"{name}.job")
+                with open(job, "wb") as fh:
+                    pickle.dump((kind, data), fh, protocol=pickle.HIGHEST_PROTOCOL)
+                self._conn.send((name, job))
                 return
-            except (OSError, EOFError, ValueError):
+            except (OSError, EOFError, ValueError, pickle.PicklingError):
                 self._alive = False
         self._done[name] = None
 
