@@ -217,5 +217,6 @@ def sandwich_ratio(units, theta, free, inv_sigma, prior_info, opts, fit_offsets=
         mbar = max(n_eff / len(r), 1e-3)
         s2 = float(np.sum(psi ** 2)) / dof / mbar ** 2
         v_model = np.linalg.inv(j.T @ j / s2 + p_info)
-        ratio[i, f] = np.diag(v_sand) / np.maximum(np.diag(v_model), 1e-300)
+        with np.errstate(over="ignore", invalid="ignore"):
+            ratio[i, f] = np.diag(v_sand) / np.maximum(np.diag(v_model), 1e-300)
     return ratio

@@ -523,7 +523,23 @@ def _solve_unit(starts_raw, data, free, fixed, opts: SolverOptions):
     # than GAP_TOL (whitened units): the estimate is within ~0.1 standard error of
     # the optimum, whatever the solver's own step-size criterion said.
     jf = jac * free
-    gap = _newton_gap(jf.T @ res, jf.T @ jf, free)
+    g, h = jf.T @ res, jf.T @ jf
+    gap_pred = _newton_gap(g, h, free)
+    # On the exact piecewise model the quadratic prediction overstates the gain wherever
+    # the step would carry a breakpoint across trials (the Jacobian changes there), so the
+    # gap is the decrease the Gauss-Newton step (or half of it) actually realises, capped
+    # at the prediction: a unit is not called unconverged for a gain it cannot have.
+    a = h + jnp.diag(jnp.where(free, 1e-9 * (1.0 + jnp.diag(h)), 1.0))
+    step = -jnp.where(free, jnp.linalg.solve(a, g), 0.0)
+    loss0 = 0.5 * jnp.sum(res ** 2)
+
+    def _loss_at(th):
+        r = _unit_residuals(th, data, t_final, opts, exact)
+        return 0.5 * jnp.sum(r ** 2)
+
+    realised = loss0 - jnp.minimum(_loss_at(theta + step), _loss_at(theta + 0.5 * step))
+    realised = jnp.where(jnp.isfinite(realised), jnp.maximum(realised, 0.0), gap_pred)
+    gap = jnp.where(exact, jnp.minimum(gap_pred, realised), gap_pred)
     return dict(raw=raw, theta=theta, jtj=jac.T @ jac, jtj_data=jac_w.T @ jac_w,
                 prior_info=prior_isd ** 2, psi2=psi2, dpsi_mean=dpsi_mean, rss_data=rss_data,
                 rss=jnp.sum(res ** 2), loss=0.5 * jnp.sum(res ** 2), steps=steps,
