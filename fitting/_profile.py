@@ -54,6 +54,12 @@ def profile_opts(opts: S.SolverOptions) -> S.SolverOptions:
                                exact_polish=True)
 
 
+MAX_ROWS = 4096
+"""Profile fits per batched solve: a large cohort is profiled in blocks of units, so memory
+stays that of a fit of this many units (10,000 subjects x 8 parameters x 10 grid points in
+one solve would need ~80x the fit's memory)."""
+
+
 def profile_intervals(run, units, subset, theta, std, free, shown, prior_theta, inv_sigma, mu,
                       prior_isd, out, n_valid, n_off, opts) -> Profile:
     """Profile intervals of every ``shown`` (U, 8) parameter.
@@ -61,8 +67,34 @@ def profile_intervals(run, units, subset, theta, std, free, shown, prior_theta, 
     ``run(units, free, fixed, inv_sigma, mu, prior_isd, starts, opts)`` is the batched
     solve and ``subset(units, idx)`` picks (repeated) units; ``theta``/``std`` the
     estimate and its Wald standard errors; ``out`` the final solve's output (loss,
-    psi2, dpsi_mean) at the noise weights ``inv_sigma``.
+    psi2, dpsi_mean) at the noise weights ``inv_sigma``. Units are taken in blocks of at
+    most :data:`MAX_ROWS` profile fits.
     """
+    u = theta.shape[0]
+    rows = (shown & np.isfinite(std) & (std > 0)).sum(axis=1) * 2 * len(GRID_SE) + 1
+    blocks, start, acc = [], 0, 0
+    for i in range(u):
+        if acc + rows[i] > MAX_ROWS and i > start:
+            blocks.append(np.arange(start, i))
+            start, acc = i, 0
+        acc += rows[i]
+    blocks.append(np.arange(start, u))
+    if len(blocks) == 1:
+        return _profile_block(run, units, subset, theta, std, free, shown, prior_theta,
+                              inv_sigma, mu, prior_isd, out, n_valid, n_off, opts)
+    parts = []
+    for idx in blocks:
+        o = {k: np.asarray(out[k])[idx] for k in ("loss", "psi2", "dpsi_mean")}
+        parts.append(_profile_block(
+            run, subset(units, idx), subset, theta[idx], std[idx], free[idx], shown[idx],
+            prior_theta[idx], inv_sigma[idx], mu[idx], prior_isd[idx], o, n_valid[idx],
+            n_off[idx], opts))
+    return Profile(*(np.concatenate([getattr(p, f.name) for p in parts])
+                     for f in dataclasses.fields(Profile)))
+
+
+def _profile_block(run, units, subset, theta, std, free, shown, prior_theta, inv_sigma, mu,
+                   prior_isd, out, n_valid, n_off, opts) -> Profile:
     u = theta.shape[0]
     lo = np.full(theta.shape, np.nan)
     hi = np.full(theta.shape, np.nan)

@@ -622,14 +622,14 @@ def fit_share(table, *, by: str = "subject", pooling: str | None = None, info=No
     held_rejected = np.zeros(u, dtype=bool)
     q = (free0 & ~free).sum(axis=1)
     if q.any():
-        from scipy.stats import chi2
+        from ._quantiles import chi2_ppf
 
         la = _robust_loss(_residuals(units, out_a["theta"], opts)[0], sigma, opts)
         lb = _robust_loss(_residuals(units, out["theta"], opts)[0], sigma, opts)
         s2 = np.maximum(out_a["psi2"] / np.maximum(n_valid - free0.sum(1) - n_off, 1)
                         / np.maximum(out_a["dpsi_mean"], 1e-3) ** 2, 1e-12)
         stat = 2.0 * (lb - la) / s2
-        held_rejected = (q > 0) & (stat > chi2.ppf(0.999, np.maximum(q, 1)))
+        held_rejected = (q > 0) & (stat > chi2_ppf(0.999, np.maximum(q, 1)))
         if held_rejected.any():
             # Refit those units with every parameter free that the data bear on at all
             # (finite curvature in pass A); a direction with no curvature (no trial

@@ -67,3 +67,18 @@ def test_intervals_cover_in_hard_designs(name):
     # A parameter flagged because its value rests on a held one names it.
     for i, k in zip(*np.nonzero(r.free & ~ident)):
         assert r.reasons[i, k], (r.ids[i], k)
+
+
+def test_profile_in_blocks_equals_one_solve(monkeypatch):
+    """A large cohort is profiled in blocks of units (memory); the intervals are the same."""
+    from gazeshare.fitting import _profile
+
+    df, _ = _cohort(CELLS["40 trials"], 0)
+    clean, info = check_table(df, "blocks", csv=False)
+    one = fit_share(clean, info=info, by="subject", pooling="none", pad_trials=224, pad_units=8)
+    monkeypatch.setattr(_profile, "MAX_ROWS", 60)  # a few units per block
+    many = fit_share(clean, info=info, by="subject", pooling="none", pad_trials=224,
+                     pad_units=8)
+    assert np.isfinite(one.ci_low).sum() >= 30
+    np.testing.assert_allclose(many.ci_low, one.ci_low, rtol=0, atol=1e-9, equal_nan=True)
+    np.testing.assert_allclose(many.ci_high, one.ci_high, rtol=0, atol=1e-9, equal_nan=True)
