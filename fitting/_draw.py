@@ -185,7 +185,7 @@ def _breakpoints(d):
                      label="estimate, 95% interval"))
     if any_prior:
         hs.append(Line2D([], [], color="0.35", marker="o", mfc="none", ms=4, ls="none",
-                         label="not identified\n(prior value kept)"))
+                         label="not identified\n(held, or no interval)"))
     hs.append(_paper_handle("paper's value"))
     _legend(fig, hs, title=d["legend"]["word"])
     return fig

@@ -399,7 +399,9 @@ def report_markdown(result, validation, figures, *, group_stats=None, files=()) 
                "leave uncertain")
     out.append(f"- Uncertainty: {unc}; a parameter this unit's data do not constrain is "
                "marked *not identified* (with the reason) and held at the prior in the solve "
-               "(the paper's value, or the group's under partial pooling)")
+               "(the paper's value, or the group's under partial pooling); one whose value "
+               "rests on held parameters more than on the data keeps its fitted value, "
+               "flagged, without an interval")
     out.extend(_model_check_lines(result))
     out.append("")
     out.append("## Verdicts")
@@ -442,8 +444,8 @@ def report_markdown(result, validation, figures, *, group_stats=None, files=()) 
         out.append("")
         out.append("## Per-subject parameters")
         out.append("Each point a subject (95% interval bars, colours as above), grouped; "
-                   "open circles: not identified (the prior value kept); black dashed: the "
-                   "paper.")
+                   "open circles: not identified (held at the prior, or fitted without an "
+                   "interval); black dashed: the paper.")
         out.append("![breakpoints](figures/breakpoints.png)")
     if group_stats is not None:
         from ._groups import report_lines
