@@ -686,8 +686,12 @@ def test_mutated_files_load_or_refuse_and_schema_agrees(tmp_path, target, op, va
     path = tmp_path / "mutated.json"
     path.write_text(json.dumps(doc), encoding="utf-8")
     loaded = _load_or_refuse(path)
-    parsed = json.loads(path.read_text(encoding="utf-8"))
-    has_nonfinite = "NaN" in path.read_text() or "Infinity" in path.read_text()
+    # non-finite numbers (NaN, Infinity) are JSON constants, not the text "NaN" (a key or a
+    # string may spell it: hypothesis found key="NaN")
+    constants = []
+    parsed = json.loads(path.read_text(encoding="utf-8"),
+                        parse_constant=lambda c: constants.append(c) or float(c))
+    has_nonfinite = bool(constants)
     schema_ok = VALIDATOR.is_valid(parsed) and not has_nonfinite
     if loaded is not None:
         assert schema_ok, "the loader accepted a file the schema rejects"
