@@ -478,12 +478,7 @@ def held_spread(theta, std, ident, free, held_value):
         sel = ident[:, k] & free[:, k] & np.isfinite(theta[:, k]) & np.isfinite(std[:, k])
         wide = (HUMAN_RANGE[k, 1] - HUMAN_RANGE[k, 0]) / 4.0
         if sel.sum() >= MIN_POOL_SUBJECTS:
-            x = theta[sel, k]
-            med = float(np.median(x))
-            spread = 1.4826 * float(np.median(np.abs(x - med)))
-            if sel.sum() < 10:
-                spread = float(np.std(x, ddof=1))
-            t2 = max(spread ** 2 - float(np.median(std[sel, k] ** 2)), TAU_FLOOR[k] ** 2)
+            med, t2, _ = _between_spread(theta[sel, k], std[sel, k], k)
             sd[:, k] = np.sqrt(t2 + (held_value[:, k] - med) ** 2)
             source.append("cohort")
         else:
@@ -692,6 +687,7 @@ def fit_share(table, *, by: str = "subject", pooling: str | None = None, info=No
                              np.asarray(out["prior_info"], float), opts, opts.fit_offsets)
     inflate = np.where(np.isfinite(inflate), np.maximum(inflate, 1.0), 1.0)
     # What the held values leave uncertain goes into the free parameters' intervals.
+    std_gn = std
     std_data = std * np.sqrt(inflate)
     std = std_data
     held_sd, held_source = held_spread(theta, std, ident, free, prior_theta)
@@ -725,10 +721,8 @@ def fit_share(table, *, by: str = "subject", pooling: str | None = None, info=No
         from ._profile import profile_intervals
 
         profile = profile_intervals(_run, units, _subset_units, np.asarray(out["theta"], float),
-                                    std_data / np.sqrt(inflate), free, shown, prior_theta,
-                                    1.0 / fit_sigma, mu_p,
-                                    isd_p,
-                                    out, n_valid, n_off, opts)
+                                    std_gn, free, shown, prior_theta, 1.0 / fit_sigma, mu_p,
+                                    isd_p, out, n_valid, n_off, opts)
         pm = np.isfinite(profile.lo) & np.isfinite(profile.hi)
         z2 = 1.959963984540054 ** 2 * held_var
         lo = np.where(pm, theta - np.sqrt(inflate * (theta - profile.lo) ** 2 + z2), lo)
@@ -749,12 +743,9 @@ def fit_share(table, *, by: str = "subject", pooling: str | None = None, info=No
         endpoints=table, recordings=recordings, notes=notes)
     result.free = free
     result.profile = profile
-    result._final = dict(out=out, inv_sigma=1.0 / np.asarray(out.get("sigma", sigma), float),
-                         mu=mu_p, isd=isd_p, n_valid=n_valid, n_off=n_off)
     result.std_data = np.where(shown, std_data, np.nan)
     result.sandwich_ratio = inflate
     result.held_sd, result.held_source = held_sd, held_source
-    result.wald_low, result.wald_high = _intervals(theta, std)
     result.reasons = reasons
     result.failed = failed
     result.out_of_range = out_of_range
@@ -795,6 +786,18 @@ with cohorts of 8 subjects in 3 groups and 3 deg noise, shrinking toward 2-3 sub
 dropped alpha's interval coverage to 0.60; benchmarks/bench_coverage.py)."""
 
 
+def _between_spread(x, se, k):
+    """Median, between-unit variance ``tau^2`` and median squared standard error of the
+    estimates ``x`` (their ``se``) of parameter ``k``: the spread (1.4826 MAD; the SD under
+    10 units) minus what their own standard errors explain, floored at :data:`TAU_FLOOR`."""
+    med = float(np.median(x))
+    spread = 1.4826 * float(np.median(np.abs(x - med)))
+    if len(x) < 10:
+        spread = float(np.std(x, ddof=1))
+    se2 = float(np.median(se ** 2))
+    return med, max(spread ** 2 - se2, TAU_FLOOR[k] ** 2), se2
+
+
 def _group_prior(theta, std, ident, groups):
     """Per-unit prior mean and width from the identified estimates of its group.
 
@@ -813,13 +816,7 @@ def _group_prior(theta, std, ident, groups):
             n = int(sel.sum())
             if n < MIN_POOL_SUBJECTS:
                 continue
-            x = theta[sel, j]
-            med = np.median(x)
-            spread = 1.4826 * np.median(np.abs(x - med))
-            if n < 10:
-                spread = np.std(x, ddof=1)
-            se2 = np.median(std[sel, j] ** 2)
-            t2 = max(spread ** 2 - se2, TAU_FLOOR[j] ** 2)
+            med, t2, se2 = _between_spread(theta[sel, j], std[sel, j], j)
             t2 = t2 + (t2 + se2) * (np.pi / 2) / n  # var of the median, ~pi/2 x the mean's
             mu[m, j] = med
             tau[m, j] = np.sqrt(t2)
