@@ -106,15 +106,46 @@ def _source_hash() -> str:
     return _SOURCE_HASH
 
 
-def _key(name, static, args):
+def host_arrays(arrs):
+    """``arrs`` (numpy arrays) as the numpy arrays JAX would make of them: each in its
+    canonical dtype (float64 -> float32 unless x64 is on), C-contiguous.
+
+    A jitted call takes them as they are and copies them to the device; the same
+    values as ``jnp.asarray`` gives (a round-to-nearest cast), without the per-shape
+    conversion program ``jnp.asarray`` compiles and dispatches for every new shape
+    (with a warm cache those conversions were most of a small study's profile
+    intervals)."""
+    import jax
+    import numpy as np
+
+    canon = jax.dtypes.canonicalize_dtype
+    return [np.ascontiguousarray(a, dtype=canon(np.asarray(a).dtype)) for a in arrs]
+
+
+def fetch(outs):
+    """``outs`` (pytrees of JAX arrays) as numpy: every copy to the host started before
+    the first is waited for (one ``jax.device_get``)."""
+    import jax
+
+    return jax.device_get(outs)
+
+
+@functools.lru_cache(maxsize=None)
+def _versions():
     from importlib.metadata import version
 
     import jax
 
+    return jax.__version__, version("jaxlib")
+
+
+def _key(name, static, args):
+    import jax
+
     leaves, tree = jax.tree_util.tree_flatten(args)
     shapes = ";".join(f"{tuple(x.shape)}:{x.dtype}" for x in leaves)
-    text = "|".join([name, repr(static), str(tree), shapes, jax.__version__,
-                     version("jaxlib"), jax.default_backend(),
+    text = "|".join([name, repr(static), str(tree), shapes, *_versions(),
+                     jax.default_backend(),
                      str(bool(jax.config.jax_enable_x64)), _source_hash()])
     return f"{name}-{hashlib.sha256(text.encode()).hexdigest()[:24]}"
 

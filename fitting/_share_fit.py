@@ -353,8 +353,6 @@ def _pad_units(arrs, u_pad):
 
 def _run(units, free, prior_theta, inv_sigma, mu, prior_isd, starts_theta, opts):
     """One batched solve; returns numpy dict for the real units."""
-    import jax.numpy as jnp
-
     u = len(units.ids)
     # Unit axis: multiples of 8 up to one chunk (few shapes, little padding), then
     # whole chunks.
@@ -382,12 +380,12 @@ def _run(units, free, prior_theta, inv_sigma, mu, prior_isd, starts_theta, opts)
             n_real = sl[0].shape[0]
             sl = _pad_units(sl, step)
             sl[4][n_real:] = 0.0
-        data = tuple(jnp.asarray(a) for a in sl[:9])
+        sl = _batched.host_arrays(sl)
         outs.append(_batched.call("solve_units", S.solve_units,
-                                  (jnp.asarray(sl[11]), data, jnp.asarray(sl[9]),
-                                   jnp.asarray(sl[10])), static={"opts": opts},
-                                  per_device=chunk))
-    return {k: np.concatenate([np.asarray(o[k]) for o in outs])[:u] for k in outs[0]}
+                                  (sl[11], tuple(sl[:9]), sl[9], sl[10]),
+                                  static={"opts": opts}, per_device=chunk))
+    outs = _batched.fetch(outs)
+    return {k: np.concatenate([o[k] for o in outs])[:u] for k in outs[0]}
 
 
 def _residuals(units, theta, opts):
