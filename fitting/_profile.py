@@ -60,12 +60,19 @@ stays that of a fit of this many units (10,000 subjects x 8 parameters x 10 grid
 one solve would need ~80x the fit's memory)."""
 
 
+CHUNK_ROWS = 8
+"""Profile fits per compiled solver call. Most refits stop after a few steps and a few
+need the step cap; a vmapped solve runs until its slowest row stops, so small calls
+waste less (8 x 300 trials, 648 refits: 1.09 s in calls of 8, 1.35 s in calls of 32,
+2.11 s in calls of 128; identical results)."""
+
+
 def profile_intervals(run, units, subset, theta, std, free, shown, prior_theta, inv_sigma, mu,
                       prior_isd, out, n_valid, n_off, opts) -> Profile:
     """Profile intervals of every ``shown`` (U, 8) parameter.
 
-    ``run(units, free, fixed, inv_sigma, mu, prior_isd, starts, opts)`` is the batched
-    solve and ``subset(units, idx)`` picks (repeated) units; ``theta``/``std`` the
+    ``run(units, free, fixed, inv_sigma, mu, prior_isd, starts, opts, chunk_units=)`` is
+    the batched solve and ``subset(units, idx)`` picks (repeated) units; ``theta``/``std`` the
     estimate and its Wald standard errors; ``out`` the final solve's output (loss,
     psi2, dpsi_mean) at the noise weights ``inv_sigma``. Units are taken in blocks of at
     most :data:`MAX_ROWS` profile fits.
@@ -125,7 +132,7 @@ def _profile_block(run, units, subset, theta, std, free, shown, prior_theta, inv
     _order(start, free_p, fixed_p)
     sub = subset(units, units_p)
     o = run(sub, free_p, fixed_p, inv_sigma[units_p], mu[units_p], prior_isd[units_p],
-            start[:, None, :], profile_opts(opts))
+            start[:, None, :], profile_opts(opts), chunk_units=CHUNK_ROWS)
     loss = np.asarray(o["loss"], dtype=float)
     ref = np.minimum(loss[len(ui):], np.asarray(out["loss"], dtype=float))
     p = free.sum(axis=1)

@@ -351,8 +351,10 @@ def _pad_units(arrs, u_pad):
     return out
 
 
-def _run(units, free, prior_theta, inv_sigma, mu, prior_isd, starts_theta, opts):
-    """One batched solve; returns numpy dict for the real units."""
+def _run(units, free, prior_theta, inv_sigma, mu, prior_isd, starts_theta, opts,
+         chunk_units=None):
+    """One batched solve; returns numpy dict for the real units. ``chunk_units``: units
+    per compiled call (default :data:`CHUNK_UNITS`)."""
     u = len(units.ids)
     # Unit axis: multiples of 8 up to one chunk (few shapes, little padding), then
     # whole chunks.
@@ -371,7 +373,7 @@ def _run(units, free, prior_theta, inv_sigma, mu, prior_isd, starts_theta, opts)
     # Large fits go in chunks of CHUNK_UNITS units (one compiled shape for any cohort
     # size; a unit that needs many steps only holds up its own chunk). With several JAX
     # devices, one call takes one chunk per device (gazeshare.fitting._batched).
-    chunk = min(u_pad, CHUNK_UNITS)
+    chunk = min(u_pad, chunk_units or CHUNK_UNITS)
     step = chunk * (_batched.unit_multiple() if u_pad > chunk else 1)
     outs = []
     for lo in range(0, u_pad, step):
