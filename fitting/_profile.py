@@ -77,15 +77,8 @@ def profile_intervals(run, units, subset, theta, std, free, shown, prior_theta, 
     psi2, dpsi_mean) at the noise weights ``inv_sigma``. Units are taken in blocks of at
     most :data:`MAX_ROWS` profile fits.
     """
-    u = theta.shape[0]
     rows = (shown & np.isfinite(std) & (std > 0)).sum(axis=1) * 2 * len(GRID_SE) + 1
-    blocks, start, acc = [], 0, 0
-    for i in range(u):
-        if acc + rows[i] > MAX_ROWS and i > start:
-            blocks.append(np.arange(start, i))
-            start, acc = i, 0
-        acc += rows[i]
-    blocks.append(np.arange(start, u))
+    blocks = _blocks(rows)
     if len(blocks) == 1:
         return _profile_block(run, units, subset, theta, std, free, shown, prior_theta,
                               inv_sigma, mu, prior_isd, out, n_valid, n_off, opts)
@@ -98,6 +91,18 @@ def profile_intervals(run, units, subset, theta, std, free, shown, prior_theta, 
             n_off[idx], opts))
     return Profile(*(np.concatenate([getattr(p, f.name) for p in parts])
                      for f in dataclasses.fields(Profile)))
+
+
+def _blocks(rows):
+    """Consecutive unit blocks with at most :data:`MAX_ROWS` refits each (``rows`` per unit)."""
+    blocks, start, acc = [], 0, 0
+    for i in range(len(rows)):
+        if acc + rows[i] > MAX_ROWS and i > start:
+            blocks.append(np.arange(start, i))
+            start, acc = i, 0
+        acc += rows[i]
+    blocks.append(np.arange(start, len(rows)))
+    return blocks
 
 
 def _profile_block(run, units, subset, theta, std, free, shown, prior_theta, inv_sigma, mu,
@@ -259,3 +264,96 @@ def sandwich_ratio(units, theta, free, inv_sigma, prior_info, opts, fit_offsets=
         with np.errstate(over="ignore", invalid="ignore"):
             ratio[i, f] = np.diag(v_sand) / np.maximum(np.diag(v_model), 1e-300)
     return ratio
+
+
+GH_NODE = float(np.sqrt(3.0))
+"""Held values are moved by +-sqrt(3) of their spread: the outer nodes of the 3-point
+Gauss-Hermite rule (weights 1/6, 2/3, 1/6; the centre node moves nothing)."""
+
+
+def held_refit_variance(run, units, subset, theta, free, prior_theta, held_sd, inv_sigma, mu,
+                        prior_isd, opts) -> np.ndarray:
+    """Variance (U, 8 free, 8 held) the held parameters add to the free ones' estimates.
+
+    A held value is an assumption: off by ``d``, it moves the free estimates by some
+    ``f(d)``. With ``d ~ N(0, held_sd^2)`` the added variance is ``E[f(d)^2]``, taken by
+    the 3-point Gauss-Hermite rule, ``(f(+sqrt(3) sd)^2 + f(-sqrt(3) sd)^2) / 6``: each
+    held value is moved to both outer nodes and everything free is refitted (one batched
+    solve, exact model, the fit's noise weights), against a reference refit at the held
+    value itself. Refitting, not a linear propagation ``G d`` (``G = -I_ff^-1 I_fh``): near
+    a kink the free estimates respond to a held breakpoint a few degrees away differently
+    from what its derivative at the held value says (measured at 40 trials and 3 deg
+    noise, 320 subjects: alpha's coverage among subjects with c1 held 0.57 under linear
+    propagation, 0.68 with these refits; benchmarks/README.md).
+    A node that the chain order or the domain does not allow is moved only as far as they
+    do (a conservative shortfall, never an extrapolation).
+    """
+    sd = np.where(np.isfinite(held_sd), held_sd, 0.0)
+    moved = ~free & (sd > 0) & free.any(axis=1)[:, None]
+    blocks = _blocks(2 * moved.sum(axis=1) + 1)
+    if len(blocks) == 1:
+        return _held_block(run, units, subset, theta, free, prior_theta, sd, moved, inv_sigma,
+                           mu, prior_isd, opts)
+    return np.concatenate([
+        _held_block(run, subset(units, idx), subset, theta[idx], free[idx], prior_theta[idx],
+                    sd[idx], moved[idx], inv_sigma[idx], mu[idx], prior_isd[idx], opts)
+        for idx in blocks])
+
+
+def _held_block(run, units, subset, theta, free, prior_theta, sd, moved, inv_sigma, mu,
+                prior_isd, opts):
+    u = theta.shape[0]
+    extra = np.zeros((u, S.N_PARAMS, S.N_PARAMS))
+    cells = np.argwhere(moved)
+    if len(cells) == 0:
+        return extra
+    ui = np.repeat(cells[:, 0], 2)
+    ki = np.repeat(cells[:, 1], 2)
+    vals = prior_theta[ui, ki] + np.tile([-GH_NODE, GH_NODE], len(cells)) * sd[ui, ki]
+    fixed = np.array(prior_theta, dtype=float)
+    lo_b, hi_b = _held_room(fixed, free)
+    vals = np.clip(vals, np.maximum(_DOMAIN[ki, 0], lo_b[ui, ki]),
+                   np.minimum(_DOMAIN[ki, 1], hi_b[ui, ki]))
+    ref_units = np.unique(cells[:, 0])
+    units_p = np.concatenate([ui, ref_units])
+    free_p = np.array(free[units_p], copy=True)
+    fixed_p = np.array(fixed[units_p], copy=True)
+    start = np.where(free, theta, fixed)[units_p]
+    r = np.arange(len(ui))
+    fixed_p[r, ki] = vals
+    start[r, ki] = vals
+    _order(start, free_p, fixed_p)
+    o = run(subset(units, units_p), free_p, fixed_p, inv_sigma[units_p], mu[units_p],
+            prior_isd[units_p], start[:, None, :], profile_opts(opts), chunk_units=CHUNK_ROWS)
+    th = np.asarray(o["theta"], dtype=float)
+    ok = np.isfinite(th).all(axis=1)
+    ref = {i: (th[len(ui) + j] if ok[len(ui) + j] else None) for j, i in enumerate(ref_units)}
+    for c, (i, h) in enumerate(cells):
+        f = free[i]
+        if ref[i] is None:  # the reference refit failed: nothing to measure against
+            extra[i, f, h] = np.nan
+            continue
+        d = [th[2 * c + s] - ref[i] for s in (0, 1) if ok[2 * c + s]]
+        if len(d) < 2:  # a node that failed to solve: the other node stands for both
+            d = d * 2 if d else [np.full(S.N_PARAMS, np.nan)] * 2
+        extra[i, f, h] = (d[0][f] ** 2 + d[1][f] ** 2) / 6.0
+    return extra
+
+
+def _held_room(fixed, free):
+    """Per breakpoint, how far a held value may move (U, 8 lower, U, 8 upper): it stays
+    above the held breakpoints below it and under the held ones above it (a gap of
+    ``_MIN_GAP`` + 0.5 per step); free breakpoints are nudged by :func:`_order` instead."""
+    lo = np.full(fixed.shape, -np.inf)
+    hi = np.full(fixed.shape, np.inf)
+    gap = S._MIN_GAP + 0.5
+    for idx in ((0, 1, 2, 3), (4, 5)):
+        for j, k in enumerate(idx):
+            for m in range(len(idx)):
+                km = idx[m]
+                if m < j:
+                    lo[:, k] = np.where(~free[:, km], np.maximum(lo[:, k], fixed[:, km] + (j - m) * gap), lo[:, k])
+                elif m > j:
+                    hi[:, k] = np.where(~free[:, km], np.minimum(hi[:, k], fixed[:, km] - (m - j) * gap), hi[:, k])
+    return lo, hi
+

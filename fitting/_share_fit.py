@@ -487,38 +487,6 @@ def held_spread(theta, std, ident, free, held_value):
     return sd, source
 
 
-def _held_variance(out, free, n_valid, n_off, held_sd):
-    """Variance (U, 8) the held parameters add to the free ones' estimates.
-
-    Holding ``h`` at a value that is off by ``d`` moves the free estimates by ``G d``,
-    ``G = -I_ff^-1 I_fh`` (``I`` the information of the fit: data and pooling prior);
-    a held value uncertain by ``held_sd`` adds ``G diag(held_sd^2) G^T`` to their
-    covariance (linear propagation). Returned per held parameter: (U, 8 free, 8 held)
-    variances, summed over the last axis for the total. The data's own curvature along a held parameter is
-    not used to narrow ``held_sd``: it is held because that curvature is not trusted (a
-    kink with too few trials on one side)."""
-    u = free.shape[0]
-    extra = np.zeros((u, S.N_PARAMS, S.N_PARAMS))  # [unit, free parameter, held parameter]
-    n_off = np.broadcast_to(np.asarray(n_off), (u,))
-    for i in range(u):
-        f = free[i]
-        h = ~f & np.isfinite(held_sd[i]) & (held_sd[i] > 0)
-        if not f.any() or not h.any():
-            continue
-        dof = max(int(n_valid[i]) - int(f.sum()) - int(n_off[i]), 1)
-        m = max(float(out["dpsi_mean"][i]), 1e-3)
-        s2 = max(float(out["psi2"][i]) / dof / m ** 2, 1e-12)
-        info = np.asarray(out["jtj_data"][i], dtype=float) / s2
-        i_ff = info[np.ix_(f, f)] + np.diag(np.asarray(out["prior_info"][i], dtype=float)[f])
-        i_fh = info[np.ix_(f, h)]
-        try:
-            g = -np.linalg.solve(i_ff, i_fh)
-        except np.linalg.LinAlgError:
-            g = -np.linalg.pinv(i_ff) @ i_fh
-        extra[i, np.ix_(f, h)[0], np.ix_(f, h)[1]] = (g ** 2) * (held_sd[i, h] ** 2)[None, :]
-    return extra
-
-
 def _intervals(theta, std):
     lo = theta - 1.959963984540054 * std
     hi = theta + 1.959963984540054 * std
@@ -544,7 +512,8 @@ def fit_share(table, *, by: str = "subject", pooling: str | None = None, info=No
     parametric bootstrap refits (percentile intervals replace the Gauss-Newton
     ones). ``pad_trials`` / ``pad_units``: pad to at least this many trials per
     unit / units, so that fits of different sizes share one compiled solver
-    (padding carries zero weight). Returns a :class:`FitResult`.
+    (padding carries zero weight). ``intervals``: ``"profile"`` (profile likelihood,
+    the default) or ``"wald"`` (Gauss-Newton). Returns a :class:`FitResult`.
     """
     from ._tables import check_table, settled_endpoints
 
@@ -691,7 +660,10 @@ def fit_share(table, *, by: str = "subject", pooling: str | None = None, info=No
     std_data = std * np.sqrt(inflate)
     std = std_data
     held_sd, held_source = held_spread(theta, std, ident, free, prior_theta)
-    held_parts = _held_variance(out, free, n_valid, n_off, held_sd)
+    from ._profile import held_refit_variance
+
+    held_parts = held_refit_variance(_run, units, _subset_units, theta, free, prior_theta,
+                                     held_sd, 1.0 / fit_sigma, mu_p, isd_p, opts)
     held_var = held_parts.sum(axis=2)
     std = np.sqrt(std ** 2 + held_var)
     # Identified means constrained by the data: not when the interval is mostly what the
@@ -729,6 +701,7 @@ def fit_share(table, *, by: str = "subject", pooling: str | None = None, info=No
         hi = np.where(pm, theta + np.sqrt(inflate * (profile.hi - theta) ** 2 + z2), hi)
         lo[:, 6:] = np.clip(lo[:, 6:], 0.0, 1.0)
         hi[:, 6:] = np.clip(hi[:, 6:], 0.0, 1.0)
+        lo[:, :6] = np.maximum(lo[:, :6], 0.0)
     out_of_range = free & ((theta < HUMAN_RANGE[:, 0]) | (theta > HUMAN_RANGE[:, 1]))
 
     resid, _, offsets = _residuals(units, theta, opts)
