@@ -272,36 +272,41 @@ Gauss-Hermite rule (weights 1/6, 2/3, 1/6; the centre node moves nothing)."""
 
 
 def held_refit_variance(run, units, subset, theta, free, prior_theta, held_sd, inv_sigma, mu,
-                        prior_isd, opts) -> np.ndarray:
+                        prior_isd, n_valid, n_off, limits, opts) -> np.ndarray:
     """Variance (U, 8 free, 8 held) the held parameters add to the free ones' estimates.
 
     A held value is an assumption: off by ``d``, it moves the free estimates by some
     ``f(d)``. With ``d ~ N(0, held_sd^2)`` the added variance is ``E[f(d)^2]``, taken by
-    the 3-point Gauss-Hermite rule, ``(f(+sqrt(3) sd)^2 + f(-sqrt(3) sd)^2) / 6``: each
+    the 3-point Gauss-Hermite rule (nodes 0 and +-sqrt(3) sd, weights 2/3 and 1/6): each
     held value is moved to both outer nodes and everything free is refitted (one batched
     solve, exact model, the fit's noise weights), against a reference refit at the held
-    value itself. Refitting, not a linear propagation ``G d`` (``G = -I_ff^-1 I_fh``): near
-    a kink the free estimates respond to a held breakpoint a few degrees away differently
-    from what its derivative at the held value says (measured at 40 trials and 3 deg
-    noise, 320 subjects: alpha's coverage among subjects with c1 held 0.57 under linear
-    propagation, 0.68 with these refits; benchmarks/README.md).
-    A node that the chain order or the domain does not allow is moved only as far as they
-    do (a conservative shortfall, never an extrapolation).
+    value itself. Each node's weight is also multiplied by the likelihood ratio of its
+    refit against the reference, ``exp(-LR / 2)``, so a held value the data themselves
+    rule out (b3 moved below trials whose torso did not turn) adds nothing, while one
+    they cannot see (b3 moved beyond the last trial) adds its full effect: the held
+    value is averaged over its spread as the data leave it. Refitting, not a linear
+    propagation ``G d`` (``G = -I_ff^-1 I_fh``): near a kink the free estimates respond
+    to a held breakpoint a few degrees away differently from what its derivative at the
+    held value says. Nodes stay inside ``limits`` (8, 2), the plausible human range, and
+    the chain order; a node clipped there moves only as far as they allow.
     """
     sd = np.where(np.isfinite(held_sd), held_sd, 0.0)
     moved = ~free & (sd > 0) & free.any(axis=1)[:, None]
     blocks = _blocks(2 * moved.sum(axis=1) + 1)
+    n_off = np.broadcast_to(np.asarray(n_off), (theta.shape[0],))
+    n_valid = np.asarray(n_valid)
     if len(blocks) == 1:
         return _held_block(run, units, subset, theta, free, prior_theta, sd, moved, inv_sigma,
-                           mu, prior_isd, opts)
+                           mu, prior_isd, n_valid, n_off, limits, opts)
     return np.concatenate([
         _held_block(run, subset(units, idx), subset, theta[idx], free[idx], prior_theta[idx],
-                    sd[idx], moved[idx], inv_sigma[idx], mu[idx], prior_isd[idx], opts)
+                    sd[idx], moved[idx], inv_sigma[idx], mu[idx], prior_isd[idx],
+                    n_valid[idx], n_off[idx], limits, opts)
         for idx in blocks])
 
 
 def _held_block(run, units, subset, theta, free, prior_theta, sd, moved, inv_sigma, mu,
-                prior_isd, opts):
+                prior_isd, n_valid, n_off, limits, opts):
     u = theta.shape[0]
     extra = np.zeros((u, S.N_PARAMS, S.N_PARAMS))
     cells = np.argwhere(moved)
@@ -312,8 +317,12 @@ def _held_block(run, units, subset, theta, free, prior_theta, sd, moved, inv_sig
     vals = prior_theta[ui, ki] + np.tile([-GH_NODE, GH_NODE], len(cells)) * sd[ui, ki]
     fixed = np.array(prior_theta, dtype=float)
     lo_b, hi_b = _held_room(fixed, free)
-    vals = np.clip(vals, np.maximum(_DOMAIN[ki, 0], lo_b[ui, ki]),
-                   np.minimum(_DOMAIN[ki, 1], hi_b[ui, ki]))
+    lim = np.asarray(limits, dtype=float)
+    vals = np.clip(vals, np.maximum(np.maximum(_DOMAIN[ki, 0], lim[ki, 0]), lo_b[ui, ki]),
+                   np.minimum(np.minimum(_DOMAIN[ki, 1], lim[ki, 1]), hi_b[ui, ki]))
+    # a held value already outside the limits is not pulled back across its own value
+    vals = np.where(np.tile([-1.0, 1.0], len(cells)) * (vals - prior_theta[ui, ki]) < 0,
+                    prior_theta[ui, ki], vals)
     ref_units = np.unique(cells[:, 0])
     units_p = np.concatenate([ui, ref_units])
     free_p = np.array(free[units_p], copy=True)
@@ -326,17 +335,31 @@ def _held_block(run, units, subset, theta, free, prior_theta, sd, moved, inv_sig
     o = run(subset(units, units_p), free_p, fixed_p, inv_sigma[units_p], mu[units_p],
             prior_isd[units_p], start[:, None, :], profile_opts(opts), chunk_units=CHUNK_ROWS)
     th = np.asarray(o["theta"], dtype=float)
-    ok = np.isfinite(th).all(axis=1)
-    ref = {i: (th[len(ui) + j] if ok[len(ui) + j] else None) for j, i in enumerate(ref_units)}
+    loss = np.asarray(o["loss"], dtype=float)
+    ok = np.isfinite(th).all(axis=1) & np.isfinite(loss)
+    row_of = {i: len(ui) + j for j, i in enumerate(ref_units)}
+    p = free.sum(axis=1)
+    dof = np.maximum(n_valid - p - n_off, 1)
+    mbar = np.maximum(np.asarray(o["dpsi_mean"], dtype=float), 1e-3)
+    psi2 = np.asarray(o["psi2"], dtype=float)
     for c, (i, h) in enumerate(cells):
         f = free[i]
-        if ref[i] is None:  # the reference refit failed: nothing to measure against
+        j0 = row_of[i]
+        if not ok[j0]:  # the reference refit failed: nothing to measure against
             extra[i, f, h] = np.nan
             continue
-        d = [th[2 * c + s] - ref[i] for s in (0, 1) if ok[2 * c + s]]
-        if len(d) < 2:  # a node that failed to solve: the other node stands for both
-            d = d * 2 if d else [np.full(S.N_PARAMS, np.nan)] * 2
-        extra[i, f, h] = (d[0][f] ** 2 + d[1][f] ** 2) / 6.0
+        scale = max(psi2[j0] / dof[i] / mbar[j0], 1e-12)  # s^2 mean(psi'), as the profile
+        num = np.zeros(int(f.sum()))
+        den = 2.0 / 3.0
+        for s_ in (0, 1):
+            j = 2 * c + s_
+            if not ok[j]:
+                continue
+            lr = 2.0 * max(loss[j] - loss[j0], 0.0) / scale
+            w = np.exp(-0.5 * min(lr, 700.0)) / 6.0
+            num += w * (th[j, f] - th[j0, f]) ** 2
+            den += w
+        extra[i, f, h] = num / den
     return extra
 
 

@@ -325,8 +325,17 @@ def judge_identified(units: UnitData, theta, std, free, reasons):
                     region = "where the head takes a share (|yaw| > b1 or |pitch| > c1)"
                 if n < MIN_TRIALS_SIDE:
                     why = f"fewer than {MIN_TRIALS_SIDE} trials {region}"
+            if not why and k < 6:
+                # the ramp this breakpoint bounds must hold a trial: with none between the
+                # pair, only the gap between two trials is known, not where in it each lies
+                pair = {0: 1, 1: 0, 2: 3, 3: 2, 4: 5, 5: 4}[k]
+                lo_v, hi_v = sorted((v, float(theta[i, pair])))
+                a, ok = (ay[i], yaw_ok[i]) if k < 4 else (ap[i], pitch_ok[i])
+                if free[i, pair] and not ((a > lo_v) & (a < hi_v) & ok).any():
+                    why = (f"no trial between the fitted {PARAM_LABELS[min(k, pair)]} and "
+                           f"{PARAM_LABELS[max(k, pair)]} (the ramp they bound)")
             if not why:
-                if not np.isfinite(sd):
+                if not np.isfinite(sd) or sd <= 1e-9:
                     why = "the data do not bound it (no curvature of the fit along it)"
                 elif sd > UNIDENTIFIED_STD[k]:
                     why = (f"95% interval wider than +-{z * UNIDENTIFIED_STD[k]:.3g}"
@@ -644,64 +653,88 @@ def fit_share(table, *, by: str = "subject", pooling: str | None = None, info=No
         notes.append("partial pooling: each subject is shrunk toward its group's median "
                      "(prior width tau per parameter from the between-subject spread)")
 
-    theta = np.array(out["theta"], dtype=float)
-    failed = ~np.isfinite(theta).all(axis=1) | ~np.isfinite(out["loss"]) | (
-        np.asarray(out["gap"]) > FAILED_GAP)
-    # Channel noise known only from this unit's residuals: the sandwich says how much
-    # wider a parameter's interval must be than the pooled scale makes it.
-    from ._profile import sandwich_ratio
+    # Intervals. When a profile fit finds a lower loss than the estimate (the solve ended
+    # in a local optimum), that unit is refitted from there and everything below is
+    # computed again, once, so the estimate written is the best optimum found.
+    ident_in, reasons_in, std_in = ident, reasons, std
+    refitted = np.zeros(u, dtype=bool)
+    for attempt in (0, 1):
+        ident, reasons = ident_in.copy(), reasons_in.copy()
+        std = std_in
+        if refitted.any():  # what the new optimum's data constrain
+            r2 = reasons_in.copy()
+            j2 = judge_identified(units, out["theta"], std, free, r2)
+            ident[refitted] = ident_in[refitted] & j2[refitted]
+            reasons[refitted] = r2[refitted]
+        theta = np.array(out["theta"], dtype=float)
+        failed = ~np.isfinite(theta).all(axis=1) | ~np.isfinite(out["loss"]) | (
+            np.asarray(out["gap"]) > FAILED_GAP)
+        # Channel noise known only from this unit's residuals: the sandwich says how much
+        # wider a parameter's interval must be than the pooled scale makes it.
+        from ._profile import sandwich_ratio
 
-    fit_sigma = np.asarray(out.get("sigma", sigma), dtype=float)
-    inflate = sandwich_ratio(units, np.asarray(out["theta"], float), free, 1.0 / fit_sigma,
-                             np.asarray(out["prior_info"], float), opts, opts.fit_offsets)
-    inflate = np.where(np.isfinite(inflate), np.maximum(inflate, 1.0), 1.0)
-    # What the held values leave uncertain goes into the free parameters' intervals.
-    std_gn = std
-    std_data = std * np.sqrt(inflate)
-    std = std_data
-    held_sd, held_source = held_spread(theta, std, ident, free, prior_theta)
-    from ._profile import held_refit_variance
+        fit_sigma = np.asarray(out.get("sigma", sigma), dtype=float)
+        inflate = sandwich_ratio(units, np.asarray(out["theta"], float), free, 1.0 / fit_sigma,
+                                 np.asarray(out["prior_info"], float), opts, opts.fit_offsets)
+        inflate = np.where(np.isfinite(inflate), np.maximum(inflate, 1.0), 1.0)
+        # What the held values leave uncertain goes into the free parameters' intervals.
+        std_gn = std
+        std_data = std * np.sqrt(inflate)
+        std = std_data
+        held_sd, held_source = held_spread(theta, std, ident, free, prior_theta)
+        from ._profile import held_refit_variance
 
-    held_parts = held_refit_variance(_run, units, _subset_units, theta, free, prior_theta,
-                                     held_sd, 1.0 / fit_sigma, mu_p, isd_p, opts)
-    held_var = held_parts.sum(axis=2)
-    std = np.sqrt(std ** 2 + held_var)
-    # Identified means constrained by the data: not when the interval is mostly what the
-    # held values leave open (more than HELD_DOMINATES x the data's own variance).
-    widened = free & ident & ((std > UNIDENTIFIED_STD) | (held_var > HELD_DOMINATES * std_data ** 2))
-    for i, k in zip(*np.nonzero(widened)):
-        ident[i, k] = False
-        big = [j for j in np.argsort(-held_parts[i, k]) if held_parts[i, k, j] > 0.1 * held_var[i, k]]
-        names = " and ".join(PARAM_LABELS[j] for j in big[:3])
-        unit = " deg" if k < 6 else ""
-        if std[i, k] > UNIDENTIFIED_STD[k]:
-            reasons[i, k] = (f"with the held {names} uncertain, its 95% interval is wider than "
-                             f"+-{1.959963984540054 * UNIDENTIFIED_STD[k]:.3g}{unit}")
-        else:
-            reasons[i, k] = (f"its value rests on the held {names} more than on the data "
-                             f"(interval +-{1.959963984540054 * std[i, k]:.3g}{unit} with "
-                             f"{names} uncertain, +-{1.959963984540054 * std_data[i, k]:.3g}"
-                             f"{unit} if they were known)")
-    shown = ident & free & ~failed[:, None]
-    std = np.where(shown & np.isfinite(std), std, np.nan)
-    theta[:, 6:] = np.clip(theta[:, 6:], 0.0, 1.0)
-    lo, hi = _intervals(theta, std)
-    lo = np.where(np.isfinite(std), lo, np.nan)
-    hi = np.where(np.isfinite(std), hi, np.nan)
-    profile = None
-    if intervals == "profile":
-        from ._profile import profile_intervals
+        held_parts = held_refit_variance(_run, units, _subset_units, theta, free, prior_theta,
+                                         held_sd, 1.0 / fit_sigma, mu_p, isd_p, n_valid, n_off,
+                                         HUMAN_RANGE, opts)
+        held_var = held_parts.sum(axis=2)
+        std = np.sqrt(std ** 2 + held_var)
+        # Identified means constrained by the data: not when the interval is mostly what the
+        # held values leave open (more than HELD_DOMINATES x the data's own variance).
+        widened = free & ident & ((std > UNIDENTIFIED_STD) | (held_var > HELD_DOMINATES * std_data ** 2))
+        for i, k in zip(*np.nonzero(widened)):
+            ident[i, k] = False
+            big = [j for j in np.argsort(-held_parts[i, k]) if held_parts[i, k, j] > 0.1 * held_var[i, k]]
+            names = " and ".join(PARAM_LABELS[j] for j in big[:3])
+            unit = " deg" if k < 6 else ""
+            if std[i, k] > UNIDENTIFIED_STD[k]:
+                reasons[i, k] = (f"with the held {names} uncertain, its 95% interval is wider than "
+                                 f"+-{1.959963984540054 * UNIDENTIFIED_STD[k]:.3g}{unit}")
+            else:
+                reasons[i, k] = (f"its value rests on the held {names} more than on the data "
+                                 f"(interval +-{1.959963984540054 * std[i, k]:.3g}{unit} with "
+                                 f"{names} uncertain, +-{1.959963984540054 * std_data[i, k]:.3g}"
+                                 f"{unit} if they were known)")
+        shown = ident & free & ~failed[:, None]
+        std = np.where(shown & np.isfinite(std), std, np.nan)
+        theta[:, 6:] = np.clip(theta[:, 6:], 0.0, 1.0)
+        lo, hi = _intervals(theta, std)
+        lo = np.where(np.isfinite(std), lo, np.nan)
+        hi = np.where(np.isfinite(std), hi, np.nan)
+        profile = None
+        if intervals == "profile":
+            from ._profile import profile_intervals
 
-        profile = profile_intervals(_run, units, _subset_units, np.asarray(out["theta"], float),
-                                    std_gn, free, shown, prior_theta, 1.0 / fit_sigma, mu_p,
-                                    isd_p, out, n_valid, n_off, opts)
-        pm = np.isfinite(profile.lo) & np.isfinite(profile.hi)
-        z2 = 1.959963984540054 ** 2 * held_var
-        lo = np.where(pm, theta - np.sqrt(inflate * (theta - profile.lo) ** 2 + z2), lo)
-        hi = np.where(pm, theta + np.sqrt(inflate * (profile.hi - theta) ** 2 + z2), hi)
-        lo[:, 6:] = np.clip(lo[:, 6:], 0.0, 1.0)
-        hi[:, 6:] = np.clip(hi[:, 6:], 0.0, 1.0)
-        lo[:, :6] = np.maximum(lo[:, :6], 0.0)
+            profile = profile_intervals(_run, units, _subset_units, np.asarray(out["theta"], float),
+                                        std_gn, free, shown, prior_theta, 1.0 / fit_sigma, mu_p,
+                                        isd_p, out, n_valid, n_off, opts)
+            pm = np.isfinite(profile.lo) & np.isfinite(profile.hi)
+            z2 = 1.959963984540054 ** 2 * held_var
+            lo = np.where(pm, theta - np.sqrt(inflate * (theta - profile.lo) ** 2 + z2), lo)
+            hi = np.where(pm, theta + np.sqrt(inflate * (profile.hi - theta) ** 2 + z2), hi)
+            lo[:, 6:] = np.clip(lo[:, 6:], 0.0, 1.0)
+            hi[:, 6:] = np.clip(hi[:, 6:], 0.0, 1.0)
+            lo[:, :6] = np.maximum(lo[:, :6], 0.0)
+        if attempt or profile is None:
+            break
+        better = _refit_better(units, out, profile, free, prior_theta, fit_sigma, mu_p, isd_p,
+                               failed, opts)
+        if better is None:
+            break
+        refitted |= better
+        std_in = _covariance(out, free, n_valid, n_off)
+        notes.append(f"{int(better.sum())} unit(s) refitted from a lower optimum that their "
+                     "profile likelihood found (the first solve had ended in a local optimum)")
     out_of_range = free & ((theta < HUMAN_RANGE[:, 0]) | (theta > HUMAN_RANGE[:, 1]))
 
     resid, _, offsets = _residuals(units, theta, opts)
@@ -716,6 +749,7 @@ def fit_share(table, *, by: str = "subject", pooling: str | None = None, info=No
         endpoints=table, recordings=recordings, notes=notes)
     result.free = free
     result.profile = profile
+    result.refitted = refitted
     result.std_data = np.where(shown, std_data, np.nan)
     result.sandwich_ratio = inflate
     result.held_sd, result.held_source = held_sd, held_source
@@ -729,6 +763,38 @@ def fit_share(table, *, by: str = "subject", pooling: str | None = None, info=No
     if bootstrap:
         _bootstrap(result, int(bootstrap), seed, free, out)
     return result
+
+
+BETTER_TOL = 1e-3
+"""A profile fit whose loss is lower than the estimate's by more than this (whitened loss
+units; a likelihood-ratio change of about 0.002) means the solve ended in a local optimum."""
+
+
+def _refit_better(units, out, profile, free, prior_theta, fit_sigma, mu, isd, failed, opts):
+    """Refit the units whose profile found a lower loss, from that point (exact model, the
+    fit's noise weights); where the refit ends lower than the estimate, its rows replace
+    the estimate's in ``out`` (in place). Returns the (U,) mask of replaced units, or None."""
+    from ._profile import CHUNK_ROWS, profile_opts
+
+    idx = np.nonzero((profile.better < -BETTER_TOL) & ~failed)[0]
+    if len(idx) == 0:
+        return None
+    start = np.where(free[idx], profile.better_theta[idx], prior_theta[idx])
+    o = _run(_subset_units(units, idx), free[idx], prior_theta[idx], 1.0 / fit_sigma[idx],
+             mu[idx], isd[idx], start[:, None, :], profile_opts(opts), chunk_units=CHUNK_ROWS)
+    gain = np.asarray(out["loss"], dtype=float)[idx] - np.asarray(o["loss"], dtype=float)
+    ok = np.isfinite(gain) & (gain > BETTER_TOL) & np.isfinite(o["theta"]).all(axis=1)
+    if not ok.any():
+        return None
+    take = idx[ok]
+    for key in out:
+        if key in o and key != "sigma":
+            arr = np.array(out[key], copy=True)
+            arr[take] = np.asarray(o[key])[ok]
+            out[key] = arr
+    mask = np.zeros(len(units.ids), dtype=bool)
+    mask[take] = True
+    return mask
 
 
 def _subset_units(units: UnitData, idx) -> UnitData:

@@ -257,8 +257,9 @@ def test_real_recordings_calibrate_end_to_end(real_calibration):
             assert "held" in note and ("b1_deg" in note or "b2_deg" in note), note
         assert int(rows.loc["b1_deg", "n_trials"]) >= 20
         b1.append(bool(rows.loc["b1_deg", "identified"]))
-        if not b1[-1]:
-            assert "beyond" in rows.loc["b1_deg", "note"]
+        if not b1[-1]:  # too few trials past the fitted kink, or a flat direction there
+            note = rows.loc["b1_deg", "note"]
+            assert "beyond" in note or "no curvature" in note, note
     assert any(b1)
 
 
