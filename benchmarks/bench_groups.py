@@ -6,7 +6,8 @@ drawn by ``gazeshare.data_synthetic.sample_cohort`` with the CLI's defaults
 the *null* cohorts both groups share one population; in the *effect* cohorts the
 older group's eye-only range is 4 deg smaller (b1 and b2; ``AgeGroup.eye_only_shift_deg``)
 and its head weight beta 0.03 lower (``beta_shift``). Every subject of every cohort is
-fitted in one batched unpooled solve (``fit_share(by="subject", pooling="none")``), then
+fitted in one batched unpooled solve (``fit_share(by="subject", pooling="none",
+intervals="wald")``), then
 each cohort gets :func:`gazeshare.fitting._groups.group_statistics`, as
 ``gazeshare calibrate --by group`` does.
 
@@ -89,7 +90,9 @@ def run_cohorts(sizes, counts, n_trials=200, log=print):
         big["group"] = big["group"].astype(str)
         t1 = time.perf_counter()
         clean, info = check_table(big, "bench", csv=False)
-        fit = fit_share(clean, info=info, by="subject", pooling="none")
+        # as `calibrate --by group` fits the subjects behind its statistics: the statistics
+        # read estimates and standard errors, not per-subject intervals
+        fit = fit_share(clean, info=info, by="subject", pooling="none", intervals="wald")
         t_fit = time.perf_counter() - t1
         cohort_of = np.array([u.rsplit("-", 1)[0] for u in fit.ids])
         for kind, cid in ids:

@@ -331,9 +331,10 @@ def judge_identified(units: UnitData, theta, std, free, reasons):
                 pair = {0: 1, 1: 0, 2: 3, 3: 2, 4: 5, 5: 4}[k]
                 lo_v, hi_v = sorted((v, float(theta[i, pair])))
                 a, ok = (ay[i], yaw_ok[i]) if k < 4 else (ap[i], pitch_ok[i])
-                if free[i, pair] and not ((a > lo_v) & (a < hi_v) & ok).any():
-                    why = (f"no trial between the fitted {PARAM_LABELS[min(k, pair)]} and "
-                           f"{PARAM_LABELS[max(k, pair)]} (the ramp they bound)")
+                if not ((a > lo_v) & (a < hi_v) & ok).any():
+                    why = (f"no trial between {PARAM_LABELS[min(k, pair)]} and "
+                           f"{PARAM_LABELS[max(k, pair)]} ({lo_v:.1f}-{hi_v:.1f} deg, the ramp "
+                           "they bound)")
             if not why:
                 if not np.isfinite(sd) or sd <= 1e-9:
                     why = "the data do not bound it (no curvature of the fit along it)"
@@ -494,6 +495,38 @@ def held_spread(theta, std, ident, free, held_value):
             sd[:, k] = wide
             source.append("human range")
     return sd, source
+
+
+def _held_variance(out, free, n_valid, n_off, held_sd):
+    """Variance (U, 8) the held parameters add to the free ones' estimates.
+
+    Holding ``h`` at a value that is off by ``d`` moves the free estimates by ``G d``,
+    ``G = -I_ff^-1 I_fh`` (``I`` the information of the fit: data and pooling prior);
+    a held value uncertain by ``held_sd`` adds ``G diag(held_sd^2) G^T`` to their
+    covariance (linear propagation). Returned per held parameter: (U, 8 free, 8 held)
+    variances, summed over the last axis for the total. The data's own curvature along a held parameter is
+    not used to narrow ``held_sd``: it is held because that curvature is not trusted (a
+    kink with too few trials on one side)."""
+    u = free.shape[0]
+    extra = np.zeros((u, S.N_PARAMS, S.N_PARAMS))  # [unit, free parameter, held parameter]
+    n_off = np.broadcast_to(np.asarray(n_off), (u,))
+    for i in range(u):
+        f = free[i]
+        h = ~f & np.isfinite(held_sd[i]) & (held_sd[i] > 0)
+        if not f.any() or not h.any():
+            continue
+        dof = max(int(n_valid[i]) - int(f.sum()) - int(n_off[i]), 1)
+        m = max(float(out["dpsi_mean"][i]), 1e-3)
+        s2 = max(float(out["psi2"][i]) / dof / m ** 2, 1e-12)
+        info = np.asarray(out["jtj_data"][i], dtype=float) / s2
+        i_ff = info[np.ix_(f, f)] + np.diag(np.asarray(out["prior_info"][i], dtype=float)[f])
+        i_fh = info[np.ix_(f, h)]
+        try:
+            g = -np.linalg.solve(i_ff, i_fh)
+        except np.linalg.LinAlgError:
+            g = -np.linalg.pinv(i_ff) @ i_fh
+        extra[i, np.ix_(f, h)[0], np.ix_(f, h)[1]] = (g ** 2) * (held_sd[i, h] ** 2)[None, :]
+    return extra
 
 
 def _intervals(theta, std):
@@ -682,11 +715,7 @@ def fit_share(table, *, by: str = "subject", pooling: str | None = None, info=No
         std_data = std * np.sqrt(inflate)
         std = std_data
         held_sd, held_source = held_spread(theta, std, ident, free, prior_theta)
-        from ._profile import held_refit_variance
-
-        held_parts = held_refit_variance(_run, units, _subset_units, theta, free, prior_theta,
-                                         held_sd, 1.0 / fit_sigma, mu_p, isd_p, n_valid, n_off,
-                                         HUMAN_RANGE, opts)
+        held_parts = _held_variance(out, free, n_valid, n_off, held_sd)
         held_var = held_parts.sum(axis=2)
         std = np.sqrt(std ** 2 + held_var)
         # Identified means constrained by the data: not when the interval is mostly what the
