@@ -387,3 +387,58 @@ def test_goodness_of_fit_names_data_the_model_does_not_describe(truth4):
     v = validate_against_paper(bad)
     # never "adequate"; a unit whose solve also did not converge is reported as failed
     assert set(v["model_fit"]) <= {"inadequate", "failed"}
+
+
+def test_a_breakpoint_pair_with_no_trial_in_its_ramp_is_not_identified():
+    """c1 and c2 fitted into the gap between two trials: only the gap is known."""
+    from gazeshare.fitting._share_fit import build_units, judge_identified
+
+    th = TRUTH_MEAN[None, :]
+    df = make_table(th, seed=21, noise_deg=1.0)
+    clean, _ = check_table(df, "t", csv=False)
+    units = build_units(clean, "subject")
+    ap = np.sort(np.abs(units.pitch[0, :units.n_trials[0]]))
+    j = int(np.argmax(np.diff(ap) * ((ap[:-1] > 6) & (ap[1:] < 30))))  # widest gap 6-30 deg
+    lo_gap, hi_gap = ap[j], ap[j + 1]
+    theta = np.array(PAPER_THETA, dtype=float)[None, :].copy()
+    theta[0, 4] = lo_gap + 0.25 * (hi_gap - lo_gap)
+    theta[0, 5] = lo_gap + 0.75 * (hi_gap - lo_gap)
+    std = np.full((1, 8), 0.1)
+    free = np.ones((1, 8), dtype=bool)
+    reasons = np.full((1, 8), "", dtype=object)
+    ident = judge_identified(units, theta, std, free, reasons)
+    assert not ident[0, 4] and not ident[0, 5]
+    assert "no trial between c1_deg and c2_deg" in reasons[0, 4]
+    # with a trial inside the ramp, the same check passes
+    theta[0, 5] = hi_gap + 0.5
+    reasons[:] = ""
+    ident = judge_identified(units, theta, std, free, reasons)
+    assert ident[0, 4], reasons[0, 4]
+
+
+def test_an_estimate_in_a_local_optimum_is_refitted_from_the_lower_one():
+    """_refit_better replaces a unit's solve by the refit from a lower point its profile
+    found, and leaves a unit alone where that point is not lower."""
+    from gazeshare.fitting import _share_fit as SF
+    from gazeshare.fitting._profile import Profile, profile_opts
+
+    truth = draw_truth(np.random.default_rng(22), 2)
+    df = make_table(truth, seed=22, noise_deg=1.0)
+    r = fit(df, by="subject", pooling="none")
+    units, free, u = r.units, r.free, len(r.ids)
+    sig = np.asarray(r.sigma_deg)
+    z = np.zeros((u, 8))
+    good = SF._run(units, free, r.prior, 1.0 / sig, z, z, r.theta[:, None, :],
+                   profile_opts(r.options))
+    # pretend the first solve had stopped 3 deg off in b2 for unit 0, at a higher loss
+    out = {k: np.array(v, copy=True) for k, v in good.items()}
+    out["theta"][0, 1] += 3.0
+    out["loss"][0] += 5.0
+    nan = np.full((u, 8), np.nan)
+    prof = Profile(nan, nan, nan.astype(bool), nan.astype(bool),
+                   better=np.array([-5.0, 0.0]), better_theta=r.theta.copy())
+    mask = SF._refit_better(units, out, prof, free, r.prior, sig, z, z,
+                            np.zeros(u, dtype=bool), r.options)
+    assert mask is not None and mask.tolist() == [True, False]
+    assert abs(out["theta"][0, 1] - r.theta[0, 1]) < 0.05
+    assert out["loss"][0] <= float(good["loss"][0]) + 1e-6
