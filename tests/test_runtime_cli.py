@@ -155,3 +155,23 @@ def test_run_uses_the_parameter_file(tmp_path, capsys):
     with open(trace, newline="") as fh:
         rows = list(csv.DictReader(fh))
     assert {(r["R"], r["L_s"]) for r in rows} == {("0.9000", "2.0000")}
+
+
+def test_a_cue_log_without_one_valid_cue_is_refused(tmp_path, capsys):
+    """Every line bad: one line naming the file and the first problem, exit 1, nothing
+    written; one valid line among them: replayed, the early warnings still printed."""
+    log = tmp_path / "allbad.jsonl"
+    log.write_text('{oops\n{"t": 1, "type": "teleport"}\n')
+    trace = tmp_path / "t.csv"
+    rc = main(["run", "--cues", str(log), "--trace", str(trace), "--seconds", "1"])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert rc == 1 and len(err) == 1, err
+    assert "allbad.jsonl: no valid cue in it (2 bad line(s), the first on line 1: " \
+           "malformed_json" in err[0]
+    assert not trace.exists() and list(tmp_path.iterdir()) == [log]
+    good = LOG.read_text().splitlines()[0]
+    log.write_text('{oops\n' + good + "\n")
+    rc = main(["run", "--cues", str(log), "--trace", str(trace), "--seconds", "1"])
+    out = capsys.readouterr()
+    assert rc == 0 and trace.exists()
+    assert out.err.count("warning:") == 1 and ":1: skipped bad cue (malformed_json)" in out.err
