@@ -119,6 +119,14 @@ def configure(p: argparse.ArgumentParser) -> None:
     add_force(p, "output files (--trace, --bvh, --timeline, --record-cues)")
 
 
+def _flush_first(cues, pending, say):
+    """The cues of a log; the warnings held back until its first valid cue go out then."""
+    for cue in cues:
+        while pending:
+            say(pending.pop(0))
+        yield cue
+
+
 def _no_valid_cue(parser, first) -> str:
     """One line for a cue log without a single valid cue: the count and the first problem
     (``first``: the parser's warning, ``SOURCE:LINE: skipped bad cue (KIND): WHAT; ...``)."""
@@ -252,7 +260,8 @@ def run(args) -> int:
         if args.timeline:
             recorder = TimelineRecorder()
             sinks.append(recorder)
-        cues = iter_cue_file(args.cues, parser) if args.cues else None
+        cues = _flush_first(iter_cue_file(args.cues, parser), pending, say) if args.cues \
+            else None
         seconds = args.seconds
         if seconds is None and cues is None and live is None:
             seconds = 10.0
