@@ -97,8 +97,8 @@ def test_special_files_and_odd_names_are_one_line(tmp_path, capsys):
         for flag in ("--params", "--scene", "--cues"):
             rc, _, err = _run(capsys, "run", flag, str(path), "--seconds", "0.1")
             assert len(err.strip().splitlines()) == 1, err
-            if path is odd and flag == "--cues":  # a bad cue: skipped and counted
-                assert rc == 0 and "two\\nlines.json:1: skipped bad cue" in err
+            if path is odd and flag == "--cues":  # its only line is bad: not a cue log
+                assert rc == 1 and "two\\nlines.json: no valid cue in it" in err, err
             else:
                 assert rc == 1
                 _one_error_line(err, path)
