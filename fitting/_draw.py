@@ -106,12 +106,14 @@ def _share(d):
     for ax, p in zip(axes[0], d["panels"]):
         if not p["measured"]:
             _not_measured(ax)
-        for col, xs, ys, coloured in p["points"]:
-            ax.plot(xs, ys, ".", ms=2.5 if coloured else 1.5, alpha=0.35 if coloured else 0.3,
-                    color=col, zorder=2 if coloured else 1)
+        # the measured points go over the fitted lines (beneath, the lines hid them where the
+        # fit follows the data, as on the head and torso panels): small, half transparent
         for col, y in p["lines"]:
-            ax.plot(grid, y, "-", lw=1.3, color=col, zorder=3)
-        ax.plot(grid, p["paper"], zorder=4, **_PAPER_STYLE)
+            ax.plot(grid, y, "-", lw=1.1, color=col, alpha=0.85, zorder=2)
+        ax.plot(grid, p["paper"], zorder=3, **_PAPER_STYLE)
+        for col, xs, ys, coloured in p["points"]:
+            ax.plot(xs, ys, ".", ms=3.0 if coloured else 1.5, alpha=0.5 if coloured else 0.3,
+                    color=col, mec="none", zorder=5 if coloured else 4)
         ax.set_title(p["name"], fontsize=10, y=_TITLE_Y)
         ax.set_xlabel(f"target {axis} (deg)")
         ax.set_ylabel(f"{p['name']} (deg)")
