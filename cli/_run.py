@@ -127,18 +127,12 @@ def _flush_first(cues, pending, say):
         yield cue
 
 
-def _no_valid_cue(parser, first) -> str:
-    """One line for a cue log without a single valid cue: the count and the first problem
-    (``first``: the parser's warning, ``SOURCE:LINE: skipped bad cue (KIND): WHAT; ...``)."""
-    src = parser.source
-    rest = first[len(src):] if first.startswith(src) else first
-    where, _, what = rest.partition(": skipped bad cue ")
-    what = what.split("; further '")[0]
-    if what.startswith("(") and "): " in what:  # "(kind): message" -> "kind: message"
-        what = what[1:].replace("): ", ": ", 1)
+def _no_valid_cue(parser) -> str:
+    """One line for a cue log without a single valid cue: the count and the first problem."""
+    where, kind, what = parser.first_bad or ("", "", "see above")
     line = f", the first on line {where.lstrip(':')}" if where.lstrip(":").isdigit() else ""
-    return (f"{src}: no valid cue in it ({parser.bad_total} bad line(s){line}: "
-            f"{what or 'see above'}); nothing was written")
+    return (f"{parser.source}: no valid cue in it ({parser.bad_total} bad line(s){line}: "
+            f"{kind}: {what}); nothing was written")
 
 
 def _output_files(args) -> list:
@@ -192,14 +186,11 @@ def run(args) -> int:
     from gazeshare.model._strict import one_line
 
     pending = []  # a cue log's warnings wait for its first valid cue (see below)
-    first_bad = []  # the first bad line's message, for a log that has no valid cue
 
     def say(message):
         print(f"gazeshare run: warning: {one_line(message)}", file=sys.stderr)
 
     def warn(message):
-        if not first_bad:
-            first_bad.append(one_line(message))
         if args.cues and not any(parser.counts.values()):
             pending.append(message)
             return
@@ -271,7 +262,7 @@ def run(args) -> int:
             if cues is not None and parser.bad_total and not any(parser.counts.values()):
                 # a file of nothing but bad lines is not a cue log: refused, nothing written
                 pending.clear()
-                raise InputError(_no_valid_cue(parser, first_bad[0] if first_bad else ""))
+                raise InputError(_no_valid_cue(parser))
             while pending:  # a log with valid cues: its early warnings, in order
                 say(pending.pop(0))
         except KeyboardInterrupt:

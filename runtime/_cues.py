@@ -160,9 +160,12 @@ class CueParser:
         self.bad = dict.fromkeys(BAD_CUE_KINDS, 0)
         self.counts = dict.fromkeys(CUE_TYPES, 0)
         self.last_t = -math.inf
+        self.first_bad = None  # (where, kind, message) of the first bad cue
 
     def _reject(self, kind, message, where):
         self.bad[kind] += 1
+        if self.first_bad is None:
+            self.first_bad = (where, kind, message)
         if self.bad[kind] == 1 and self.warn is not None:
             self.warn(f"{self.source}{where}: skipped bad cue ({kind}): {message}; "
                       f"further '{kind}' cues are counted silently")
