@@ -46,6 +46,15 @@ class Profile:
     better: np.ndarray  # (U,) lowest loss found by any profile fit minus the estimate's (< 0: a better optimum)
     better_theta: np.ndarray  # (U, 8) the parameters of that lowest profile fit
 
+    def with_rows(self, idx, part: "Profile") -> "Profile":
+        """This profile with the units ``idx`` replaced by ``part``'s rows."""
+        out = {}
+        for f in dataclasses.fields(self):
+            arr = np.array(getattr(self, f.name), copy=True)
+            arr[idx] = getattr(part, f.name)
+            out[f.name] = arr
+        return Profile(**out)
+
 
 def profile_opts(opts: S.SolverOptions) -> S.SolverOptions:
     """Solver options of a profile fit: warm start, final noise weights held, exact model."""

@@ -691,6 +691,7 @@ def fit_share(table, *, by: str = "subject", pooling: str | None = None, info=No
     # computed again, once, so the estimate written is the best optimum found.
     ident_in, reasons_in, std_in = ident, reasons, std
     refitted = np.zeros(u, dtype=bool)
+    profile = prev_shown = None
     for attempt in (0, 1):
         ident, reasons = ident_in.copy(), reasons_in.copy()
         std = std_in
@@ -740,13 +741,26 @@ def fit_share(table, *, by: str = "subject", pooling: str | None = None, info=No
         lo, hi = _intervals(theta, std)
         lo = np.where(np.isfinite(std), lo, np.nan)
         hi = np.where(np.isfinite(std), hi, np.nan)
-        profile = None
+        prev_profile, profile = profile, None
         if intervals == "profile":
             from ._profile import profile_intervals
 
-            profile = profile_intervals(_run, units, _subset_units, np.asarray(out["theta"], float),
-                                        std_gn, free, shown, prior_theta, 1.0 / fit_sigma, mu_p,
-                                        isd_p, out, n_valid, n_off, opts)
+            # again (after a refit), only the units whose profile inputs changed: the
+            # refitted ones and those whose shown parameters changed (the others' rows
+            # would come out the same: every refit row is solved on its own)
+            redo = np.ones(u, dtype=bool) if prev_profile is None else (
+                refitted | (shown != prev_shown).any(axis=1))
+            idx = np.nonzero(redo)[0]
+            sub = units if redo.all() else _subset_units(units, idx)
+            o_sub = out if redo.all() else {k: np.asarray(out[k])[idx]
+                                            for k in ("loss", "psi2", "dpsi_mean")}
+            part = profile_intervals(_run, sub, _subset_units,
+                                     np.asarray(out["theta"], float)[idx], std_gn[idx],
+                                     free[idx], shown[idx], prior_theta[idx],
+                                     (1.0 / fit_sigma)[idx], mu_p[idx], isd_p[idx], o_sub,
+                                     n_valid[idx], n_off[idx], opts)
+            profile = part if redo.all() else prev_profile.with_rows(idx, part)
+            prev_shown = shown
             pm = np.isfinite(profile.lo) & np.isfinite(profile.hi)
             z2 = 1.959963984540054 ** 2 * held_var
             lo = np.where(pm, theta - np.sqrt(inflate * (theta - profile.lo) ** 2 + z2), lo)
