@@ -785,7 +785,8 @@ def fit_share(table, *, by: str = "subject", pooling: str | None = None, info=No
         rms = np.sqrt(np.nanmean(resid ** 2, axis=(1, 2)))
     result = FitResult(
         level=by, pooling=pooling, ids=list(units.ids), theta=theta, std=std, ci_low=lo,
-        ci_high=hi, identified=ident & free, prior=prior_theta, sigma_deg=sigma,
+        ci_high=hi, identified=ident & free & ~failed[:, None],  # a failed fit identifies nothing
+        prior=prior_theta, sigma_deg=sigma,
         n_trials=np.asarray(units.n_trials), converged=np.asarray(out["converged"], bool),
         rms_deg=rms, offsets_deg=offsets, info=info, units=units, group_of=group_of, options=opts,
         fold_torso=units.fold,

@@ -228,6 +228,41 @@ def _logit(u):
     return np.log(u) - np.log1p(-u)
 
 
+def _domain_chain(xp, t, free, fixed, idx, limit):
+    """The breakpoints ``idx`` of ``t`` (a chain, lowest first) nudged into the solver's
+    domain (see :func:`_chain_values`): per breakpoint ``(value, lo, width, bounded)``,
+    ``lo`` its lower end, ``width`` the span up to its upper end where it has one
+    (``bounded``). Held values (``free`` false) are kept. ``xp``: numpy or jax.numpy."""
+    out, prev, n = [], None, len(idx)
+    for j, k in enumerate(idx):
+        lo = xp.full(t.shape[:-1], _B_MIN) if prev is None else prev + _MIN_GAP
+        hi = xp.full(t.shape[:-1], float(limit) if j == n - 1 else xp.inf)
+        if free is not None:
+            for m in range(j + 1, n):
+                km = idx[m]
+                hi = xp.minimum(hi, xp.where(free[..., km], xp.inf,
+                                             fixed[..., km] - (m - j) * _MIN_GAP))
+        bounded = xp.isfinite(hi)
+        width = xp.where(bounded, xp.maximum(xp.where(bounded, hi, 0.0) - lo, 1e-3), 1.0)
+        v = xp.maximum(t[..., k], lo + 1e-3)
+        v = xp.where(bounded, xp.minimum(v, lo + width * (1 - 1e-6)), v)
+        if free is not None:
+            v = xp.where(free[..., k], v, t[..., k])
+        out.append((v, lo, width, bounded))
+        prev = v
+    return out
+
+
+def feasible(theta, free, fixed):
+    """``theta`` (8,) moved into the solver's domain (JAX): held values exact, weights
+    within their bounds, breakpoints ordered with their minimum gaps."""
+    t = jnp.where(free, theta, fixed)
+    b = [v for v, *_ in _domain_chain(jnp, t, free, fixed, (0, 1, 2, 3), _YAW_LIMIT)]
+    c = [v for v, *_ in _domain_chain(jnp, t, free, fixed, (4, 5), _PITCH_LIMIT)]
+    w = jnp.clip(t[..., 6:8], _W_LOW + 1e-4, _W_HIGH - 1e-4)
+    return jnp.stack([*b, *c, w[..., 0], w[..., 1]], axis=-1)
+
+
 def raw_from_theta(theta, free=None, fixed=None):
     """Inverse of :func:`theta_from_raw` (numpy); values are nudged into the domain first.
 
@@ -240,27 +275,11 @@ def raw_from_theta(theta, free=None, fixed=None):
         t = np.where(free, t, fixed)
     raw = np.zeros_like(t)
     for idx, limit in (((0, 1, 2, 3), _YAW_LIMIT), ((4, 5), _PITCH_LIMIT)):
-        prev = None
-        for j, k in enumerate(idx):
-            lo = np.full(t.shape[:-1], _B_MIN) if prev is None else prev + _MIN_GAP
-            hi = np.full(t.shape[:-1], float(limit) if j == len(idx) - 1 else np.inf)
-            if free is not None:
-                for m in range(j + 1, len(idx)):
-                    km = idx[m]
-                    hi = np.minimum(hi, np.where(free[..., km], np.inf,
-                                                 fixed[..., km] - (m - j) * _MIN_GAP))
-            bounded = np.isfinite(hi)
-            width = np.where(bounded, np.maximum(np.where(bounded, hi, 0.0) - lo, 1e-3), 1.0)
-            v = np.maximum(t[..., k], lo + 1e-3)
-            v = np.where(bounded, np.minimum(v, lo + width * (1 - 1e-6)), v)
-            r_b = _logit((v - lo) / width)
-            r_u = _softplus_inv((v - lo) / _BP_SCALE)
-            r = np.where(bounded, r_b, r_u)
-            if free is not None:
-                v = np.where(free[..., k], v, t[..., k])
-                r = np.where(free[..., k], r, 0.0)
-            raw[..., k] = r
-            prev = v
+        for k, (v, lo, width, bounded) in zip(idx, _domain_chain(np, t, free, fixed, idx,
+                                                                 limit)):
+            r = np.where(bounded, _logit((v - lo) / width),
+                         _softplus_inv((v - lo) / _BP_SCALE))
+            raw[..., k] = r if free is None else np.where(free[..., k], r, 0.0)
     w = (np.clip(t[..., 6:8], _W_LOW + 1e-4, _W_HIGH - 1e-4) - _W_LOW) / (_W_HIGH - _W_LOW)
     raw[..., 6:8] = np.log(w) - np.log1p(-w)
     if free is not None:
@@ -525,10 +544,11 @@ def _solve_unit(starts_raw, data, free, fixed, opts: SolverOptions):
     jf = jac * free
     g, h = jf.T @ res, jf.T @ jf
     gap_pred = _newton_gap(g, h, free)
-    # On the exact piecewise model the quadratic prediction overstates the gain wherever
-    # the step would carry a breakpoint across trials (the Jacobian changes there), so the
-    # gap is the decrease the Gauss-Newton step (or half of it) actually realises, capped
-    # at the prediction: a unit is not called unconverged for a gain it cannot have.
+    # The quadratic prediction overstates the gain wherever the step would carry a
+    # breakpoint across trials (on the exact piecewise model the Jacobian changes there)
+    # or a parameter across a bound, so the gap is the decrease the Gauss-Newton step (or
+    # half of it) actually realises, capped at the prediction: a unit is not called
+    # unconverged for a gain it cannot have.
     a = h + jnp.diag(jnp.where(free, 1e-9 * (1.0 + jnp.diag(h)), 1.0))
     step = -jnp.where(free, jnp.linalg.solve(a, g), 0.0)
     loss0 = 0.5 * jnp.sum(res ** 2)
@@ -537,9 +557,13 @@ def _solve_unit(starts_raw, data, free, fixed, opts: SolverOptions):
         r = _unit_residuals(th, data, t_final, opts, exact)
         return 0.5 * jnp.sum(r ** 2)
 
-    realised = loss0 - jnp.minimum(_loss_at(theta + step), _loss_at(theta + 0.5 * step))
+    # The step is taken inside the domain: a parameter on a bound (alpha at its upper
+    # end, c2 one minimum gap above c1) cannot cross it, and the gain it would bring
+    # there is not one the unit can have either.
+    realised = loss0 - jnp.minimum(_loss_at(feasible(theta + step, free, fixed)),
+                                   _loss_at(feasible(theta + 0.5 * step, free, fixed)))
     realised = jnp.where(jnp.isfinite(realised), jnp.maximum(realised, 0.0), gap_pred)
-    gap = jnp.where(exact, jnp.minimum(gap_pred, realised), gap_pred)
+    gap = jnp.minimum(gap_pred, realised)
     return dict(raw=raw, theta=theta, jtj=jac.T @ jac, jtj_data=jac_w.T @ jac_w,
                 prior_info=prior_isd ** 2, psi2=psi2, dpsi_mean=dpsi_mean, rss_data=rss_data,
                 rss=jnp.sum(res ** 2), loss=0.5 * jnp.sum(res ** 2), steps=steps,

@@ -442,3 +442,25 @@ def test_an_estimate_in_a_local_optimum_is_refitted_from_the_lower_one():
     assert mask is not None and mask.tolist() == [True, False]
     assert abs(out["theta"][0, 1] - r.theta[0, 1]) < 0.05
     assert out["loss"][0] <= float(good["loss"][0]) + 1e-6
+
+
+def test_an_optimum_on_a_bound_is_converged_not_failed():
+    """Eyes that carry more than the whole shift (alpha 1.2, beyond the fitted range's
+    upper end 1.05) put the optimum on that bound: the Gauss-Newton step still on offer
+    points across it, a gain the unit cannot have, so the fit is converged, not failed."""
+    from gazeshare.fitting import _solver as S
+
+    rng = np.random.default_rng(5)
+    theta = np.array([15.0, 30.0, 50.0, 130.0, 10.0, 20.0, 1.2, 0.9])
+    n = 200
+    yaw, pitch = rng.uniform(-150, 150, n), rng.uniform(-40, 40, n)
+    obs = np.asarray(S.predict_exact(theta, yaw, pitch, np.ones(n)), dtype=float)
+    obs = obs + rng.standard_normal(obs.shape) * 1.0
+    df = pd.DataFrame({"subject": "s00", "trial": np.arange(n), "target_yaw_deg": yaw,
+                       "target_pitch_deg": pitch, "group": "g"})
+    for k, c in enumerate(CHANNELS):
+        df[c] = obs[:, k]
+    r = fit(df, by="subject", pooling="none")
+    assert r.theta[0, 6] == 1.0  # reported clipped to [0, 1]
+    assert not r.failed[0] and r.converged[0]
+    assert r.identified[0, 7]
