@@ -4,7 +4,7 @@ comparison only. Copied from fitting/_solver.py at commit 5452c5d (``_normal_eqs
 ``_lm_stage``); nothing in gazeshare imports it.
 
 ``old_loop()`` swaps it in for ``_solver._stage`` (the per-temperature solve), with a
-separately compiled ``solve_units``; on leaving, the optimistix build is back.
+separately compiled ``solve_scheduled``; on leaving, the optimistix build is back.
 """
 
 from __future__ import annotations
@@ -19,14 +19,14 @@ from gazeshare.fitting._optx_lm import newton_gap as _newton_gap
 from gazeshare.fitting._solver import GAP_TOL, _MAX_STEP, _raw_residuals
 
 
-def _normal_eqs(y, args, free, opts, exact=False):
+def _normal_eqs(y, args, free, opts):
     """Loss, gradient and Gauss-Newton matrix at raw ``y``: one forward-mode Jacobian.
 
     ``jacfwd`` pushes 8 tangents through the residuals (one per parameter): far
     cheaper than reverse mode over the ~1,400 residuals of a unit.
     """
     def fn(z):
-        r = _raw_residuals(z, args, opts, exact)
+        r = _raw_residuals(z, args, opts)
         return r, r
 
     jac, r = jax.jacfwd(fn, has_aux=True)(y)
@@ -34,7 +34,8 @@ def _normal_eqs(y, args, free, opts, exact=False):
     return 0.5 * (r @ r), jac.T @ r, jac.T @ jac
 
 
-def _lm_stage(raw0, data, temperature, free, fixed, opts, max_steps, tol=None, exact=False):
+def _lm_stage(raw0, data, temperature, free, fixed, opts, max_steps, tol=None, exact=False,
+              cap=None):
     """One Levenberg-Marquardt solve at a fixed temperature (own loop, see below).
 
     Marquardt-scaled damping on the 8 x 8 normal equations (Cholesky); a step is
@@ -43,17 +44,19 @@ def _lm_stage(raw0, data, temperature, free, fixed, opts, max_steps, tol=None, e
     ``tol`` (default ``GAP_TOL / 2``, whitened units), or after ``max_steps``. A
     warm start that already satisfies this costs one Jacobian and no step.
     ``exact``: the exact piecewise model instead of the smooth one (the final polish).
+    ``cap``: a traced step limit (at most ``max_steps``), as in ``_solver._stage``.
     """
-    args = (data, temperature, free, fixed)
+    args = (data, temperature, free, fixed, exact)
+    limit = max_steps if cap is None else cap
     y0 = jnp.where(free, raw0, 0.0)
-    f0, g0, h0 = _normal_eqs(y0, args, free, opts, exact)
+    f0, g0, h0 = _normal_eqs(y0, args, free, opts)
     tol = 0.5 * GAP_TOL if tol is None else tol
     done0 = _newton_gap(g0, h0, free) < tol
     lam0 = jnp.asarray(1e-3, dtype=f0.dtype)
 
     def cond(s):
         i, _, _, _, _, _, done = s
-        return (i < max_steps) & ~done
+        return (i < limit) & ~done
 
     def body(s):
         i, y, f, g, h, lam, done = s
@@ -69,7 +72,7 @@ def _lm_stage(raw0, data, temperature, free, fixed, opts, max_steps, tol=None, e
         # and no step longer than _MAX_STEP raw units (~30 deg) in any coordinate
         step = step * jnp.minimum(1.0, _MAX_STEP / (jnp.max(jnp.abs(step)) + 1e-12))
         y1 = y + step
-        f1, g1, h1 = _normal_eqs(y1, args, free, opts, exact)
+        f1, g1, h1 = _normal_eqs(y1, args, free, opts)
         pred = -(g @ step + 0.5 * step @ (h @ step))
         rho = (f - f1) / jnp.maximum(pred, 1e-30)
         take = jnp.isfinite(f1) & (rho > 1e-4) & (pred > 0)
@@ -86,24 +89,26 @@ def _lm_stage(raw0, data, temperature, free, fixed, opts, max_steps, tol=None, e
     return jnp.where(free, y, 0.0), i, done
 
 
-def _old_stage(raw0, data, temperature, free, fixed, opts, max_steps, tol=None, exact=False):
-    return _lm_stage(raw0, data, temperature, free, fixed, opts, max_steps, tol, exact)
+def _old_stage(raw0, data, temperature, free, fixed, opts, max_steps, tol=None, exact=False,
+               cap=None):
+    return _lm_stage(raw0, data, temperature, free, fixed, opts, max_steps, tol, exact, cap)
 
 
-_old_solve_units = jax.jit(
-    lambda starts_raw, data, free, fixed, opts: _SOLVE_UNITS(starts_raw, data, free, fixed, opts),
+_old_solve_scheduled = jax.jit(
+    lambda starts_raw, data, free, fixed, sched, opts: _SOLVE(starts_raw, data, free, fixed,
+                                                              sched, opts),
     static_argnames=("opts",))
-"""A jitted copy of ``solve_units`` with its own compile cache: traced (once per shape)
+"""A jitted copy of ``solve_scheduled`` with its own compile cache: traced (once per shape)
 while ``old_loop`` has swapped the hand-written loop in, so both builds stay compiled."""
-_SOLVE_UNITS = S.solve_units.__wrapped__
+_SOLVE = S.solve_scheduled.__wrapped__
 
 
 @contextlib.contextmanager
 def old_loop():
     """Within: fit_share runs the hand-written loop (same stages, same residuals)."""
-    stage, units = S._stage, S.solve_units
-    S._stage, S.solve_units = _old_stage, _old_solve_units
+    stage, units = S._stage, S.solve_scheduled
+    S._stage, S.solve_scheduled = _old_stage, _old_solve_scheduled
     try:
         yield
     finally:
-        S._stage, S.solve_units = stage, units
+        S._stage, S.solve_scheduled = stage, units

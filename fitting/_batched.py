@@ -119,7 +119,10 @@ def host_arrays(arrs):
     import numpy as np
 
     canon = jax.dtypes.canonicalize_dtype
-    return [np.ascontiguousarray(a, dtype=canon(np.asarray(a).dtype)) for a in arrs]
+    conv = lambda a: np.ascontiguousarray(a, dtype=canon(np.asarray(a).dtype))  # noqa: E731
+    if isinstance(arrs, dict):
+        return {k: conv(a) for k, a in arrs.items()}
+    return [conv(a) for a in arrs]
 
 
 def fetch(outs):

@@ -139,8 +139,9 @@ class ShareLM(optx.AbstractGaussNewton):
     search: GainRatioSearch
     verbose: object
     gap_tol: float
+    step_cap: object  # None, or a (traced) count of trial steps: a run-time max_steps
 
-    def __init__(self, free, gap_tol, *, max_step=3.0, linear_solver=None):
+    def __init__(self, free, gap_tol, *, max_step=3.0, linear_solver=None, step_cap=None):
         self.rtol = self.atol = 0.0  # unused: terminate() is the statistical rule
         self.norm = optx.max_norm
         self.descent = MarquardtDescent(free, max_step,
@@ -148,20 +149,34 @@ class ShareLM(optx.AbstractGaussNewton):
         self.search = GainRatioSearch()
         self.verbose = _quiet
         self.gap_tol = gap_tol
+        self.step_cap = step_cap
 
     def terminate(self, fn, y, args, options, state, tags):
         del fn, y, args, options, tags
         done = (state.descent_state.gap < self.gap_tol) | state.search_state.stalled
-        return ~state.first_step & done, state.result
+        rule = ~state.first_step & done
+        if self.step_cap is None:
+            return rule, state.result
+        # The run-time cap ends the loop where a static max_steps = cap + 1 would (after
+        # the first evaluation and cap trial steps), with the result that would give.
+        capped = state.num_steps >= self.step_cap + 1
+        ran_out = capped & ~rule & (state.result == optx.RESULTS.successful)
+        return rule | capped, optx.RESULTS.where(
+            ran_out, optx.RESULTS.nonlinear_max_steps_reached, state.result)
 
 
-def solve(fn, y0, args, free, gap_tol, max_steps, *, max_step=3.0, linear_solver=None):
+def solve(fn, y0, args, free, gap_tol, max_steps, *, max_step=3.0, linear_solver=None,
+          cap=None):
     """One solve of ``fn`` (residuals of raw parameters) from ``y0``.
 
-    Returns ``(y, trial_steps, ok)``: ``ok`` when the stopping rule fired (converged
-    or stalled) before ``max_steps`` trial steps, with a finite result.
+    ``max_steps`` (static) bounds the loop; ``cap`` (a traced count, at most
+    ``max_steps``) stops it as ``max_steps = cap`` would, without a compile per value.
+    ``gap_tol`` may be traced too. Returns ``(y, trial_steps, ok)``: ``ok`` when the
+    stopping rule fired (converged or stalled) before the step limit, with a finite
+    result.
     """
-    solver = ShareLM(free, gap_tol, max_step=max_step, linear_solver=linear_solver)
+    solver = ShareLM(free, gap_tol, max_step=max_step, linear_solver=linear_solver,
+                     step_cap=cap)
     sol = optx.least_squares(fn, solver, y0, args=args, max_steps=max_steps + 1, throw=False)
     steps = jnp.maximum(sol.stats["num_steps"] - 1, 0)
     return sol.value, steps, sol.result == optx.RESULTS.successful

@@ -374,6 +374,12 @@ def _run(units, free, prior_theta, inv_sigma, mu, prior_isd, starts_theta, opts,
     obs = np.where(valid, units.obs, 0.0)
     fixed = np.asarray(prior_theta, dtype=float)
     starts = S.raw_from_theta(starts_theta, free[:, None, :], fixed[:, None, :])  # (U, K, 8)
+    # One start (a warm start, a profile refit) is annealed as it is; several are ranked
+    # first. The start axis is padded (repeating the last: the ranking keeps the first of
+    # equal losses) to the fit's count, so both run one compiled program (_solver.schedule).
+    sched = _batched.host_arrays(S.schedule(opts, grid=starts.shape[1] > 1))
+    k_pad = S.start_count(starts.shape[1])
+    starts = np.pad(starts, [(0, 0), (0, k_pad - starts.shape[1]), (0, 0)], mode="edge")
     fold = np.full(u, float(units.fold))
     arrs = [units.yaw, units.pitch, units.importance, obs, w, inv_sigma, mu, prior_isd, fold,
             free, fixed, starts]
@@ -393,9 +399,9 @@ def _run(units, free, prior_theta, inv_sigma, mu, prior_isd, starts_theta, opts,
             sl = _pad_units(sl, step)
             sl[4][n_real:] = 0.0
         sl = _batched.host_arrays(sl)
-        outs.append(_batched.call("solve_units", S.solve_units,
-                                  (sl[11], tuple(sl[:9]), sl[9], sl[10]),
-                                  static={"opts": opts}, per_device=chunk))
+        outs.append(_batched.call("solve_units", S.solve_scheduled,
+                                  (sl[11], tuple(sl[:9]), sl[9], sl[10], sched),
+                                  static={"opts": S.program(opts)}, per_device=chunk))
     outs = _batched.fetch(outs)
     return {k: np.concatenate([o[k] for o in outs])[:u] for k in outs[0]}
 

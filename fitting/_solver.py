@@ -365,13 +365,22 @@ def _psi(r, loss, k):
     return r / (1.0 + u), (1.0 - u) / (1.0 + u) ** 2
 
 
+def _model(theta, data, temperature, exact):
+    """Model channels (N, 7): the exact piecewise model when ``exact``, else the smooth one
+    at ``temperature``. ``exact`` a Python bool (one model traced) or a traced bool (both
+    traced, one run: a ``lax.cond``, a real branch under ``vmap`` while it is unbatched)."""
+    yaw, pitch, imp, fold = data[0], data[1], data[2], data[8]
+    if isinstance(exact, (bool, np.bool_)):
+        return (predict_exact(theta, yaw, pitch, imp, fold) if exact
+                else predict(theta, yaw, pitch, imp, temperature, fold))
+    return jax.lax.cond(exact, lambda: predict_exact(theta, yaw, pitch, imp, fold),
+                        lambda: predict(theta, yaw, pitch, imp, temperature, fold))
+
+
 def _whitened(theta, data, temperature, opts: SolverOptions, exact=False):
     """Whitened, offset-projected residuals (N, 7) before the robust loss (0 where masked)."""
     yaw, pitch, imp, obs, w, inv_sigma, mu, prior_isd, fold = data
-    if exact:
-        pred = predict_exact(theta, yaw, pitch, imp, fold)
-    else:
-        pred = predict(theta, yaw, pitch, imp, temperature, fold)
+    pred = _model(theta, data, temperature, exact)
     d = (pred - obs) * w
     if opts.fit_offsets:
         count = jnp.maximum(jnp.sum(w, axis=0), 1.0)
@@ -386,8 +395,9 @@ def _unit_residuals(theta, data, temperature, opts: SolverOptions, exact=False):
     return jnp.concatenate([r.reshape(-1), (theta - mu) * prior_isd])
 
 
-def _raw_residuals(y, args, opts, exact=False):
-    data, temperature, free, fixed = args
+def _raw_residuals(y, args, opts):
+    """Residuals of raw ``y``; ``args = (data, temperature, free, fixed, exact)``."""
+    data, temperature, free, fixed, exact = args
     return _unit_residuals(theta_from_raw(y, free, fixed), data, temperature, opts, exact)
 
 
@@ -408,25 +418,28 @@ def _step_solver(name):
     return {"normal_cholesky": lx.Cholesky, "qr": lx.QR}[name]()
 
 
-def _stage(raw0, data, temperature, free, fixed, opts, max_steps, tol=None, exact=False):
+def _stage(raw0, data, temperature, free, fixed, opts, max_steps, tol=None, exact=False,
+           cap=None):
     """One Levenberg-Marquardt solve at a fixed temperature: :class:`._optx_lm.ShareLM`
     run by :func:`optimistix.least_squares`.
 
     Marquardt-scaled damping on the 8 x 8 normal equations, a step cap, and the
     statistical stopping rule: a unit stops when the Gauss-Newton step still on
     offer is worth less than ``tol`` (default ``GAP_TOL / 2``, whitened units), or
-    after ``max_steps`` trial steps. A warm start that already satisfies this costs
-    one Jacobian and no step. ``exact``: the exact piecewise model instead of the
-    smooth one (the final polish). Returns ``(raw, steps, ok)``.
+    after ``max_steps`` trial steps (static: the loop's bound), or after ``cap`` (a
+    traced count, at most ``max_steps``) if given. A warm start that already
+    satisfies this costs one Jacobian and no step. ``exact``: the exact piecewise
+    model instead of the smooth one (a bool, or a traced bool). Returns
+    ``(raw, steps, ok)``.
     """
     from . import _optx_lm  # imports optimistix: only when the solver is traced
 
     tol = 0.5 * GAP_TOL if tol is None else tol
-    fn = functools.partial(_raw_residuals, opts=opts, exact=exact)
+    fn = functools.partial(_raw_residuals, opts=opts)
     y0 = jnp.where(free, raw0, 0.0)
-    y, steps, ok = _optx_lm.solve(fn, y0, (data, temperature, free, fixed), free, tol,
+    y, steps, ok = _optx_lm.solve(fn, y0, (data, temperature, free, fixed, exact), free, tol,
                                   max_steps, max_step=_MAX_STEP,
-                                  linear_solver=_step_solver(opts.linear_solver))
+                                  linear_solver=_step_solver(opts.linear_solver), cap=cap)
     return jnp.where(free, y, 0.0), steps, ok
 
 
@@ -469,9 +482,8 @@ def _masked_median(x, ok, iters=24):
 
 def _channel_sigma(theta, data, temperature, old_inv_sigma, exact=False):
     """Robust noise sigma per channel (1.4826 MAD of the offset-free residuals)."""
-    yaw, pitch, imp, obs, w, inv_sigma, mu, prior_isd, fold = data
-    pred = (predict_exact(theta, yaw, pitch, imp, fold) if exact
-            else predict(theta, yaw, pitch, imp, temperature, fold))
+    obs, w = data[3], data[4]
+    pred = _model(theta, data, temperature, exact)
     ok = w > 0
     d = pred - obs
     d = d - _masked_median(d, ok)
@@ -486,43 +498,120 @@ def _with_inv_sigma(data, inv_sigma):
     return data[:5] + (inv_sigma,) + data[6:]
 
 
-def _solve_unit(starts_raw, data, free, fixed, opts: SolverOptions):
-    temps = jnp.asarray(opts.temperatures_deg)
+MIN_STAGES = 4
+"""Stages in a solve's schedule, at least (inactive ones pad it): the fit's default (two
+temperatures, the polish, the exact polish) and a profile refit's (one temperature, the
+exact polish) then have one shape, so they run one compiled program."""
+
+
+@dataclass(frozen=True)
+class Program:
+    """The static part of :class:`SolverOptions`: what the compiled solver is built from.
+
+    The rest (temperatures, noise re-estimation, polish steps, exact polish, stage
+    tolerance) is the run-time :func:`schedule`, so a fit and its profile refits, whose
+    options differ there, run one program."""
+
+    max_steps: int  # the loop bound of every stage (each has its own run-time cap)
+    loss: str
+    loss_scale: float
+    fit_offsets: bool
+    linear_solver: str
+    exact_grid: bool
+    exact_final: bool  # the reported fit (residuals, Jacobian, gap) on the exact model
+
+
+def _stages(opts: SolverOptions):
+    """The solves of a fit, in order: (temperature, exact, step cap, gap tol, sigma after)."""
+    temps = [float(t) for t in opts.temperatures_deg]
+    out = [(t, False, opts.max_steps, opts.stage_gap_tol, opts.estimate_sigma) for t in temps]
+    if opts.estimate_sigma and opts.polish_steps:
+        # one more solve at the final temperature with the final noise weights
+        out.append((temps[-1], False, opts.polish_steps, 0.5 * GAP_TOL, False))
+    if opts.exact_polish:
+        # the reported estimate is the optimum of the exact piecewise model (eq. 3-8 as
+        # printed): a last Gauss-Newton polish on it from the coolest smooth optimum (the
+        # smooth |A| sits about T below |A|, which biases every breakpoint by -T)
+        out.append((temps[-1], True, max(opts.polish_steps, 12), 0.5 * GAP_TOL, False))
+    return out
+
+
+def program(opts: SolverOptions) -> Program:
+    """The static settings of the compiled solver for ``opts``."""
+    bound = max([opts.max_steps] + [s[2] for s in _stages(opts)])
+    return Program(max_steps=int(bound), loss=opts.loss, loss_scale=float(opts.loss_scale),
+                   fit_offsets=bool(opts.fit_offsets), linear_solver=opts.linear_solver,
+                   exact_grid=bool(opts.exact_grid), exact_final=bool(opts.exact_polish))
+
+
+def schedule(opts: SolverOptions, grid: bool = True) -> dict:
+    """The run-time settings of a solve (numpy arrays, each with a leading axis of 1, so
+    the unit-axis sharding of :mod:`._batched` never splits them).
+
+    ``temp``, ``exact``, ``cap``, ``tol``, ``sigma``, ``active`` (1, S): per stage its
+    temperature, model, step cap, gap tolerance, whether the noise sigmas are
+    re-estimated after it, and whether it runs (S at least :data:`MIN_STAGES`);
+    ``grid`` (1,): rank the starts (else the first is annealed: one start);
+    ``grid_temp``, ``final_temp`` (1,): the temperature of the ranking and of the
+    reported fit."""
+    st = _stages(opts)
+    n = max(MIN_STAGES, len(opts.temperatures_deg) + 2)
+    pad = [(float(opts.temperatures_deg[-1]), False, 0, 0.5 * GAP_TOL, False)] * (n - len(st))
+    rows = st + pad
+    col = lambda j, dt: np.array([[r[j] for r in rows]], dtype=dt)  # noqa: E731
+    return dict(temp=col(0, np.float64), exact=col(1, bool), cap=col(2, np.int32),
+                tol=col(3, np.float64), sigma=col(4, bool),
+                active=np.array([[True] * len(st) + [False] * (n - len(st))]),
+                grid=np.array([bool(grid)]),
+                grid_temp=np.array([float(opts.temperatures_deg[0])]),
+                final_temp=np.array([float(opts.temperatures_deg[-1])]))
+
+
+def start_count(k: int) -> int:
+    """The padded length of a start axis of ``k`` starts: a multiple of the default grid's
+    (16), so a one-start solve has the fit's shape."""
+    n = len(DEFAULT_STARTS)
+    return -(-max(int(k), 1) // n) * n
+
+
+def _solve_unit(starts_raw, data, free, fixed, sched, opts: Program):
     # Grid initialisation: the robust loss of every start at the hottest
     # temperature (forward passes only); the best start is annealed.
     starts_raw = jnp.where(free, starts_raw, 0.0)
-    losses = jax.vmap(lambda r: _loss(r, data, temps[0], opts, opts.exact_grid, free, fixed))(
-        starts_raw)
-    best = jnp.argmin(jnp.where(jnp.isfinite(losses), losses, jnp.inf))
+    index = jax.dtypes.canonicalize_dtype(np.int64)
 
-    def body(carry, t):
-        raw, inv_sigma, steps, _ = carry
-        d = _with_inv_sigma(data, inv_sigma)
-        # stage_gap_tol: looser values (e.g. 0.5, ~1 standard error) stop the
-        # annealing stages earlier but leave more units unconverged after the polish.
-        tol = opts.stage_gap_tol
-        raw, n, good = _stage(raw, d, t, free, fixed, opts, opts.max_steps, tol)
-        if opts.estimate_sigma:  # the next stage weighs channels by their noise
-            inv_sigma = _channel_sigma(theta_from_raw(raw, free, fixed), d, t, inv_sigma)
-        return (raw, inv_sigma, steps + n, good), None
+    def rank():
+        losses = jax.vmap(lambda r: _loss(r, data, sched["grid_temp"], opts, opts.exact_grid,
+                                          free, fixed))(starts_raw)
+        return jnp.argmin(jnp.where(jnp.isfinite(losses), losses, jnp.inf)).astype(index)
 
+    best = jax.lax.cond(sched["grid"], rank, lambda: jnp.zeros((), index))
+
+    # The stages (annealing temperatures, polish, exact polish) are one Levenberg-Marquardt
+    # body traced once, run over the schedule: every switch is an unbatched lax.cond.
+    def body(carry, st):
+        def run(c):
+            raw, inv_sigma, steps, _ = c
+            d = _with_inv_sigma(data, inv_sigma)
+            # the annealing stages' tolerance is stage_gap_tol: looser values (e.g. 0.5,
+            # ~1 standard error) stop them earlier but leave more units unconverged
+            raw, n, good = _stage(raw, d, st["temp"], free, fixed, opts, opts.max_steps,
+                                  st["tol"], exact=st["exact"], cap=st["cap"])
+            # the next stage weighs channels by their noise
+            inv_sigma = jax.lax.cond(
+                st["sigma"], lambda: _channel_sigma(theta_from_raw(raw, free, fixed), d,
+                                                    st["temp"], inv_sigma),
+                lambda: inv_sigma)
+            return raw, inv_sigma, steps + n, good
+
+        return jax.lax.cond(st["active"], run, lambda c: c, carry), None
+
+    stages = {k: sched[k] for k in ("temp", "exact", "cap", "tol", "sigma", "active")}
     init = (starts_raw[best], data[5], jnp.asarray(0), jnp.asarray(True))
-    (raw, inv_sigma, steps, ok), _ = jax.lax.scan(body, init, temps)
-    if opts.estimate_sigma and opts.polish_steps:
-        # One more solve at the final temperature with the final noise weights.
-        raw, n, ok = _stage(raw, _with_inv_sigma(data, inv_sigma), temps[-1], free,
-                               fixed, opts, opts.polish_steps)
-        steps = steps + n
-    exact = bool(opts.exact_polish)
+    (raw, inv_sigma, steps, ok), _ = jax.lax.scan(body, init, stages)
+    exact = opts.exact_final
     data = _with_inv_sigma(data, inv_sigma)
-    t_final = temps[-1]
-    if exact:
-        # The reported estimate is the optimum of the exact piecewise model (eq. 3-8 as
-        # printed): a last Gauss-Newton polish on it from the coolest smooth optimum
-        # (the smooth |A| sits about T below |A|, which biases every breakpoint by -T).
-        raw, n, ok = _stage(raw, data, t_final, free, fixed, opts,
-                               max(opts.polish_steps, 12), exact=True)
-        steps = steps + n
+    t_final = sched["final_temp"]
     theta = theta_from_raw(raw, free, fixed)
     res = _unit_residuals(theta, data, t_final, opts, exact)
     jac = jax.jacfwd(lambda th: _unit_residuals(th, data, t_final, opts, exact))(theta)
@@ -572,6 +661,14 @@ def _solve_unit(starts_raw, data, free, fixed, opts: SolverOptions):
 
 
 @functools.partial(jax.jit, static_argnames=("opts",))
+def solve_scheduled(starts_raw, data, free, fixed, sched, opts: Program):
+    """Fit every unit in one compiled call: :func:`solve_units` with the run-time
+    ``sched`` (:func:`schedule`) and the static ``opts`` (:func:`program`)."""
+    sched = {k: v[0] for k, v in sched.items()}
+    fn = lambda s, d, f, rf: _solve_unit(s, d, f, rf, sched, opts)  # noqa: E731
+    return jax.vmap(fn)(starts_raw, data, free, fixed)
+
+
 def solve_units(starts_raw, data, free, fixed, opts: SolverOptions):
     """Fit every unit in one compiled call.
 
@@ -582,10 +679,12 @@ def solve_units(starts_raw, data, free, fixed, opts: SolverOptions):
     the head (U,) 0/1; ``free`` (U, 8)
     bool; ``fixed`` (U, 8) natural values of the parameters that are held (they stay
     exactly there: see :func:`theta_from_raw`).
-    Returns a dict of arrays with the leading axis U.
+    Returns a dict of arrays with the leading axis U. Options that differ only in
+    their schedule (temperatures, noise re-estimation, polish) share one compile.
     """
-    fn = lambda s, d, f, rf: _solve_unit(s, d, f, rf, opts)  # noqa: E731
-    return jax.vmap(fn)(starts_raw, data, free, fixed)
+    k = np.shape(starts_raw)[1]
+    return solve_scheduled(starts_raw, data, free, fixed, schedule(opts, grid=k > 1),
+                           opts=program(opts))
 
 
 @jax.jit
