@@ -402,7 +402,7 @@ def _run(units, free, prior_theta, inv_sigma, mu, prior_isd, starts_theta, opts,
         outs.append(_batched.call("solve_units", S.solve_scheduled,
                                   (sl[11], tuple(sl[:9]), sl[9], sl[10], sched),
                                   static={"opts": S.program(opts)}, per_device=chunk))
-    outs = _batched.fetch(outs)
+    outs = [S.unpack(o) for o in _batched.fetch(outs)]
     return {k: np.concatenate([o[k] for o in outs])[:u] for k in outs[0]}
 
 

@@ -660,13 +660,47 @@ def _solve_unit(starts_raw, data, free, fixed, sched, opts: Program):
                 sigma=1.0 / inv_sigma)
 
 
+_FLOAT_OUT = (("raw", (N_PARAMS,)), ("theta", (N_PARAMS,)), ("jtj", (N_PARAMS, N_PARAMS)),
+              ("jtj_data", (N_PARAMS, N_PARAMS)), ("prior_info", (N_PARAMS,)), ("psi2", ()),
+              ("dpsi_mean", ()), ("rss_data", ()), ("rss", ()), ("loss", ()), ("gap", ()),
+              ("sigma", (N_CHANNELS,)))
+_INT_OUT = (("steps", False), ("start", False), ("converged", True), ("solver_ok", True))
+"""The outputs of a unit's solve, as :func:`solve_scheduled` packs them: floats in one
+(U, F) array, counts and flags in one (U, I) int32 array (two transfers to the host per
+call instead of sixteen: with a profile's many small calls the per-array cost of
+``jax.device_get`` was most of half a second)."""
+
+
+def _solve_all(starts_raw, data, free, fixed, sched, opts: Program):
+    fn = lambda s, d, f, rf: _solve_unit(s, d, f, rf, sched, opts)  # noqa: E731
+    return jax.vmap(fn)(starts_raw, data, free, fixed)
+
+
 @functools.partial(jax.jit, static_argnames=("opts",))
 def solve_scheduled(starts_raw, data, free, fixed, sched, opts: Program):
     """Fit every unit in one compiled call: :func:`solve_units` with the run-time
-    ``sched`` (:func:`schedule`) and the static ``opts`` (:func:`program`)."""
-    sched = {k: v[0] for k, v in sched.items()}
-    fn = lambda s, d, f, rf: _solve_unit(s, d, f, rf, sched, opts)  # noqa: E731
-    return jax.vmap(fn)(starts_raw, data, free, fixed)
+    ``sched`` (:func:`schedule`) and the static ``opts`` (:func:`program`); the outputs
+    packed as ``{"f": (U, F), "i": (U, I)}`` (:func:`unpack` reads them)."""
+    out = _solve_all(starts_raw, data, free, fixed, {k: v[0] for k, v in sched.items()}, opts)
+    u = starts_raw.shape[0]
+    f = jnp.concatenate([out[k].reshape(u, -1) for k, _ in _FLOAT_OUT], axis=1)
+    i = jnp.stack([out[k].astype(jnp.int32) for k, _ in _INT_OUT], axis=1)
+    return {"f": f, "i": i}
+
+
+def unpack(packed) -> dict:
+    """The dict of :func:`solve_units` (numpy) from :func:`solve_scheduled`'s packed outputs
+    (numpy arrays, as fetched to the host): the same values, exactly."""
+    f, i = np.asarray(packed["f"]), np.asarray(packed["i"])
+    u, out, at = f.shape[0], {}, 0
+    for k, shape in _FLOAT_OUT:
+        n = int(np.prod(shape, dtype=int))
+        out[k] = f[:, at:at + n].reshape((u,) + shape)
+        at += n
+    index = jax.dtypes.canonicalize_dtype(np.int64)
+    for j, (k, flag) in enumerate(_INT_OUT):
+        out[k] = i[:, j].astype(bool if flag else index)
+    return out
 
 
 def solve_units(starts_raw, data, free, fixed, opts: SolverOptions):
@@ -683,8 +717,13 @@ def solve_units(starts_raw, data, free, fixed, opts: SolverOptions):
     their schedule (temperatures, noise re-estimation, polish) share one compile.
     """
     k = np.shape(starts_raw)[1]
-    return solve_scheduled(starts_raw, data, free, fixed, schedule(opts, grid=k > 1),
-                           opts=program(opts))
+    return _solve_units(starts_raw, data, free, fixed, schedule(opts, grid=k > 1),
+                        opts=program(opts))
+
+
+@functools.partial(jax.jit, static_argnames=("opts",))
+def _solve_units(starts_raw, data, free, fixed, sched, opts: Program):
+    return _solve_all(starts_raw, data, free, fixed, {k: v[0] for k, v in sched.items()}, opts)
 
 
 @jax.jit
