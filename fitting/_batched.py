@@ -1,7 +1,7 @@
 """Calling the batched solve function: an on-disk ``jax.export`` cache and device sharding.
 
 :func:`call` runs a jitted function of arrays whose leading axis is the unit axis
-(the share solver's :func:`gazeshare.fitting._solver.solve_units`, the batched
+(the share solver's :func:`gazeshare.fitting._solver.solve_scheduled`, the batched
 prediction) in one of two ways:
 
 - **One device, cache on** (:func:`set_export_dir`, which

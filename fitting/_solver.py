@@ -7,6 +7,17 @@ unit of a fit (and every start of every unit) goes through ONE compiled
 covariance); nothing loops over subjects in Python except over fixed-size
 chunks of units (``_share_fit.CHUNK_UNITS``), which reuse one compile.
 
+One program for every solve of a study: the stages of a solve (the annealing
+temperatures, the polish, the exact polish) are one Levenberg-Marquardt body traced
+once and run over a run-time *schedule* (:func:`schedule`: per stage its temperature,
+model, step cap, gap tolerance and whether the noise is re-estimated after it), and
+the switches are ``lax.cond`` on unbatched flags (real branches under ``vmap``). Only
+:class:`Program` (:func:`program`: loss, offsets, linear solver, the loop bound, the
+ranking's and the reported fit's model) is static, so a fit and its profile refits
+(:func:`gazeshare.fitting._profile.profile_opts`: one temperature, no noise
+re-estimation, no smooth polish, one start) share one compile when their shapes agree
+(the start axis is padded to the fit's count, :func:`start_count`).
+
 Every solve (:func:`_stage`) is :func:`optimistix.least_squares` with
 :class:`gazeshare.fitting._optx_lm.ShareLM`, an ``optimistix.AbstractGaussNewton``
 built like ``optimistix.LevenbergMarquardt`` from a descent and a search:

@@ -256,9 +256,15 @@ def test_real_recordings_calibrate_end_to_end(real_calibration):
             assert "held" in note and ("b1_deg" in note or "b2_deg" in note), note
         assert int(rows.loc["b1_deg", "n_trials"]) >= 20
         if not bool(rows.loc["b1_deg", "identified"]):
-            # too few trials past the fitted kink, none inside its ramp, or a flat direction
+            # too few trials past the fitted kink, none inside its ramp, or a flat direction.
+            # A flat direction (rawDataStatic1's b1, 1 deg below b2: its Gauss-Newton
+            # matrix is singular, smallest eigenvalue +-1e-17) has a standard error that is
+            # rounding noise: NaN ("no curvature") or a huge finite one ("95% interval
+            # wider than"), depending on the last bits of the solve (one ulp of the noise
+            # weights flips the sign of its variance).
             note = rows.loc["b1_deg", "note"]
-            assert any(w in note for w in ("beyond", "no trial between", "no curvature")), note
+            assert any(w in note for w in ("beyond", "no trial between", "no curvature",
+                                           "95% interval wider than")), note
 
 
 def test_real_recordings_start_rule(capsys, tmp_path):
