@@ -474,7 +474,10 @@ def _covariance(out, free, n_valid, n_offsets=0):
             cov = np.linalg.inv(info)
         except np.linalg.LinAlgError:
             cov = np.linalg.pinv(info)
-        d = np.diag(cov)
+        # a parameter with no information at all (no trial where it acts, no prior) has no
+        # standard error; the pseudo-inverse gives it rounding noise (0, or +-1e-34 from
+        # the SVD), whose sign would otherwise decide whether it counts as flat
+        d = np.where(np.diag(info) > 0, np.diag(cov), np.nan)
         std[i, f] = np.sqrt(np.where(d > 0, d, np.nan))
     return std
 
