@@ -151,7 +151,9 @@ def test_layering_distribution_and_quaternions():
 
 def test_vmc_stream_decoded_by_independent_receivers():
     from pythonosc.dispatcher import Dispatcher
-    from pythonosc.osc_server import ThreadingOSCUDPServer
+    # a receiver handles datagrams in arrival order, as a VMC client does (the threading
+    # server runs one thread per datagram, so its handlers could append out of order)
+    from pythonosc.osc_server import BlockingOSCUDPServer
 
     got = []
     lock = threading.Lock()
@@ -162,7 +164,7 @@ def test_vmc_stream_decoded_by_independent_receivers():
 
     disp = Dispatcher()
     disp.map("/VMC/Ext/*", handler)
-    server = ThreadingOSCUDPServer(("127.0.0.1", 0), disp)
+    server = BlockingOSCUDPServer(("127.0.0.1", 0), disp)
     port = server.server_address[1]
     thread = threading.Thread(target=server.serve_forever, daemon=True)
     thread.start()
