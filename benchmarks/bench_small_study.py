@@ -6,7 +6,8 @@ One run measures, on the same table (``gazeshare synth``: S subjects x T trials,
 endpoint CSV; default 8 x 300):
 
 1. the first ``gazeshare calibrate`` on a fresh install: an empty cache folder
-   (``GAZESHARE_CACHE_DIR``), report and figures included;
+   (``GAZESHARE_CACHE_DIR``) and an empty matplotlib config folder (``MPLCONFIGDIR``:
+   its font cache is built on the first figure), report and figures included;
 2. whole processes in turn, A B A B ...: A = ``gazeshare calibrate`` with report
    and figures (warm cache: the second run onwards), B =
    ``benchmarks/scipy_share_fit.py`` (the script a user would write: pandas +
@@ -101,7 +102,10 @@ def main():
                        env=dict(base, PYTHONPYCACHEPREFIX=str(tmp / "synth_pycache"))
                        if args.bytecode == "install" else base)
         table = tmp / "cohort" / "endpoints.csv"
-        env = dict(base, GAZESHARE_CACHE_DIR=str(tmp / "cache"))
+        # a fresh install: no compile cache and no matplotlib font cache yet (both
+        # fill on the first run)
+        env = dict(base, GAZESHARE_CACHE_DIR=str(tmp / "cache"),
+                   MPLCONFIGDIR=str(tmp / "mplconfig"))
         a_cmd = gz + ["calibrate", str(table), "-o", str(tmp / "calibration"), "--quiet",
                       "--force"]
         b_cmd = [sys.executable, str(HERE / "scipy_share_fit.py"), str(table),
