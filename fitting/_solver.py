@@ -181,6 +181,23 @@ def _softplus_inv(y):
     return y + np.log(-np.expm1(-y))
 
 
+def _span(xp, shape, lo, free, fixed, idx, j, limit):
+    """Where breakpoint ``idx[j]`` of a chain may lie above ``lo``: its upper end is the
+    axis ``limit`` for the last of the chain and ``_MIN_GAP`` per breakpoint under each
+    held one above it (``free`` false; none when ``free`` is None). Returns
+    ``(bounded, width)``: whether it has an upper end, and the span up to it (1 where none)."""
+    n = len(idx)
+    hi = xp.full(shape, float(limit) if j == n - 1 else xp.inf)
+    if free is not None:
+        for m in range(j + 1, n):
+            km = idx[m]
+            hi = xp.minimum(hi, xp.where(free[..., km], xp.inf,
+                                         fixed[..., km] - (m - j) * _MIN_GAP))
+    bounded = xp.isfinite(hi)
+    width = xp.where(bounded, xp.maximum(xp.where(bounded, hi, 0.0) - lo, 1e-3), 1.0)
+    return bounded, width
+
+
 def _chain_values(xp, raw, free, fixed, idx, sigmoid, softplus, limit):
     """Ordered breakpoints ``idx`` (a chain, lowest first) from raw coordinates.
 
@@ -202,13 +219,7 @@ def _chain_values(xp, raw, free, fixed, idx, sigmoid, softplus, limit):
             v = (lo + xp.maximum(limit - lo, 1e-3) * sigmoid(raw[..., k]) if top
                  else lo + _BP_SCALE * softplus(raw[..., k]))
         else:
-            hi = xp.full(raw.shape[:-1], float(limit) if top else xp.inf)
-            for m in range(j + 1, n):
-                km = idx[m]
-                hi = xp.minimum(hi, xp.where(free[..., km], xp.inf,
-                                             fixed[..., km] - (m - j) * _MIN_GAP))
-            bounded = xp.isfinite(hi)
-            width = xp.where(bounded, xp.maximum(xp.where(bounded, hi, 0.0) - lo, 1e-3), 1.0)
+            bounded, width = _span(xp, raw.shape[:-1], lo, free, fixed, idx, j, limit)
             v_b = lo + width * sigmoid(raw[..., k])
             v_u = lo + _BP_SCALE * softplus(raw[..., k])
             v = xp.where(free[..., k], xp.where(bounded, v_b, v_u), fixed[..., k])
@@ -244,17 +255,10 @@ def _domain_chain(xp, t, free, fixed, idx, limit):
     domain (see :func:`_chain_values`): per breakpoint ``(value, lo, width, bounded)``,
     ``lo`` its lower end, ``width`` the span up to its upper end where it has one
     (``bounded``). Held values (``free`` false) are kept. ``xp``: numpy or jax.numpy."""
-    out, prev, n = [], None, len(idx)
+    out, prev = [], None
     for j, k in enumerate(idx):
         lo = xp.full(t.shape[:-1], _B_MIN) if prev is None else prev + _MIN_GAP
-        hi = xp.full(t.shape[:-1], float(limit) if j == n - 1 else xp.inf)
-        if free is not None:
-            for m in range(j + 1, n):
-                km = idx[m]
-                hi = xp.minimum(hi, xp.where(free[..., km], xp.inf,
-                                             fixed[..., km] - (m - j) * _MIN_GAP))
-        bounded = xp.isfinite(hi)
-        width = xp.where(bounded, xp.maximum(xp.where(bounded, hi, 0.0) - lo, 1e-3), 1.0)
+        bounded, width = _span(xp, t.shape[:-1], lo, free, fixed, idx, j, limit)
         v = xp.maximum(t[..., k], lo + 1e-3)
         v = xp.where(bounded, xp.minimum(v, lo + width * (1 - 1e-6)), v)
         if free is not None:
