@@ -1,20 +1,23 @@
-"""A figure worker: the calibration report's figures drawn in a second process.
+"""A figure worker: the calibration report's figures drawn in two other processes.
 
 ``gazeshare calibrate`` starts one (:func:`start`) before it imports JAX: the worker
-imports matplotlib while the main process loads the table and fits, draws the share
-and residual figures as soon as the fit is done (while the main process computes the
-group statistics and writes the tables), and leaves each PNG in a private temporary
-folder; the main process writes the files into the output folder (atomically, as
-before). The
-drawing code is the in-process one (:mod:`gazeshare.fitting._draw`), so the files
-are byte-for-byte the same; on a machine with one core the work is the same too, only
-not overlapped.
+imports matplotlib while the main process loads the table and fits, then forks a
+second drawing process (matplotlib already imported), and each builds the empty
+figures of the kinds it draws (:data:`ROUTE`, :func:`gazeshare.fitting._draw.prebuild`).
+Once the fit is done the main process sends each figure's payload to its drawing
+process and goes on with the group statistics and the tables; the two draw at the
+same time (on a machine with a free core the main process only waits for the slower
+half), each leaving its PNGs in a private temporary folder, and the main process
+writes the files into the output folder (atomically, as before). The drawing code is
+the in-process one (:mod:`gazeshare.fitting._draw`), so the files are byte-for-byte
+the same; on a machine with one core the work is the same too, only not overlapped.
 
 Used only where it is safe and cheap: a ``fork`` start (Linux), in a process that has
 not imported JAX yet (a forked JAX runtime can deadlock). Anything else, or
-``GAZESHARE_FIGURE_WORKER=off``, draws in-process. If the worker fails or dies, the
-figure is drawn again in-process, so an error is reported as it would have been
-without a worker.
+``GAZESHARE_FIGURE_WORKER=off``, draws in-process. If the second process cannot be
+forked the first draws everything; if a drawing process fails or dies, the figure is
+drawn again in-process, so an error is reported as it would have been without a
+worker.
 """
 
 from __future__ import annotations
@@ -23,23 +26,93 @@ import os
 import sys
 
 
-def _serve(conn, folder):
+ROUTE = {"share": 0, "residuals": 0, "breakpoints": 1, "groups": 1, "timecourse": 1}
+"""Which of the two drawing processes draws each kind of figure (any other: the first).
+The share figures and residuals come with the share fit, the breakpoints too, the group
+figure a little later: about half of the drawing each (project machine, 2026-12-18:
+share + residuals 0.9 s, breakpoints + groups 0.85 s)."""
+
+
+def _close_all(conns):
+    for c in conns:
+        try:
+            c.close()
+        except OSError:
+            pass
+
+
+def _main_process(drawer_conns, parents, folder):
+    """The first drawing process: imports matplotlib, forks the second one (which then
+    has it imported too), and serves its own connection. Where the fork fails it serves
+    both connections itself."""
     import signal
 
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is the main process's to handle
+    _close_all(parents)  # the main process's ends: their EOF tells a drawer it is gone
+    first, second = drawer_conns
     try:
-        import pickle
-
         from gazeshare.fitting import _draw
 
         _draw.preload()
-        while True:
+        try:
+            pid = os.fork()
+        except OSError:
+            pid = None
+        if pid == 0:  # the second drawing process
+            try:
+                first.close()
+                _serve([second], folder, [k for k, r in ROUTE.items() if r == 1])
+            finally:
+                os._exit(0)
+        if pid is None:
+            _serve([first, second], folder, list(ROUTE))
+            return
+        second.close()
+        _serve([first], folder, [k for k, r in ROUTE.items() if r == 0])
+        _reap(pid)
+    finally:
+        _close_all(drawer_conns)
+
+
+def _reap(pid, timeout=5.0):
+    import signal
+    import time
+
+    end = time.monotonic() + timeout
+    while time.monotonic() < end:
+        try:
+            done, _ = os.waitpid(pid, os.WNOHANG)
+        except ChildProcessError:
+            return
+        if done:
+            return
+        time.sleep(0.01)
+    try:
+        os.kill(pid, signal.SIGKILL)
+        os.waitpid(pid, 0)
+    except (OSError, ChildProcessError):
+        pass
+
+
+def _serve(conns, folder, kinds):
+    """Draw the jobs that come on ``conns`` until each has sent None or closed; the
+    layouts of ``kinds`` are built first, while the main process still fits."""
+    import pickle
+    from multiprocessing.connection import wait
+
+    from gazeshare.fitting import _draw
+
+    _draw.prebuild(kinds)
+    open_conns = list(conns)
+    while open_conns:
+        for conn in wait(open_conns):
             try:
                 job = conn.recv()
-            except EOFError:  # the main process went away
-                return
+            except (EOFError, OSError):  # the main process went away
+                job = None
             if job is None:
-                return
+                open_conns.remove(conn)
+                continue
             name, job_path = job
             try:
                 with open(job_path, "rb") as fh:
@@ -51,15 +124,17 @@ def _serve(conn, folder):
                 with open(path, "wb") as fh:
                     fh.write(_draw.png_bytes(_draw.render(kind, data)))
             except Exception as exc:  # noqa: BLE001 - redrawn in-process, which reports it
-                conn.send((name, False, repr(exc)))
+                reply = (name, False, repr(exc))
             else:
-                conn.send((name, True, path))
-    finally:
-        conn.close()
+                reply = (name, True, path)
+            try:
+                conn.send(reply)
+            except OSError:
+                open_conns.remove(conn)
 
 
 class FigureWorker:
-    """Draws figure payloads in a forked process; see the module doc."""
+    """Draws figure payloads in two forked processes; see the module doc."""
 
     def __init__(self):
         import multiprocessing
@@ -67,20 +142,25 @@ class FigureWorker:
 
         ctx = multiprocessing.get_context("fork")
         self._folder = tempfile.mkdtemp(prefix="gazeshare-figures-")
-        self._conn, child = ctx.Pipe()
-        self._proc = ctx.Process(target=_serve, args=(child, self._folder), daemon=True,
-                                 name="gazeshare-figures")
+        pairs = [ctx.Pipe() for _ in range(2)]
+        self._conns = [a for a, _ in pairs]
+        children = [b for _, b in pairs]
+        self._proc = ctx.Process(target=_main_process,
+                                 args=(children, self._conns, self._folder),
+                                 daemon=True, name="gazeshare-figures")
         self._proc.start()
-        child.close()
+        _close_all(children)
         self.submitted = {}  # name -> (kind, payload), until fetched
+        self._sent = {}  # name -> index of the drawing process it went to
         self._done = {}  # name -> the worker's PNG file, or None (failed in the worker)
-        self._alive = True
+        self._alive = [True, True]
 
     def submit(self, name, kind, data) -> None:
         import pickle
 
         self.submitted[name] = (kind, data)
-        if self._alive:
+        i = ROUTE.get(kind, 0)
+        if self._alive[i]:
             try:
                 # the payload as a file and only its name through the pipe: a payload
                 # larger than the pipe's buffer would hold this process until the worker
@@ -88,10 +168,11 @@ class FigureWorker:
                 job = os.path.join(self._folder, f"{name}.job")
                 with open(job, "wb") as fh:
                     pickle.dump((kind, data), fh, protocol=pickle.HIGHEST_PROTOCOL)
-                self._conn.send((name, job))
+                self._conns[i].send((name, job))
+                self._sent[name] = i
                 return
             except (OSError, EOFError, ValueError, pickle.PicklingError):
-                self._alive = False
+                self._alive[i] = False
         self._done[name] = None
 
     def prefetch(self, result) -> None:
@@ -103,11 +184,12 @@ class FigureWorker:
 
     def fetch(self, name) -> bytes:
         """The PNG of a submitted figure (drawn in-process if the worker could not)."""
-        while name not in self._done and self._alive:
+        i = self._sent.pop(name, None)
+        while i is not None and name not in self._done and self._alive[i]:
             try:
-                got, ok, data = self._conn.recv()
+                got, ok, data = self._conns[i].recv()
             except (OSError, EOFError):
-                self._alive = False
+                self._alive[i] = False
                 break
             self._done[got] = data if ok else None
         path = self._done.pop(name, None)
@@ -127,17 +209,18 @@ class FigureWorker:
         return png
 
     def close(self) -> None:
-        if self._alive:
-            try:
-                self._conn.send(None)
-            except (OSError, EOFError, ValueError):
-                pass
-        self._conn.close()
+        for i, conn in enumerate(self._conns):
+            if self._alive[i]:
+                try:
+                    conn.send(None)
+                except (OSError, EOFError, ValueError):
+                    pass
+            conn.close()
         self._proc.join(timeout=5)
         if self._proc.is_alive():
             self._proc.terminate()
             self._proc.join(timeout=5)
-        self._alive = False
+        self._alive = [False, False]
         import shutil
 
         shutil.rmtree(self._folder, ignore_errors=True)

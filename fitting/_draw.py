@@ -40,9 +40,42 @@ def preload() -> None:
     from matplotlib.lines import Line2D  # noqa: F401
 
 
+def share_size(n_panels):
+    """Figure size (inches) of a share figure with ``n_panels`` channels."""
+    return (3.3 * n_panels + 1.6, 3.4)
+
+
+LAYOUTS = {"share": ((1, 4, share_size(4), 1.6), (1, 3, share_size(3), 1.6)),
+           "residuals": ((2, 4, (14.0, 6.0), 0.0),),
+           "breakpoints": ((1, 8, (17.5, 3.8), 1.5),),
+           "groups": ((1, 8, (17.5, 3.8), 1.5),),
+           "timecourse": ((1, 2, (12.0, 3.9), 1.4),)}
+"""The figure layouts (rows, columns, size, legend space) each kind draws on."""
+
+_READY: dict = {}
+"""Layout -> empty figures built ahead (:func:`prebuild`), taken by :func:`_figure`."""
+
+
+def prebuild(kinds) -> None:
+    """Build one empty figure (axes, margins) of each layout the ``kinds`` draw on, so
+    that drawing them later skips that part (a figure worker does this while it waits
+    for the fit). A figure built ahead is the one :func:`_figure` would build: the
+    same calls in the same order, so the PNG is the same."""
+    for kind in kinds:
+        for layout in LAYOUTS.get(kind, ()):
+            _READY.setdefault(layout, []).append(_new_figure(*layout))
+
+
 def _figure(rows, cols, size, right):
     """A matplotlib Figure on the Agg canvas (no pyplot) with fixed margins; ``right``:
-    inches kept free at the right for the figure legend."""
+    inches kept free at the right for the figure legend (one built ahead, if any)."""
+    ready = _READY.get((rows, cols, tuple(size), right))
+    if ready:
+        return ready.pop()
+    return _new_figure(rows, cols, size, right)
+
+
+def _new_figure(rows, cols, size, right):
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
 

@@ -7,7 +7,7 @@ angle is a monotone or single-peaked function of ``|angle|`` (the eye's share
 falls, the root's rises, the head's and torso's may rise and then fall). The
 flexible fit is a weighted isotonic (or unimodal: best single peak over a grid)
 regression of ``angle_c / A`` on ``|A|`` with weights ``A^2``, i.e. least squares
-in degrees (``scipy.optimize.isotonic_regression``). The robust scale (1.4826
+in degrees (pool-adjacent-violators, :mod:`gazeshare.fitting._numeric`). The robust scale (1.4826
 MAD) of its two-fold cross-validated residuals estimates the measurement noise
 without the paper's breakpoints.
 
@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from ._numeric import isotonic, isotonic_prefixes
 from ._solver import CHANNELS
 
 MIN_SAMPLES = 8
@@ -36,25 +37,25 @@ _EYE = (0, 3)
 _MONOTONE_UP = (6,)  # the root only grows with |A|
 
 
-def _iso(y, w, increasing):
-    from scipy.optimize import isotonic_regression
-
-    if len(y) == 0:
-        return y
-    return isotonic_regression(y, weights=w, increasing=increasing).x
-
-
 def _flexible_fit(ax, share, w, kind):
-    """Weighted isotonic / unimodal fit of ``share`` against sorted ``ax``; returns the fit."""
+    """Weighted isotonic / unimodal fit of ``share`` against sorted ``ax``; returns the fit.
+
+    Unimodal: the best (least weighted squares) of rising-then-falling fits split at
+    :data:`_N_SPLITS` + 1 points; every split's rising part is a prefix fit and its
+    falling part a suffix fit, all from one pass each way
+    (:func:`gazeshare.fitting._numeric.isotonic_prefixes`)."""
     if kind == "down":
-        return _iso(share, w, False)
+        return isotonic(share, w, False)
     if kind == "up":
-        return _iso(share, w, True)
+        return isotonic(share, w, True)
     best, best_sse = None, np.inf
     n = len(share)
-    splits = np.unique(np.linspace(0, n, _N_SPLITS + 1).astype(int))
-    for j in splits:
-        fit = np.concatenate([_iso(share[:j], w[:j], True), _iso(share[j:], w[j:], False)])
+    splits = np.unique(np.linspace(0, n, _N_SPLITS + 1).astype(int)).tolist()
+    rising = isotonic_prefixes(share, w, splits)
+    # the falling fit of share[j:] is the rising fit of its reverse, reversed
+    falling = isotonic_prefixes(share[::-1], w[::-1], [n - j for j in splits[::-1]])[::-1]
+    for j, up, down in zip(splits, rising, falling):
+        fit = np.concatenate([up, down[::-1]])
         sse = float(np.sum(w * (share - fit) ** 2))
         if sse < best_sse:
             best, best_sse = fit, sse

@@ -111,8 +111,7 @@ def _q_gen(y, v, tau2):
 def _q_profile(y, v, level=LEVEL):
     """Q-profile interval for tau^2: where the generalised Q statistic meets the
     chi-square quantiles with k - 1 degrees of freedom (Q falls as tau^2 grows)."""
-    from scipy import optimize
-
+    from ._numeric import brentq
     from ._quantiles import chi2_ppf
 
     k = len(y)
@@ -127,7 +126,7 @@ def _q_profile(y, v, level=LEVEL):
         hi = big
         while _q_gen(y, v, hi) - target > 0 and hi < 1e12 * big:
             hi *= 10.0
-        return float(optimize.brentq(lambda t: _q_gen(y, v, t) - target, 0.0, hi,
+        return float(brentq(lambda t: _q_gen(y, v, t) - target, 0.0, hi,
                                      xtol=1e-14 * big, rtol=1e-10))
 
     return root(lo_q), root(hi_q)

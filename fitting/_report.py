@@ -102,7 +102,9 @@ def _share_data(result, axis):
                        "points": _points_by_colour(result, colours, ang, y, ok),
                        "lines": [(col, preds[u][:, c]) for u, col in colours.items()],
                        "paper": paper, "name": name})
-    return {"axis": axis, "grid": grid, "size": (3.3 * len(chans) + 1.6, 3.4),
+    from ._draw import share_size
+
+    return {"axis": axis, "grid": grid, "size": share_size(len(chans)),
             "panels": panels, "legend": _legend_units(result, colours)}
 
 
