@@ -99,8 +99,6 @@ def run(args) -> int:
 
 
 def _run(args, worker) -> int:
-    from tqdm import tqdm
-
     from gazeshare.fitting import SolverOptions, calibrate, validate_against_paper
     from gazeshare.fitting import write_calibration
 
@@ -118,8 +116,12 @@ def _run(args, worker) -> int:
 
     def progress(name):
         nonlocal bar
+        if args.quiet:  # no bar: tqdm is not even imported
+            return
         if bar is None:
-            bar = tqdm(total=len(steps), desc="calibrate", unit="step", disable=args.quiet,
+            from tqdm import tqdm
+
+            bar = tqdm(total=len(steps), desc="calibrate", unit="step",
                        file=sys.stderr, leave=False)
         bar.set_postfix_str(name)
         bar.update(1)

@@ -348,9 +348,11 @@ def _group_stats(result, table, info, options, bootstrap, seed):
     else:
         # The group statistics read the estimates, standard errors and identification
         # only, none of which depends on the per-subject intervals: the profile-likelihood
-        # refits (most of this fit's time) would be thrown away, so Wald intervals do.
+        # refits (most of this fit's time) would be thrown away, so Wald intervals do;
+        # nor its model check (goodness of fit: the verdicts are the fit's above).
         subjects = fit_share(table, by="subject", pooling="none", info=info, options=options,
-                             bootstrap=bootstrap, seed=seed, intervals="wald")
+                             bootstrap=bootstrap, seed=seed, intervals="wald",
+                             goodness=False)
         how = ("Subject estimates: a separate per-subject fit without pooling (" +
                ("the parameter files above are fitted to each group's trials as one unit; "
                 "their intervals in the validation table describe that fit, not the "

@@ -356,6 +356,9 @@ def judge_identified(units: UnitData, theta, std, free, reasons):
 def _pad_units(arrs, u_pad):
     out = []
     for a in arrs:
+        if a.shape[0] == u_pad:  # nothing to pad (np.pad would copy it all)
+            out.append(a)
+            continue
         pad = [(0, u_pad - a.shape[0])] + [(0, 0)] * (a.ndim - 1)
         out.append(np.pad(a, pad, mode="edge") if a.shape[0] else a)
     return out
@@ -550,7 +553,8 @@ def _intervals(theta, std):
 def fit_share(table, *, by: str = "subject", pooling: str | None = None, info=None,
               options: S.SolverOptions | None = None, starts=None, bootstrap: int = 0,
               seed: int = 0, pad_trials: int | None = None,
-              pad_units: int | None = None, intervals: str = "profile") -> FitResult:
+              pad_units: int | None = None, intervals: str = "profile",
+              goodness: bool = True) -> FitResult:
     """Fit the share parameters of eq. 3-8 to a measurement table.
 
     ``table``: a checked endpoint frame, a raw frame (checked here), or a
@@ -564,7 +568,9 @@ def fit_share(table, *, by: str = "subject", pooling: str | None = None, info=No
     ones). ``pad_trials`` / ``pad_units``: pad to at least this many trials per
     unit / units, so that fits of different sizes share one compiled solver
     (padding carries zero weight). ``intervals``: ``"profile"`` (profile likelihood,
-    the default) or ``"wald"`` (Gauss-Newton). Returns a :class:`FitResult`.
+    the default) or ``"wald"`` (Gauss-Newton). ``goodness=False`` skips the model check
+    (``result.goodness`` stays empty; for a fit whose verdicts nobody reads, as the group
+    statistics' unpooled fit). Returns a :class:`FitResult`.
     """
     from ._tables import check_table, settled_endpoints
 
@@ -810,9 +816,10 @@ def fit_share(table, *, by: str = "subject", pooling: str | None = None, info=No
     result.failed = failed
     result.out_of_range = out_of_range
     result.held_rejected = held_rejected
-    from ._goodness import goodness_of_fit
+    if goodness:
+        from ._goodness import goodness_of_fit
 
-    result.goodness = goodness_of_fit(result)
+        result.goodness = goodness_of_fit(result)
     if bootstrap:
         _bootstrap(result, int(bootstrap), seed, free, out)
     return result
