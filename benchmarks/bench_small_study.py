@@ -15,7 +15,10 @@ endpoint CSV; default 8 x 300):
    wall time and CPU seconds (user + sys, from the operating system's accounting
    of the finished child) are recorded; the medians and the median of the paired
    ratios A/B are printed (pairs taken in turn, so a drift in the machine's speed
-   hits both).
+   hits both). C, in the same turns: ``python -c "import jax, pandas"``, the imports
+   alone that ``calibrate`` cannot do without (its floor with JAX: no table read, no
+   solve, no figure), so the ratio C/B says how close to the scipy script any JAX
+   program can come here.
 
 Bytecode: the README's install (``pip install -e .``) byte-compiles every dependency
 it installs (pip's default), and Python writes the ``.pyc`` of gazeshare's own modules
@@ -112,10 +115,13 @@ def main():
                  str(tmp / "scipy_fit.csv")]
         first = timed(a_cmd, env)
         second = timed(a_cmd, env)
+        c_cmd = [sys.executable, "-c", "import jax, pandas"]
         timed(b_cmd, base)  # warm-up: the OS file cache holds scipy's files too
-        rows = []
+        timed(c_cmd, base)
+        rows, floor = [], []
         for _ in range(args.runs):
             rows.append((timed(a_cmd, env), timed(b_cmd, base)))
+            floor.append(timed(c_cmd, base))
         figures = sorted(p.name for p in (tmp / "calibration" / "figures").iterdir())
     load1 = os.getloadavg()
 
@@ -144,10 +150,16 @@ def main():
           f"({min(a_wall):.2f}-{max(a_wall):.2f}) | {med(a_cpu):.2f} | |")
     print(f"| scipy script ({args.runs} runs) | {med(b_wall):.2f} "
           f"({min(b_wall):.2f}-{max(b_wall):.2f}) | {med(b_cpu):.2f} | |")
+    c_wall = [c[0] for c in floor]
+    print(f"| floor: python -c 'import jax, pandas' ({args.runs} runs) | {med(c_wall):.2f} "
+          f"({min(c_wall):.2f}-{max(c_wall):.2f}) | {med(c[1] for c in floor):.2f} | |")
     print(f"| **paired ratio calibrate / scipy, wall** | {med(r_wall):.2f} "
           f"({min(r_wall):.2f}-{max(r_wall):.2f}) | | <= 2 |")
     print(f"| paired ratio calibrate / scipy, CPU | | {med(r_cpu):.2f} "
           f"({min(r_cpu):.2f}-{max(r_cpu):.2f}) | |")
+    r_floor = [c / b for c, b in zip(c_wall, b_wall)]
+    print(f"| paired ratio floor (JAX + pandas imports) / scipy, wall | {med(r_floor):.2f} "
+          f"({min(r_floor):.2f}-{max(r_floor):.2f}) | | |")
 
 
 if __name__ == "__main__":
