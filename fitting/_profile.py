@@ -77,27 +77,30 @@ waste less (8 x 300 trials, 648 refits: 1.09 s in calls of 8, 1.35 s in calls of
 
 
 def profile_intervals(run, units, subset, theta, std, free, shown, prior_theta, inv_sigma, mu,
-                      prior_isd, out, n_valid, n_off, opts) -> Profile:
+                      prior_isd, out, n_valid, n_off, opts, crit=None) -> Profile:
     """Profile intervals of every ``shown`` (U, 8) parameter.
 
     ``run(units, free, fixed, inv_sigma, mu, prior_isd, starts, opts, chunk_units=)`` is
     the batched solve and ``subset(units, idx)`` picks (repeated) units; ``theta``/``std`` the
     estimate and its Wald standard errors; ``out`` the final solve's output (loss,
     psi2, dpsi_mean) at the noise weights ``inv_sigma``. Units are taken in blocks of at
-    most :data:`MAX_ROWS` profile fits.
+    most :data:`MAX_ROWS` profile fits. ``crit`` (U, 8): the value of the signed root at
+    each bound (default :data:`Z95`; a t quantile where the variance has few degrees of
+    freedom).
     """
+    crit = np.full(theta.shape, Z95) if crit is None else np.asarray(crit, dtype=float)
     rows = (shown & np.isfinite(std) & (std > 0)).sum(axis=1) * 2 * len(GRID_SE) + 1
     blocks = _blocks(rows)
     if len(blocks) == 1:
         return _profile_block(run, units, subset, theta, std, free, shown, prior_theta,
-                              inv_sigma, mu, prior_isd, out, n_valid, n_off, opts)
+                              inv_sigma, mu, prior_isd, out, n_valid, n_off, opts, crit)
     parts = []
     for idx in blocks:
         o = {k: np.asarray(out[k])[idx] for k in ("loss", "psi2", "dpsi_mean")}
         parts.append(_profile_block(
             run, subset(units, idx), subset, theta[idx], std[idx], free[idx], shown[idx],
             prior_theta[idx], inv_sigma[idx], mu[idx], prior_isd[idx], o, n_valid[idx],
-            n_off[idx], opts))
+            n_off[idx], opts, crit[idx]))
     return Profile(*(np.concatenate([getattr(p, f.name) for p in parts])
                      for f in dataclasses.fields(Profile)))
 
@@ -115,7 +118,7 @@ def _blocks(rows):
 
 
 def _profile_block(run, units, subset, theta, std, free, shown, prior_theta, inv_sigma, mu,
-                   prior_isd, out, n_valid, n_off, opts) -> Profile:
+                   prior_isd, out, n_valid, n_off, opts, crit) -> Profile:
     u = theta.shape[0]
     lo = np.full(theta.shape, np.nan)
     hi = np.full(theta.shape, np.nan)
@@ -163,8 +166,9 @@ def _profile_block(run, units, subset, theta, std, free, shown, prior_theta, inv
         v = vals[c * g:(c + 1) * g]
         half = g // 2
         # lower side: from the estimate outward (grid points half-1 ... 0)
-        lo[i, k], lo_open[i, k] = _crossing(theta[i, k], v[:half][::-1], root[:half][::-1])
-        hi[i, k], hi_open[i, k] = _crossing(theta[i, k], v[half:], root[half:])
+        z = float(crit[i, k])
+        lo[i, k], lo_open[i, k] = _crossing(theta[i, k], v[:half][::-1], root[:half][::-1], z)
+        hi[i, k], hi_open[i, k] = _crossing(theta[i, k], v[half:], root[half:], z)
         if lowest[c] - ref[i] < better[i]:
             better[i] = lowest[c] - ref[i]
             j = int(np.nanargmin(np.where(ok[c], prof[c], np.inf)))
@@ -172,8 +176,8 @@ def _profile_block(run, units, subset, theta, std, free, shown, prior_theta, inv
     return Profile(lo, hi, lo_open, hi_open, better, better_theta)
 
 
-def _crossing(est, v, root):
-    """First point outward where the signed root reaches 1.96 (linear interpolation).
+def _crossing(est, v, root, z=Z95):
+    """First point outward where the signed root reaches ``z`` (linear interpolation).
 
     Returns (bound, open): open is True when the grid ends first (the bound is then
     the last grid value, a conservative limit of what was explored)."""
@@ -181,10 +185,10 @@ def _crossing(est, v, root):
     for vj, rj in zip(v, root):
         if not np.isfinite(rj):
             continue
-        if rj >= Z95:
+        if rj >= z:
             if rj - prev_r <= 1e-12:
                 return float(vj), False
-            return float(prev_v + (Z95 - prev_r) * (vj - prev_v) / (rj - prev_r)), False
+            return float(prev_v + (z - prev_r) * (vj - prev_v) / (rj - prev_r)), False
         prev_v, prev_r = vj, max(rj, prev_r)
     return float(prev_v), True
 
@@ -205,7 +209,8 @@ def _order(start, free, fixed):
                 start[:, k] = np.where(free[:, k], np.maximum(start[:, k], floor), start[:, k])
 
 
-def sandwich_ratio(units, theta, free, inv_sigma, prior_info, opts, fit_offsets=True):
+def sandwich_ratio(units, theta, free, inv_sigma, prior_info, opts, fit_offsets=True,
+                   with_dof=False):
     """Per parameter, the robust (sandwich, HC2) variance over the model-based one (U, 8).
 
     The model-based variance assumes every channel's whitened residuals have the one
@@ -216,7 +221,8 @@ def sandwich_ratio(units, theta, free, inv_sigma, prior_info, opts, fit_offsets=
     each divided by ``1 - h`` for its leverage ``h``: MacKinnon & White 1985's HC2, unbiased
     when the noise is homoscedastic)
     measures it from the residuals themselves. Returned: ``diag(sandwich) / diag(model)``
-    (NaN where not free)."""
+    (NaN where not free); with ``with_dof``, also each parameter's degrees of freedom
+    (:func:`_satterthwaite_dof`, NaN where not free) as a second (U, 8) array."""
     from ._exact import exact_channels
 
     th = np.asarray(theta, dtype=float)
@@ -242,6 +248,9 @@ def sandwich_ratio(units, theta, free, inv_sigma, prior_info, opts, fit_offsets=
         tm[:, k] -= h
         jac[..., k] = (whitened(tp) - whitened(tm)) / (2 * h)
     ratio = np.full((u, S.N_PARAMS), np.nan)
+    dofs = np.full((u, S.N_PARAMS), np.nan)
+    dofs_m = np.full((u, S.N_PARAMS), np.nan)
+    n_ch = r0.shape[-1]
     k_h = opts.loss_scale
     for i in range(u):
         f = np.asarray(free[i], dtype=bool)
@@ -272,4 +281,161 @@ def sandwich_ratio(units, theta, free, inv_sigma, prior_info, opts, fit_offsets=
         v_model = np.linalg.inv(j.T @ j / s2 + p_info)
         with np.errstate(over="ignore", invalid="ignore"):
             ratio[i, f] = np.diag(v_sand) / np.maximum(np.diag(v_model), 1e-300)
-    return ratio
+        if with_dof:
+            channel = np.nonzero(m)[0] % n_ch
+            dofs[i, f] = _satterthwaite_dof(j, dpsi, p_info, channel if fit_offsets else None)
+            dofs_m[i, f] = _scale_dof(j * np.sqrt(dpsi)[:, None] / np.sqrt(s2), channel, v_model)
+    return (ratio, dofs, dofs_m) if with_dof else ratio
+
+
+MAD_EFFICIENCY = 0.3675
+"""Asymptotic efficiency of the MAD as a normal scale estimate (Huber & Ronchetti 2009,
+sec. 5.1): a channel's noise sigma from ``n`` residuals is as good as a standard deviation
+from about ``0.37 n``."""
+
+
+def _scale_dof(jw, channel, v_model):
+    """Degrees of freedom of each parameter's model-based variance.
+
+    That variance is ``sum_c w_c``, each channel's share ``w_c = diag(V J_c' J_c V)``
+    scaled by the square of the channel's noise sigma, a MAD of the ``n_c`` residuals of
+    that channel (:data:`MAD_EFFICIENCY` x ``n_c`` degrees of freedom). Satterthwaite:
+    ``(sum_c w_c)^2 / sum_c w_c^2 / nu_c``. A parameter informed by one channel of 40
+    trials has about 15; by several channels of 300 trials, hundreds."""
+    p = jw.shape[1]
+    num = np.zeros(p)
+    den = np.zeros(p)
+    for c in np.unique(channel):
+        rows = channel == c
+        jc = jw[rows]
+        w = np.einsum("ij,jk,ki->i", v_model, jc.T @ jc, v_model)
+        nu = max(MAD_EFFICIENCY * int(rows.sum()), 1.0)
+        num += w
+        den += w ** 2 / nu
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return np.where(den > 0, num ** 2 / den, np.nan)
+
+
+def _satterthwaite_dof(j, dpsi, p_info, channel=None):
+    """Degrees of freedom of each parameter's HC2 variance (Bell & McCaffrey 2002).
+
+    A parameter's variance estimate ``V = sum_i a_i^2 e_i^2 / (1 - h_i)`` is a quadratic
+    form in the noise: with ``e = M eps`` (``M = I - H`` the residual maker, offsets
+    included) it is ``eps' M D M eps``, ``D = diag(a_i^2 / (1 - h_i))``. Its
+    Satterthwaite degrees of freedom under homoscedastic noise are
+    ``tr(DM)^2 / tr(DMDM)``: the number of residuals that in effect inform it. A
+    parameter informed by the five trials of one ramp has about five, whatever the
+    total count, and its interval needs the t quantile of that many, not the normal one
+    (Imbens & Kolesar 2016). Only samples inside the robust loss's quadratic zone count
+    (``dpsi > 0``): a clipped outlier informs no variance. ``channel`` (n,) adds the
+    per-channel offsets to ``H``. Returns (p,) for the columns of ``j``."""
+    keep = dpsi > 0
+    jj = j[keep]
+    p = jj.shape[1]
+    if channel is not None:
+        ch = channel[keep]
+        present = np.unique(ch)
+        jj = np.concatenate([jj, (ch[:, None] == present[None, :]).astype(float)], axis=1)
+    n, q = jj.shape
+    info = np.zeros((q, q))
+    info[:p, :p] = p_info
+    a = jj.T @ jj + info
+    try:
+        a_inv = np.linalg.inv(a)
+    except np.linalg.LinAlgError:
+        return np.full(p, np.nan)
+    g = jj @ a_inv  # (n, q): row i is sample i's influence on every coefficient
+    h = np.clip(np.einsum("ij,ij->i", g, jj), 0.0, 0.99)
+    out = np.full(p, np.nan)
+    for k in range(p):
+        d = g[:, k] ** 2 / (1.0 - h)
+        tr1 = float(np.sum(d * (1.0 - h)))
+        c = (jj * d[:, None]).T @ jj
+        ac = a_inv @ c
+        tr2 = float(np.sum(d ** 2 * (1.0 - 2.0 * h)) + np.sum(ac * ac.T))
+        if tr1 > 0 and tr2 > 0:
+            out[k] = tr1 ** 2 / tr2
+    return out
+
+
+POSTERIOR_GRID_SD = np.linspace(-2.5, 2.5, 11)
+"""Grid of a held parameter's posterior, in held-value SDs around the held value."""
+
+
+def held_posterior(run, units, subset, theta, free, held, held_value, held_sd, inv_sigma, mu,
+                   prior_isd, out, n_valid, n_off, opts):
+    """Mean and SD (U, 8) of each ``held`` parameter given this unit's data and its prior.
+
+    A parameter is held because this unit's data do not pin it down, but they are rarely
+    silent: a yaw breakpoint with no trial below 12 deg leaves the loss flat under 12 and
+    rising above it. Holding it at a value from elsewhere (the paper's 15, a group median)
+    that sits on the rising side biases every parameter it trades against (alpha, c1), and
+    the units whose breakpoint is held are the ones whose breakpoint is small, so the bias
+    has one sign. Here the held parameter is fixed on a grid of ``held_value + (-2.5 ...
+    2.5) held_sd``, the free parameters and offsets are refitted at each point (one batched
+    solve, as the profile), and the grid likelihood ``exp(-LR/2)`` times the prior
+    ``N(held_value, held_sd^2)`` gives the held parameter's posterior, its mean and SD
+    (trapezoid rule). Each held parameter is taken with the others at their held values.
+    NaN where not ``held``."""
+    u = theta.shape[0]
+    mean = np.full(theta.shape, np.nan)
+    sd = np.full(theta.shape, np.nan)
+    cells = np.argwhere(held & np.isfinite(held_sd) & (held_sd > 0))
+    if len(cells) == 0:
+        return mean, sd
+    g = len(POSTERIOR_GRID_SD)
+    ui = np.repeat(cells[:, 0], g)
+    ki = np.repeat(cells[:, 1], g)
+    vals = held_value[ui, ki] + np.tile(POSTERIOR_GRID_SD, len(cells)) * held_sd[ui, ki]
+    # inside the domain and the chain: between the held neighbours of the same chain
+    lo_d, hi_d = _DOMAIN[ki, 0].copy(), _DOMAIN[ki, 1].copy()
+    for chain in ((0, 1, 2, 3), (4, 5)):
+        for pos, k in enumerate(chain):
+            rows = ki == k
+            for m_pos, km in enumerate(chain):
+                if km == k:
+                    continue
+                gap = abs(pos - m_pos) * (S._MIN_GAP + 0.5)
+                h = rows & ~free[ui, km]
+                if m_pos < pos:
+                    lo_d[h] = np.maximum(lo_d[h], held_value[ui[h], km] + gap)
+                else:
+                    hi_d[h] = np.minimum(hi_d[h], held_value[ui[h], km] - gap)
+    vals = np.clip(vals, lo_d, np.maximum(hi_d, lo_d))
+    units_p = np.concatenate([ui, np.arange(u)])
+    free_p = np.array(free[units_p], copy=True)
+    fixed_p = np.array(held_value[units_p], dtype=float, copy=True)
+    start = np.array(np.where(free, theta, held_value)[units_p], dtype=float, copy=True)
+    r = np.arange(len(ui))
+    fixed_p[r, ki] = vals
+    start[r, ki] = vals
+    _order(start, free_p, fixed_p)
+    o = run(subset(units, units_p), free_p, fixed_p, inv_sigma[units_p], mu[units_p],
+            prior_isd[units_p], start[:, None, :], profile_opts(opts), chunk_units=CHUNK_ROWS)
+    loss = np.asarray(o["loss"], dtype=float)
+    ref = np.minimum(loss[len(ui):], np.asarray(out["loss"], dtype=float))
+    p = free.sum(axis=1)
+    dof = np.maximum(n_valid - p - n_off, 1)
+    m = np.maximum(np.asarray(out["dpsi_mean"], dtype=float), 1e-3)
+    scale = np.maximum(np.asarray(out["psi2"], dtype=float) / dof / m, 1e-12)
+    prof = loss[: len(ui)].reshape(len(cells), g)
+    vals = vals.reshape(len(cells), g)
+    for c, (i, k) in enumerate(cells):
+        v = vals[c]
+        ok = np.isfinite(prof[c])
+        if ok.sum() < 3 or np.ptp(v[ok]) <= 0:
+            continue
+        v, lp = v[ok], prof[c][ok]
+        order = np.argsort(v, kind="stable")
+        v, lp = v[order], lp[order]
+        log_post = (-(lp - min(ref[i], lp.min())) / scale[i]
+                    - 0.5 * ((v - held_value[i, k]) / held_sd[i, k]) ** 2)
+        w = np.exp(log_post - log_post.max())
+        mass = _trapezoid(w, v)
+        mean[i, k] = _trapezoid(w * v, v) / mass
+        sd[i, k] = np.sqrt(max(_trapezoid(w * (v - mean[i, k]) ** 2, v) / mass, 0.0))
+    return mean, sd
+
+
+def _trapezoid(y, x):
+    return float(np.sum(0.5 * (y[1:] + y[:-1]) * np.diff(x)))

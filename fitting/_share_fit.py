@@ -541,9 +541,21 @@ def _held_variance(out, free, n_valid, n_off, held_sd):
     return extra
 
 
-def _intervals(theta, std):
-    lo = theta - 1.959963984540054 * std
-    hi = theta + 1.959963984540054 * std
+def _critical_value(dof):
+    """The two-sided 95% point of Student's t with ``dof`` (U, 8) degrees of freedom
+    (the normal 1.96 where ``dof`` is not finite)."""
+    from ._quantiles import t_ppf
+
+    dof = np.asarray(dof, dtype=float)
+    ok = np.isfinite(dof)
+    crit = np.full(dof.shape, 1.959963984540054)
+    crit[ok] = t_ppf(0.975, np.maximum(dof[ok], 1.0))
+    return crit
+
+
+def _intervals(theta, std, crit=1.959963984540054):
+    lo = theta - crit * std
+    hi = theta + crit * std
     lo[:, 6:] = np.clip(lo[:, 6:], 0.0, 1.0)
     hi[:, 6:] = np.clip(hi[:, 6:], 0.0, 1.0)
     lo[:, :6] = np.maximum(lo[:, :6], 0.0)
@@ -701,6 +713,29 @@ def fit_share(table, *, by: str = "subject", pooling: str | None = None, info=No
         notes.append("partial pooling: each subject is shrunk toward its group's median "
                      "(prior width tau per parameter from the between-subject spread)")
 
+    # A held value is an assumption; this unit's data still say where in its spread it
+    # lies (the loss is flat on one side of a breakpoint with few trials, not everywhere).
+    post_sd = np.full((u, S.N_PARAMS), np.nan)
+    held_now = free0 & ~free & ~held_rejected[:, None]
+    if held_now.any():
+        from ._profile import held_posterior
+
+        th0 = np.array(out["theta"], dtype=float)
+        hsd, _ = held_spread(th0, std, ident, free, prior_theta)
+        inv_fit = 1.0 / np.asarray(out.get("sigma", sigma), dtype=float)
+        pm, psd = held_posterior(_run, units, _subset_units, th0, free, held_now, prior_theta,
+                                 hsd, inv_fit, mu_p, isd_p, out, n_valid, n_off, opts)
+        moved = np.isfinite(pm) & held_now
+        if moved.any():
+            prior_theta = np.where(moved, pm, prior_theta)
+            out = _run(units, free, prior_theta, 1.0 / sigma, mu_p, isd_p,
+                       _warm(np.where(free, out["theta"], prior_theta), starts_u), opts)
+            std = _covariance(out, free, n_valid, n_off)
+            post_sd = np.where(moved, psd, np.nan)
+            for i, k in zip(*np.nonzero(moved)):
+                reasons[i, k] += (f"; held at {pm[i, k]:.3g}, its mean given this unit's data "
+                                  f"and a prior of +-{hsd[i, k]:.2g} around the held value")
+
     # Intervals. When a profile fit finds a lower loss than the estimate (the solve ended
     # in a local optimum), that unit is refitted from there and everything below is
     # computed again, once, so the estimate written is the best optimum found.
@@ -723,14 +758,20 @@ def fit_share(table, *, by: str = "subject", pooling: str | None = None, info=No
         from ._profile import sandwich_ratio
 
         fit_sigma = np.asarray(out.get("sigma", sigma), dtype=float)
-        inflate = sandwich_ratio(units, np.asarray(out["theta"], float), free, 1.0 / fit_sigma,
-                                 np.asarray(out["prior_info"], float), opts, opts.fit_offsets)
+        inflate, dof_sand, dof_model = sandwich_ratio(units, np.asarray(out["theta"], float), free,
+                                          1.0 / fit_sigma, np.asarray(out["prior_info"], float),
+                                          opts, opts.fit_offsets, with_dof=True)
         inflate = np.where(np.isfinite(inflate), np.maximum(inflate, 1.0), 1.0)
+        # ... and a variance that rests on few residuals (a ramp holding five trials) is
+        # itself uncertain: its interval takes the t quantile of its degrees of freedom.
+        var_dof = np.where(inflate > 1.0, dof_sand, dof_model)
+        crit = _critical_value(var_dof)
         # What the held values leave uncertain goes into the free parameters' intervals.
         std_gn = std
         std_data = std * np.sqrt(inflate)
         std = std_data
         held_sd, held_source = held_spread(theta, std, ident, free, prior_theta)
+        held_sd = np.where(np.isfinite(post_sd), post_sd, held_sd)
         held_parts = _held_variance(out, free, n_valid, n_off, held_sd)
         held_var = held_parts.sum(axis=2)
         std = np.sqrt(std ** 2 + held_var)
@@ -753,7 +794,7 @@ def fit_share(table, *, by: str = "subject", pooling: str | None = None, info=No
         shown = ident & free & ~failed[:, None]
         std = np.where(shown & np.isfinite(std), std, np.nan)
         theta[:, 6:] = np.clip(theta[:, 6:], 0.0, 1.0)
-        lo, hi = _intervals(theta, std)
+        lo, hi = _intervals(theta, std, crit)
         lo = np.where(np.isfinite(std), lo, np.nan)
         hi = np.where(np.isfinite(std), hi, np.nan)
         prev_profile, profile = profile, None
@@ -773,7 +814,7 @@ def fit_share(table, *, by: str = "subject", pooling: str | None = None, info=No
                                      np.asarray(out["theta"], float)[idx], std_gn[idx],
                                      free[idx], shown[idx], prior_theta[idx],
                                      (1.0 / fit_sigma)[idx], mu_p[idx], isd_p[idx], o_sub,
-                                     n_valid[idx], n_off[idx], opts)
+                                     n_valid[idx], n_off[idx], opts, crit[idx])
             profile = part if redo.all() else prev_profile.with_rows(idx, part)
             prev_shown = shown
             pm = np.isfinite(profile.lo) & np.isfinite(profile.hi)
@@ -811,6 +852,7 @@ def fit_share(table, *, by: str = "subject", pooling: str | None = None, info=No
     result.refitted = refitted
     result.std_data = np.where(shown, std_data, np.nan)
     result.sandwich_ratio = inflate
+    result.interval_dof = np.where(shown, var_dof, np.nan)
     result.held_sd, result.held_source = held_sd, held_source
     result.reasons = reasons
     result.failed = failed

@@ -82,3 +82,39 @@ def test_profile_in_blocks_equals_one_solve(monkeypatch):
     assert np.isfinite(one.ci_low).sum() >= 30
     np.testing.assert_allclose(many.ci_low, one.ci_low, rtol=0, atol=1e-9, equal_nan=True)
     np.testing.assert_allclose(many.ci_high, one.ci_high, rtol=0, atol=1e-9, equal_nan=True)
+
+
+def test_variance_degrees_of_freedom_are_those_of_the_residuals_that_inform_it():
+    """A parameter informed by five of 40 samples has the degrees of freedom of a
+    Welch difference (about 5), not 38: the analytic value, and the spread of its HC2
+    variance over simulated noise (var(V) / E(V)^2 = 2 / dof)."""
+    from gazeshare.fitting._profile import _satterthwaite_dof
+
+    n = 40
+    x = np.r_[np.zeros(35), np.ones(5)]
+    j = x[:, None]
+    welch = (1 / 35 + 1 / 5) ** 2 / ((1 / 35) ** 2 / 34 + (1 / 5) ** 2 / 4)
+    dof = _satterthwaite_dof(j, np.ones(n), np.zeros((1, 1)), np.zeros(n, dtype=int))
+    assert dof[0] == pytest.approx(welch, rel=1e-9)
+    # a mean alone: n - 1
+    assert _satterthwaite_dof(np.ones((n, 1)), np.ones(n), np.zeros((1, 1)))[0] == pytest.approx(n - 1)
+    # a ramp (a breakpoint's slope) informed by a few samples, with an offset: Monte Carlo
+    rng = np.random.default_rng(3)
+    t = rng.uniform(0, 100, n)
+    j = np.c_[np.clip((t - 85) / 10, 0, 1), t / 100]
+    j = j - j.mean(axis=0)  # the offset is profiled out, as in the fit
+    dof = _satterthwaite_dof(j, np.ones(n), np.zeros((2, 2)), np.zeros(n, dtype=int))
+    xx = np.c_[j, np.ones(n)]
+    a_inv = np.linalg.inv(xx.T @ xx)
+    h = np.einsum("ij,jk,ik->i", xx, a_inv, xx)
+    g = xx @ a_inv
+    eps = rng.standard_normal((20000, n))
+    e = eps - (eps @ xx) @ a_inv @ xx.T
+    for k in range(2):
+        v = (e ** 2 * (g[:, k] ** 2 / (1 - h))).sum(axis=1)
+        assert 2 * v.mean() ** 2 / v.var() == pytest.approx(dof[k], rel=0.05)
+    assert dof[0] < 12 and dof[1] > 1.5 * dof[0]  # the ramp rests on few samples
+    # a clipped outlier (dpsi = 0) informs no variance: one sample fewer
+    dpsi = np.ones(n)
+    dpsi[0] = 0.0
+    assert _satterthwaite_dof(np.ones((n, 1)), dpsi, np.zeros((1, 1)))[0] == pytest.approx(n - 2)

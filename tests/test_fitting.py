@@ -164,12 +164,17 @@ def test_partial_pooling_shrinks_a_sparse_subject():
         np.abs(none.theta[:5] - truth[:5]))
 
 
-def test_unidentifiable_breakpoints_are_flagged_and_keep_the_paper_value(tmp_path):
+def test_unidentifiable_breakpoints_are_flagged_and_held_where_the_data_allow(tmp_path):
     th = TRUTH_MEAN[None, :]
     df = make_table(th, seed=10, noise_deg=1.0, yaw_max=45.0)  # no trial beyond b3
     r = fit(df, by="pooled")
     assert not r.identified[0, 2] and not r.identified[0, 3]
-    assert r.theta[0, 2] == 50.0 and r.theta[0, 3] == 130.0
+    # held, not fitted: at the mean of what the data allow (the torso has not started by
+    # 45 deg, so b3 is above that) under the human-range prior around the paper's 50 and 130
+    assert not r.free[0, 2] and not r.free[0, 3]
+    assert 45.0 < r.theta[0, 2] < 80.0 and 100.0 < r.theta[0, 3] < 160.0
+    assert (r.prior[0, 2:4] == r.theta[0, 2:4]).all()
+    assert "its mean given this unit's data" in r.reasons[0, 2]
     assert r.identified[0, [0, 1, 4, 5, 6]].all()
     unc = r.uncertainty(r.ids[0])["share.yaw_breakpoints_deg"]
     assert unc["identified"] == [True, True, False, False]
@@ -464,3 +469,24 @@ def test_an_optimum_on_a_bound_is_converged_not_failed():
     assert r.theta[0, 6] == 1.0  # reported clipped to [0, 1]
     assert not r.failed[0] and r.converged[0]
     assert r.identified[0, 7]
+
+
+def test_a_held_breakpoint_takes_the_side_its_data_allow():
+    """No trial below 13 deg: b1 cannot be identified, but trials at 13-20 deg show the
+    ramp has begun, so the data disfavour the paper's 15 and allow anything below ~13. The
+    held value is the mean of that posterior (prior around the held value times this
+    unit's likelihood), below 15, and it is the value the solve used."""
+    truth = TRUTH_MEAN[None, :].copy()
+    truth[0, 0] = 11.0
+    # few, noisy trials: the data disfavour 15 without rejecting it (with 300 trials they
+    # reject it, and the all-free fit is written instead)
+    df = make_table(truth, seed=21, noise_deg=2.0, n_trials=80)
+    df = df[np.abs(df.target_yaw_deg) >= 13.0].reset_index(drop=True)
+    df["trial"] = np.arange(len(df))
+    r = fit(df, by="pooled")
+    assert not r.free[0, 0] and not r.identified[0, 0]
+    assert r.theta[0, 0] < 13.5, r.theta[0, 0]
+    assert "its mean given this unit's data" in r.reasons[0, 0]
+    assert r.prior[0, 0] == r.theta[0, 0]  # held in the solve at the value reported
+    # what it was held at shows in the free parameters: alpha is not dragged down
+    assert abs(r.theta[0, 6] - truth[0, 6]) < 3 * r.std[0, 6] + 0.01
