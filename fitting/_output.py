@@ -70,7 +70,14 @@ def _held_sd(result, i):
         return {}
     from ._share_fit import PARAM_LABELS
 
-    return {PARAM_LABELS[k]: {"sd": float(sd[i, k]), "from": result.held_source[k]}
+    post = getattr(result, "held_posterior", None)
+
+    def source(k):
+        if post is not None and post[i, k]:  # held at its posterior mean: sd is the posterior's
+            return f"posterior: this unit's data and a {result.held_source[k]} prior"
+        return result.held_source[k]
+
+    return {PARAM_LABELS[k]: {"sd": float(sd[i, k]), "from": source(k)}
             for k in range(len(PARAM_LABELS)) if not result.free[i, k] and np.isfinite(sd[i, k])}
 
 

@@ -854,6 +854,7 @@ def fit_share(table, *, by: str = "subject", pooling: str | None = None, info=No
     result.sandwich_ratio = inflate
     result.interval_dof = np.where(shown, var_dof, np.nan)
     result.held_sd, result.held_source = held_sd, held_source
+    result.held_posterior = np.isfinite(post_sd) & ~free
     result.reasons = reasons
     result.failed = failed
     result.out_of_range = out_of_range

@@ -471,7 +471,7 @@ def test_an_optimum_on_a_bound_is_converged_not_failed():
     assert r.identified[0, 7]
 
 
-def test_a_held_breakpoint_takes_the_side_its_data_allow():
+def test_a_held_breakpoint_takes_the_side_its_data_allow(tmp_path):
     """No trial below 13 deg: b1 cannot be identified, but trials at 13-20 deg show the
     ramp has begun, so the data disfavour the paper's 15 and allow anything below ~13. The
     held value is the mean of that posterior (prior around the held value times this
@@ -490,3 +490,13 @@ def test_a_held_breakpoint_takes_the_side_its_data_allow():
     assert r.prior[0, 0] == r.theta[0, 0]  # held in the solve at the value reported
     # what it was held at shows in the free parameters: alpha is not dragged down
     assert abs(r.theta[0, 6] - truth[0, 6]) < 3 * r.std[0, 6] + 0.01
+    # the file says what it was held at and where its spread came from
+    import json
+
+    from gazeshare.fitting import write_calibration
+
+    out = write_calibration(r, tmp_path / "cal", figures=False)
+    pf = json.loads((out / "params.json").read_text())
+    assert pf["share"]["yaw_breakpoints_deg"][0] == pytest.approx(r.theta[0, 0])
+    held = pf["provenance"]["extra"]["held_parameter_sd"]["b1_deg"]
+    assert held["from"].startswith("posterior") and held["sd"] < 11.0
