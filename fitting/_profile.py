@@ -376,11 +376,30 @@ def held_posterior(run, units, subset, theta, free, held, held_value, held_sd, i
     solve, as the profile), and the grid likelihood ``exp(-LR/2)`` times the prior
     ``N(held_value, held_sd^2)`` gives the held parameter's posterior, its mean and SD
     (trapezoid rule). Each held parameter is taken with the others at their held values.
-    NaN where not ``held``."""
+    NaN where not ``held``. Units are taken in blocks of at most :data:`MAX_ROWS` refits."""
+    ok = held & np.isfinite(held_sd) & (held_sd > 0)
+    rows = ok.sum(axis=1) * len(POSTERIOR_GRID_SD) + 1
+    blocks = _blocks(rows)
+    if len(blocks) == 1:
+        return _posterior_block(run, units, theta, free, ok, held_value, held_sd, inv_sigma, mu,
+                                prior_isd, out, n_valid, n_off, opts, subset)
+    mean = np.full(theta.shape, np.nan)
+    sd = np.full(theta.shape, np.nan)
+    for idx in blocks:
+        o = {k: np.asarray(out[k])[idx] for k in ("loss", "psi2", "dpsi_mean")}
+        mean[idx], sd[idx] = _posterior_block(
+            run, subset(units, idx), theta[idx], free[idx], ok[idx], held_value[idx],
+            held_sd[idx], inv_sigma[idx], mu[idx], prior_isd[idx], o, n_valid[idx], n_off[idx],
+            opts, subset)
+    return mean, sd
+
+
+def _posterior_block(run, units, theta, free, held, held_value, held_sd, inv_sigma, mu,
+                     prior_isd, out, n_valid, n_off, opts, subset):
     u = theta.shape[0]
     mean = np.full(theta.shape, np.nan)
     sd = np.full(theta.shape, np.nan)
-    cells = np.argwhere(held & np.isfinite(held_sd) & (held_sd > 0))
+    cells = np.argwhere(held)
     if len(cells) == 0:
         return mean, sd
     g = len(POSTERIOR_GRID_SD)

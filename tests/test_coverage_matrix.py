@@ -70,7 +70,8 @@ def test_intervals_cover_in_hard_designs(name):
 
 
 def test_profile_in_blocks_equals_one_solve(monkeypatch):
-    """A large cohort is profiled in blocks of units (memory); the intervals are the same."""
+    """A large cohort is profiled in blocks of units (memory), and its held values' posteriors
+    too; the held values and the intervals are the same."""
     from gazeshare.fitting import _profile
 
     df, _ = _cohort(CELLS["40 trials"], 0)
@@ -80,6 +81,8 @@ def test_profile_in_blocks_equals_one_solve(monkeypatch):
     many = fit_share(clean, info=info, by="subject", pooling="none", pad_trials=224,
                      pad_units=8)
     assert np.isfinite(one.ci_low).sum() >= 30
+    assert one.held_posterior.sum() >= 2  # some units hold a parameter at its posterior mean
+    np.testing.assert_allclose(many.theta, one.theta, rtol=0, atol=1e-9, equal_nan=True)
     np.testing.assert_allclose(many.ci_low, one.ci_low, rtol=0, atol=1e-9, equal_nan=True)
     np.testing.assert_allclose(many.ci_high, one.ci_high, rtol=0, atol=1e-9, equal_nan=True)
 
