@@ -221,8 +221,8 @@ def sandwich_ratio(units, theta, free, inv_sigma, prior_info, opts, fit_offsets=
     each divided by ``1 - h`` for its leverage ``h``: MacKinnon & White 1985's HC2, unbiased
     when the noise is homoscedastic)
     measures it from the residuals themselves. Returned: ``diag(sandwich) / diag(model)``
-    (NaN where not free); with ``with_dof``, also each parameter's degrees of freedom
-    (:func:`_satterthwaite_dof`, NaN where not free) as a second (U, 8) array."""
+    (NaN where not free); with ``with_dof``, also the degrees of freedom of each parameter's
+    model-based variance (:func:`_scale_dof`, NaN where not free) as a second (U, 8) array."""
     from ._exact import exact_channels
 
     th = np.asarray(theta, dtype=float)
@@ -249,7 +249,6 @@ def sandwich_ratio(units, theta, free, inv_sigma, prior_info, opts, fit_offsets=
         jac[..., k] = (whitened(tp) - whitened(tm)) / (2 * h)
     ratio = np.full((u, S.N_PARAMS), np.nan)
     dofs = np.full((u, S.N_PARAMS), np.nan)
-    dofs_m = np.full((u, S.N_PARAMS), np.nan)
     n_ch = r0.shape[-1]
     k_h = opts.loss_scale
     for i in range(u):
@@ -283,9 +282,8 @@ def sandwich_ratio(units, theta, free, inv_sigma, prior_info, opts, fit_offsets=
             ratio[i, f] = np.diag(v_sand) / np.maximum(np.diag(v_model), 1e-300)
         if with_dof:
             channel = np.nonzero(m)[0] % n_ch
-            dofs[i, f] = _satterthwaite_dof(j, dpsi, p_info, channel if fit_offsets else None)
-            dofs_m[i, f] = _scale_dof(j * np.sqrt(dpsi)[:, None] / np.sqrt(s2), channel, v_model)
-    return (ratio, dofs, dofs_m) if with_dof else ratio
+            dofs[i, f] = _scale_dof(j * np.sqrt(dpsi)[:, None] / np.sqrt(s2), channel, v_model)
+    return (ratio, dofs) if with_dof else ratio
 
 
 MAD_EFFICIENCY = 0.3675
@@ -314,48 +312,6 @@ def _scale_dof(jw, channel, v_model):
         den += w ** 2 / nu
     with np.errstate(invalid="ignore", divide="ignore"):
         return np.where(den > 0, num ** 2 / den, np.nan)
-
-
-def _satterthwaite_dof(j, dpsi, p_info, channel=None):
-    """Degrees of freedom of each parameter's HC2 variance (Bell & McCaffrey 2002).
-
-    A parameter's variance estimate ``V = sum_i a_i^2 e_i^2 / (1 - h_i)`` is a quadratic
-    form in the noise: with ``e = M eps`` (``M = I - H`` the residual maker, offsets
-    included) it is ``eps' M D M eps``, ``D = diag(a_i^2 / (1 - h_i))``. Its
-    Satterthwaite degrees of freedom under homoscedastic noise are
-    ``tr(DM)^2 / tr(DMDM)``: the number of residuals that in effect inform it. A
-    parameter informed by the five trials of one ramp has about five, whatever the
-    total count, and its interval needs the t quantile of that many, not the normal one
-    (Imbens & Kolesar 2016). Only samples inside the robust loss's quadratic zone count
-    (``dpsi > 0``): a clipped outlier informs no variance. ``channel`` (n,) adds the
-    per-channel offsets to ``H``. Returns (p,) for the columns of ``j``."""
-    keep = dpsi > 0
-    jj = j[keep]
-    p = jj.shape[1]
-    if channel is not None:
-        ch = channel[keep]
-        present = np.unique(ch)
-        jj = np.concatenate([jj, (ch[:, None] == present[None, :]).astype(float)], axis=1)
-    n, q = jj.shape
-    info = np.zeros((q, q))
-    info[:p, :p] = p_info
-    a = jj.T @ jj + info
-    try:
-        a_inv = np.linalg.inv(a)
-    except np.linalg.LinAlgError:
-        return np.full(p, np.nan)
-    g = jj @ a_inv  # (n, q): row i is sample i's influence on every coefficient
-    h = np.clip(np.einsum("ij,ij->i", g, jj), 0.0, 0.99)
-    out = np.full(p, np.nan)
-    for k in range(p):
-        d = g[:, k] ** 2 / (1.0 - h)
-        tr1 = float(np.sum(d * (1.0 - h)))
-        c = (jj * d[:, None]).T @ jj
-        ac = a_inv @ c
-        tr2 = float(np.sum(d ** 2 * (1.0 - 2.0 * h)) + np.sum(ac * ac.T))
-        if tr1 > 0 and tr2 > 0:
-            out[k] = tr1 ** 2 / tr2
-    return out
 
 
 POSTERIOR_GRID_SD = np.linspace(-2.5, 2.5, 11)

@@ -758,13 +758,13 @@ def fit_share(table, *, by: str = "subject", pooling: str | None = None, info=No
         from ._profile import sandwich_ratio
 
         fit_sigma = np.asarray(out.get("sigma", sigma), dtype=float)
-        inflate, dof_sand, dof_model = sandwich_ratio(units, np.asarray(out["theta"], float), free,
+        inflate, var_dof = sandwich_ratio(units, np.asarray(out["theta"], float), free,
                                           1.0 / fit_sigma, np.asarray(out["prior_info"], float),
                                           opts, opts.fit_offsets, with_dof=True)
         inflate = np.where(np.isfinite(inflate), np.maximum(inflate, 1.0), 1.0)
-        # ... and a variance that rests on few residuals (a ramp holding five trials) is
-        # itself uncertain: its interval takes the t quantile of its degrees of freedom.
-        var_dof = np.where(inflate > 1.0, dof_sand, dof_model)
+        # ... and those noise sigmas, MADs of this unit's residuals, are estimates: where few
+        # residuals inform a parameter, its interval takes the t quantile of their degrees of
+        # freedom.
         crit = _critical_value(var_dof)
         # What the held values leave uncertain goes into the free parameters' intervals.
         std_gn = std

@@ -87,37 +87,30 @@ def test_profile_in_blocks_equals_one_solve(monkeypatch):
     np.testing.assert_allclose(many.ci_high, one.ci_high, rtol=0, atol=1e-9, equal_nan=True)
 
 
-def test_variance_degrees_of_freedom_are_those_of_the_residuals_that_inform_it():
-    """A parameter informed by five of 40 samples has the degrees of freedom of a
-    Welch difference (about 5), not 38: the analytic value, and the spread of its HC2
-    variance over simulated noise (var(V) / E(V)^2 = 2 / dof)."""
-    from gazeshare.fitting._profile import _satterthwaite_dof
+def test_variance_degrees_of_freedom_are_those_of_the_noise_sigmas_behind_it():
+    """A model-based variance rests on the channels' noise sigmas, each a MAD of that
+    channel's residuals (worth 0.37 n degrees of freedom): one channel of 40 trials gives
+    about 15; two channels informing a parameter equally give twice that; a parameter that
+    one channel informs almost alone has that channel's; the interval's quantile follows."""
+    from gazeshare.fitting._profile import MAD_EFFICIENCY, _scale_dof
+    from gazeshare.fitting._share_fit import _critical_value
 
-    n = 40
-    x = np.r_[np.zeros(35), np.ones(5)]
-    j = x[:, None]
-    welch = (1 / 35 + 1 / 5) ** 2 / ((1 / 35) ** 2 / 34 + (1 / 5) ** 2 / 4)
-    dof = _satterthwaite_dof(j, np.ones(n), np.zeros((1, 1)), np.zeros(n, dtype=int))
-    assert dof[0] == pytest.approx(welch, rel=1e-9)
-    # a mean alone: n - 1
-    assert _satterthwaite_dof(np.ones((n, 1)), np.ones(n), np.zeros((1, 1)))[0] == pytest.approx(n - 1)
-    # a ramp (a breakpoint's slope) informed by a few samples, with an offset: Monte Carlo
     rng = np.random.default_rng(3)
-    t = rng.uniform(0, 100, n)
-    j = np.c_[np.clip((t - 85) / 10, 0, 1), t / 100]
-    j = j - j.mean(axis=0)  # the offset is profiled out, as in the fit
-    dof = _satterthwaite_dof(j, np.ones(n), np.zeros((2, 2)), np.zeros(n, dtype=int))
-    xx = np.c_[j, np.ones(n)]
-    a_inv = np.linalg.inv(xx.T @ xx)
-    h = np.einsum("ij,jk,ik->i", xx, a_inv, xx)
-    g = xx @ a_inv
-    eps = rng.standard_normal((20000, n))
-    e = eps - (eps @ xx) @ a_inv @ xx.T
-    for k in range(2):
-        v = (e ** 2 * (g[:, k] ** 2 / (1 - h))).sum(axis=1)
-        assert 2 * v.mean() ** 2 / v.var() == pytest.approx(dof[k], rel=0.05)
-    assert dof[0] < 12 and dof[1] > 1.5 * dof[0]  # the ramp rests on few samples
-    # a clipped outlier (dpsi = 0) informs no variance: one sample fewer
-    dpsi = np.ones(n)
-    dpsi[0] = 0.0
-    assert _satterthwaite_dof(np.ones((n, 1)), dpsi, np.zeros((1, 1)))[0] == pytest.approx(n - 2)
+    n = 40
+    j1 = rng.standard_normal((n, 1))
+    ch = np.zeros(n, dtype=int)
+    v = np.linalg.inv(j1.T @ j1)
+    assert _scale_dof(j1, ch, v)[0] == pytest.approx(MAD_EFFICIENCY * n)
+    j2 = np.r_[j1, j1]  # the same information from a second channel
+    ch2 = np.r_[ch, ch + 1]
+    v2 = np.linalg.inv(j2.T @ j2)
+    assert _scale_dof(j2, ch2, v2)[0] == pytest.approx(2 * MAD_EFFICIENCY * n)
+    # a parameter informed by channel 0 (40 samples), another by channel 1 (300 samples)
+    a = np.zeros((340, 2))
+    a[:40, 0] = rng.standard_normal(40)
+    a[40:, 1] = rng.standard_normal(300)
+    chs = np.r_[np.zeros(40, int), np.ones(300, int)]
+    dof = _scale_dof(a, chs, np.linalg.inv(a.T @ a))
+    np.testing.assert_allclose(dof, [MAD_EFFICIENCY * 40, MAD_EFFICIENCY * 300])
+    crit = _critical_value(np.array([[dof[0], dof[1], np.nan]]))
+    assert crit[0, 0] > 2.1 and 1.96 < crit[0, 1] < 1.99 and crit[0, 2] == pytest.approx(1.959964)
