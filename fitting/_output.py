@@ -72,12 +72,11 @@ def _held_sd(result, i):
 
     post = getattr(result, "held_posterior", None)
 
-    def source(k):
-        if post is not None and post[i, k]:  # held at its posterior mean: sd is the posterior's
-            return f"posterior: this unit's data and a {result.held_source[k]} prior"
-        return result.held_source[k]
+    def held_at(k):  # the prior's value, or its posterior mean given this unit's data
+        return "posterior mean" if post is not None and post[i, k] else "prior"
 
-    return {PARAM_LABELS[k]: {"sd": float(sd[i, k]), "from": source(k)}
+    return {PARAM_LABELS[k]: {"sd": float(sd[i, k]), "from": result.held_source[k],
+                              "held_at": held_at(k)}
             for k in range(len(PARAM_LABELS)) if not result.free[i, k] and np.isfinite(sd[i, k])}
 
 

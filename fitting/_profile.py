@@ -316,6 +316,10 @@ def _scale_dof(jw, channel, v_model):
 
 POSTERIOR_GRID_SD = np.linspace(-2.5, 2.5, 11)
 """Grid of a held parameter's posterior, in held-value SDs around the held value."""
+POSTERIOR_RESOLVED = 0.1
+"""A posterior is read from the grid only where its second-highest grid point has at least
+this fraction of the highest's density; otherwise the grid (half a prior SD apart) does not
+resolve it and the held value stays."""
 
 
 def held_posterior(run, units, subset, theta, free, held, held_value, held_sd, inv_sigma, mu,
@@ -332,7 +336,10 @@ def held_posterior(run, units, subset, theta, free, held, held_value, held_sd, i
     solve, as the profile), and the grid likelihood ``exp(-LR/2)`` times the prior
     ``N(held_value, held_sd^2)`` gives the held parameter's posterior, its mean and SD
     (trapezoid rule). Each held parameter is taken with the others at their held values.
-    NaN where not ``held``. Units are taken in blocks of at most :data:`MAX_ROWS` refits."""
+    NaN where not ``held``, and where the grid does not resolve the posterior (one point
+    with more than 10x the density of every other: the data, read through the model, pin the
+    value far more tightly than the prior, as a torso ramp's slope pins b4 when no trial
+    lies beyond it; that reading is the one identification declined to trust). Units are taken in blocks of at most :data:`MAX_ROWS` refits."""
     ok = held & np.isfinite(held_sd) & (held_sd > 0)
     rows = ok.sum(axis=1) * len(POSTERIOR_GRID_SD) + 1
     blocks = _blocks(rows)
@@ -406,6 +413,8 @@ def _posterior_block(run, units, theta, free, held, held_value, held_sd, inv_sig
         log_post = (-(lp - min(ref[i], lp.min())) / scale[i]
                     - 0.5 * ((v - held_value[i, k]) / held_sd[i, k]) ** 2)
         w = np.exp(log_post - log_post.max())
+        if np.sort(w)[-2] < POSTERIOR_RESOLVED * w.max():
+            continue  # the grid does not resolve it (a likelihood far narrower than the prior)
         mass = _trapezoid(w, v)
         mean[i, k] = _trapezoid(w * v, v) / mass
         sd[i, k] = np.sqrt(max(_trapezoid(w * (v - mean[i, k]) ** 2, v) / mass, 0.0))

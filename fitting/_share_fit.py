@@ -771,7 +771,6 @@ def fit_share(table, *, by: str = "subject", pooling: str | None = None, info=No
         std_data = std * np.sqrt(inflate)
         std = std_data
         held_sd, held_source = held_spread(theta, std, ident, free, prior_theta)
-        held_sd = np.where(np.isfinite(post_sd), post_sd, held_sd)
         held_parts = _held_variance(out, free, n_valid, n_off, held_sd)
         held_var = held_parts.sum(axis=2)
         std = np.sqrt(std ** 2 + held_var)

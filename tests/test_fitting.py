@@ -488,8 +488,12 @@ def test_a_held_breakpoint_takes_the_side_its_data_allow(tmp_path):
     assert r.theta[0, 0] < 13.5, r.theta[0, 0]
     assert "its mean given this unit's data" in r.reasons[0, 0]
     assert r.prior[0, 0] == r.theta[0, 0]  # held in the solve at the value reported
-    # what it was held at shows in the free parameters: alpha is not dragged down
-    assert abs(r.theta[0, 6] - truth[0, 6]) < 3 * r.std[0, 6] + 0.01
+    # alpha trades against the held b1: with one unit, b1's spread is the whole human range,
+    # so alpha either rests on it (flagged, naming b1) or covers the truth
+    if r.identified[0, 6]:
+        assert abs(r.theta[0, 6] - truth[0, 6]) < 3 * r.std[0, 6]
+    else:
+        assert "held b1_deg" in r.reasons[0, 6], r.reasons[0, 6]
     # the file says what it was held at and where its spread came from
     import json
 
@@ -499,4 +503,4 @@ def test_a_held_breakpoint_takes_the_side_its_data_allow(tmp_path):
     pf = json.loads((out / "params.json").read_text())
     assert pf["share"]["yaw_breakpoints_deg"][0] == pytest.approx(r.theta[0, 0])
     held = pf["provenance"]["extra"]["held_parameter_sd"]["b1_deg"]
-    assert held["from"].startswith("posterior") and held["sd"] < 11.0
+    assert held["held_at"] == "posterior mean" and held["from"] in ("cohort", "human range")
