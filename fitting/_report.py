@@ -331,8 +331,8 @@ def _model_check_lines(result) -> list:
                 if not result.identified[i, k] and result.reasons[i, k]]
         if rows:
             out.append("")
-            out.append("Not identified by the unit's own data (held at the prior in the solve "
-                       "unless the data reject that; no interval):")
+            out.append("Not identified by the unit's own data (held in the solve, at the prior "
+                       "or its posterior mean, unless the data reject that; no interval):")
             out.append("")
             out.append("| unit | parameter | reason |")
             out.append("|---|---|---|")
@@ -394,16 +394,19 @@ def report_markdown(result, validation, figures, *, group_stats=None, files=()) 
         unc = f"parametric bootstrap ({result.bootstrap} refits, percentile intervals)"
     elif getattr(result, "profile", None) is not None:
         unc = ("95% profile-likelihood intervals (each parameter fixed on a grid, the others "
-               "refitted; robust likelihood ratio against chi-square(1)), widened by what the "
+               "refitted; the robust likelihood ratio's signed root against Student's t with "
+               "the degrees of freedom of the noise estimates behind it), widened by what the "
                "held parameters leave uncertain")
     else:
-        unc = ("Gauss-Newton covariance at the optimum, widened by what the held parameters "
-               "leave uncertain")
+        unc = ("Gauss-Newton covariance at the optimum (Student's t with the degrees of "
+               "freedom of the noise estimates behind it), widened by what the held "
+               "parameters leave uncertain")
     out.append(f"- Uncertainty: {unc}; a parameter this unit's data do not constrain is "
-               "marked *not identified* (with the reason) and held at the prior in the solve "
-               "(the paper's value, or the group's under partial pooling); one whose value "
-               "rests on held parameters more than on the data keeps its fitted value, "
-               "flagged, without an interval")
+               "marked *not identified* (with the reason) and held in the solve: at the prior "
+               "(the paper's value, or the group's under partial pooling), or where this "
+               "unit's data resolve it, at its posterior mean given them and that prior; one "
+               "whose value rests on held parameters more than on the data keeps its fitted "
+               "value, flagged, without an interval")
     out.extend(_model_check_lines(result))
     out.append("")
     out.append("## Verdicts")
