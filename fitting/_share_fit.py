@@ -23,7 +23,9 @@
    the natural parameters (the delta method applied to the raw-space
    covariance, without its breakdown when a weight sits at 0 or 1), ``s^2``
    the residual variance per degree of freedom; 95% intervals
-   ``theta +- 1.96 std`` (weights clipped to [0, 1]). A parameter whose
+   ``theta +- t std`` (weights clipped to [0, 1]), ``t`` the 97.5% point of Student's t
+   with the degrees of freedom of the channel noise estimates behind ``std``; held values
+   at their posterior mean given the unit's data where the data resolve it. A parameter whose
    standard error exceeds ``unidentified_std`` is also reported as not
    identified. ``bootstrap=B`` adds a parametric bootstrap (B refits of data
    simulated from the fit with the estimated noise; percentile intervals).
