@@ -135,27 +135,8 @@ def _profile_block(run, units, subset, theta, std, free, shown, prior_theta, inv
     ki = np.repeat(cells[:, 1], g)
     vals = theta[ui, ki] + np.tile(steps, len(cells)) * std[ui, ki]
     vals = np.clip(vals, _DOMAIN[ki, 0], _DOMAIN[ki, 1])
-    # One extra free refit per unit from the estimate: the reference loss at exactly
-    # these weights and options (and a check that the estimate is the optimum).
-    units_p = np.concatenate([ui, np.arange(u)])
-    free_p = np.array(free[units_p], copy=True)
-    fixed_p = np.array(prior_theta[units_p], dtype=float, copy=True)
-    start = np.array(theta[units_p], dtype=float, copy=True)
-    r = np.arange(len(ui))
-    free_p[r, ki] = False
-    fixed_p[r, ki] = vals
-    start[r, ki] = vals
-    # other free breakpoints of the chain are pushed off the fixed value (ordering)
-    _order(start, free_p, fixed_p)
-    sub = subset(units, units_p)
-    o = run(sub, free_p, fixed_p, inv_sigma[units_p], mu[units_p], prior_isd[units_p],
-            start[:, None, :], profile_opts(opts), chunk_units=CHUNK_ROWS)
-    loss = np.asarray(o["loss"], dtype=float)
-    ref = np.minimum(loss[len(ui):], np.asarray(out["loss"], dtype=float))
-    p = free.sum(axis=1)
-    dof = np.maximum(n_valid - p - n_off, 1)
-    m = np.maximum(np.asarray(out["dpsi_mean"], dtype=float), 1e-3)
-    scale = np.maximum(np.asarray(out["psi2"], dtype=float) / dof / m, 1e-12)  # s^2 mean(psi')
+    o, loss, ref, scale = _refit_grid(run, units, subset, free, prior_theta, theta, ui, ki, vals,
+                                      inv_sigma, mu, prior_isd, out, n_valid, n_off, opts)
     prof = loss[: len(ui)].reshape(len(cells), g)
     ok = np.isfinite(prof)
     lowest = np.where(ok, prof, np.inf).min(axis=1)
@@ -174,6 +155,39 @@ def _profile_block(run, units, subset, theta, std, free, shown, prior_theta, inv
             j = int(np.nanargmin(np.where(ok[c], prof[c], np.inf)))
             better_theta[i] = np.asarray(o["theta"])[c * g + j]
     return Profile(lo, hi, lo_open, hi_open, better, better_theta)
+
+
+def _refit_grid(run, units, subset, free, fixed, start, ui, ki, vals, inv_sigma, mu, prior_isd,
+                out, n_valid, n_off, opts):
+    """Refit unit ``ui[r]`` with parameter ``ki[r]`` fixed at ``vals[r]`` (every other free
+    parameter and the offsets refitted, from ``start``; held ones at ``fixed``), in one
+    batched solve, plus one free refit per unit from ``start``: the reference loss at exactly
+    these weights and options (and a check that the estimate is the optimum).
+
+    Returns ``(o, loss, ref, scale)``: the solve's output, the rows' losses (the grid's
+    first, then the reference refits), the reference loss per unit (the lower of the
+    reference refit's and ``out``'s) and the robust scale ``s^2 mean(psi')`` per unit that
+    turns a loss difference into a likelihood ratio ``2 d / scale``."""
+    u = len(n_valid)
+    units_p = np.concatenate([ui, np.arange(u)])
+    free_p = np.array(free[units_p], copy=True)
+    fixed_p = np.array(fixed[units_p], dtype=float, copy=True)
+    start_p = np.array(start[units_p], dtype=float, copy=True)
+    r = np.arange(len(ui))
+    free_p[r, ki] = False
+    fixed_p[r, ki] = vals
+    start_p[r, ki] = vals
+    # other free breakpoints of the chain are pushed off the fixed value (ordering)
+    _order(start_p, free_p, fixed_p)
+    o = run(subset(units, units_p), free_p, fixed_p, inv_sigma[units_p], mu[units_p],
+            prior_isd[units_p], start_p[:, None, :], profile_opts(opts), chunk_units=CHUNK_ROWS)
+    loss = np.asarray(o["loss"], dtype=float)
+    ref = np.minimum(loss[len(ui):], np.asarray(out["loss"], dtype=float))
+    p = free.sum(axis=1)
+    dof = np.maximum(n_valid - p - n_off, 1)
+    m = np.maximum(np.asarray(out["dpsi_mean"], dtype=float), 1e-3)
+    scale = np.maximum(np.asarray(out["psi2"], dtype=float) / dof / m, 1e-12)  # s^2 mean(psi')
+    return o, loss, ref, scale
 
 
 def _crossing(est, v, root, z=Z95):
@@ -324,7 +338,7 @@ resolve it and the held value stays."""
 
 def held_posterior(run, units, subset, theta, free, held, held_value, held_sd, inv_sigma, mu,
                    prior_isd, out, n_valid, n_off, opts):
-    """Mean and SD (U, 8) of each ``held`` parameter given this unit's data and its prior.
+    """Posterior mean (U, 8) of each ``held`` parameter given this unit's data and its prior.
 
     A parameter is held because this unit's data do not pin it down, but they are rarely
     silent: a yaw breakpoint with no trial below 12 deg leaves the loss flat under 12 and
@@ -334,7 +348,7 @@ def held_posterior(run, units, subset, theta, free, held, held_value, held_sd, i
     has one sign. Here the held parameter is fixed on a grid of ``held_value + (-2.5 ...
     2.5) held_sd``, the free parameters and offsets are refitted at each point (one batched
     solve, as the profile), and the grid likelihood ``exp(-LR/2)`` times the prior
-    ``N(held_value, held_sd^2)`` gives the held parameter's posterior, its mean and SD
+    ``N(held_value, held_sd^2)`` gives the held parameter's posterior and its mean
     (trapezoid rule). Each held parameter is taken with the others at their held values.
     NaN where not ``held``, and where the grid does not resolve the posterior (one point
     with more than 10x the density of every other: the data, read through the model, pin the
@@ -347,24 +361,21 @@ def held_posterior(run, units, subset, theta, free, held, held_value, held_sd, i
         return _posterior_block(run, units, theta, free, ok, held_value, held_sd, inv_sigma, mu,
                                 prior_isd, out, n_valid, n_off, opts, subset)
     mean = np.full(theta.shape, np.nan)
-    sd = np.full(theta.shape, np.nan)
     for idx in blocks:
         o = {k: np.asarray(out[k])[idx] for k in ("loss", "psi2", "dpsi_mean")}
-        mean[idx], sd[idx] = _posterior_block(
+        mean[idx] = _posterior_block(
             run, subset(units, idx), theta[idx], free[idx], ok[idx], held_value[idx],
             held_sd[idx], inv_sigma[idx], mu[idx], prior_isd[idx], o, n_valid[idx], n_off[idx],
             opts, subset)
-    return mean, sd
+    return mean
 
 
 def _posterior_block(run, units, theta, free, held, held_value, held_sd, inv_sigma, mu,
                      prior_isd, out, n_valid, n_off, opts, subset):
-    u = theta.shape[0]
     mean = np.full(theta.shape, np.nan)
-    sd = np.full(theta.shape, np.nan)
     cells = np.argwhere(held)
     if len(cells) == 0:
-        return mean, sd
+        return mean
     g = len(POSTERIOR_GRID_SD)
     ui = np.repeat(cells[:, 0], g)
     ki = np.repeat(cells[:, 1], g)
@@ -384,22 +395,9 @@ def _posterior_block(run, units, theta, free, held, held_value, held_sd, inv_sig
                 else:
                     hi_d[h] = np.minimum(hi_d[h], held_value[ui[h], km] - gap)
     vals = np.clip(vals, lo_d, np.maximum(hi_d, lo_d))
-    units_p = np.concatenate([ui, np.arange(u)])
-    free_p = np.array(free[units_p], copy=True)
-    fixed_p = np.array(held_value[units_p], dtype=float, copy=True)
-    start = np.array(np.where(free, theta, held_value)[units_p], dtype=float, copy=True)
-    r = np.arange(len(ui))
-    fixed_p[r, ki] = vals
-    start[r, ki] = vals
-    _order(start, free_p, fixed_p)
-    o = run(subset(units, units_p), free_p, fixed_p, inv_sigma[units_p], mu[units_p],
-            prior_isd[units_p], start[:, None, :], profile_opts(opts), chunk_units=CHUNK_ROWS)
-    loss = np.asarray(o["loss"], dtype=float)
-    ref = np.minimum(loss[len(ui):], np.asarray(out["loss"], dtype=float))
-    p = free.sum(axis=1)
-    dof = np.maximum(n_valid - p - n_off, 1)
-    m = np.maximum(np.asarray(out["dpsi_mean"], dtype=float), 1e-3)
-    scale = np.maximum(np.asarray(out["psi2"], dtype=float) / dof / m, 1e-12)
+    _, loss, ref, scale = _refit_grid(run, units, subset, free, held_value,
+                                      np.where(free, theta, held_value), ui, ki, vals, inv_sigma,
+                                      mu, prior_isd, out, n_valid, n_off, opts)
     prof = loss[: len(ui)].reshape(len(cells), g)
     vals = vals.reshape(len(cells), g)
     for c, (i, k) in enumerate(cells):
@@ -415,10 +413,8 @@ def _posterior_block(run, units, theta, free, held, held_value, held_sd, inv_sig
         w = np.exp(log_post - log_post.max())
         if np.sort(w)[-2] < POSTERIOR_RESOLVED * w.max():
             continue  # the grid does not resolve it (a likelihood far narrower than the prior)
-        mass = _trapezoid(w, v)
-        mean[i, k] = _trapezoid(w * v, v) / mass
-        sd[i, k] = np.sqrt(max(_trapezoid(w * (v - mean[i, k]) ** 2, v) / mass, 0.0))
-    return mean, sd
+        mean[i, k] = _trapezoid(w * v, v) / _trapezoid(w, v)
+    return mean
 
 
 def _trapezoid(y, x):

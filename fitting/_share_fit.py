@@ -717,7 +717,7 @@ def fit_share(table, *, by: str = "subject", pooling: str | None = None, info=No
 
     # A held value is an assumption; this unit's data still say where in its spread it
     # lies (the loss is flat on one side of a breakpoint with few trials, not everywhere).
-    post_sd = np.full((u, S.N_PARAMS), np.nan)
+    held_post = np.zeros((u, S.N_PARAMS), dtype=bool)  # held at a posterior mean
     held_now = free0 & ~free & ~held_rejected[:, None]
     if held_now.any():
         from ._profile import held_posterior
@@ -725,7 +725,7 @@ def fit_share(table, *, by: str = "subject", pooling: str | None = None, info=No
         th0 = np.array(out["theta"], dtype=float)
         hsd, _ = held_spread(th0, std, ident, free, prior_theta)
         inv_fit = 1.0 / np.asarray(out.get("sigma", sigma), dtype=float)
-        pm, psd = held_posterior(_run, units, _subset_units, th0, free, held_now, prior_theta,
+        pm = held_posterior(_run, units, _subset_units, th0, free, held_now, prior_theta,
                                  hsd, inv_fit, mu_p, isd_p, out, n_valid, n_off, opts)
         moved = np.isfinite(pm) & held_now
         if moved.any():
@@ -733,7 +733,7 @@ def fit_share(table, *, by: str = "subject", pooling: str | None = None, info=No
             out = _run(units, free, prior_theta, 1.0 / sigma, mu_p, isd_p,
                        _warm(np.where(free, out["theta"], prior_theta), starts_u), opts)
             std = _covariance(out, free, n_valid, n_off)
-            post_sd = np.where(moved, psd, np.nan)
+            held_post = moved
             for i, k in zip(*np.nonzero(moved)):
                 reasons[i, k] += (f"; held at {pm[i, k]:.3g}, its mean given this unit's data "
                                   f"and a prior of +-{hsd[i, k]:.2g} around the held value")
@@ -855,7 +855,7 @@ def fit_share(table, *, by: str = "subject", pooling: str | None = None, info=No
     result.sandwich_ratio = inflate
     result.interval_dof = np.where(shown, var_dof, np.nan)
     result.held_sd, result.held_source = held_sd, held_source
-    result.held_posterior = np.isfinite(post_sd) & ~free
+    result.held_posterior = held_post & ~free
     result.reasons = reasons
     result.failed = failed
     result.out_of_range = out_of_range
