@@ -1,7 +1,8 @@
 """Coverage matrix of the calibration's 95% intervals, and the bias of its estimates.
 
 Run: ``nice python benchmarks/bench_coverage.py [--subjects N] [--cells NAME,...]
-[--bias N] [--intervals profile|wald] [--groups 2,5,20] [--min-intervals 200]``. Every cell draws ``N`` synthetic subjects (default 256) with
+[--bias N] [--intervals profile|wald] [--groups 2,5,20] [--min-intervals 200]
+[--seeds 1,2]``. Every cell draws ``N`` synthetic subjects (default 256) per seed with
 :func:`gazeshare.data_synthetic.sample_cohort` and fits them as ``gazeshare
 calibrate`` does (one batched solve per cell; cohorts of 8 subjects, so partial
 pooling shrinks each subject toward a group of its own cohort, as a lab's run
@@ -14,6 +15,12 @@ Printed per cell and identified parameter: the coverage of the 95% interval
 parameter was identified; then the bias table (mean error / standard error over
 ``--bias`` subjects, target < 0.1) and the false "inadequate" rate of the
 goodness-of-fit check (the data follow the model, so every "inadequate" is false).
+
+Every cell of one seed draws the same cohorts (the same truths and noise draws; only the
+cell's factor differs), so that a factor's effect is not confounded with the draw. The
+cells of one seed are therefore not independent evidence: a figure that one seed's
+cohorts put at the band's edge sits there in every cell that shares them. More seeds give
+independent cohorts and pool them.
 """
 
 from __future__ import annotations
@@ -64,7 +71,13 @@ def _args():
                    "'-': none, only the bias table)")
     p.add_argument("--bias", type=int, default=1000,
                    help="subjects of the bias table (default 1000; 0 skips it)")
-    p.add_argument("--seed", type=int, default=1)
+    p.add_argument("--seeds", default="1",
+                   help="comma list of cohort seeds (default 1). Each seed draws its own "
+                   "cohorts for every cell, fitted on their own (with the --min-intervals "
+                   "top-up each), and the table pools them: '--seeds 1,2' has twice the "
+                   "intervals of '--seeds 1', and its seed-1 half is that run's. The by-group "
+                   "cells take as many more cohorts; the bias table uses seed 8 (the first "
+                   "seed + 7)")
     p.add_argument("--intervals", choices=("profile", "wald"), default="profile",
                    help="interval method of the fits (default: profile, as calibrate)")
     p.add_argument("--groups", default="2,5,20",
@@ -115,9 +128,23 @@ MIN_INTERVALS = 200
 MAX_SUBJECTS = 1024
 
 
-def run_cell(name, cell, n_subjects, seed, intervals="profile", min_intervals=0):
-    """Fit one cell; with ``min_intervals``, draw more subjects (up to MAX_SUBJECTS) until
-    every parameter identified in at least 15% of them has that many intervals."""
+def run_cell(name, cell, n_subjects, seeds, intervals="profile", min_intervals=0):
+    """Fit one cell for each seed in ``seeds`` (an int or a list), each on its own, and pool
+    the results; with ``min_intervals``, each seed draws more subjects (up to MAX_SUBJECTS)
+    until every parameter identified in at least 15% of them has that many intervals."""
+    seeds = [seeds] if isinstance(seeds, int) else list(seeds)
+    parts = [_run_seed(name, cell, n_subjects, s, intervals, min_intervals) for s in seeds]
+    out = {k: np.concatenate([p[k] for p in parts]) for k in ("ident", "hit", "z")}
+    out["secs"] = sum(p["secs"] for p in parts)
+    out["failed"] = sum(p["failed"] for p in parts)
+    out["subjects"] = sum(p["subjects"] for p in parts)
+    w = np.array([p["subjects"] for p in parts], dtype=float)
+    out["inadequate"] = float(np.dot(w, [p["inadequate"] for p in parts]) / w.sum())
+    out["converged"] = float(np.dot(w, [p["converged"] for p in parts]) / w.sum())
+    return out
+
+
+def _run_seed(name, cell, n_subjects, seed, intervals, min_intervals):
     while True:
         df, truth = cohort_table(cell, n_subjects, seed)
         clean, info = check_table(df, name, csv=False)
@@ -145,6 +172,7 @@ def main():
     args = _args()
     import jax
 
+    seeds = [int(x) for x in args.seeds.split(",") if x.strip()]
     cells = {k: {**BASE, **v} for k, v in CELLS.items()}
     if args.cells == "-":
         cells = {}
@@ -153,13 +181,13 @@ def main():
         cells = {k: cells[k] for k in pick}
     print(f"# bench_coverage ({'float64' if jax.config.jax_enable_x64 else 'float32'}, "
           f"{os.cpu_count()} CPUs, load {os.getloadavg()[0]:.1f} at the start; "
-          f"{args.subjects} subjects per cell)")
+          f"{args.subjects} subjects per cell and seed; seeds {','.join(map(str, seeds))})")
     print("\n## Coverage of the 95% intervals (identified parameters; target 0.92-0.98)")
     print("| cell | " + " | ".join(NAMES) + " | min n | subjects | inadequate | s |")
     print("|---|" + "---|" * (len(NAMES) + 4))
     t_all = time.perf_counter()
     for name, cell in cells.items():
-        res = run_cell(name, cell, args.subjects, args.seed, args.intervals, args.min_intervals)
+        res = run_cell(name, cell, args.subjects, seeds, args.intervals, args.min_intervals)
         parts, ns = [], []
         for k in range(len(NAMES)):
             m = res["ident"][:, k]
@@ -182,9 +210,12 @@ def main():
         from bench_groups import run_cohorts
 
         # 4 population-mean intervals per cohort pair (2 groups x null/effect cohorts)
-        counts = {n: -(-args.min_intervals // 4) if args.min_intervals else 50 for n in sizes}
+        # seed s takes cohorts (s - 1) * per ... s * per - 1, so seed 1's are those of
+        # earlier single-seed runs and every seed's are its own
+        per = -(-args.min_intervals // 4) if args.min_intervals else 50
         t = time.perf_counter()
-        res = run_cohorts(sizes, counts, log=lambda *a: None)
+        res = pd.concat([run_cohorts(sizes, {n: per for n in sizes}, log=lambda *a: None,
+                                     first=(s - 1) * per) for s in seeds], ignore_index=True)
         m = res[res["row"] == "mean"]
         print("\n## By group: coverage of the population-mean 95% interval "
               "(`--by group` statistics; target 0.92-0.98)")
@@ -207,16 +238,19 @@ def main():
 
     if args.bias:
         cell = {**BASE, "pooling": "none"}
-        res = run_cell("bias", cell, args.bias, args.seed + 7, args.intervals)
+        res = run_cell("bias", cell, args.bias, seeds[0] + 7, args.intervals)
         print(f"\n## Bias over {args.bias} subjects (CLI-default design, no pooling): "
               "mean error in standard errors (target |x| < 0.1)")
-        print("| parameter | mean (est - truth) / SE | SE of that mean | sd of z | n |")
-        print("|---|---|---|---|---|")
+        print("| parameter | mean (est - truth) / SE | SE of that mean | sd of z | n | "
+              "coverage (SE) |")
+        print("|---|---|---|---|---|---|")
         for k, nm in enumerate(NAMES):
             m = res["ident"][:, k] & np.isfinite(res["z"][:, k])
             zk = res["z"][m, k]
+            cov = res["hit"][m, k].mean()
             print(f"| {nm} | {zk.mean():+.3f} | {zk.std(ddof=1) / np.sqrt(len(zk)):.3f} | "
-                  f"{zk.std(ddof=1):.2f} | {len(zk)} |")
+                  f"{zk.std(ddof=1):.2f} | {len(zk)} | {cov:.3f} "
+                  f"({np.sqrt(cov * (1 - cov) / len(zk)):.3f}) |")
         print(f"(converged {res['converged']:.3f}, failed {res['failed']}, {res['secs']:.0f} s)")
 
 

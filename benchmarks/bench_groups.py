@@ -66,9 +66,10 @@ def cohort_table(kind, n_per_group, cohort, n_trials):
     return df, f"{kind}{n_per_group}-{cohort}"
 
 
-def run_cohorts(sizes, counts, n_trials=200, log=print):
+def run_cohorts(sizes, counts, n_trials=200, log=print, first=0):
     """Fit the null and effect cohorts of each group size; one row per interval (see module
-    doc). ``counts``: group size -> cohorts of each kind. Also what the coverage matrix
+    doc). ``counts``: group size -> cohorts of each kind, numbered from ``first`` (cohort
+    ``c`` is the same draw in every call). Also what the coverage matrix
     (benchmarks/bench_coverage.py, "by group with 2, 5 and 20 subjects") can call:
     ``res[res["row"] == "mean"].groupby(["n", "parameter"])["covered"].mean()``."""
     truth = {"younger": population_means(YOUNGER), "older-null": population_means(OLDER_NULL),
@@ -82,7 +83,7 @@ def run_cohorts(sizes, counts, n_trials=200, log=print):
     for n in sizes:
         tables, ids = [], []
         for kind in ("null", "effect"):
-            for c in range(counts.get(n, 200)):
+            for c in range(first, first + counts.get(n, 200)):
                 df, cid = cohort_table(kind, n, c, n_trials)
                 tables.append(df)
                 ids.append((kind, cid))
