@@ -1,18 +1,21 @@
 """The share solver's Levenberg-Marquardt, built from optimistix's parts.
 
-:class:`ShareLM` is an :class:`optimistix.AbstractGaussNewton` (the pattern of
-``optimistix.LevenbergMarquardt``: a search and a descent), run by
-:func:`optimistix.least_squares`, which owns the loop, ``max_steps``,
-``throw=False`` and the adjoint. Its three parts:
+:class:`ShareLM` is an :class:`optimistix.AbstractLeastSquaresSolver` run by
+:func:`optimistix.least_squares`, which owns the loop, ``max_steps``, ``throw=False``
+and the adjoint. Each step evaluates the residuals and their Jacobian once (forward
+mode, 8 tangents), forms the Gauss-Newton model ``f = |r|^2 / 2``, ``g = J'r``,
+``H = J'J`` (an ``optimistix.FunctionInfo.EvalGradHessian``), and hands it to its
+two parts, an optimistix descent and search (the pattern of
+``optimistix.LevenbergMarquardt``):
 
 - :class:`MarquardtDescent` (the descent): the damped 8 x 8 normal equations
   ``(J'J + lambda D) d = -J'r`` solved with lineax, ``D`` the Marquardt scaling
   ``diag(J'J)`` floored at the mean curvature (a direction the data hardly see, a
   saturated weight or a breakpoint at its floor, is damped like a typical one
   instead of being sent off to infinity), held parameters untouched, and no step
-  longer than ``max_step`` raw units (~30 deg) in any coordinate. When a point is
-  accepted it also prices the Gauss-Newton step still on offer, ``0.5 g' H^-1 g``
-  (the *gap*), for the termination.
+  longer than ``max_step`` raw units (~30 deg) in any coordinate. At each point it
+  also prices the Gauss-Newton step still on offer, ``0.5 g' H^-1 g`` (the *gap*),
+  for the termination.
 - :class:`GainRatioSearch` (the search): accepts a step when the loss falls by at
   least ``1e-4`` of the decrease the Gauss-Newton model predicted, and moves the
   damping ``lambda`` by Nielsen's rule (``x max(1/3, 1 - (2 rho - 1)^3)`` after an
@@ -23,6 +26,14 @@
   within about 0.1 standard error of the optimum), or when the damping has run away
   (``lambda >= 1e12``, or no decrease predicted with ``lambda > 1e3``): a stalled
   solve. A warm start that already satisfies the rule costs one Jacobian.
+
+Why not ``optimistix.AbstractGaussNewton`` (which this solver was until 2026-12-18):
+its state carries the residuals and a ``jax.linearize`` Jacobian operator of every
+accepted point (with the linearisation's intermediates), re-applies it for the
+search's prediction and materialises it for the descent, every step; under ``vmap``
+the loop selects all of that for every row on every step. The profile refits, which
+are tens of thousands of short solves, ran 1.3-1.4x the time of the hand-written loop
+(``benchmarks/README.md``, 2026-12-18 night). This state holds the 8 x 8 model only.
 
 ``optimistix.least_squares`` counts the first evaluation as a step; :func:`solve`
 passes ``max_steps + 1`` and reports the trial steps (``num_steps - 1``).
@@ -35,6 +46,7 @@ from __future__ import annotations
 
 from typing import NamedTuple
 
+import equinox as eqx
 import jax
 import jax.numpy as jnp
 import lineax as lx
@@ -72,10 +84,11 @@ class MarquardtDescent(optx.AbstractDescent):
                              jnp.asarray(jnp.inf, y.dtype))
 
     def query(self, y, f_info, state):
+        """At ``y``, from its Gauss-Newton model (``f_info``: an ``EvalGradHessian`` whose
+        gradient and Hessian are zero in the held coordinates, :func:`gauss_newton_info`)."""
         del state
-        jac = f_info.jac.as_matrix() * self.free  # (n_residuals, p)
-        g = (jac.T @ f_info.residual).astype(y.dtype)
-        h = (jac.T @ jac).astype(y.dtype)
+        g = f_info.grad.astype(y.dtype)
+        h = f_info.hessian.as_matrix().astype(y.dtype)
         return _DescentState(g, h, newton_gap(g, h, self.free))
 
     def step(self, step_size, state):
@@ -107,10 +120,10 @@ class GainRatioSearch(optx.AbstractSearch):
 
     def step(self, first_step, y, y_eval, f_info, f_eval_info, state):
         d = y_eval - y
-        jd = f_info.jac.mv(d)
-        # predicted decrease -(g'd + d'J'Jd / 2), written without 0.5|r|^2 - 0.5|r+Jd|^2
-        # (which cancels in float32 when the loss is large and the step small)
-        pred = -(f_info.residual @ jd + 0.5 * jd @ jd)
+        # predicted decrease -(g'd + d'J'Jd / 2) of the Gauss-Newton model at ``y``, written
+        # without 0.5|r|^2 - 0.5|r+Jd|^2 (which cancels in float32 when the loss is large
+        # and the step small)
+        pred = -(f_info.compute_grad_dot(d) + 0.5 * d @ f_info.hessian.mv(d))
         f, f1 = f_info.as_min(), f_eval_info.as_min()
         rho = (f - f1) / jnp.maximum(pred, 1e-30)
         take = jnp.isfinite(f1) & (rho > _ACCEPT) & (pred > 0)
@@ -125,11 +138,37 @@ class GainRatioSearch(optx.AbstractSearch):
         return 1.0 / lam, accept, optx.RESULTS.successful, _SearchState(lam, stalled)
 
 
-def _quiet(**kwargs):
-    del kwargs
+def gauss_newton_info(fn, y, args, free):
+    """The Gauss-Newton model of ``0.5 |r|^2`` at ``y`` (a 1-D array), ``fn(y, args) ->
+    (r, aux)`` with ``r`` 1-D: ``(EvalGradHessian(f, J'r, J'J), aux)``, the Jacobian from
+    one forward-mode pass (one tangent per parameter) and zero in the columns not
+    ``free``."""
+    def f(z):
+        r, aux = fn(z, args)
+        return r, (r, aux)
+
+    jac, (r, aux) = jax.jacfwd(f, has_aux=True)(y)
+    jac = jac * free
+    h = lx.MatrixLinearOperator((jac.T @ jac).astype(y.dtype), lx.positive_semidefinite_tag)
+    return optx.FunctionInfo.EvalGradHessian(0.5 * (r @ r), (jac.T @ r).astype(y.dtype), h), aux
 
 
-class ShareLM(optx.AbstractGaussNewton):
+class _ShareLMState(eqx.Module):
+    first_step: jax.Array  # bool: the next evaluation is the starting point's
+    y_eval: jax.Array  # the point the next step evaluates
+    f_info: optx.FunctionInfo.EvalGradHessian  # the model at the accepted point
+    aux: object
+    descent_state: _DescentState
+    search_state: _SearchState
+    num_steps: jax.Array
+    result: optx.RESULTS
+
+
+def _where(pred, a, b):
+    return jax.tree_util.tree_map(lambda x, y: jnp.where(pred, x, y), a, b)
+
+
+class ShareLM(optx.AbstractLeastSquaresSolver):
     """Levenberg-Marquardt with our damping, step cap and statistical stopping rule."""
 
     rtol: float
@@ -137,7 +176,6 @@ class ShareLM(optx.AbstractGaussNewton):
     norm: object
     descent: MarquardtDescent
     search: GainRatioSearch
-    verbose: object
     gap_tol: float
     step_cap: object  # None, or a (traced) count of trial steps: a run-time max_steps
 
@@ -147,9 +185,40 @@ class ShareLM(optx.AbstractGaussNewton):
         self.descent = MarquardtDescent(free, max_step,
                                         lx.Cholesky() if linear_solver is None else linear_solver)
         self.search = GainRatioSearch()
-        self.verbose = _quiet
         self.gap_tol = gap_tol
         self.step_cap = step_cap
+
+    def init(self, fn, y, args, options, f_struct, aux_struct, tags):
+        del fn, args, options, f_struct, tags
+        p = y.shape[-1]
+        zero = jnp.zeros((), y.dtype)
+        f_info = optx.FunctionInfo.EvalGradHessian(
+            zero, jnp.zeros_like(y),
+            lx.MatrixLinearOperator(jnp.zeros((p, p), y.dtype), lx.positive_semidefinite_tag))
+        return _ShareLMState(
+            first_step=jnp.array(True), y_eval=y, f_info=f_info,
+            aux=jax.tree_util.tree_map(lambda s: jnp.zeros(s.shape, s.dtype), aux_struct),
+            descent_state=self.descent.init(y, None), search_state=self.search.init(y, None),
+            num_steps=jnp.array(0), result=optx.RESULTS.successful)
+
+    def step(self, fn, y, args, options, state, tags):
+        del options, tags
+        f_eval_info, aux_eval = gauss_newton_info(fn, state.y_eval, args, self.descent.free)
+        step_size, accept, search_result, search_state = self.search.step(
+            state.first_step, y, state.y_eval, state.f_info, f_eval_info, state.search_state)
+        # The evaluated point's model is priced every step (8 x 8: cheap) and selected, not
+        # branched on: under vmap a branch on ``accept`` runs both sides anyway.
+        queried = self.descent.query(state.y_eval, f_eval_info, state.descent_state)
+        y, f_info, aux, descent_state = _where(
+            accept, (state.y_eval, f_eval_info, aux_eval, queried),
+            (y, state.f_info, state.aux, state.descent_state))
+        y_descent, descent_result = self.descent.step(step_size, descent_state)
+        result = optx.RESULTS.where(search_result == optx.RESULTS.successful, descent_result,
+                                    search_result)
+        state = _ShareLMState(first_step=jnp.array(False), y_eval=y + y_descent, f_info=f_info,
+                              aux=aux, descent_state=descent_state, search_state=search_state,
+                              num_steps=state.num_steps + 1, result=result)
+        return y, state, aux
 
     def terminate(self, fn, y, args, options, state, tags):
         del fn, y, args, options, tags
@@ -163,6 +232,10 @@ class ShareLM(optx.AbstractGaussNewton):
         ran_out = capped & ~rule & (state.result == optx.RESULTS.successful)
         return rule | capped, optx.RESULTS.where(
             ran_out, optx.RESULTS.nonlinear_max_steps_reached, state.result)
+
+    def postprocess(self, fn, y, aux, args, options, state, tags, result):
+        del fn, args, options, state, tags, result
+        return y, aux, {}
 
 
 def solve(fn, y0, args, free, gap_tol, max_steps, *, max_step=3.0, linear_solver=None,
@@ -182,4 +255,5 @@ def solve(fn, y0, args, free, gap_tol, max_steps, *, max_step=3.0, linear_solver
     return sol.value, steps, sol.result == optx.RESULTS.successful
 
 
-__all__ = ["GainRatioSearch", "MarquardtDescent", "ShareLM", "newton_gap", "solve"]
+__all__ = ["GainRatioSearch", "MarquardtDescent", "ShareLM", "gauss_newton_info",
+           "newton_gap", "solve"]
