@@ -12,7 +12,9 @@ measured in this one run on the same data and printed as tables:
    fitting/_optx_lm.py) against the hand-written Levenberg-Marquardt loop it
    replaced (benchmarks/_old_lm.py, kept here only for this comparison) on the
    same 1,000 subjects: convergence, accuracy, agreement and seconds (best of
-   alternating runs; skipped with --quick);
+   alternating runs, with profile intervals, the default, and with Wald intervals
+   only; skipped with --quick; ``--speed-only`` runs just this comparison,
+   ``--speed-subjects`` sets its size);
 3. baselines on the same subjects: scipy.optimize.least_squares looping over
    subjects on the same (exact) model with the same Huber loss, and pwlf
    fitting each component's share curve on its own (breakpoints only);
@@ -43,6 +45,15 @@ def _args():
                    help="skip section 5 (the 1- and 2-device subprocess runs)")
     p.add_argument("--devices-only", action="store_true",
                    help="only section 5 (10,000 subjects x 200 trials on 1 and 2 devices)")
+    p.add_argument("--speed-only", action="store_true",
+                   help="only section 2's solver comparison: the optimistix build against the "
+                        "hand-written loop on --speed-subjects x 200 trials, with profile "
+                        "intervals and Wald only, in alternating pairs")
+    p.add_argument("--speed-subjects", type=int, default=1000, metavar="S",
+                   help="subjects of section 2's solver comparison (default 1000)")
+    p.add_argument("--pairs", type=int, default=2, metavar="P",
+                   help="alternating (loop, optimistix) timed pairs after the first calls "
+                        "(default 2)")
     p.add_argument("--scale-child", type=int, default=0, metavar="N", help=argparse.SUPPRESS)
     p.add_argument("--scale-subjects", type=int, default=10000, metavar="S",
                    help="subjects of section 5 (default 10000)")
@@ -212,11 +223,93 @@ def devices_section(n_subjects):
           f"{one['draw']:.0f} s per child, not counted)")
 
 
+def compare_loop(big, binfo, cb, intervals="profile", pairs=2, first=None):
+    """The optimistix build against the hand-written loop (benchmarks/_old_lm.py) on the
+    same cohort: first calls (compile), then ``pairs`` alternating (loop, optimistix) timed
+    fits, so both see the same load. ``first``: an optimistix first call already made,
+    ``(result, seconds)``. Returns a dict of the figures."""
+    import _old_lm
+
+    def fit():
+        return fit_share(big, info=binfo, by="subject", pooling="none", intervals=intervals)
+
+    if first is None:
+        first = timed(fit)
+    rn, t_new_first = first
+    with _old_lm.old_loop():
+        ro, t_old_first = timed(fit)
+    t_new, t_old = [], []
+    for _ in range(pairs):
+        with _old_lm.old_loop():
+            ro, t = timed(fit)
+        t_old.append(t)
+        rn, t = timed(fit)
+        t_new.append(t)
+    truth = truth_matrix(cb, rn.ids)
+    e_new, e_old = np.abs(rn.theta - truth), np.abs(ro.theta - truth)
+    d = np.abs(rn.theta - ro.theta)
+    width = rn.ci_high - rn.ci_low
+    with np.errstate(invalid="ignore", divide="ignore"):
+        d_ci = np.fmax(np.abs(rn.ci_low - ro.ci_low), np.abs(rn.ci_high - ro.ci_high)) / width
+    return dict(
+        intervals=intervals, new=rn, old=ro, t_new_first=t_new_first, t_old_first=t_old_first,
+        t_new=min(t_new), t_old=min(t_old), ratio=min(t_new) / min(t_old),
+        pair_ratios=[a / b for a, b in zip(t_new, t_old)],
+        acc_new=(np.median(e_new[:, :6]), np.median(e_new[:, 6:]), rn.converged.mean()),
+        acc_old=(np.median(e_old[:, :6]), np.median(e_old[:, 6:]), ro.converged.mean()),
+        diff=(float(np.nanmax(d[:, :6])), float(np.nanmax(d[:, 6:])),
+              float(np.nanmax(d_ci)) if np.isfinite(d_ci).any() else np.nan,
+              float((rn.converged == ro.converged).mean()),
+              bool(np.array_equal(np.isfinite(rn.ci_low), np.isfinite(ro.ci_low)))))
+
+
+def print_comparison(c, n_big):
+    what = ("profile intervals (the default)" if c["intervals"] == "profile"
+            else "Wald intervals only")
+    pr = ", ".join(f"{x:.2f}" for x in c["pair_ratios"])
+    print(f"| {n_big} x 200, {what}: optimistix build, first call (compile) | "
+          f"{c['t_new_first']:.2f} | |")
+    print(f"| same, hand-written LM loop, first call (compile) | {c['t_old_first']:.2f} | |")
+    print(f"| same, optimistix build (best of {len(c['pair_ratios'])}) | {c['t_new']:.2f} | |")
+    print(f"| same, hand-written LM loop (best of {len(c['pair_ratios'])}) | {c['t_old']:.2f} "
+          f"(optimistix build / loop: {c['ratio']:.2f}x the time; pairs {pr}) | "
+          "optimistix within 1.2x |")
+    a, b = c["acc_new"], c["acc_old"]
+    print(f"| (accuracy: median bp error {a[0]:.3f} / {b[0]:.3f}, weights {a[1]:.4f} / "
+          f"{b[1]:.4f}, converged {a[2]:.3f} / {b[2]:.3f}: optimistix / loop) | | |")
+    d = c["diff"]
+    print(f"| (optimistix vs loop: max abs difference breakpoints {d[0]:.4f} deg, weights "
+          f"{d[1]:.5f}; interval ends {d[2]:.3f} of the interval's width at most; same "
+          f"converged flag {d[3]:.3f}; same intervals reported {d[4]}) | | |")
+
+
+def speed_only():
+    import jax
+
+    dtype = "float64" if jax.config.jax_enable_x64 else "float32"
+    n_big = ARGS.speed_subjects
+    print(f"# bench_fitting --speed-only ({dtype}, {os.cpu_count()} CPUs, load "
+          f"{os.getloadavg()[0]:.1f}, {time.strftime('%Y-%m-%d %H:%M:%S UTC', time.gmtime())})")
+    cb, big, binfo = cohort_table(7, n_big, 200)
+    print("\n## 2. Speed: the optimistix build against the hand-written loop "
+          f"({n_big} subjects x 200 trials, by subject, no pooling)")
+    print("| case | seconds | target |")
+    print("|---|---|---|")
+    for iv in ("wald", "profile"):
+        c = compare_loop(big, binfo, cb, iv, ARGS.pairs)
+        print_comparison(c, n_big)
+        print(f"| (load average now {os.getloadavg()[0]:.2f}) | | |", flush=True)
+    print(f"# done {time.strftime('%H:%M:%S UTC', time.gmtime())}, load "
+          f"{', '.join(f'{x:.2f}' for x in os.getloadavg())}")
+
+
 def main():
     if ARGS.scale_child:
         return scale_child(ARGS.scale_subjects)
     if ARGS.devices_only:
         return devices_section(ARGS.scale_subjects)
+    if ARGS.speed_only:
+        return speed_only()
     quick = ARGS.quick
     import jax
 
@@ -259,36 +352,19 @@ def main():
     one = clean[clean["subject"] == r0.ids[0]]
     _ = fit_share(one, info=info, by="pooled")  # compile for this shape
     _, t_one = timed(lambda: fit_share(one, info=info, by="pooled"), repeat=5)
-    n_big = 100 if quick else 1000
+    n_big = 100 if quick else ARGS.speed_subjects
     cb, big, binfo = cohort_table(7, n_big, 200)
     t = time.perf_counter()
     rb = fit_share(big, info=binfo, by="subject", pooling="none")
     t_first = time.perf_counter() - t
-    rb, t_big = timed(lambda: fit_share(big, info=binfo, by="subject", pooling="none"))
+    cmp = None
+    if quick:
+        rb, t_big = timed(lambda: fit_share(big, info=binfo, by="subject", pooling="none"))
+    else:  # the hand-written loop the optimistix build replaced, same subjects
+        cmp = [compare_loop(big, binfo, cb, "profile", ARGS.pairs, first=(rb, t_first)),
+               compare_loop(big, binfo, cb, "wald", ARGS.pairs)]
+        rb, t_big = cmp[0]["new"], cmp[0]["t_new"]
     big_err = np.abs(rb.theta - truth_matrix(cb, rb.ids))
-    old_row = None
-    if not quick:  # the hand-written loop the optimistix build replaced, same subjects
-        import _old_lm
-
-        def fit_big():
-            return fit_share(big, info=binfo, by="subject", pooling="none")
-
-        with _old_lm.old_loop():
-            _, t_old_first = timed(fit_big)
-        t_new, t_old = [t_big], []
-        for _ in range(2):  # alternate, so both see the same load
-            with _old_lm.old_loop():
-                ro, t = timed(fit_big)
-            t_old.append(t)
-            rb, t = timed(fit_big)
-            t_new.append(t)
-        t_big = min(t_new)
-        big_err = np.abs(rb.theta - truth_matrix(cb, rb.ids))
-        e_old = np.abs(ro.theta - truth_matrix(cb, ro.ids))
-        diff = np.abs(rb.theta - ro.theta)
-        old_row = (t_old_first, min(t_old), np.median(e_old[:, :6]), np.median(e_old[:, 6:]),
-                   ro.converged.mean(), float(np.nanmax(diff[:, :6])),
-                   float(np.nanmax(diff[:, 6:])), float((rb.converged == ro.converged).mean()))
     print("\n## 2. Speed (after compilation; fit_share = batched solve in chunks of "
           "32 units + covariance)")
     print("| case | seconds | target |")
@@ -299,15 +375,8 @@ def main():
     print(f"| {n_big} subjects x 200 trials | {t_big:.2f} | <= 5 s (1,000) |")
     print(f"| (accuracy there: median bp error {np.median(big_err[:, :6]):.3f}, "
           f"weights {np.median(big_err[:, 6:]):.4f}, converged {rb.converged.mean():.3f}) | | |")
-    if old_row is not None:
-        print(f"| same, hand-written LM loop (before the optimistix build), first call | "
-              f"{old_row[0]:.2f} | |")
-        print(f"| same, hand-written LM loop | {old_row[1]:.2f} (optimistix build / loop: "
-              f"{t_big / old_row[1]:.2f}x the time) | optimistix within 1.2x |")
-        print(f"| (accuracy there: median bp error {old_row[2]:.3f}, weights {old_row[3]:.4f}, "
-              f"converged {old_row[4]:.3f}) | | |")
-        print(f"| (optimistix build vs loop: max abs difference breakpoints {old_row[5]:.4f} deg, "
-              f"weights {old_row[6]:.5f}; same converged flag {old_row[7]:.3f}) | | |")
+    for c in cmp or ():
+        print_comparison(c, n_big)
 
     # 3. baselines on the same subjects ------------------------------------------
     n_base = 5 if quick else 20

@@ -19,9 +19,9 @@ re-estimation, no smooth polish, one start) share one compile when their shapes 
 (the start axis is padded to the fit's count, :func:`start_count`).
 
 Every solve (:func:`_stage`) is :func:`optimistix.least_squares` with
-:class:`gazeshare.fitting._optx_lm.ShareLM`, an ``optimistix.AbstractGaussNewton``
-built like ``optimistix.LevenbergMarquardt`` from a descent and a search:
-Marquardt-scaled damping floored at the mean curvature on the 8 x 8 normal
+:class:`gazeshare.fitting._optx_lm.ShareLM`, an ``optimistix.AbstractLeastSquaresSolver``
+built like ``optimistix.LevenbergMarquardt`` from a descent and a search, on an 8 x 8
+Gauss-Newton model from one forward-mode Jacobian per step: Marquardt-scaled damping floored at the mean curvature on the 8 x 8 normal
 equations (lineax Cholesky) with a step cap (the descent), Nielsen's damping
 update on the gain ratio (the search), and the statistical stopping rule below as
 its termination, so a warm-started stage that is already converged costs one
