@@ -230,20 +230,25 @@ def compare_loop(big, binfo, cb, intervals="profile", pairs=2, first=None):
     ``(result, seconds)``. Returns a dict of the figures."""
     import _old_lm
 
-    def fit():
-        return fit_share(big, info=binfo, by="subject", pooling="none", intervals=intervals)
+    def fit(build):
+        t = time.perf_counter()
+        if build == "loop":
+            with _old_lm.old_loop():
+                r = fit_share(big, info=binfo, by="subject", pooling="none", intervals=intervals)
+        else:
+            r = fit_share(big, info=binfo, by="subject", pooling="none", intervals=intervals)
+        t = time.perf_counter() - t
+        print(f"#   {intervals}, {build}: {t:.2f} s ({time.strftime('%H:%M:%S', time.gmtime())} "
+              f"UTC, load {os.getloadavg()[0]:.2f})", file=sys.stderr, flush=True)
+        return r, t
 
-    if first is None:
-        first = timed(fit)
-    rn, t_new_first = first
-    with _old_lm.old_loop():
-        ro, t_old_first = timed(fit)
+    rn, t_new_first = fit("optimistix") if first is None else first
+    ro, t_old_first = fit("loop")
     t_new, t_old = [], []
     for _ in range(pairs):
-        with _old_lm.old_loop():
-            ro, t = timed(fit)
+        ro, t = fit("loop")
         t_old.append(t)
-        rn, t = timed(fit)
+        rn, t = fit("optimistix")
         t_new.append(t)
     truth = truth_matrix(cb, rn.ids)
     e_new, e_old = np.abs(rn.theta - truth), np.abs(ro.theta - truth)

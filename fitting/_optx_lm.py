@@ -46,7 +46,6 @@ from __future__ import annotations
 
 from typing import NamedTuple
 
-import equinox as eqx
 import jax
 import jax.numpy as jnp
 import lineax as lx
@@ -153,7 +152,7 @@ def gauss_newton_info(fn, y, args, free):
     return optx.FunctionInfo.EvalGradHessian(0.5 * (r @ r), (jac.T @ r).astype(y.dtype), h), aux
 
 
-class _ShareLMState(eqx.Module):
+class _ShareLMState(NamedTuple):
     first_step: jax.Array  # bool: the next evaluation is the starting point's
     y_eval: jax.Array  # the point the next step evaluates
     f_info: optx.FunctionInfo.EvalGradHessian  # the model at the accepted point
