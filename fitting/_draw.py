@@ -132,6 +132,14 @@ def _not_measured(ax):
             transform=ax.transAxes, color="0.4")
 
 
+def _flush(y):
+    """A curve with its float residue (|y| < 1e-9 deg, as a share the model leaves at zero
+    comes out of a difference of angles) set to zero: drawn raw, a panel whose curves are
+    all zero autoscaled to +-4e-15 deg and drew that residue as spikes."""
+    y = np.asarray(y, dtype=float)
+    return np.where(np.abs(y) < 1e-9, 0.0, y)
+
+
 def _share(d):
     """``share_yaw.png`` / ``share_pitch.png``."""
     fig, axes = _figure(1, len(d["panels"]), d["size"], right=1.6)
@@ -142,8 +150,8 @@ def _share(d):
         # the measured points go over the fitted lines (beneath, the lines hid them where the
         # fit follows the data, as on the head and torso panels): small, half transparent
         for col, y in p["lines"]:
-            ax.plot(grid, y, "-", lw=1.1, color=col, alpha=0.85, zorder=2)
-        ax.plot(grid, p["paper"], zorder=3, **_PAPER_STYLE)
+            ax.plot(grid, _flush(y), "-", lw=1.1, color=col, alpha=0.85, zorder=2)
+        ax.plot(grid, _flush(p["paper"]), zorder=3, **_PAPER_STYLE)
         for col, xs, ys, coloured in p["points"]:
             ax.plot(xs, ys, ".", ms=3.0 if coloured else 1.5, alpha=0.5 if coloured else 0.3,
                     color=col, mec="none", zorder=5 if coloured else 4)

@@ -736,7 +736,8 @@ def fit_share(table, *, by: str = "subject", pooling: str | None = None, info=No
             held_post = moved
             for i, k in zip(*np.nonzero(moved)):
                 reasons[i, k] += (f"; held at {pm[i, k]:.3g}, its mean given this unit's data "
-                                  f"and a prior of +-{hsd[i, k]:.2g} around the held value")
+                                  f"and a prior of +-{hsd[i, k]:.2g} around the held value, "
+                                  "inside the breakpoint order and the human range")
 
     # Intervals. When a profile fit finds a lower loss than the estimate (the solve ended
     # in a local optimum), that unit is refitted from there and everything below is

@@ -146,3 +146,21 @@ def test_figure_worker_draws_the_same_files(fitted, tmp_path):
     assert "in-process error 'size'" in run.stdout
     for name, kind, data in payloads:
         assert (tmp_path / name).read_bytes() == _draw.png_bytes(_draw.render(kind, data)), name
+
+
+def test_share_panel_of_zeros_is_flat_not_float_residue():
+    # a torso share the model leaves at zero comes out of a difference of angles as
+    # +-4e-15 deg; drawn raw, its unmeasured panel autoscaled to that and showed spikes
+    grid = np.linspace(-30.0, 30.0, 61)
+    rng = np.random.default_rng(0)
+    residue = rng.choice([-3.6e-15, 0.0, 3.6e-15], size=grid.size)
+    panel = {"name": "torso yaw", "measured": False, "lines": [("C0", residue)],
+             "paper": -residue, "points": []}
+    d = {"panels": [panel], "size": _draw.share_size(1), "grid": grid, "axis": "yaw",
+         "legend": {"units": [("s1", "C0")], "n_other": 0, "word": "subject"}}
+    fig = _draw.render("share", d)
+    ax = fig.axes[0]
+    lo, hi = ax.get_ylim()
+    assert hi - lo > 1e-3, (lo, hi)
+    for ln in ax.get_lines():
+        assert np.all(np.asarray(ln.get_ydata()) == 0.0)
