@@ -168,6 +168,24 @@ def _run_seed(name, cell, n_subjects, seed, intervals, min_intervals):
                 subjects=len(r.ids))
 
 
+def _cell_names(text, known):
+    """``--cells``: names separated by commas; a name that has commas of its own ("40
+    trials, noise 3, 5% outliers") is read as the longest run of pieces that names a cell."""
+    names, parts = [], [p.strip() for p in text.split(",")]
+    i = 0
+    while i < len(parts):
+        for j in range(len(parts), i, -1):
+            name = ", ".join(parts[i:j])
+            if name in known:
+                names.append(name)
+                i = j
+                break
+        else:
+            raise SystemExit(f"bench_coverage: --cells: no cell named {parts[i]!r} "
+                             f"(cells: {'; '.join(known)})")
+    return names
+
+
 def main():
     args = _args()
     import jax
@@ -177,8 +195,7 @@ def main():
     if args.cells == "-":
         cells = {}
     elif args.cells:
-        pick = [c.strip() for c in args.cells.split(",")]
-        cells = {k: cells[k] for k in pick}
+        cells = {k: cells[k] for k in _cell_names(args.cells, cells)}
     print(f"# bench_coverage ({'float64' if jax.config.jax_enable_x64 else 'float32'}, "
           f"{os.cpu_count()} CPUs, load {os.getloadavg()[0]:.1f} at the start; "
           f"{args.subjects} subjects per cell and seed; seeds {','.join(map(str, seeds))})")
