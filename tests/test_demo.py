@@ -70,7 +70,11 @@ def test_latency_table_reactive_first(demo):
         if rea["movement_latency_s"]:
             moved.append(utt)
             assert float(rea["movement_latency_s"]) <= 0.25, rea
-            assert 5 * float(rea["movement_latency_s"]) <= float(rec["movement_latency_s"]), rec
+            # the recognition-only character moves after the result; where its idle gaze
+            # already rests on the user then (seen under load: the result comes later), there
+            # is no movement to time, and its response is the result itself
+            later = rec["movement_latency_s"] or rec["response_latency_s"]
+            assert 5 * float(rea["movement_latency_s"]) <= float(later), rec
         # (empty: attention or gaze already on the user at the onset, nothing to move)
     assert moved, "the character was on the user at both onsets: no movement measured"
     md = (out / "latency.md").read_text()
