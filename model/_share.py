@@ -67,6 +67,8 @@ def importance_scale(importance) -> object:
                 f"importance must be one of {sorted(IMPORTANCE_SCALE)}, got {importance!r}"
             ) from None
     arr = np.asarray(importance)
+    if arr.dtype.kind == "O" and arr.size and all(isinstance(x, str) for x in arr.flat):
+        arr = arr.astype(str)  # names in an object array (a pandas string column's values)
     if arr.dtype.kind in "US":
         out = np.empty(arr.shape, dtype=float)
         for name, scale in IMPORTANCE_SCALE.items():

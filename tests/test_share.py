@@ -147,6 +147,11 @@ def test_importance_scales_alpha():
         assert got.head_yaw_deg == pytest.approx(10.0 * (1 - scale))
     arr = share_angles([10.0, 10.0], 0.0, importance=np.array(["low", "high"]))
     np.testing.assert_allclose(arr.eye_yaw_deg, [10.0, 5.0])
+    # names in an object array, as a pandas string column's .to_numpy() gives them
+    obj = share_angles([10.0, 10.0], 0.0, importance=np.array(["low", "high"], dtype=object))
+    np.testing.assert_allclose(obj.eye_yaw_deg, [10.0, 5.0])
+    with pytest.raises(ValueError, match="importance"):
+        share_angles(10.0, 0.0, importance=np.array(["low", "huge"], dtype=object))
     with pytest.raises(ValueError, match="importance"):
         share_angles(10.0, 0.0, importance="huge")
 
