@@ -90,18 +90,12 @@ def profile_intervals(run, units, subset, theta, std, free, shown, prior_theta, 
     """
     crit = np.full(theta.shape, Z95) if crit is None else np.asarray(crit, dtype=float)
     rows = (shown & np.isfinite(std) & (std > 0)).sum(axis=1) * 2 * len(GRID_SE) + 1
-    blocks = _blocks(rows)
-    if len(blocks) == 1:
-        return _profile_block(run, units, subset, theta, std, free, shown, prior_theta,
-                              inv_sigma, mu, prior_isd, out, n_valid, n_off, opts, crit)
-    parts = []
-    for idx in blocks:
-        o = {k: np.asarray(out[k])[idx] for k in ("loss", "psi2", "dpsi_mean")}
-        parts.append(_profile_block(
-            run, subset(units, idx), subset, theta[idx], std[idx], free[idx], shown[idx],
-            prior_theta[idx], inv_sigma[idx], mu[idx], prior_isd[idx], o, n_valid[idx],
-            n_off[idx], opts, crit[idx]))
-    return Profile(*(np.concatenate([getattr(p, f.name) for p in parts])
+    parts = _in_blocks(rows, units, subset, out, lambda b, units_b, out_b: _profile_block(
+        run, units_b, subset, theta[b], std[b], free[b], shown[b], prior_theta[b],
+        inv_sigma[b], mu[b], prior_isd[b], out_b, n_valid[b], n_off[b], opts, crit[b]))
+    if len(parts) == 1:
+        return parts[0][1]
+    return Profile(*(np.concatenate([getattr(p, f.name) for _, p in parts])
                      for f in dataclasses.fields(Profile)))
 
 
@@ -115,6 +109,19 @@ def _blocks(rows):
         acc += rows[i]
     blocks.append(np.arange(start, len(rows)))
     return blocks
+
+
+def _in_blocks(rows, units, subset, out, call):
+    """``call(b, units_b, out_b)`` for each block of :func:`_blocks` (``rows`` refits per
+    unit): ``b`` indexes the block's units in the (U, ...) arrays, ``units_b`` and ``out_b``
+    are those units and their rows of ``out`` (loss, psi2, dpsi_mean). One block: every
+    unit as it is (``b`` a full slice, no copies). Returns ``[(b, result), ...]``."""
+    blocks = _blocks(rows)
+    if len(blocks) == 1:
+        return [(slice(None), call(slice(None), units, out))]
+    return [(idx, call(idx, subset(units, idx),
+                       {k: np.asarray(out[k])[idx] for k in ("loss", "psi2", "dpsi_mean")}))
+            for idx in blocks]
 
 
 def _profile_block(run, units, subset, theta, std, free, shown, prior_theta, inv_sigma, mu,
@@ -223,8 +230,7 @@ def _order(start, free, fixed):
                 start[:, k] = np.where(free[:, k], np.maximum(start[:, k], floor), start[:, k])
 
 
-def sandwich_ratio(units, theta, free, inv_sigma, prior_info, opts, fit_offsets=True,
-                   with_dof=False):
+def sandwich_ratio(units, theta, free, inv_sigma, prior_info, opts, fit_offsets=True):
     """Per parameter, the robust (sandwich, HC2) variance over the model-based one (U, 8).
 
     The model-based variance assumes every channel's whitened residuals have the one
@@ -235,8 +241,8 @@ def sandwich_ratio(units, theta, free, inv_sigma, prior_info, opts, fit_offsets=
     each divided by ``1 - h`` for its leverage ``h``: MacKinnon & White 1985's HC2, unbiased
     when the noise is homoscedastic)
     measures it from the residuals themselves. Returned: ``diag(sandwich) / diag(model)``
-    (NaN where not free); with ``with_dof``, also the degrees of freedom of each parameter's
-    model-based variance (:func:`_scale_dof`, NaN where not free) as a second (U, 8) array."""
+    (NaN where not free), and the degrees of freedom of each parameter's model-based variance
+    (:func:`_scale_dof`, NaN where not free): two (U, 8) arrays."""
     from ._exact import exact_channels
 
     th = np.asarray(theta, dtype=float)
@@ -294,10 +300,9 @@ def sandwich_ratio(units, theta, free, inv_sigma, prior_info, opts, fit_offsets=
         v_model = np.linalg.inv(j.T @ j / s2 + p_info)
         with np.errstate(over="ignore", invalid="ignore"):
             ratio[i, f] = np.diag(v_sand) / np.maximum(np.diag(v_model), 1e-300)
-        if with_dof:
-            channel = np.nonzero(m)[0] % n_ch
-            dofs[i, f] = _scale_dof(j * np.sqrt(dpsi)[:, None] / np.sqrt(s2), channel, v_model)
-    return (ratio, dofs) if with_dof else ratio
+        channel = np.nonzero(m)[0] % n_ch
+        dofs[i, f] = _scale_dof(j * np.sqrt(dpsi)[:, None] / np.sqrt(s2), channel, v_model)
+    return ratio, dofs
 
 
 MAD_EFFICIENCY = 0.3675
@@ -356,17 +361,11 @@ def held_posterior(run, units, subset, theta, free, held, held_value, held_sd, i
     lies beyond it; that reading is the one identification declined to trust). Units are taken in blocks of at most :data:`MAX_ROWS` refits."""
     ok = held & np.isfinite(held_sd) & (held_sd > 0)
     rows = ok.sum(axis=1) * len(POSTERIOR_GRID_SD) + 1
-    blocks = _blocks(rows)
-    if len(blocks) == 1:
-        return _posterior_block(run, units, theta, free, ok, held_value, held_sd, inv_sigma, mu,
-                                prior_isd, out, n_valid, n_off, opts, subset)
     mean = np.full(theta.shape, np.nan)
-    for idx in blocks:
-        o = {k: np.asarray(out[k])[idx] for k in ("loss", "psi2", "dpsi_mean")}
-        mean[idx] = _posterior_block(
-            run, subset(units, idx), theta[idx], free[idx], ok[idx], held_value[idx],
-            held_sd[idx], inv_sigma[idx], mu[idx], prior_isd[idx], o, n_valid[idx], n_off[idx],
-            opts, subset)
+    for b, part in _in_blocks(rows, units, subset, out, lambda b, units_b, out_b: _posterior_block(
+            run, units_b, theta[b], free[b], ok[b], held_value[b], held_sd[b], inv_sigma[b],
+            mu[b], prior_isd[b], out_b, n_valid[b], n_off[b], opts, subset)):
+        mean[b] = part
     return mean
 
 

@@ -763,7 +763,7 @@ def fit_share(table, *, by: str = "subject", pooling: str | None = None, info=No
         fit_sigma = np.asarray(out.get("sigma", sigma), dtype=float)
         inflate, var_dof = sandwich_ratio(units, np.asarray(out["theta"], float), free,
                                           1.0 / fit_sigma, np.asarray(out["prior_info"], float),
-                                          opts, opts.fit_offsets, with_dof=True)
+                                          opts, opts.fit_offsets)
         inflate = np.where(np.isfinite(inflate), np.maximum(inflate, 1.0), 1.0)
         # ... and those noise sigmas, MADs of this unit's residuals, are estimates: where few
         # residuals inform a parameter, its interval takes the t quantile of their degrees of
@@ -856,7 +856,7 @@ def fit_share(table, *, by: str = "subject", pooling: str | None = None, info=No
     result.sandwich_ratio = inflate
     result.interval_dof = np.where(shown, var_dof, np.nan)
     result.held_sd, result.held_source = held_sd, held_source
-    result.held_posterior = held_post & ~free
+    result.held_posterior = held_post  # held values moved to their posterior mean
     result.reasons = reasons
     result.failed = failed
     result.out_of_range = out_of_range
