@@ -2,11 +2,13 @@
 
 Run: ``nice python benchmarks/bench_coverage.py [--subjects N] [--cells NAME,...]
 [--bias N] [--intervals profile|wald] [--groups 2,5,20] [--min-intervals 200]
-[--seeds 1,2]``. Every cell draws ``N`` synthetic subjects (default 256) per seed with
+[--seeds 1,2] [--per-cohort]``. Every cell draws ``N`` synthetic subjects (default 256) per seed with
 :func:`gazeshare.data_synthetic.sample_cohort` and fits them as ``gazeshare
 calibrate`` does (one batched solve per cell; cohorts of 8 subjects, so partial
 pooling shrinks each subject toward a group of its own cohort, as a lab's run
-would). Cells vary one factor at a time around the CLI defaults (``gazeshare
+would; what the fit computes over all its units, such as a held value's spread, then
+comes from every subject of the cell: ``--per-cohort`` fits each cohort of 8 as its own
+run instead, as a lab does). Cells vary one factor at a time around the CLI defaults (``gazeshare
 synth --endpoints``: 200 trials, yaw +-180 deg, the default noise model; calibrate
 ``--by subject``, partial pooling), plus the hardest combinations found.
 
@@ -78,6 +80,11 @@ def _args():
                    "intervals of '--seeds 1', and its seed-1 half is that run's. The by-group "
                    "cells take as many more cohorts; the bias table uses seed 8 (the first "
                    "seed + 7)")
+    p.add_argument("--per-cohort", action="store_true",
+                   help="fit each cohort of 8 subjects as its own calibrate run, as a lab fits "
+                   "its subjects (default: one run per cell, whose fit-wide statistics, such "
+                   "as a held value's spread from the units that identify it, then come from "
+                   "all its subjects)")
     p.add_argument("--intervals", choices=("profile", "wald"), default="profile",
                    help="interval method of the fits (default: profile, as calibrate)")
     p.add_argument("--groups", default="2,5,20",
@@ -128,12 +135,14 @@ MIN_INTERVALS = 200
 MAX_SUBJECTS = 1024
 
 
-def run_cell(name, cell, n_subjects, seeds, intervals="profile", min_intervals=0):
+def run_cell(name, cell, n_subjects, seeds, intervals="profile", min_intervals=0,
+             per_cohort=False):
     """Fit one cell for each seed in ``seeds`` (an int or a list), each on its own, and pool
     the results; with ``min_intervals``, each seed draws more subjects (up to MAX_SUBJECTS)
     until every parameter identified in at least 15% of them has that many intervals."""
     seeds = [seeds] if isinstance(seeds, int) else list(seeds)
-    parts = [_run_seed(name, cell, n_subjects, s, intervals, min_intervals) for s in seeds]
+    parts = [_run_seed(name, cell, n_subjects, s, intervals, min_intervals, per_cohort)
+             for s in seeds]
     out = {k: np.concatenate([p[k] for p in parts]) for k in ("ident", "hit", "z")}
     out["secs"] = sum(p["secs"] for p in parts)
     out["failed"] = sum(p["failed"] for p in parts)
@@ -144,13 +153,34 @@ def run_cell(name, cell, n_subjects, seeds, intervals="profile", min_intervals=0
     return out
 
 
-def _run_seed(name, cell, n_subjects, seed, intervals, min_intervals):
+def _fit(df, name, cell, intervals, per_cohort):
+    """Fit the cell's table as one calibrate run, or (``per_cohort``) each cohort of 8 as its
+    own run, as a lab fits its own subjects; the per-cohort results are stacked."""
+    if not per_cohort:
+        clean, info = check_table(df, name, csv=False)
+        return fit_share(clean, info=info, by="subject", pooling=cell["pooling"],
+                         intervals=intervals)
+    parts = []
+    cohort = df["subject"].astype(str).str.split("-").str[0]
+    for c in pd.unique(cohort):
+        part = df[cohort == c].copy()
+        for col in ("subject", "group"):
+            part[col] = part[col].astype(str)
+        clean, info = check_table(part, f"{name} {c}", csv=False)
+        parts.append(fit_share(clean, info=info, by="subject", pooling=cell["pooling"],
+                               intervals=intervals, pad_units=8, pad_trials=cell["trials"]))
+    stack = lambda key: np.concatenate([getattr(r, key) for r in parts])  # noqa: E731
+    return argparse.Namespace(
+        ids=[i for r in parts for i in r.ids], goodness=[g for r in parts for g in r.goodness],
+        **{k: stack(k) for k in ("identified", "ci_low", "ci_high", "theta", "std", "failed",
+                                 "converged")})
+
+
+def _run_seed(name, cell, n_subjects, seed, intervals, min_intervals, per_cohort=False):
     while True:
         df, truth = cohort_table(cell, n_subjects, seed)
-        clean, info = check_table(df, name, csv=False)
         t = time.perf_counter()
-        r = fit_share(clean, info=info, by="subject", pooling=cell["pooling"],
-                      intervals=intervals)
+        r = _fit(df, name, cell, intervals, per_cohort)
         secs = time.perf_counter() - t
         n_id = r.identified.sum(axis=0)
         share = n_id / len(r.ids)
@@ -198,13 +228,15 @@ def main():
         cells = {k: cells[k] for k in _cell_names(args.cells, cells)}
     print(f"# bench_coverage ({'float64' if jax.config.jax_enable_x64 else 'float32'}, "
           f"{os.cpu_count()} CPUs, load {os.getloadavg()[0]:.1f} at the start; "
-          f"{args.subjects} subjects per cell and seed; seeds {','.join(map(str, seeds))})")
+          f"{args.subjects} subjects per cell and seed; seeds {','.join(map(str, seeds))}"
+          + ("; each cohort of 8 fitted on its own" if args.per_cohort else "") + ")")
     print("\n## Coverage of the 95% intervals (identified parameters; target 0.92-0.98)")
     print("| cell | " + " | ".join(NAMES) + " | min n | subjects | inadequate | s |")
     print("|---|" + "---|" * (len(NAMES) + 4))
     t_all = time.perf_counter()
     for name, cell in cells.items():
-        res = run_cell(name, cell, args.subjects, seeds, args.intervals, args.min_intervals)
+        res = run_cell(name, cell, args.subjects, seeds, args.intervals, args.min_intervals,
+                       args.per_cohort)
         parts, ns = [], []
         for k in range(len(NAMES)):
             m = res["ident"][:, k]
