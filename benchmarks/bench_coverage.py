@@ -4,11 +4,13 @@ Run: ``nice python benchmarks/bench_coverage.py [--subjects N] [--cells NAME,...
 [--bias N] [--intervals profile|wald] [--groups 2,5,20] [--min-intervals 200]
 [--seeds 1,2] [--per-cohort]``. Every cell draws ``N`` synthetic subjects (default 256) per seed with
 :func:`gazeshare.data_synthetic.sample_cohort` and fits them as ``gazeshare
-calibrate`` does (one batched solve per cell; cohorts of 8 subjects, so partial
-pooling shrinks each subject toward a group of its own cohort, as a lab's run
-would; what the fit computes over all its units, such as a held value's spread, then
-comes from every subject of the cell: ``--per-cohort`` fits each cohort of 8 as its own
-run instead, as a lab does). Cells vary one factor at a time around the CLI defaults (``gazeshare
+calibrate`` does, in cohorts of 8 subjects whose groups are their own (one batched solve
+per cell; what the fit computes over all its units, such as a held value's spread, then
+comes from every subject of the cell: ``--per-cohort`` fits each cohort as its own run
+instead, as a lab does). A cohort of 8 has three age groups of 2-3 subjects, too few for
+partial pooling to shrink anyone (a group needs 5 subjects identifying a parameter), so
+the cells "cohorts of 24" (groups of 8) are the ones where it does.
+Cells vary one factor at a time around the CLI defaults (``gazeshare
 synth --endpoints``: 200 trials, yaw +-180 deg, the default noise model; calibrate
 ``--by subject``, partial pooling), plus the hardest combinations found.
 
@@ -42,7 +44,7 @@ from _truth import truth_matrix  # benchmarks/ is the script's folder on sys.pat
 
 NAMES = ("b1", "b2", "b3", "b4", "c1", "c2", "alpha", "beta")
 BASE = dict(trials=200, yaw=180.0, noise=None, outliers=None, missing=None, eye_head=False,
-            pooling="partial")
+            pooling="partial", cohort=8)
 CELLS = {
     "defaults": {},
     "300 trials": dict(trials=300),
@@ -63,6 +65,12 @@ CELLS = {
     "40 trials pooling none": dict(trials=40, pooling="none"),
     "40 trials, yaw +-60": dict(trials=40, yaw=60.0),
     "40 trials, noise 3, 5% outliers": dict(trials=40, noise=3.0, outliers=0.05),
+    # a cohort of 8 has 3 age groups of 2-3 subjects, and partial pooling shrinks only in
+    # groups where at least 5 subjects identify a parameter: these cells have groups of 8
+    "cohorts of 24": dict(cohort=24),
+    "40 trials, cohorts of 24": dict(trials=40, cohort=24),
+    "40 trials, noise 3, 5% outliers, cohorts of 24": dict(trials=40, noise=3.0, outliers=0.05,
+                                                           cohort=24),
 }
 
 
@@ -81,7 +89,8 @@ def _args():
                    "cells take as many more cohorts; the bias table uses seed 8 (the first "
                    "seed + 7)")
     p.add_argument("--per-cohort", action="store_true",
-                   help="fit each cohort of 8 subjects as its own calibrate run, as a lab fits "
+                   help="fit each cohort (8 subjects; 24 in the cohorts-of-24 cells) as its "
+                   "own calibrate run, as a lab fits "
                    "its subjects (default: one run per cell, whose fit-wide statistics, such "
                    "as a held value's spread from the units that identify it, then come from "
                    "all its subjects)")
@@ -109,11 +118,13 @@ def noise_model(cell) -> NoiseModel:
 
 
 def cohort_table(cell, n_subjects, seed):
-    """``n_subjects`` subjects in cohorts of 8 (their own groups), as one table."""
+    """``n_subjects`` subjects in cohorts of ``cell["cohort"]`` (8; their own groups), as
+    one table."""
     frames, truths, ids = [], [], []
     noise = noise_model(cell)
-    for c in range(-(-n_subjects // 8)):
-        co = sample_cohort(seed * 1000 + c, 8, cell["trials"], endpoints_only=True,
+    size = cell["cohort"]
+    for c in range(-(-n_subjects // size)):
+        co = sample_cohort(seed * 1000 + c, size, cell["trials"], endpoints_only=True,
                            yaw_range_deg=(-cell["yaw"], cell["yaw"]), noise=noise)
         df = co.endpoints.copy()
         df["subject"] = [f"c{c:03d}-{s}" for s in df["subject"].astype(str)]
@@ -154,7 +165,7 @@ def run_cell(name, cell, n_subjects, seeds, intervals="profile", min_intervals=0
 
 
 def _fit(df, name, cell, intervals, per_cohort):
-    """Fit the cell's table as one calibrate run, or (``per_cohort``) each cohort of 8 as its
+    """Fit the cell's table as one calibrate run, or (``per_cohort``) each cohort as its
     own run, as a lab fits its own subjects; the per-cohort results are stacked."""
     if not per_cohort:
         clean, info = check_table(df, name, csv=False)
@@ -168,7 +179,8 @@ def _fit(df, name, cell, intervals, per_cohort):
             part[col] = part[col].astype(str)
         clean, info = check_table(part, f"{name} {c}", csv=False)
         parts.append(fit_share(clean, info=info, by="subject", pooling=cell["pooling"],
-                               intervals=intervals, pad_units=8, pad_trials=cell["trials"]))
+                               intervals=intervals, pad_units=cell["cohort"],
+                               pad_trials=cell["trials"]))
     stack = lambda key: np.concatenate([getattr(r, key) for r in parts])  # noqa: E731
     return argparse.Namespace(
         ids=[i for r in parts for i in r.ids], goodness=[g for r in parts for g in r.goodness],
@@ -188,7 +200,8 @@ def _run_seed(name, cell, n_subjects, seed, intervals, min_intervals, per_cohort
         if not short.any() or n_subjects >= MAX_SUBJECTS:
             break
         need = int(np.ceil(1.1 * min_intervals / share[short].min()))
-        n_subjects = min(MAX_SUBJECTS, -(-max(need, n_subjects + 8) // 8) * 8)
+        size = cell["cohort"]
+        n_subjects = min(MAX_SUBJECTS, -(-max(need, n_subjects + size) // size) * size)
     tm = np.array([truth[u] for u in r.ids])
     hit = (tm >= r.ci_low) & (tm <= r.ci_high)
     z = (r.theta - tm) / r.std
@@ -229,7 +242,7 @@ def main():
     print(f"# bench_coverage ({'float64' if jax.config.jax_enable_x64 else 'float32'}, "
           f"{os.cpu_count()} CPUs, load {os.getloadavg()[0]:.1f} at the start; "
           f"{args.subjects} subjects per cell and seed; seeds {','.join(map(str, seeds))}"
-          + ("; each cohort of 8 fitted on its own" if args.per_cohort else "") + ")")
+          + ("; each cohort fitted on its own" if args.per_cohort else "") + ")")
     print("\n## Coverage of the 95% intervals (identified parameters; target 0.92-0.98)")
     print("| cell | " + " | ".join(NAMES) + " | min n | subjects | inadequate | s |")
     print("|---|" + "---|" * (len(NAMES) + 4))
