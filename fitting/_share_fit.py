@@ -701,7 +701,7 @@ def fit_share(table, *, by: str = "subject", pooling: str | None = None, info=No
     group_of = dict(zip(units.ids, units.group))
     mu_p, isd_p = zeros, zeros
     if pooling == "partial":
-        mu, tau = _group_prior(out["theta"], std, ident, units.group)
+        mu, tau, unresolved = _group_prior(out["theta"], std, ident, units.group)
         has_mu = np.isfinite(mu)
         isd = np.where(np.isfinite(tau) & has_mu & free, 1.0 / np.maximum(tau, 1e-9), 0.0)
         # held parameters take the group's value where the group has one
@@ -714,6 +714,14 @@ def fit_share(table, *, by: str = "subject", pooling: str | None = None, info=No
             reasons[i, k] += "; held at its group's median"
         notes.append("partial pooling: each subject is shrunk toward its group's median "
                      "(prior width tau per parameter from the between-subject spread)")
+        if unresolved:
+            by_group = {}
+            for g, j in unresolved:
+                by_group.setdefault(g, []).append(PARAM_LABELS[j])
+            names = "; ".join(f"{g} {', '.join(ks)}" for g, ks in by_group.items())
+            notes.append("partial pooling: not shrunk, because the between-subject spread is "
+                         "not resolved above the subjects' own standard errors (it would pull "
+                         f"each subject more than halfway to the group's median): {names}")
 
     # A held value is an assumption; this unit's data still say where in its spread it
     # lies (the loss is flat on one side of a breakpoint with few trials, not everywhere).
@@ -943,13 +951,22 @@ def _between_spread(x, se, k):
 
 
 def _group_prior(theta, std, ident, groups):
-    """Per-unit prior mean and width from the identified estimates of its group.
+    """Per-unit prior mean and width from the identified estimates of its group, and the
+    (group, parameter) pairs left unpooled because their spread is not resolved.
 
     ``tau^2`` = the group's spread minus the subjects' own squared standard errors
     (method of moments, floored), plus the uncertainty of the group median itself
     ``(tau^2 + se^2) / n``, so a subject is not shrunk toward a centre known less well
-    than assumed."""
+    than assumed. A parameter whose ``tau^2`` is below the subjects' median squared
+    standard error is not pooled in that group (:data:`MIN_POOL_SUBJECTS` explains why):
+    there the spread is the small difference of two similar numbers, each subject would
+    be pulled more than halfway to the median, and the median itself comes from the
+    subjects that identify the parameter, which identification selects by their values
+    (measured: 40 trials, 3 deg noise, groups of 8: c1 covered 0.87, alpha 0.89, b1 and
+    b3 0.91 when shrunk so; 0.92-0.96, alpha 0.91, with this rule;
+    benchmarks/bench_coverage.py)."""
     u = theta.shape[0]
+    unresolved = []
     mu = np.full((u, S.N_PARAMS), np.nan)
     tau = np.full((u, S.N_PARAMS), np.nan)
     groups = np.asarray(groups, dtype=object)
@@ -961,10 +978,13 @@ def _group_prior(theta, std, ident, groups):
             if n < MIN_POOL_SUBJECTS:
                 continue
             med, t2, se2 = _between_spread(theta[sel, j], std[sel, j], j)
+            if t2 < se2:  # the spread is not resolved above the subjects' own errors
+                unresolved.append((g, j))
+                continue
             t2 = t2 + (t2 + se2) * (np.pi / 2) / n  # var of the median, ~pi/2 x the mean's
             mu[m, j] = med
             tau[m, j] = np.sqrt(t2)
-    return mu, tau
+    return mu, tau, unresolved
 
 
 def _bootstrap(result: FitResult, n_boot: int, seed: int, free, out):

@@ -12,7 +12,7 @@ import pandas as pd
 import pytest
 
 from gazeshare.model import InputError, ShareParams, share_angles
-from gazeshare.fitting import (CHANNELS, PAPER_THETA, check_table, fit_share,
+from gazeshare.fitting import (CHANNELS, PAPER_THETA, PARAM_LABELS, check_table, fit_share,
                                settled_endpoints, validate_against_paper)
 
 N_TRIALS = 300
@@ -162,6 +162,26 @@ def test_partial_pooling_shrinks_a_sparse_subject():
         np.abs(none.theta[i] - truth[5])[both])
     assert np.mean(np.abs(part.theta[:5] - truth[:5])) <= 1.1 * np.mean(
         np.abs(none.theta[:5] - truth[:5]))
+
+
+def test_partial_pooling_does_not_shrink_by_an_unresolved_spread():
+    """Six subjects with the same truth, measured noisily: their estimates spread by their
+    own errors only, so the between-subject spread is not resolved above them. Shrinking
+    would pull each subject most of the way to a median of noisy estimates with a prior
+    treated as known; those parameters are left unpooled and the notes say so."""
+    truth = np.tile(TRUTH_MEAN, (6, 1))
+    df = make_table(truth, seed=41, noise_deg=3.0, n_trials=80)
+    part = fit(df, by="subject", pooling="partial")
+    none = fit(df, by="subject", pooling="none")
+    note = [n for n in part.notes if n.startswith("partial pooling: not shrunk")]
+    assert note, part.notes
+    unpooled = [k for k, name in enumerate(PARAM_LABELS) if name in note[0]]
+    assert len(unpooled) >= 3, note
+    both = part.identified[:, unpooled] & none.identified[:, unpooled]
+    assert both.sum() >= 10
+    # no prior narrows them: their intervals are as wide as each subject's own data make them
+    ratio = (part.std[:, unpooled] / none.std[:, unpooled])[both]
+    assert np.median(ratio) > 0.9, ratio
 
 
 def test_unidentifiable_breakpoints_are_flagged_and_held_where_the_data_allow(tmp_path):
