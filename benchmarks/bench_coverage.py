@@ -71,6 +71,8 @@ CELLS = {
     "40 trials, cohorts of 24": dict(trials=40, cohort=24),
     "40 trials, noise 3, 5% outliers, cohorts of 24": dict(trials=40, noise=3.0, outliers=0.05,
                                                            cohort=24),
+    "40 trials, noise 3, 5% outliers, cohorts of 24, pooling none": dict(
+        trials=40, noise=3.0, outliers=0.05, cohort=24, pooling="none"),
 }
 
 
