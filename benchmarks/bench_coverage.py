@@ -2,17 +2,17 @@
 
 Run: ``nice python benchmarks/bench_coverage.py [--subjects N] [--cells NAME,...]
 [--bias N] [--intervals profile|wald] [--groups 2,5,20] [--min-intervals 200]
-[--seeds 1,2] [--per-cohort]``. Every cell draws ``N`` synthetic subjects (default 256) per seed with
-:func:`gazeshare.data_synthetic.sample_cohort` and fits them as ``gazeshare
+[--seeds 1,2] [--per-cohort]``. Every cell draws ``N`` synthetic subjects (default 256)
+per seed with :func:`gazeshare.data_synthetic.sample_cohort` and fits them as ``gazeshare
 calibrate`` does, in cohorts of 8 subjects whose groups are their own (one batched solve
 per cell; what the fit computes over all its units, such as a held value's spread, then
 comes from every subject of the cell: ``--per-cohort`` fits each cohort as its own run
 instead, as a lab does). A cohort of 8 has three age groups of 2-3 subjects, too few for
 partial pooling to shrink anyone (a group needs 5 subjects identifying a parameter), so
-the cells "cohorts of 24" (groups of 8) are the ones where it does.
-Cells vary one factor at a time around the CLI defaults (``gazeshare
-synth --endpoints``: 200 trials, yaw +-180 deg, the default noise model; calibrate
-``--by subject``, partial pooling), plus the hardest combinations found.
+the cells "cohorts of 24" (groups of 8) are the ones where it does. Cells vary one
+factor at a time around the CLI defaults (``gazeshare synth --endpoints``: 200 trials,
+yaw +-180 deg, the default noise model; calibrate ``--by subject``, partial pooling),
+plus the hardest combinations found.
 
 Printed per cell and identified parameter: the coverage of the 95% interval
 (target 0.92-0.98), the number of intervals, and the share of subjects whose
@@ -92,10 +92,9 @@ def _args():
                    "seed + 7)")
     p.add_argument("--per-cohort", action="store_true",
                    help="fit each cohort (8 subjects; 24 in the cohorts-of-24 cells) as its "
-                   "own calibrate run, as a lab fits "
-                   "its subjects (default: one run per cell, whose fit-wide statistics, such "
-                   "as a held value's spread from the units that identify it, then come from "
-                   "all its subjects)")
+                   "own calibrate run, as a lab fits its subjects (default: one run per cell, "
+                   "whose fit-wide statistics, such as a held value's spread from the units "
+                   "that identify it, then come from all its subjects)")
     p.add_argument("--intervals", choices=("profile", "wald"), default="profile",
                    help="interval method of the fits (default: profile, as calibrate)")
     p.add_argument("--groups", default="2,5,20",
