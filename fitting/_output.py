@@ -75,7 +75,7 @@ def _held_sd(result, i):
     def held_at(k):  # the prior's value, or its posterior mean given this unit's data
         return "posterior mean" if post is not None and post[i, k] else "prior"
 
-    return {PARAM_LABELS[k]: {"sd": float(sd[i, k]), "from": result.held_source[k],
+    return {PARAM_LABELS[k]: {"sd": float(sd[i, k]), "from": str(result.held_source[i, k]),
                               "held_at": held_at(k)}
             for k in range(len(PARAM_LABELS)) if not result.free[i, k] and np.isfinite(sd[i, k])}
 

@@ -335,6 +335,9 @@ def _scale_dof(jw, channel, v_model):
 
 POSTERIOR_GRID_SD = np.linspace(-2.5, 2.5, 11)
 """Grid of a held parameter's posterior, in held-value SDs around the held value."""
+PROBE_GRID_SE = np.linspace(-3.0, 3.0, 7)
+"""Grid of an identifying unit's likelihood for the population model of the held values, in
+its standard errors around its estimate."""
 POSTERIOR_RESOLVED = 0.1
 """A posterior is read from the grid only where its second-highest grid point has at least
 this fraction of the highest's density; otherwise the grid (half a prior SD apart) does not
@@ -342,7 +345,7 @@ resolve it and the held value stays."""
 
 
 def held_posterior(run, units, subset, theta, free, held, held_value, held_sd, inv_sigma, mu,
-                   prior_isd, out, n_valid, n_off, opts):
+                   prior_isd, out, n_valid, n_off, opts, probe=None, probe_sd=None):
     """Posterior mean (U, 8) of each ``held`` parameter given this unit's data and its prior.
 
     A parameter is held because this unit's data do not pin it down, but they are rarely
@@ -358,27 +361,54 @@ def held_posterior(run, units, subset, theta, free, held, held_value, held_sd, i
     NaN where not ``held``, and where the grid does not resolve the posterior (one point
     with more than 10x the density of every other: the data, read through the model, pin the
     value far more tightly than the prior, as a torso ramp's slope pins b4 when no trial
-    lies beyond it; that reading is the one identification declined to trust). Units are taken in blocks of at most :data:`MAX_ROWS` refits."""
+    lies beyond it; that reading is the one identification declined to trust).
+
+    ``probe`` (U, 8), optional: free parameters whose likelihood is wanted as well, on a grid
+    of ``theta + PROBE_GRID_SE x probe_sd`` (no posterior mean is taken for them).
+
+    Returns ``(mean, grids)``: the posterior means, and ``{(unit, parameter): (values,
+    log_likelihood, low, high)}`` for every resolved held cell and every probed one (the
+    grid, the data's log-likelihood there up to a constant, and the bounds that the
+    breakpoint order and the domain set). Units are taken in blocks of at most
+    :data:`MAX_ROWS` refits."""
     ok = held & np.isfinite(held_sd) & (held_sd > 0)
-    rows = ok.sum(axis=1) * len(POSTERIOR_GRID_SD) + 1
+    if probe is None:
+        probe = np.zeros_like(ok)
+        probe_sd = np.ones(theta.shape)
+    probe = probe & ~ok & np.isfinite(probe_sd) & (probe_sd > 0) & np.isfinite(theta)
     mean = np.full(theta.shape, np.nan)
-    for b, part in _in_blocks(rows, units, subset, out, lambda b, units_b, out_b: _posterior_block(
-            run, units_b, theta[b], free[b], ok[b], held_value[b], held_sd[b], inv_sigma[b],
-            mu[b], prior_isd[b], out_b, n_valid[b], n_off[b], opts, subset)):
-        mean[b] = part
-    return mean
+    grids = {}
+    for cells, centre, scale, grid in ((ok, held_value, held_sd, POSTERIOR_GRID_SD),
+                                       (probe, theta, probe_sd, PROBE_GRID_SE)):
+        if not cells.any():
+            continue
+        rows = cells.sum(axis=1) * len(grid) + 1
+        for b, (part, g) in _in_blocks(rows, units, subset, out, lambda b, units_b, out_b: (
+                _posterior_block(run, units_b, theta[b], free[b], ok[b], held_value[b],
+                                 held_sd[b], inv_sigma[b], mu[b], prior_isd[b], out_b,
+                                 n_valid[b], n_off[b], opts, subset, cells[b], centre[b],
+                                 scale[b], grid))):
+            if cells is ok:
+                mean[b] = part
+            rows_b = np.arange(theta.shape[0])[b]
+            grids.update({(int(rows_b[i]), k): v for (i, k), v in g.items()})
+    return mean, grids
 
 
 def _posterior_block(run, units, theta, free, held, held_value, held_sd, inv_sigma, mu,
-                     prior_isd, out, n_valid, n_off, opts, subset):
+                     prior_isd, out, n_valid, n_off, opts, subset, on, centre, scale, grid):
+    """The grid likelihood of the ``on`` cells (``centre + grid x scale``): for the ``held``
+    ones, with their posterior mean; for the others (probes), only the likelihood."""
     mean = np.full(theta.shape, np.nan)
-    cells = np.argwhere(held)
+    grids = {}
+    cells = np.argwhere(on)
+    probe = on & ~held
     if len(cells) == 0:
-        return mean
-    g = len(POSTERIOR_GRID_SD)
+        return mean, grids
+    g = len(grid)
     ui = np.repeat(cells[:, 0], g)
     ki = np.repeat(cells[:, 1], g)
-    vals = held_value[ui, ki] + np.tile(POSTERIOR_GRID_SD, len(cells)) * held_sd[ui, ki]
+    vals = centre[ui, ki] + np.tile(grid, len(cells)) * scale[ui, ki]
     # inside the domain and the chain: between the held neighbours of the same chain
     lo_d, hi_d = _DOMAIN[ki, 0].copy(), _DOMAIN[ki, 1].copy()
     for chain in ((0, 1, 2, 3), (4, 5)):
@@ -394,9 +424,9 @@ def _posterior_block(run, units, theta, free, held, held_value, held_sd, inv_sig
                 else:
                     hi_d[h] = np.minimum(hi_d[h], held_value[ui[h], km] - gap)
     vals = np.clip(vals, lo_d, np.maximum(hi_d, lo_d))
-    _, loss, ref, scale = _refit_grid(run, units, subset, free, held_value,
-                                      np.where(free, theta, held_value), ui, ki, vals, inv_sigma,
-                                      mu, prior_isd, out, n_valid, n_off, opts)
+    _, loss, ref, loss_scale = _refit_grid(run, units, subset, free, held_value,
+                                           np.where(free, theta, held_value), ui, ki, vals,
+                                           inv_sigma, mu, prior_isd, out, n_valid, n_off, opts)
     prof = loss[: len(ui)].reshape(len(cells), g)
     vals = vals.reshape(len(cells), g)
     for c, (i, k) in enumerate(cells):
@@ -407,13 +437,18 @@ def _posterior_block(run, units, theta, free, held, held_value, held_sd, inv_sig
         v, lp = v[ok], prof[c][ok]
         order = np.argsort(v, kind="stable")
         v, lp = v[order], lp[order]
-        log_post = (-(lp - min(ref[i], lp.min())) / scale[i]
-                    - 0.5 * ((v - held_value[i, k]) / held_sd[i, k]) ** 2)
+        log_lik = -(lp - min(ref[i], lp.min())) / loss_scale[i]
+        c_lo, c_hi = float(lo_d[c * g]), float(max(hi_d[c * g], lo_d[c * g]))
+        if probe[i, k]:
+            grids[(int(i), int(k))] = (v, log_lik, c_lo, c_hi)
+            continue
+        log_post = log_lik - 0.5 * ((v - held_value[i, k]) / held_sd[i, k]) ** 2
         w = np.exp(log_post - log_post.max())
         if np.sort(w)[-2] < POSTERIOR_RESOLVED * w.max():
             continue  # the grid does not resolve it (a likelihood far narrower than the prior)
         mean[i, k] = _trapezoid(w * v, v) / _trapezoid(w, v)
-    return mean
+        grids[(int(i), int(k))] = (v, log_lik, c_lo, c_hi)
+    return mean, grids
 
 
 def _trapezoid(y, x):

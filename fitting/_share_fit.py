@@ -726,15 +726,35 @@ def fit_share(table, *, by: str = "subject", pooling: str | None = None, info=No
     # A held value is an assumption; this unit's data still say where in its spread it
     # lies (the loss is flat on one side of a breakpoint with few trials, not everywhere).
     held_post = np.zeros((u, S.N_PARAMS), dtype=bool)  # held at a posterior mean
+    pop_sd = np.full((u, S.N_PARAMS), np.nan)  # held values' spread from the population model
     held_now = free0 & ~free & ~held_rejected[:, None]
     if held_now.any():
+        from ._population import held_population
         from ._profile import held_posterior
 
         th0 = np.array(out["theta"], dtype=float)
         hsd, _ = held_spread(th0, std, ident, free, prior_theta)
         inv_fit = 1.0 / np.asarray(out.get("sigma", sigma), dtype=float)
-        pm = held_posterior(_run, units, _subset_units, th0, free, held_now, prior_theta,
-                                 hsd, inv_fit, mu_p, isd_p, out, n_valid, n_off, opts)
+        # the identifying units' likelihoods too, for the population model below: their
+        # estimates are selected by their values, so a Gaussian at each would bias its centre
+        probe = ident & free & held_now.any(axis=0)[None, :] & np.isfinite(std)
+        pm, grids = held_posterior(_run, units, _subset_units, th0, free, held_now,
+                                   prior_theta, hsd, inv_fit, mu_p, isd_p, out, n_valid,
+                                   n_off, opts, probe=probe, probe_sd=std)
+        # ... and where every unit of the fit together says where the population lies,
+        # the held value is its mean under that (hierarchical) model instead
+        pop_mean, pop_sd_all, pop_summary = held_population(
+            grids, th0, std, ident, free, HUMAN_RANGE, TAU_FLOOR, MIN_POOL_SUBJECTS)
+        pop = np.isfinite(pop_mean) & held_now
+        pop &= ~_order_broken(np.where(pop, pop_mean, np.where(np.isfinite(pm), pm, prior_theta)),
+                              free, th0)[:, None]
+        pm = np.where(pop, pop_mean, pm)
+        pop_sd = np.where(pop, pop_sd_all, np.nan)
+        for k, (c, c_sd, t, n_g, n_h) in pop_summary.items():
+            if pop[:, k].any():
+                notes.append(f"held {PARAM_LABELS[k]}: population model from {n_g} unit(s) that "
+                             f"identify it and {n_h} that hold it: centre {c:.3g} +- {c_sd:.2g}, "
+                             f"between-unit SD {t:.2g}")
         moved = np.isfinite(pm) & held_now
         if moved.any():
             prior_theta = np.where(moved, pm, prior_theta)
@@ -743,9 +763,14 @@ def fit_share(table, *, by: str = "subject", pooling: str | None = None, info=No
             std = _covariance(out, free, n_valid, n_off)
             held_post = moved
             for i, k in zip(*np.nonzero(moved)):
-                reasons[i, k] += (f"; held at {pm[i, k]:.3g}, its mean given this unit's data "
-                                  f"and a prior of +-{hsd[i, k]:.2g} around the held value, "
-                                  "inside the breakpoint order and the human range")
+                if pop[i, k]:
+                    reasons[i, k] += (f"; held at {pm[i, k]:.3g}, its mean given this unit's "
+                                      "data and where the other units of this fit put it "
+                                      f"(population +-{pop_sd[i, k]:.2g})")
+                else:
+                    reasons[i, k] += (f"; held at {pm[i, k]:.3g}, its mean given this unit's "
+                                      f"data and a prior of +-{hsd[i, k]:.2g} around the held "
+                                      "value, inside the breakpoint order and the human range")
 
     # Intervals. When a profile fit finds a lower loss than the estimate (the solve ended
     # in a local optimum), that unit is refitted from there and everything below is
@@ -782,6 +807,10 @@ def fit_share(table, *, by: str = "subject", pooling: str | None = None, info=No
         std_data = std * np.sqrt(inflate)
         std = std_data
         held_sd, held_source = held_spread(theta, std, ident, free, prior_theta)
+        held_source = np.tile(np.array(held_source, dtype=object), (u, 1))
+        has_pop = np.isfinite(pop_sd) & ~free
+        held_sd = np.where(has_pop, pop_sd, held_sd)
+        held_source[has_pop] = "population"
         held_parts = _held_variance(out, free, n_valid, n_off, held_sd)
         held_var = held_parts.sum(axis=2)
         std = np.sqrt(std ** 2 + held_var)
@@ -908,6 +937,16 @@ def _refit_better(units, out, profile, free, prior_theta, fit_sigma, mu, isd, fa
     mask = np.zeros(len(units.ids), dtype=bool)
     mask[take] = True
     return mask
+
+
+def _order_broken(theta, free, fitted):
+    """(U,) units whose breakpoints (``theta`` where held, ``fitted`` where free) are out of
+    order in either chain (yaw b1 < b2 < b3 < b4, pitch c1 < c2)."""
+    th = np.where(free, fitted, theta)
+    bad = np.zeros(th.shape[0], dtype=bool)
+    for chain in ((0, 1, 2, 3), (4, 5)):
+        bad |= (np.diff(th[:, list(chain)], axis=1) < 0.999 * S._MIN_GAP).any(axis=1)
+    return bad
 
 
 def _subset_units(units: UnitData, idx) -> UnitData:
