@@ -35,12 +35,13 @@ def held_population(grids, theta, std, ident, free, human_range, tau_floor, min_
     ``grids``: ``{(unit, parameter): (values, log_likelihood, low, high)}`` from the held
     posterior (sorted grid values, the data's log-likelihood there up to a constant, and the
     bounds the breakpoint order and domain set). ``theta``/``std``/``ident``/``free``: (U, P)
-    estimates, standard errors and masks; identified free parameters enter as Gaussian
-    estimates. A parameter is modelled only where at least ``min_units`` units enter, at least
-    two of them identifying it (otherwise nothing pins the centre but one-sided bounds).
+    estimates, standard errors and masks. A unit whose parameter is free enters by its grid
+    where it has one, else (identified) as a Gaussian estimate. A parameter is modelled only
+    where at least ``min_units`` units enter, at least two of them identifying it (otherwise
+    nothing pins the centre but one-sided bounds).
 
     Returns ``(mean, sd, summary)``: (U, P) posterior means and predictive SDs (NaN where
-    not modelled) and ``{parameter: (centre, centre_sd, tau, n_identified, n_held)}``."""
+    not modelled) and ``{parameter: (centre, centre_sd, tau, n_free, n_held)}``."""
     u, p = theta.shape
     mean = np.full((u, p), np.nan)
     sd = np.full((u, p), np.nan)
@@ -49,12 +50,13 @@ def held_population(grids, theta, std, ident, free, human_range, tau_floor, min_
         ided = (ident[:, k] & free[:, k] & np.isfinite(theta[:, k]) & np.isfinite(std[:, k])
                 & (std[:, k] > 0))
         cells = sorted(i for (i, kk) in grids if kk == k and not free[i, k])
-        probed = sorted(i for (i, kk) in grids if kk == k and ided[i])
+        probed = sorted(i for (i, kk) in grids if kk == k and free[i, k])
         n_g = int(ided.sum())
-        if not cells or n_g < 2 or n_g + len(cells) < min_units:
-            continue
         sel = ided.copy()
         sel[probed] = False  # these enter by their likelihood on the grid
+        n_free = int(sel.sum()) + len(probed)
+        if not cells or n_g < 2 or n_free + len(cells) < min_units:
+            continue
         lo_r, hi_r = float(human_range[k, 0]), float(human_range[k, 1])
         wide = (hi_r - lo_r) / 4.0
         m = np.linspace(lo_r, hi_r, N_M)
@@ -92,7 +94,7 @@ def held_population(grids, theta, std, ident, free, human_range, tau_floor, min_
             pc = post[c] / tot
             mean[i, k] = float(pc @ b)
             sd[i, k] = np.sqrt(tau2 + centre_var)
-        summary[k] = (centre, np.sqrt(centre_var), np.sqrt(tau2), n_g, len(cells))
+        summary[k] = (centre, np.sqrt(centre_var), np.sqrt(tau2), n_free, len(cells))
     return mean, sd, summary
 
 

@@ -735,9 +735,10 @@ def fit_share(table, *, by: str = "subject", pooling: str | None = None, info=No
         th0 = np.array(out["theta"], dtype=float)
         hsd, _ = held_spread(th0, std, ident, free, prior_theta)
         inv_fit = 1.0 / np.asarray(out.get("sigma", sigma), dtype=float)
-        # the identifying units' likelihoods too, for the population model below: their
-        # estimates are selected by their values, so a Gaussian at each would bias its centre
-        probe = ident & free & held_now.any(axis=0)[None, :] & np.isfinite(std)
+        # the free units' likelihoods too, for the population model below (the identifying
+        # ones are selected by their values, so a Gaussian at each estimate would bias its
+        # centre; a free one that the check declined still bounds its value)
+        probe = free & held_now.any(axis=0)[None, :] & np.isfinite(std) & (std > 0)
         pm, grids = held_posterior(_run, units, _subset_units, th0, free, held_now,
                                    prior_theta, hsd, inv_fit, mu_p, isd_p, out, n_valid,
                                    n_off, opts, probe=probe, probe_sd=std)
@@ -750,10 +751,10 @@ def fit_share(table, *, by: str = "subject", pooling: str | None = None, info=No
                               free, th0)[:, None]
         pm = np.where(pop, pop_mean, pm)
         pop_sd = np.where(pop, pop_sd_all, np.nan)
-        for k, (c, c_sd, t, n_g, n_h) in pop_summary.items():
+        for k, (c, c_sd, t, n_f, n_h) in pop_summary.items():
             if pop[:, k].any():
-                notes.append(f"held {PARAM_LABELS[k]}: population model from {n_g} unit(s) that "
-                             f"identify it and {n_h} that hold it: centre {c:.3g} +- {c_sd:.2g}, "
+                notes.append(f"held {PARAM_LABELS[k]}: population model from {n_f} unit(s) that "
+                             f"fit it and {n_h} that hold it: centre {c:.3g} +- {c_sd:.2g}, "
                              f"between-unit SD {t:.2g}")
         moved = np.isfinite(pm) & held_now
         if moved.any():
