@@ -7,11 +7,13 @@ is the one whose b1 ends up held, so the median of the identifying units sits ab
 population's (measured, 40 trials and 3 deg noise: 16.2 against a true 13.9 deg). Every unit's
 likelihood has to enter, the held ones' too, for the centre to be right.
 
-Model, per parameter: each unit's value ``b_i ~ N(m, tau^2)``. A unit that identifies the
-parameter contributes its estimate ``x_i ~ N(b_i, se_i^2)``; a unit that holds it contributes
-the likelihood of its data on the grid the held posterior already computed
-(:func:`gazeshare.fitting._profile.held_posterior`: the free parameters refitted at each
-point, so this is the profile likelihood), interpolated in between. ``m`` (flat over the
+Model, per parameter: each unit's value ``b_i ~ N(m, tau^2)``. Every unit enters with the
+likelihood of its data on a grid (:func:`gazeshare.fitting._profile.held_posterior`: the
+other free parameters refitted at each point, so a profile likelihood), interpolated in
+between: a unit that holds the parameter on its held posterior's grid, a unit that fits it
+on a grid of its estimate +-3 standard errors (a Gaussian ``x_i ~ N(b_i, se_i^2)`` where it
+has no grid). A Gaussian at each estimate would not do: the estimates of the identifying units
+are selected by their values too (measured there: 1.0 deg above their own true values). ``m`` (flat over the
 plausible human range) and ``tau`` (flat from the pooling floor to a quarter of that range)
 are integrated over on a grid, so a centre known from 8 subjects is as uncertain as 8
 subjects make it. A held unit's value is then its posterior mean under that model, and the
