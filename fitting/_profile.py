@@ -364,7 +364,8 @@ def held_posterior(run, units, subset, theta, free, held, held_value, held_sd, i
     lies beyond it; that reading is the one identification declined to trust).
 
     ``probe`` (U, 8), optional: free parameters whose likelihood is wanted as well, on a grid
-    of ``theta + PROBE_GRID_SE x probe_sd`` (no posterior mean is taken for them).
+    of ``theta + PROBE_GRID_SE x probe_sd`` (no posterior mean is taken for them), for the
+    parameters that some unit's resolved held posterior has.
 
     Returns ``(mean, grids)``: the posterior means, and ``{(unit, parameter): (values,
     log_likelihood, low, high)}`` for every resolved held cell and every probed one (the
@@ -380,6 +381,8 @@ def held_posterior(run, units, subset, theta, free, held, held_value, held_sd, i
     grids = {}
     for cells, centre, scale, grid in ((ok, held_value, held_sd, POSTERIOR_GRID_SD),
                                        (probe, theta, probe_sd, PROBE_GRID_SE)):
+        if cells is probe:  # only where a held cell of the same parameter was resolved
+            cells = probe & np.isin(np.arange(theta.shape[1]), [k for _, k in grids])[None, :]
         if not cells.any():
             continue
         rows = cells.sum(axis=1) * len(grid) + 1
