@@ -216,7 +216,7 @@ def _crossing(est, v, root, z=Z95):
 
 def _order(start, free, fixed):
     """Nudge free breakpoints of a start so the chain stays ordered around held ones."""
-    for idx in ((0, 1, 2, 3), (4, 5)):
+    for idx in S.CHAINS:
         for j in range(len(idx)):
             k = idx[j]
             for m in range(j + 1, len(idx)):  # below a held one: under it
@@ -377,24 +377,26 @@ def held_posterior(run, units, subset, theta, free, held, held_value, held_sd, i
         probe = np.zeros_like(ok)
         probe_sd = np.ones(theta.shape)
     probe = probe & ~ok & np.isfinite(probe_sd) & (probe_sd > 0) & np.isfinite(theta)
-    mean = np.full(theta.shape, np.nan)
-    grids = {}
-    for cells, centre, scale, grid in ((ok, held_value, held_sd, POSTERIOR_GRID_SD),
-                                       (probe, theta, probe_sd, PROBE_GRID_SE)):
-        if cells is probe:  # only where a held cell of the same parameter was resolved
-            cells = probe & np.isin(np.arange(theta.shape[1]), [k for _, k in grids])[None, :]
-        if not cells.any():
-            continue
+
+    def grid_pass(cells, centre, scale, grid):
+        mean, grids = np.full(theta.shape, np.nan), {}
         rows = cells.sum(axis=1) * len(grid) + 1
         for b, (part, g) in _in_blocks(rows, units, subset, out, lambda b, units_b, out_b: (
                 _posterior_block(run, units_b, theta[b], free[b], ok[b], held_value[b],
                                  held_sd[b], inv_sigma[b], mu[b], prior_isd[b], out_b,
                                  n_valid[b], n_off[b], opts, subset, cells[b], centre[b],
                                  scale[b], grid))):
-            if cells is ok:
-                mean[b] = part
+            mean[b] = part
             rows_b = np.arange(theta.shape[0])[b]
             grids.update({(int(rows_b[i]), k): v for (i, k), v in g.items()})
+        return mean, grids
+
+    mean, grids = (grid_pass(ok, held_value, held_sd, POSTERIOR_GRID_SD) if ok.any()
+                   else (np.full(theta.shape, np.nan), {}))
+    # probes only for the parameters of which some held cell was resolved
+    probe = probe & np.isin(np.arange(theta.shape[1]), [k for _, k in grids])[None, :]
+    if probe.any():
+        grids.update(grid_pass(probe, theta, probe_sd, PROBE_GRID_SE)[1])
     return mean, grids
 
 
@@ -414,7 +416,7 @@ def _posterior_block(run, units, theta, free, held, held_value, held_sd, inv_sig
     vals = centre[ui, ki] + np.tile(grid, len(cells)) * scale[ui, ki]
     # inside the domain and the chain: between the held neighbours of the same chain
     lo_d, hi_d = _DOMAIN[ki, 0].copy(), _DOMAIN[ki, 1].copy()
-    for chain in ((0, 1, 2, 3), (4, 5)):
+    for chain in S.CHAINS:
         for pos, k in enumerate(chain):
             rows = ki == k
             for m_pos, km in enumerate(chain):

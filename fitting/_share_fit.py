@@ -487,7 +487,7 @@ def _covariance(out, free, n_valid, n_offsets=0):
     return std
 
 
-def held_spread(theta, std, ident, free, held_value):
+def held_spread(theta, std, ident, free, held_value, population_sd=None):
     """How uncertain each held value is (U, 8), in the parameter's units, and where it comes from.
 
     A held parameter is not known, only assumed: where at least :data:`MIN_POOL_SUBJECTS`
@@ -495,7 +495,9 @@ def held_spread(theta, std, ident, free, held_value):
     (held - median)^2)`` (``tau^2`` = their spread minus their own squared standard
     errors), so a held value away from this cohort's centre counts as uncertain by that
     much too; otherwise the plausible human range :data:`HUMAN_RANGE` is read as +-2 SD.
-    Returns ``(sd, source)`` with ``source`` (8,) "cohort" or "human range"."""
+    Where ``population_sd`` (U, 8) is finite for a held value (the population model of
+    :mod:`._population`), it is that value's spread instead. Returns ``(sd, source)`` with
+    ``source`` (U, 8) "population", "cohort" or "human range"."""
     sd = np.full(theta.shape, np.nan)
     source = []
     for k in range(S.N_PARAMS):
@@ -508,6 +510,11 @@ def held_spread(theta, std, ident, free, held_value):
         else:
             sd[:, k] = wide
             source.append("human range")
+    source = np.tile(np.array(source, dtype=object), (theta.shape[0], 1))
+    if population_sd is not None:
+        pop = np.isfinite(population_sd) & ~free
+        sd = np.where(pop, population_sd, sd)
+        source[pop] = "population"
     return sd, source
 
 
@@ -807,11 +814,7 @@ def fit_share(table, *, by: str = "subject", pooling: str | None = None, info=No
         std_gn = std
         std_data = std * np.sqrt(inflate)
         std = std_data
-        held_sd, held_source = held_spread(theta, std, ident, free, prior_theta)
-        held_source = np.tile(np.array(held_source, dtype=object), (u, 1))
-        has_pop = np.isfinite(pop_sd) & ~free
-        held_sd = np.where(has_pop, pop_sd, held_sd)
-        held_source[has_pop] = "population"
+        held_sd, held_source = held_spread(theta, std, ident, free, prior_theta, pop_sd)
         held_parts = _held_variance(out, free, n_valid, n_off, held_sd)
         held_var = held_parts.sum(axis=2)
         std = np.sqrt(std ** 2 + held_var)
@@ -945,7 +948,7 @@ def _order_broken(theta, free, fitted):
     order in either chain (yaw b1 < b2 < b3 < b4, pitch c1 < c2)."""
     th = np.where(free, fitted, theta)
     bad = np.zeros(th.shape[0], dtype=bool)
-    for chain in ((0, 1, 2, 3), (4, 5)):
+    for chain in S.CHAINS:
         bad |= (np.diff(th[:, list(chain)], axis=1) < 0.999 * S._MIN_GAP).any(axis=1)
     return bad
 

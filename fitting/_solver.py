@@ -99,6 +99,8 @@ N_CHANNELS = len(CHANNELS)
 
 _B_MIN = 0.5
 _MIN_GAP = 1.0
+CHAINS = ((0, 1, 2, 3), (4, 5))
+"""The ordered breakpoint chains: yaw b1 < b2 < b3 < b4, pitch c1 < c2 (parameter indices)."""
 _YAW_LIMIT, _PITCH_LIMIT = 180.0, 90.0
 _BP_SCALE = 10.0
 # Weights are fitted on (-0.05, 1.05) and clipped to [0, 1] when reported: the
