@@ -80,6 +80,10 @@ def held_population(grids, theta, std, ident, free, human_range, tau_floor, min_
             lik_p = np.stack([_likelihood_on(b, *grids[(i, k)]) for i in probed])
             log_post = log_post + np.sum(np.log(np.maximum(lik_p @ dens * db, 1e-300)), axis=0)
         log_post = log_post + np.sum(np.log(np.maximum(norm, 1e-300)), axis=0)
+        # flat in tau: the grid is geometric, so each point weighs its width (~tau). Flat in
+        # log tau would let a cohort whose estimates happen to spread no wider than their
+        # errors collapse tau toward the floor (Gelman 2006)
+        log_post = log_post + np.log(tt)
         w = np.exp(log_post - log_post.max())
         w /= w.sum()
         centre = float(w @ mm)

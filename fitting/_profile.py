@@ -355,7 +355,8 @@ def held_posterior(run, units, subset, theta, free, held, held_value, held_sd, i
     the units whose breakpoint is held are the ones whose breakpoint is small, so the bias
     has one sign. Here the held parameter is fixed on a grid of ``held_value + (-2.5 ...
     2.5) held_sd``, the free parameters and offsets are refitted at each point (one batched
-    solve, as the profile), and the grid likelihood ``exp(-LR/2)`` times the prior
+    solve, as the profile), and the grid likelihood ``exp(-LR/2)`` (adjusted for the
+    refitted parameters, :func:`nuisance_adjustment`) times the prior
     ``N(held_value, held_sd^2)`` gives the held parameter's posterior and its mean
     (trapezoid rule). Each held parameter is taken with the others at their held values.
     NaN where not ``held``, and where the grid does not resolve the posterior (one point
@@ -429,10 +430,15 @@ def _posterior_block(run, units, theta, free, held, held_value, held_sd, inv_sig
                 else:
                     hi_d[h] = np.minimum(hi_d[h], held_value[ui[h], km] - gap)
     vals = np.clip(vals, lo_d, np.maximum(hi_d, lo_d))
-    _, loss, ref, loss_scale = _refit_grid(run, units, subset, free, held_value,
+    o, loss, ref, loss_scale = _refit_grid(run, units, subset, free, held_value,
                                            np.where(free, theta, held_value), ui, ki, vals,
                                            inv_sigma, mu, prior_isd, out, n_valid, n_off, opts)
-    prof = loss[: len(ui)].reshape(len(cells), g)
+    # the data's likelihood: without a group prior on the parameter itself (partial pooling
+    # puts one in the loss; the population model below must not read the group twice) ...
+    prof = loss[: len(ui)] - 0.5 * ((vals - mu[ui, ki]) * prior_isd[ui, ki]) ** 2
+    # ... and integrated over the other parameters, not maximised over them
+    prof = (prof - nuisance_adjustment(np.asarray(o["jtj"])[: len(ui)], free[ui], ki)
+            * loss_scale[ui]).reshape(len(cells), g)
     vals = vals.reshape(len(cells), g)
     for c, (i, k) in enumerate(cells):
         v = vals[c]
@@ -454,6 +460,28 @@ def _posterior_block(run, units, theta, free, held, held_value, held_sd, inv_sig
         mean[i, k] = _trapezoid(w * v, v) / _trapezoid(w, v)
         grids[(int(i), int(k))] = (v, log_lik, c_lo, c_hi)
     return mean, grids
+
+
+def nuisance_adjustment(jtj, free, k):
+    """Cox & Reid's (1987) adjustment of a profile log-likelihood, per refit: ``-1/2 log
+    det`` of the information (``jtj``, (R, 8, 8), Gauss-Newton) about the parameters that
+    were refitted (``free`` (R, 8) without parameter ``k[r]``); NaN where that block is not
+    positive definite.
+
+    A profile maximises over the other parameters at each grid point, so it favours the
+    points where they are pinned most tightly: with few trials, a larger yaw breakpoint
+    leaves more of them in the eye-only range that pins alpha, and the profile of b1 leans
+    high. The adjusted profile is the likelihood integrated over the other parameters
+    (exactly so where they enter the model linearly, as alpha does), up to a constant."""
+    jtj = np.asarray(jtj, dtype=float)
+    nu = np.array(free, dtype=bool, copy=True)
+    nu[np.arange(len(nu)), np.asarray(k)] = False
+    # the fixed parameters' rows and columns become the identity (log det 0)
+    eye = np.eye(jtj.shape[-1], dtype=bool)
+    both = nu[:, :, None] & nu[:, None, :]
+    a = np.where(both, jtj, np.where(eye[None], 1.0, 0.0))
+    sign, logdet = np.linalg.slogdet(a)
+    return np.where(sign > 0, -0.5 * logdet, np.nan)
 
 
 def _trapezoid(y, x):

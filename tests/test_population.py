@@ -72,3 +72,54 @@ def test_too_few_units_leave_the_held_values_alone():
     mean, sd, summary = held_population(grids, theta, std, ident, free, HUMAN_RANGE,
                                         TAU_FLOOR, MIN_POOL_SUBJECTS)
     assert len(keep) == 1 and summary == {} and np.isnan(mean).all() and np.isnan(sd).all()
+
+
+def test_between_unit_spread_does_not_collapse_in_cohorts_of_noisy_estimates():
+    # 24 units whose estimates are as noisy as the population is wide (SE 3 deg, spread
+    # 3.5): their spread often looks no wider than their errors. A prior flat in tau keeps
+    # tau honest there; one flat in log tau (the geometric grid taken unweighted) put it
+    # under 2 deg in 20% of such cohorts (measured; 2% with the flat prior)
+    taus = []
+    for seed in range(40):
+        b, held, theta, std, ident, free, grids = _cohort(seed, n=24, se=3.0)
+        _, _, summary = held_population(grids, theta, std, ident, free, HUMAN_RANGE,
+                                        TAU_FLOOR, MIN_POOL_SUBJECTS)
+        taus.append(summary[0][2])
+    taus = np.array(taus)
+    assert np.mean(taus < 2.0) <= 0.08
+    assert 2.8 < np.mean(taus) < 4.5  # measured 3.71 (true 3.5)
+
+
+def test_adjusted_profile_is_the_likelihood_integrated_over_linear_parameters():
+    # y = a1 max(x - psi, 0) + a2 x + noise: for each psi on a grid, the profile (a1, a2
+    # refitted) plus the adjustment equals the likelihood integrated over (a1, a2), up to
+    # one constant; the profile alone does not (the hinge's information changes with psi)
+    from gazeshare.fitting._profile import nuisance_adjustment
+
+    rng = np.random.default_rng(3)
+    x = np.sort(rng.uniform(0.0, 40.0, 25))
+    y = 0.8 * np.maximum(x - 15.0, 0.0) + 0.3 * x + rng.normal(0.0, 1.0, x.size)
+    psis = np.linspace(8.0, 24.0, 9)
+    prof, adj, integ = [], [], []
+    for psi in psis:
+        f = np.stack([np.maximum(x - psi, 0.0), x], axis=1)
+        a_hat = np.linalg.lstsq(f, y, rcond=None)[0]
+        prof.append(-0.5 * np.sum((y - f @ a_hat) ** 2))
+        jtj = np.zeros((8, 8))
+        jtj[np.ix_([1, 2], [1, 2])] = f.T @ f
+        free = np.zeros(8, dtype=bool)
+        free[:3] = True  # parameter 0 is the one on the grid
+        adj.append(nuisance_adjustment(jtj[None], free[None], np.array([0]))[0])
+        # the integral by quadrature over a box of +-8 SE around the estimate
+        cov = np.linalg.inv(f.T @ f)
+        se = np.sqrt(np.diag(cov))
+        g1 = a_hat[0] + np.linspace(-8, 8, 321) * se[0]
+        g2 = a_hat[1] + np.linspace(-8, 8, 321) * se[1]
+        a1, a2 = np.meshgrid(g1, g2, indexing="ij")
+        r = y[None, None, :] - a1[..., None] * f[:, 0] - a2[..., None] * f[:, 1]
+        ll = -0.5 * np.sum(r ** 2, axis=-1)
+        top = ll.max()
+        integ.append(top + np.log(np.sum(np.exp(ll - top)) * (g1[1] - g1[0]) * (g2[1] - g2[0])))
+    prof, adj, integ = map(np.array, (prof, adj, integ))
+    assert np.ptp(prof + adj - integ) < 1e-3
+    assert np.ptp(prof - integ) > 0.3
