@@ -437,7 +437,8 @@ def _posterior_block(run, units, theta, free, held, held_value, held_sd, inv_sig
     # puts one in the loss; the population model below must not read the group twice) ...
     prof = loss[: len(ui)] - 0.5 * ((vals - mu[ui, ki]) * prior_isd[ui, ki]) ** 2
     # ... and integrated over the other parameters, not maximised over them
-    prof = (prof - nuisance_adjustment(np.asarray(o["jtj"])[: len(ui)], free[ui], ki)
+    prof = (prof - nuisance_adjustment(np.asarray(o["jtj"])[: len(ui)], free[ui], ki,
+                                       np.repeat(np.arange(len(cells)), g))
             * loss_scale[ui]).reshape(len(cells), g)
     vals = vals.reshape(len(cells), g)
     for c, (i, k) in enumerate(cells):
@@ -462,7 +463,7 @@ def _posterior_block(run, units, theta, free, held, held_value, held_sd, inv_sig
     return mean, grids
 
 
-def nuisance_adjustment(jtj, free, k):
+def nuisance_adjustment(jtj, free, k, cell=None):
     """Cox & Reid's (1987) adjustment of a profile log-likelihood, per refit: ``-1/2 log
     det`` of the information (``jtj``, (R, 8, 8), Gauss-Newton) about the parameters that
     were refitted (``free`` (R, 8) without parameter ``k[r]``); NaN where that block is not
@@ -472,11 +473,27 @@ def nuisance_adjustment(jtj, free, k):
     points where they are pinned most tightly: with few trials, a larger yaw breakpoint
     leaves more of them in the eye-only range that pins alpha, and the profile of b1 leans
     high. The adjusted profile is the likelihood integrated over the other parameters
-    (exactly so where they enter the model linearly, as alpha does), up to a constant."""
+    (exactly so where they enter the model linearly, as alpha does), up to a constant.
+
+    ``cell`` (R,), optional, groups the rows of one grid: a parameter that the data leave
+    without any information at some point of it (a breakpoint with no trial left in its
+    range once its neighbour sits on the grid there) has no finite integral to adjust by,
+    and is left out of the whole grid's adjustment, so every point of it is adjusted over
+    the same parameters."""
     jtj = np.asarray(jtj, dtype=float)
     nu = np.array(free, dtype=bool, copy=True)
     nu[np.arange(len(nu)), np.asarray(k)] = False
-    # the fixed parameters' rows and columns become the identity (log det 0)
+    diag = np.diagonal(jtj, axis1=1, axis2=2)
+    blank = nu & (diag <= 1e-9 * np.maximum(np.max(np.where(nu, diag, 0.0), axis=1,
+                                                     keepdims=True), 1e-30))
+    if cell is not None:
+        cell = np.asarray(cell)
+        _, inv = np.unique(cell, return_inverse=True)
+        any_blank = np.zeros((inv.max() + 1, nu.shape[1]), dtype=bool)
+        np.logical_or.at(any_blank, inv, blank)
+        blank = any_blank[inv]
+    nu &= ~blank
+    # the fixed (and left-out) parameters' rows and columns become the identity (log det 0)
     eye = np.eye(jtj.shape[-1], dtype=bool)
     both = nu[:, :, None] & nu[:, None, :]
     a = np.where(both, jtj, np.where(eye[None], 1.0, 0.0))
