@@ -123,3 +123,29 @@ def test_adjusted_profile_is_the_likelihood_integrated_over_linear_parameters():
     prof, adj, integ = map(np.array, (prof, adj, integ))
     assert np.ptp(prof + adj - integ) < 1e-3
     assert np.ptp(prof - integ) > 0.3
+
+
+def test_a_parameter_without_information_at_some_grid_point_leaves_the_whole_grid():
+    # a breakpoint with no trial left in its range at one grid point has no finite
+    # integral: it is left out of that grid's adjustment at every point (not the point
+    # dropped, which would cut the grid short), and other grids keep it
+    from gazeshare.fitting._profile import nuisance_adjustment
+
+    rng = np.random.default_rng(0)
+    jtj = np.zeros((4, 8, 8))
+    for r in range(4):
+        a = rng.normal(size=(30, 8))
+        jtj[r] = a.T @ a
+    jtj[1, 3, :] = jtj[1, :, 3] = 0.0  # parameter 3 has no information at row 1
+    free = np.ones((4, 8), dtype=bool)
+    k = np.zeros(4, dtype=int)
+    cell = np.array([0, 0, 1, 1])
+    adj = nuisance_adjustment(jtj, free, k, cell)
+    assert np.isfinite(adj).all()
+    without = free.copy()
+    without[:, 3] = False
+    ref = nuisance_adjustment(jtj, without, k)
+    np.testing.assert_allclose(adj[:2], ref[:2])  # grid 0: parameter 3 left out
+    np.testing.assert_allclose(adj[2:], nuisance_adjustment(jtj, free, k)[2:])  # grid 1 keeps it
+    # without the grouping each row is its own grid: row 0 would keep parameter 3
+    assert not np.isclose(nuisance_adjustment(jtj, free, k)[0], adj[0])
