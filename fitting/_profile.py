@@ -338,6 +338,11 @@ POSTERIOR_GRID_SD = np.linspace(-2.5, 2.5, 11)
 PROBE_GRID_SE = np.linspace(-3.0, 3.0, 7)
 """Grid of an identifying unit's likelihood for the population model of the held values, in
 its standard errors around its estimate."""
+POSTERIOR_FINE_GRID = np.linspace(-1.0, 1.0, 11)
+"""Grid of a second reading where the first did not resolve the posterior, in the first
+grid's spacings around its peak (ten times finer)."""
+MIN_SIDE = 3
+"""Trials needed on each side of an unresolved posterior's peak for the finer reading."""
 POSTERIOR_RESOLVED = 0.1
 """A posterior is read from the grid only where its second-highest grid point has at least
 this fraction of the highest's density; otherwise the grid (half a prior SD apart) does not
@@ -359,10 +364,14 @@ def held_posterior(run, units, subset, theta, free, held, held_value, held_sd, i
     refitted parameters, :func:`nuisance_adjustment`) times the prior
     ``N(held_value, held_sd^2)`` gives the held parameter's posterior and its mean
     (trapezoid rule). Each held parameter is taken with the others at their held values.
-    NaN where not ``held``, and where the grid does not resolve the posterior (one point
-    with more than 10x the density of every other: the data, read through the model, pin the
-    value far more tightly than the prior, as a torso ramp's slope pins b4 when no trial
-    lies beyond it; that reading is the one identification declined to trust).
+    Where the grid does not resolve the posterior (one point with more than 10x the
+    density of every other) and at least :data:`MIN_SIDE` trials lie on each side of that
+    point, the data pin the value more tightly than the grid's spacing, and it is read
+    again on a grid ten times finer around that point. NaN where not ``held``, and where
+    the posterior stays unresolved: with too few trials on one side, the data, read
+    through the model, pin the value far more tightly than the prior, as a torso ramp's
+    slope pins b4 when no trial lies beyond it; that reading is the one identification
+    declined to trust.
 
     ``probe`` (U, 8), optional: free parameters whose likelihood is wanted as well, on a grid
     of ``theta + PROBE_GRID_SE x probe_sd`` (no posterior mean is taken for them), for the
@@ -381,19 +390,30 @@ def held_posterior(run, units, subset, theta, free, held, held_value, held_sd, i
 
     def grid_pass(cells, centre, scale, grid):
         mean, grids = np.full(theta.shape, np.nan), {}
+        peak = np.full(theta.shape, np.nan)
         rows = cells.sum(axis=1) * len(grid) + 1
-        for b, (part, g) in _in_blocks(rows, units, subset, out, lambda b, units_b, out_b: (
+        for b, (part, g, pk) in _in_blocks(rows, units, subset, out, lambda b, units_b, out_b: (
                 _posterior_block(run, units_b, theta[b], free[b], ok[b], held_value[b],
                                  held_sd[b], inv_sigma[b], mu[b], prior_isd[b], out_b,
                                  n_valid[b], n_off[b], opts, subset, cells[b], centre[b],
                                  scale[b], grid))):
             mean[b] = part
+            peak[b] = pk
             rows_b = np.arange(theta.shape[0])[b]
             grids.update({(int(rows_b[i]), k): v for (i, k), v in g.items()})
-        return mean, grids
+        return mean, grids, peak
 
-    mean, grids = (grid_pass(ok, held_value, held_sd, POSTERIOR_GRID_SD) if ok.any()
-                   else (np.full(theta.shape, np.nan), {}))
+    mean, grids, peak = (grid_pass(ok, held_value, held_sd, POSTERIOR_GRID_SD) if ok.any()
+                         else (np.full(theta.shape, np.nan), {}, np.full(theta.shape, np.nan)))
+    # A posterior narrower than the grid's spacing, where trials lie on both sides of its
+    # peak (so the data, not the model's extrapolation, pin it): read again on a grid ten
+    # times finer around the peak
+    spacing = float(np.min(np.diff(POSTERIOR_GRID_SD)))
+    fine = ok & np.isfinite(peak) & _trials_both_sides(units, peak)
+    if fine.any():
+        m2, g2, _ = grid_pass(fine, peak, held_sd * spacing, POSTERIOR_FINE_GRID)
+        mean = np.where(np.isfinite(m2), m2, mean)
+        grids.update(g2)
     # probes only for the parameters of which some held cell was resolved
     probe = probe & np.isin(np.arange(theta.shape[1]), [k for _, k in grids])[None, :]
     if probe.any():
@@ -406,11 +426,12 @@ def _posterior_block(run, units, theta, free, held, held_value, held_sd, inv_sig
     """The grid likelihood of the ``on`` cells (``centre + grid x scale``): for the ``held``
     ones, with their posterior mean; for the others (probes), only the likelihood."""
     mean = np.full(theta.shape, np.nan)
+    peak = np.full(theta.shape, np.nan)
     grids = {}
     cells = np.argwhere(on)
     probe = on & ~held
     if len(cells) == 0:
-        return mean, grids
+        return mean, grids, peak
     g = len(grid)
     ui = np.repeat(cells[:, 0], g)
     ki = np.repeat(cells[:, 1], g)
@@ -457,10 +478,26 @@ def _posterior_block(run, units, theta, free, held, held_value, held_sd, inv_sig
         log_post = log_lik - 0.5 * ((v - held_value[i, k]) / held_sd[i, k]) ** 2
         w = np.exp(log_post - log_post.max())
         if np.sort(w)[-2] < POSTERIOR_RESOLVED * w.max():
-            continue  # the grid does not resolve it (a likelihood far narrower than the prior)
+            # the grid does not resolve it (a likelihood far narrower than the prior)
+            peak[i, k] = v[int(np.argmax(w))]
+            continue
         mean[i, k] = _trapezoid(w * v, v) / _trapezoid(w, v)
         grids[(int(i), int(k))] = (v, log_lik, c_lo, c_hi)
-    return mean, grids
+    return mean, grids, peak
+
+
+def _trials_both_sides(units, value, n=MIN_SIDE):
+    """(U, 8): at least ``n`` trials of the unit on each side of ``value`` along the angle a
+    breakpoint acts on (|yaw| for b1-b4, |pitch| for c1-c2); False for the weights and
+    where ``value`` is not finite."""
+    measured = units.measured_trials
+    out = np.zeros(value.shape, dtype=bool)
+    for k in range(6):
+        a = np.abs(np.asarray(units.yaw if k < 4 else units.pitch, dtype=float))  # (U, N)
+        ok = measured[0 if k < 4 else 1]
+        v = value[:, k][:, None]
+        out[:, k] = (((a < v) & ok).sum(axis=1) >= n) & (((a > v) & ok).sum(axis=1) >= n)
+    return out
 
 
 def nuisance_adjustment(jtj, free, k, cell=None):

@@ -89,6 +89,14 @@ class UnitData:
     def valid(self):
         return np.isfinite(self.obs)
 
+    @property
+    def measured_trials(self):
+        """``(yaw, pitch)``, each (U, N) bool: the trials with a yaw (pitch) channel
+        measured, padding excluded."""
+        valid = self.valid
+        trial = np.arange(valid.shape[1])[None, :] < np.asarray(self.n_trials)[:, None]
+        return valid[..., [0, 1, 2, 6]].any(-1) & trial, valid[..., [3, 4, 5]].any(-1) & trial
+
 
 @dataclass
 class FitResult:
@@ -290,11 +298,8 @@ def judge_identified(units: UnitData, theta, std, free, reasons):
     trials lie on each side of a fitted breakpoint (in the region a weight acts on).
     Returns the (U, 8) bool array and writes the reason of every failure into
     ``reasons`` (U, 8) object array (kept where already set)."""
-    valid = units.valid
     u = len(units.ids)
-    n_idx = np.arange(valid.shape[1])[None, :] < np.asarray(units.n_trials)[:, None]
-    yaw_ok = valid[..., [0, 1, 2, 6]].any(-1) & n_idx
-    pitch_ok = valid[..., [3, 4, 5]].any(-1) & n_idx
+    yaw_ok, pitch_ok = units.measured_trials
     ay, ap = np.abs(units.yaw), np.abs(units.pitch)
     ident = np.array(free, dtype=bool, copy=True)
     z = 1.959963984540054
@@ -734,7 +739,10 @@ def fit_share(table, *, by: str = "subject", pooling: str | None = None, info=No
     # lies (the loss is flat on one side of a breakpoint with few trials, not everywhere).
     held_post = np.zeros((u, S.N_PARAMS), dtype=bool)  # held at a posterior mean
     pop_sd = np.full((u, S.N_PARAMS), np.nan)  # held values' spread from the population model
-    held_now = free0 & ~free & ~held_rejected[:, None]
+    # So too where holding at the paper's values was rejected: the parameters that stayed
+    # held there (no curvature at the all-free optimum) are no better known at the paper's
+    # value than anywhere else, and the population model is what says where they lie.
+    held_now = free0 & ~free
     if held_now.any():
         from ._population import held_population
         from ._profile import held_posterior
