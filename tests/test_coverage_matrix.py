@@ -67,6 +67,12 @@ def test_intervals_cover_in_hard_designs(name):
     # A parameter flagged because its value rests on a held one names it.
     for i, k in zip(*np.nonzero(r.free & ~ident)):
         assert r.reasons[i, k], (r.ids[i], k)
+    if name == "yaw +-60":
+        # where the data reject holding at the paper's values, what stays held (b4, no
+        # trial beyond 60 deg) is still read from the data and the cohort, not left at 130
+        rejected = [i for i in range(len(r.ids))
+                    if any("rejected by the data" in str(x) for x in r.reasons[i])]
+        assert any(r.held_posterior[i].any() for i in rejected)
 
 
 def test_profile_in_blocks_equals_one_solve(monkeypatch):

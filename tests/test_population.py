@@ -149,3 +149,66 @@ def test_a_parameter_without_information_at_some_grid_point_leaves_the_whole_gri
     np.testing.assert_allclose(adj[2:], nuisance_adjustment(jtj, free, k)[2:])  # grid 1 keeps it
     # without the grouping each row is its own grid: row 0 would keep parameter 3
     assert not np.isclose(nuisance_adjustment(jtj, free, k)[0], adj[0])
+
+
+class _Units:
+    """The few fields of a unit table that the held posterior reads: each unit's trials
+    at ``yaw`` (deg), every channel measured."""
+
+    def __init__(self, yaw):
+        self.yaw = np.asarray(yaw, dtype=float)
+        self.pitch = np.zeros_like(self.yaw)
+        self.n_trials = np.full(len(self.yaw), self.yaw.shape[1])
+        self.ids = list(range(len(self.yaw)))
+
+    @property
+    def measured_trials(self):
+        ok = np.ones(self.yaw.shape, dtype=bool)
+        return ok, ok
+
+
+def _sharp_b1(centre, width):
+    """A solver stand-in: the loss of a refit with b1 fixed at ``v`` is
+    ``0.5 ((v - centre) / width)^2`` (a free refit: 0), information the identity."""
+
+    def run(units, free, fixed, *args, **kwargs):
+        held = ~free[:, 0]
+        loss = np.where(held, 0.5 * ((fixed[:, 0] - centre) / width) ** 2, 0.0)
+        r = len(free)
+        return {"loss": loss, "jtj": np.tile(np.eye(8), (r, 1, 1)), "theta": fixed}
+
+    return run
+
+
+def test_a_posterior_narrower_than_the_grid_is_read_on_a_finer_one():
+    """Held b1 at 15 +- 4 (grid spacing 2 deg); the data put it at 11.3 +- 0.3. With trials
+    on both sides of the peak the posterior mean is read on a finer grid (exact here:
+    both Gaussian); with no trial below it, the data's reading is an extrapolation of the
+    model and the posterior stays unread."""
+    from gazeshare.fitting import _solver as S
+    from gazeshare.fitting._profile import held_posterior
+
+    u = 1
+    free = np.ones((u, 8), dtype=bool)
+    free[:, 0] = False
+    held = ~free
+    value = np.array([[15.0, 30.0, 50.0, 130.0, 10.0, 20.0, 0.5, 0.5]])
+    sd = np.full((u, 8), np.nan)
+    sd[:, 0] = 4.0
+    n = 40
+    out = {"loss": np.zeros(u), "psi2": np.full(u, float(n - 7)), "dpsi_mean": np.ones(u)}
+    args = (value, value, held, value, sd, np.ones((u, 7)), np.zeros((u, 8)),
+            np.zeros((u, 8)), out, np.full(u, n), np.zeros(u, dtype=int), S.SolverOptions())
+
+    def posterior(yaw):
+        theta, _, held_, held_value, held_sd, *rest = args
+        units = _Units(yaw)
+        mean, grids = held_posterior(_sharp_b1(11.3, 0.3), units, lambda un, idx: un, theta,
+                                     free, held_, held_value, held_sd, *rest)
+        return mean[0, 0], (0, 0) in grids
+
+    exact = (11.3 / 0.3 ** 2 + 15.0 / 4.0 ** 2) / (1 / 0.3 ** 2 + 1 / 4.0 ** 2)
+    mean, has_grid = posterior(np.linspace(2.0, 60.0, n)[None, :])
+    assert abs(mean - exact) < 0.01 and has_grid
+    mean, has_grid = posterior(np.linspace(12.0, 60.0, n)[None, :])  # none below 11
+    assert np.isnan(mean) and not has_grid
