@@ -350,7 +350,8 @@ resolve it and the held value stays."""
 
 
 def held_posterior(run, units, subset, theta, free, held, held_value, held_sd, inv_sigma, mu,
-                   prior_isd, out, n_valid, n_off, opts, probe=None, probe_sd=None):
+                   prior_isd, out, n_valid, n_off, opts, probe=None, probe_sd=None,
+                   others=None):
     """Posterior mean (U, 8) of each ``held`` parameter given this unit's data and its prior.
 
     A parameter is held because this unit's data do not pin it down, but they are rarely
@@ -377,12 +378,17 @@ def held_posterior(run, units, subset, theta, free, held, held_value, held_sd, i
     of ``theta + PROBE_GRID_SE x probe_sd`` (no posterior mean is taken for them), for the
     parameters that some unit's resolved held posterior has.
 
+    ``others`` (U, 8), optional: where the unit's other held parameters sit during the
+    refits and bound the grid (default ``held_value``; a second reading of held values
+    that come in pairs puts each partner at its new value).
+
     Returns ``(mean, grids)``: the posterior means, and ``{(unit, parameter): (values,
     log_likelihood, low, high)}`` for every resolved held cell and every probed one (the
     grid, the data's log-likelihood there up to a constant, and the bounds that the
     breakpoint order and the domain set). Units are taken in blocks of at most
     :data:`MAX_ROWS` refits."""
     ok = held & np.isfinite(held_sd) & (held_sd > 0)
+    others = held_value if others is None else others
     if probe is None:
         probe = np.zeros_like(ok)
         probe_sd = np.ones(theta.shape)
@@ -396,7 +402,7 @@ def held_posterior(run, units, subset, theta, free, held, held_value, held_sd, i
                 _posterior_block(run, units_b, theta[b], free[b], ok[b], held_value[b],
                                  held_sd[b], inv_sigma[b], mu[b], prior_isd[b], out_b,
                                  n_valid[b], n_off[b], opts, subset, cells[b], centre[b],
-                                 scale[b], grid))):
+                                 scale[b], grid, others[b]))):
             mean[b] = part
             peak[b] = pk
             rows_b = np.arange(theta.shape[0])[b]
@@ -422,7 +428,8 @@ def held_posterior(run, units, subset, theta, free, held, held_value, held_sd, i
 
 
 def _posterior_block(run, units, theta, free, held, held_value, held_sd, inv_sigma, mu,
-                     prior_isd, out, n_valid, n_off, opts, subset, on, centre, scale, grid):
+                     prior_isd, out, n_valid, n_off, opts, subset, on, centre, scale, grid,
+                     others):
     """The grid likelihood of the ``on`` cells (``centre + grid x scale``): for the ``held``
     ones, with their posterior mean; for the others (probes), only the likelihood."""
     mean = np.full(theta.shape, np.nan)
@@ -447,12 +454,12 @@ def _posterior_block(run, units, theta, free, held, held_value, held_sd, inv_sig
                 gap = abs(pos - m_pos) * (S._MIN_GAP + 0.5)
                 h = rows & ~free[ui, km]
                 if m_pos < pos:
-                    lo_d[h] = np.maximum(lo_d[h], held_value[ui[h], km] + gap)
+                    lo_d[h] = np.maximum(lo_d[h], others[ui[h], km] + gap)
                 else:
-                    hi_d[h] = np.minimum(hi_d[h], held_value[ui[h], km] - gap)
+                    hi_d[h] = np.minimum(hi_d[h], others[ui[h], km] - gap)
     vals = np.clip(vals, lo_d, np.maximum(hi_d, lo_d))
-    o, loss, ref, loss_scale = _refit_grid(run, units, subset, free, held_value,
-                                           np.where(free, theta, held_value), ui, ki, vals,
+    o, loss, ref, loss_scale = _refit_grid(run, units, subset, free, others,
+                                           np.where(free, theta, others), ui, ki, vals,
                                            inv_sigma, mu, prior_isd, out, n_valid, n_off, opts)
     # the data's likelihood: without a group prior on the parameter itself (partial pooling
     # puts one in the loss; the population model below must not read the group twice) ...

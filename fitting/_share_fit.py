@@ -757,14 +757,36 @@ def fit_share(table, *, by: str = "subject", pooling: str | None = None, info=No
         pm, grids = held_posterior(_run, units, _subset_units, th0, free, held_now,
                                    prior_theta, hsd, inv_fit, mu_p, isd_p, out, n_valid,
                                    n_off, opts, probe=probe, probe_sd=std)
-        # ... and where every unit of the fit together says where the population lies,
-        # the held value is its mean under that (hierarchical) model instead
-        pop_mean, pop_sd_all, pop_summary = held_population(
-            grids, th0, std, ident, free, HUMAN_RANGE, TAU_FLOOR, MIN_POOL_SUBJECTS)
-        pop = np.isfinite(pop_mean) & held_now
-        pop &= ~_order_broken(np.where(pop, pop_mean, np.where(np.isfinite(pm), pm, prior_theta)),
-                              free, th0)[:, None]
-        pm = np.where(pop, pop_mean, pm)
+
+        def population(pm, grids):
+            # ... and where every unit of the fit together says where the population lies,
+            # the held value is its mean under that (hierarchical) model instead
+            pop_mean, pop_sd_all, pop_summary = held_population(
+                grids, th0, std, ident, free, HUMAN_RANGE, TAU_FLOOR, MIN_POOL_SUBJECTS)
+            pop = np.isfinite(pop_mean) & held_now
+            pop &= ~_order_broken(np.where(pop, pop_mean,
+                                           np.where(np.isfinite(pm), pm, prior_theta)),
+                                  free, th0)[:, None]
+            return np.where(pop, pop_mean, pm), pop, pop_sd_all, pop_summary
+
+        pm1 = pm
+        pm, pop, pop_sd_all, pop_summary = population(pm, grids)
+        # Each held value's likelihood was read with the unit's other held values at the
+        # prior. Where two of one chain moved (b1 and b2 held together, the paper's 15 and
+        # 30 for a subject whose ramp lies at 9-21 deg), each is read once more with its
+        # partner at its new value.
+        moved = np.isfinite(pm) & held_now
+        pair = np.zeros(u, dtype=bool)
+        for chain in S.CHAINS:
+            pair |= moved[:, list(chain)].sum(axis=1) >= 2
+        if pair.any():
+            again = held_now & pair[:, None]
+            pm2, grids2 = held_posterior(_run, units, _subset_units, th0, free, again,
+                                         prior_theta, hsd, inv_fit, mu_p, isd_p, out, n_valid,
+                                         n_off, opts, others=np.where(moved, pm, prior_theta))
+            grids = {key: v for key, v in grids.items() if not again[key]}
+            grids.update(grids2)
+            pm, pop, pop_sd_all, pop_summary = population(np.where(again, pm2, pm1), grids)
         pop_sd = np.where(pop, pop_sd_all, np.nan)
         for k, (c, c_sd, t, n_f, n_h) in pop_summary.items():
             if pop[:, k].any():
