@@ -16,8 +16,9 @@ has no grid). A Gaussian at each estimate would not do: the estimates of the ide
 units are selected by their values too (measured there: 1.0 deg above their own true
 values). ``m`` (flat over the plausible human range) and ``tau`` (flat from the pooling
 floor to a quarter of that range) are integrated over on a grid, so a centre known from 8
-subjects is as uncertain as 8 subjects make it. A held unit's value is then its posterior mean under that model, and the
-spread the other parameters' intervals take for it is the population's predictive SD,
+subjects is as uncertain as 8 subjects make it. A held unit's value is then its posterior
+mean under that model, and the spread the other parameters' intervals take for it is the
+population's predictive SD,
 ``sqrt(E[tau^2] + Var[m])`` (the prior's, as for every held value: the unit's own reading of
 the parameter is the one identification declined to trust).
 """

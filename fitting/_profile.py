@@ -341,8 +341,6 @@ its standard errors around its estimate."""
 POSTERIOR_FINE_GRID = np.linspace(-1.0, 1.0, 11)
 """Grid of a second reading where the first did not resolve the posterior, in the first
 grid's spacings around its peak (ten times finer)."""
-MIN_SIDE = 3
-"""Trials needed on each side of an unresolved posterior's peak for the finer reading."""
 POSTERIOR_RESOLVED = 0.1
 """A posterior is read from the grid only where its second-highest grid point has at least
 this fraction of the highest's density; otherwise the grid (half a prior SD apart) does not
@@ -364,11 +362,12 @@ def held_posterior(run, units, subset, theta, free, held, held_value, held_sd, i
     solve, as the profile), and the grid likelihood ``exp(-LR/2)`` (adjusted for the
     refitted parameters, :func:`nuisance_adjustment`) times the prior
     ``N(held_value, held_sd^2)`` gives the held parameter's posterior and its mean
-    (trapezoid rule). Each held parameter is taken with the others at their held values.
-    Where the grid does not resolve the posterior (one point with more than 10x the
-    density of every other) and at least :data:`MIN_SIDE` trials lie on each side of that
-    point, the data pin the value more tightly than the grid's spacing, and it is read
-    again on a grid ten times finer around that point. NaN where not ``held``, and where
+    (trapezoid rule). Each held parameter is taken with the others at their held values
+    (or at ``others``). Where the grid does not resolve the posterior (one point with more
+    than 10x the density of every other) and at least as many trials lie on each side of
+    that point as identification asks (:data:`._share_fit.MIN_TRIALS_SIDE`), the data pin
+    the value more tightly than the grid's spacing, and it is read again on a grid ten
+    times finer around that point. NaN where not ``held``, and where
     the posterior stays unresolved: with too few trials on one side, the data, read
     through the model, pin the value far more tightly than the prior, as a torso ramp's
     slope pins b4 when no trial lies beyond it; that reading is the one identification
@@ -414,8 +413,13 @@ def held_posterior(run, units, subset, theta, free, held, held_value, held_sd, i
     # A posterior narrower than the grid's spacing, where trials lie on both sides of its
     # peak (so the data, not the model's extrapolation, pin it): read again on a grid ten
     # times finer around the peak
+    from ._share_fit import MIN_TRIALS_SIDE  # identification's rule, on the peak
+
+    below, above = units.trials_beside(peak)
+    sides = np.zeros(ok.shape, dtype=bool)  # the weights have no sides
+    sides[:, :6] = np.minimum(below, above) >= MIN_TRIALS_SIDE
     spacing = float(np.min(np.diff(POSTERIOR_GRID_SD)))
-    fine = ok & np.isfinite(peak) & _trials_both_sides(units, peak)
+    fine = ok & np.isfinite(peak) & sides
     if fine.any():
         m2, g2, _ = grid_pass(fine, peak, held_sd * spacing, POSTERIOR_FINE_GRID)
         mean = np.where(np.isfinite(m2), m2, mean)
@@ -491,20 +495,6 @@ def _posterior_block(run, units, theta, free, held, held_value, held_sd, inv_sig
         mean[i, k] = _trapezoid(w * v, v) / _trapezoid(w, v)
         grids[(int(i), int(k))] = (v, log_lik, c_lo, c_hi)
     return mean, grids, peak
-
-
-def _trials_both_sides(units, value, n=MIN_SIDE):
-    """(U, 8): at least ``n`` trials of the unit on each side of ``value`` along the angle a
-    breakpoint acts on (|yaw| for b1-b4, |pitch| for c1-c2); False for the weights and
-    where ``value`` is not finite."""
-    measured = units.measured_trials
-    out = np.zeros(value.shape, dtype=bool)
-    for k in range(6):
-        a = np.abs(np.asarray(units.yaw if k < 4 else units.pitch, dtype=float))  # (U, N)
-        ok = measured[0 if k < 4 else 1]
-        v = value[:, k][:, None]
-        out[:, k] = (((a < v) & ok).sum(axis=1) >= n) & (((a > v) & ok).sum(axis=1) >= n)
-    return out
 
 
 def nuisance_adjustment(jtj, free, k, cell=None):

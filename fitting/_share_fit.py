@@ -97,6 +97,19 @@ class UnitData:
         trial = np.arange(valid.shape[1])[None, :] < np.asarray(self.n_trials)[:, None]
         return valid[..., [0, 1, 2, 6]].any(-1) & trial, valid[..., [3, 4, 5]].any(-1) & trial
 
+    def trials_beside(self, value):
+        """``(below, above)``, each (U, 6) int: the measured trials whose |yaw| (for b1-b4)
+        or |pitch| (c1, c2) lies below / above each breakpoint of ``value`` (U, >= 6)."""
+        yaw_ok, pitch_ok = self.measured_trials
+        below = np.zeros((len(self.ids), 6), dtype=int)
+        above = np.zeros((len(self.ids), 6), dtype=int)
+        for k in range(6):
+            a, ok = (np.abs(self.yaw), yaw_ok) if k < 4 else (np.abs(self.pitch), pitch_ok)
+            v = np.asarray(value, dtype=float)[:, k][:, None]
+            below[:, k] = ((a < v) & ok).sum(axis=1)
+            above[:, k] = ((a > v) & ok).sum(axis=1)
+        return below, above
+
 
 @dataclass
 class FitResult:
@@ -303,6 +316,7 @@ def judge_identified(units: UnitData, theta, std, free, reasons):
     ay, ap = np.abs(units.yaw), np.abs(units.pitch)
     ident = np.array(free, dtype=bool, copy=True)
     z = 1.959963984540054
+    n_below, n_above = units.trials_beside(theta)
     for i in range(u):
         for k in range(S.N_PARAMS):
             if not free[i, k]:
@@ -311,8 +325,7 @@ def judge_identified(units: UnitData, theta, std, free, reasons):
             v, sd = float(theta[i, k]), float(std[i, k])
             if k < 6:
                 a, ok = (ay[i], yaw_ok[i]) if k < 4 else (ap[i], pitch_ok[i])
-                below = int(((a < v) & ok).sum())
-                above = int(((a > v) & ok).sum())
+                below, above = int(n_below[i, k]), int(n_above[i, k])
                 amax = float(a[ok].max()) if ok.any() else 0.0
                 axis = "|yaw|" if k < 4 else "|pitch|"
                 if above == 0:
@@ -769,7 +782,7 @@ def fit_share(table, *, by: str = "subject", pooling: str | None = None, info=No
                                   free, th0)[:, None]
             return np.where(pop, pop_mean, pm), pop, pop_sd_all, pop_summary
 
-        pm1 = pm
+        pm_unit = pm  # each unit's own posterior means, before the population model
         pm, pop, pop_sd_all, pop_summary = population(pm, grids)
         # Each held value's likelihood was read with the unit's other held values at the
         # prior. Where two of one chain moved (b1 and b2 held together, the paper's 15 and
@@ -786,7 +799,7 @@ def fit_share(table, *, by: str = "subject", pooling: str | None = None, info=No
                                          n_off, opts, others=np.where(moved, pm, prior_theta))
             grids = {key: v for key, v in grids.items() if not again[key]}
             grids.update(grids2)
-            pm, pop, pop_sd_all, pop_summary = population(np.where(again, pm2, pm1), grids)
+            pm, pop, pop_sd_all, pop_summary = population(np.where(again, pm2, pm_unit), grids)
         pop_sd = np.where(pop, pop_sd_all, np.nan)
         for k, (c, c_sd, t, n_f, n_h) in pop_summary.items():
             if pop[:, k].any():

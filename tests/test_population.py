@@ -161,10 +161,10 @@ class _Units:
         self.n_trials = np.full(len(self.yaw), self.yaw.shape[1])
         self.ids = list(range(len(self.yaw)))
 
-    @property
-    def measured_trials(self):
-        ok = np.ones(self.yaw.shape, dtype=bool)
-        return ok, ok
+    def trials_beside(self, value):
+        a = np.abs(self.yaw)[:, None, :]  # every breakpoint read on |yaw| (pitch unused)
+        v = np.asarray(value, dtype=float)[:, :6, None]
+        return (a < v).sum(axis=2), (a > v).sum(axis=2)
 
 
 def _sharp_b1(centre, width):
