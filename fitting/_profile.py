@@ -367,11 +367,10 @@ def held_posterior(run, units, subset, theta, free, held, held_value, held_sd, i
     than 10x the density of every other) and at least as many trials lie on each side of
     that point as identification asks (:data:`._share_fit.MIN_TRIALS_SIDE`), the data pin
     the value more tightly than the grid's spacing, and it is read again on a grid ten
-    times finer around that point. NaN where not ``held``, and where
-    the posterior stays unresolved: with too few trials on one side, the data, read
-    through the model, pin the value far more tightly than the prior, as a torso ramp's
-    slope pins b4 when no trial lies beyond it; that reading is the one identification
-    declined to trust.
+    times finer around that point. NaN where not ``held``, and where the posterior stays
+    unresolved: with too few trials on one side, the data, read through the model, pin the
+    value far more tightly than the prior, as a torso ramp's slope pins b4 when no trial
+    lies beyond it; that reading is the one identification declined to trust.
 
     ``probe`` (U, 8), optional: free parameters whose likelihood is wanted as well, on a grid
     of ``theta + PROBE_GRID_SE x probe_sd`` (no posterior mean is taken for them), for the
