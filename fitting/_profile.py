@@ -349,7 +349,7 @@ resolve it and the held value stays."""
 
 def held_posterior(run, units, subset, theta, free, held, held_value, held_sd, inv_sigma, mu,
                    prior_isd, out, n_valid, n_off, opts, probe=None, probe_sd=None,
-                   others=None):
+                   others=None, *, min_side):
     """Posterior mean (U, 8) of each ``held`` parameter given this unit's data and its prior.
 
     A parameter is held because this unit's data do not pin it down, but they are rarely
@@ -365,9 +365,9 @@ def held_posterior(run, units, subset, theta, free, held, held_value, held_sd, i
     (trapezoid rule). Each held parameter is taken with the others at their held values
     (or at ``others``). Where the grid does not resolve the posterior (one point with more
     than 10x the density of every other) and at least as many trials lie on each side of
-    that point as identification asks (:data:`._share_fit.MIN_TRIALS_SIDE`), the data pin
-    the value more tightly than the grid's spacing, and it is read again on a grid ten
-    times finer around that point. NaN where not ``held``, and where the posterior stays
+    that point as identification asks (``min_side``), the data pin the value more tightly
+    than the grid's spacing, and it is read again on a grid ten times finer around that
+    point. NaN where not ``held``, and where the posterior stays
     unresolved: with too few trials on one side, the data, read through the model, pin the
     value far more tightly than the prior, as a torso ramp's slope pins b4 when no trial
     lies beyond it; that reading is the one identification declined to trust.
@@ -412,11 +412,9 @@ def held_posterior(run, units, subset, theta, free, held, held_value, held_sd, i
     # A posterior narrower than the grid's spacing, where trials lie on both sides of its
     # peak (so the data, not the model's extrapolation, pin it): read again on a grid ten
     # times finer around the peak
-    from ._share_fit import MIN_TRIALS_SIDE  # identification's rule, on the peak
-
     below, above = units.trials_beside(peak)
     sides = np.zeros(ok.shape, dtype=bool)  # the weights have no sides
-    sides[:, :6] = np.minimum(below, above) >= MIN_TRIALS_SIDE
+    sides[:, :6] = np.minimum(below, above) >= min_side
     spacing = float(np.min(np.diff(POSTERIOR_GRID_SD)))
     fine = ok & np.isfinite(peak) & sides
     if fine.any():

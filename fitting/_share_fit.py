@@ -769,7 +769,8 @@ def fit_share(table, *, by: str = "subject", pooling: str | None = None, info=No
         probe = free & held_now.any(axis=0)[None, :] & np.isfinite(std) & (std > 0)
         pm, grids = held_posterior(_run, units, _subset_units, th0, free, held_now,
                                    prior_theta, hsd, inv_fit, mu_p, isd_p, out, n_valid,
-                                   n_off, opts, probe=probe, probe_sd=std)
+                                   n_off, opts, probe=probe, probe_sd=std,
+                                   min_side=MIN_TRIALS_SIDE)
 
         def population(pm, grids):
             # ... and where every unit of the fit together says where the population lies,
@@ -796,7 +797,8 @@ def fit_share(table, *, by: str = "subject", pooling: str | None = None, info=No
             again = held_now & pair[:, None]
             pm2, grids2 = held_posterior(_run, units, _subset_units, th0, free, again,
                                          prior_theta, hsd, inv_fit, mu_p, isd_p, out, n_valid,
-                                         n_off, opts, others=np.where(moved, pm, prior_theta))
+                                         n_off, opts, others=np.where(moved, pm, prior_theta),
+                                         min_side=MIN_TRIALS_SIDE)
             grids = {key: v for key, v in grids.items() if not again[key]}
             grids.update(grids2)
             pm, pop, pop_sd_all, pop_summary = population(np.where(again, pm2, pm_unit), grids)

@@ -204,7 +204,7 @@ def test_a_posterior_narrower_than_the_grid_is_read_on_a_finer_one():
         theta, _, held_, held_value, held_sd, *rest = args
         units = _Units(yaw)
         mean, grids = held_posterior(_sharp_b1(11.3, 0.3), units, lambda un, idx: un, theta,
-                                     free, held_, held_value, held_sd, *rest)
+                                     free, held_, held_value, held_sd, *rest, min_side=3)
         return mean[0, 0], (0, 0) in grids
 
     exact = (11.3 / 0.3 ** 2 + 15.0 / 4.0 ** 2) / (1 / 0.3 ** 2 + 1 / 4.0 ** 2)
