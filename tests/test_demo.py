@@ -21,12 +21,16 @@ def demo(tmp_path_factory):
     from gazeshare.cli.main import main
 
     out = tmp_path_factory.mktemp("demo")
-    # 10x the wall clock (the CLI default is 2x): the file replays are waited for tick by
-    # tick, so the cues land on the same ticks; what costs wall time (decoding, UDP) is
-    # stretched 10x in session seconds, which only makes the recogniser's latency larger
+    # The CLI's default 2x wall clock. The file replays (WAV, AVI) are waited for tick by
+    # tick, but the head track arrives as UDP datagrams stamped on receipt, as a live
+    # tracker's are: a thread stalled on a loaded machine delays them by the stall times the
+    # speed. At 10x a 50 ms stall is 0.5 s of session time, the gaze cue timeout, and the
+    # spear dwell restarts: on a loaded 2-core machine joint attention then fired after the
+    # second utterance's onset (measured: 7.5 and 9.2 s against 6.9 s unloaded), and once
+    # in CI the character never looked at the spear. At 2x the same needs a 250 ms stall.
     stdout = io.StringIO()
     with contextlib.redirect_stdout(stdout):
-        assert main(["demo", "-o", str(out), "--speed", "10"]) == 0
+        assert main(["demo", "-o", str(out), "--speed", "2"]) == 0
     return out, json.loads((out / "summary.json").read_text()), stdout.getvalue()
 
 
