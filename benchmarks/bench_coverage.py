@@ -101,7 +101,7 @@ def _args():
                    help="group sizes of the by-group cells ('' skips them; default 2,5,20)")
     p.add_argument("--min-intervals", type=int, default=MIN_INTERVALS,
                    help=f"draw more subjects (up to {MAX_SUBJECTS}) until every parameter "
-                   f"identified in >= 15%% of them has this many intervals (default "
+                   f"identified in >= {MIN_SHARE * 100:.0f}%% of them has this many intervals (default "
                    f"{MIN_INTERVALS}; 0: exactly --subjects)")
     return p.parse_args()
 
@@ -144,14 +144,17 @@ def cohort_table(cell, n_subjects, seed):
 
 
 MIN_INTERVALS = 200
-MAX_SUBJECTS = 1024
+# a parameter that a tenth of a design's subjects identify (b3 at 40 trials with yaw +-60,
+# 11-16%) needs about 2,000 subjects for 200 intervals; rarer ones are shown with their count
+MAX_SUBJECTS = 2048
+MIN_SHARE = 0.10
 
 
 def run_cell(name, cell, n_subjects, seeds, intervals="profile", min_intervals=0,
              per_cohort=False):
     """Fit one cell for each seed in ``seeds`` (an int or a list), each on its own, and pool
     the results; with ``min_intervals``, each seed draws more subjects (up to MAX_SUBJECTS)
-    until every parameter identified in at least 15% of them has that many intervals."""
+    until every parameter identified in at least MIN_SHARE of them has that many intervals."""
     seeds = [seeds] if isinstance(seeds, int) else list(seeds)
     parts = [_run_seed(name, cell, n_subjects, s, intervals, min_intervals, per_cohort)
              for s in seeds]
@@ -197,7 +200,7 @@ def _run_seed(name, cell, n_subjects, seed, intervals, min_intervals, per_cohort
         secs = time.perf_counter() - t
         n_id = r.identified.sum(axis=0)
         share = n_id / len(r.ids)
-        short = (share >= 0.15) & (n_id < min_intervals)
+        short = (share >= MIN_SHARE) & (n_id < min_intervals)
         if not short.any() or n_subjects >= MAX_SUBJECTS:
             break
         need = int(np.ceil(1.1 * min_intervals / share[short].min()))
