@@ -825,6 +825,14 @@ def fit_share(table, *, by: str = "subject", pooling: str | None = None, info=No
                                       f"data and a prior of +-{hsd[i, k]:.2g} around the held "
                                       "value, inside the breakpoint order and the human range")
 
+    # Identification was judged before the solves of partial pooling and of the held
+    # values' posterior means, which move the free values: judge it again where they are
+    # now, so that a value pooled past the last trial (b3 at 60.7 deg, no trial beyond
+    # 58.9) is not written as identified, and one without curvature there has no interval.
+    if pooling == "partial" or held_post.any():
+        reasons = reasons.copy()
+        ident = ident & judge_identified(units, out["theta"], std, free, reasons)
+
     # Intervals. When a profile fit finds a lower loss than the estimate (the solve ended
     # in a local optimum), that unit is refitted from there and everything below is
     # computed again, once, so the estimate written is the best optimum found.

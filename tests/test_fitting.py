@@ -164,6 +164,42 @@ def test_partial_pooling_shrinks_a_sparse_subject():
         np.abs(none.theta[:5] - truth[:5]))
 
 
+def test_a_value_pooled_past_the_last_trial_is_not_identified():
+    """Identification is judged where the written value is. A subject whose yaw stops at
+    58 deg, with 4 trials beyond its own b3 (56 deg), is pulled by partial pooling toward
+    its group's 60-66 deg, past its last trial: the file's b3 is then a value its data do
+    not bound, so it is flagged (before, the check made before pooling let it stand as
+    identified, with no trial beyond it)."""
+    rng = np.random.default_rng(3)
+    truth = np.tile(TRUTH_MEAN, (6, 1)) + rng.standard_normal((6, 8)) * TRUTH_SD * 0.5
+    truth[:, 2] = [64.0, 60.0, 66.0, 62.0, 63.0, 54.0]
+    full = make_table(truth[:5], seed=8, noise_deg=0.5)
+    sp = ShareParams(tuple(truth[5, :4]), tuple(truth[5, 4:6]), truth[5, 6], truth[5, 7])
+    n = 60
+    yaw = np.r_[rng.uniform(-50, 50, n - 5), [55.5, -56.5, 57.2, 57.8, -58.3]]
+    pitch = rng.uniform(-40, 40, n)
+    a = share_angles(yaw, pitch, sp)
+    edge = pd.DataFrame({"subject": "edge", "trial": np.arange(n), "target_yaw_deg": yaw,
+                         "target_pitch_deg": pitch, "group": "g"})
+    noise = rng.standard_normal((n, len(CHANNELS))) * 2.0
+    for k, c in enumerate(CHANNELS):
+        edge[c] = getattr(a, c) + noise[:, k]
+    df = pd.concat([full, edge], ignore_index=True)
+    r = fit(df, by="subject", pooling="partial")
+    i = r.ids.index("edge")
+    assert r.free[i, 2] and r.theta[i, 2] > 58.3  # pooled past the last trial
+    assert not r.identified[i, 2]
+    assert r.reasons[i, 2].startswith("no trial beyond 58 deg")
+    assert np.isnan(r.ci_low[i, 2]) and np.isnan(r.ci_high[i, 2])
+    # every breakpoint written as identified has trials on both sides of its value
+    for j, u in enumerate(r.ids):
+        ay = np.abs(df.loc[df["subject"] == u, "target_yaw_deg"].to_numpy())
+        for k in range(4):
+            if r.identified[j, k]:
+                v = r.theta[j, k]
+                assert (ay > v).sum() >= 3 and (ay < v).sum() >= 3, (u, k, v)
+
+
 def test_partial_pooling_does_not_shrink_by_an_unresolved_spread():
     """Six subjects with the same truth, measured noisily: their estimates spread by their
     own errors only, so the between-subject spread is not resolved above them. Shrinking
