@@ -101,8 +101,8 @@ def _args():
                    help="group sizes of the by-group cells ('' skips them; default 2,5,20)")
     p.add_argument("--min-intervals", type=int, default=MIN_INTERVALS,
                    help=f"draw more subjects (up to {MAX_SUBJECTS}) until every parameter "
-                   f"identified in >= {MIN_SHARE * 100:.0f}%% of them has this many intervals (default "
-                   f"{MIN_INTERVALS}; 0: exactly --subjects)")
+                   f"identified in >= {MIN_SHARE * 100:.0f}%% of them has this many intervals "
+                   f"(default {MIN_INTERVALS}; 0: exactly --subjects)")
     return p.parse_args()
 
 
