@@ -15,7 +15,9 @@ def configure(p: argparse.ArgumentParser) -> None:
                    help="output folder (default ./gazeshare-demo)")
     p.add_argument("--speed", type=_positive_float, default=2.0, metavar="X",
                    help="session clock speed over wall time (default 2; 1 = real time)")
-    p.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
+    p.add_argument("--seed", type=int, default=None,
+                   help="random seed (default: the demo's, with which the character looks "
+                   "away at both utterance onsets, so the reflex has a movement to show)")
     p.add_argument("--rate", type=_positive_float, default=60.0, metavar="HZ",
                    help="tick rate (default 60)")
     p.add_argument("--params", metavar="P", help="parameter file (default: the paper's values)")
@@ -56,7 +58,7 @@ def _name_output(tmp, out, summary):
 
 
 def run(args) -> int:
-    from gazeshare.sensors import run_demo
+    from gazeshare.sensors import DEMO_SEED, run_demo
 
     from ._overwrite import check_folder, record_folder
 
@@ -83,7 +85,8 @@ def run(args) -> int:
     # interrupted run leaves the earlier output as it was
     tmp = new_temp_dir(args.out)
     try:
-        summary = run_demo(tmp, speed=args.speed, seed=args.seed, rate_hz=args.rate,
+        seed = DEMO_SEED if args.seed is None else args.seed
+        summary = run_demo(tmp, speed=args.speed, seed=seed, rate_hz=args.rate,
                            params=params, use_espeak=False if args.no_espeak else None,
                            progress=say, view=view)
         summary = _name_output(tmp, args.out, summary)

@@ -8,7 +8,8 @@ twin fills when a shift is planned, so a quiet tick is a handful of scalar compa
 one gather. The rules and their settings are documented in docs/runtime.md.
 
 All characters of one controller share the scene and the cues (one user); each has its own
-attention process, drawn from one seeded ``numpy.random.Generator``.
+attention process. Every random draw comes from the PCG32 streams of one seed
+(:mod:`._random`; the algorithm and the order of draws: docs/runtime.md).
 """
 
 from __future__ import annotations
@@ -28,6 +29,7 @@ from gazeshare.model._transition_np import (
 )
 
 from ._cues import ASR, CHARACTER_SPEECH, MOTION, SPEECH_LEVEL, USER_FACE, USER_GAZE, Cue
+from ._random import runtime_streams
 from ._scene import Scene, _normalise_text, default_scene
 
 CONVERSATION_STATES = ("idle", "speaking_start", "speaking", "speaking_end", "listening")
@@ -86,11 +88,12 @@ class Controller:
         self.reactive = bool(reactive)
         self.use_dialogue = bool(dialogue)
         self.animate = bool(animate)
-        # two streams from one seed: the S_u/S_o decisions, and the choice of idle targets,
-        # so that where the character looks never changes when it looks (rules on C_o only)
-        decisions, targets = np.random.SeedSequence(seed).spawn(2)
-        self.rng = np.random.default_rng(decisions)
-        self._target_rng = np.random.default_rng(targets)
+        # one stream per process of one seed: the S_u/S_o decisions and the choice of idle
+        # targets apart, so that where the character looks never changes when it looks
+        # (rules on C_o only), and the eyes' draws never move either
+        self.streams = runtime_streams(seed)
+        self._decision_rng = self.streams["decisions"]
+        self._target_rng = self.streams["idle_targets"]
         self.events = [] if record_events else None
 
         att = self.params.attention
@@ -497,7 +500,8 @@ class Controller:
             self._next_dec[rows] = nd + np.maximum(late, 1.0) * period
         self._next_dec_min = float(self._next_dec.min())
         old = self.attention_state[rows]
-        u = self.rng.random(len(rows))
+        uniform = self._decision_rng.uniform
+        u = np.array([uniform() for _ in range(len(rows))])  # one per row, in row order
         if self._mutual_active and not (self._override is not None
                                         and self._override[0] == "speech"):
             # sec. 6.1: mutual gaze over 1 s raises P_uo for those on the user
@@ -525,7 +529,8 @@ class Controller:
             self._set_target(rows, K_JOINT, self._joint_point, self._joint_importance,
                              self._t0_none)
         else:
-            picks = self._target_rng.integers(len(self._idle_m), size=len(rows))
+            below, m = self._target_rng.below, len(self._idle_m)
+            picks = np.array([below(m) for _ in range(len(rows))], dtype=np.int64)
             self._set_targets(rows, K_AVERSION if self._mutual_active else K_IDLE,
                               self._idle_m[picks], self._idle_imp[picks],
                               self._idle_dir[picks], self._t0_none)

@@ -32,7 +32,7 @@ from ._camera import (
     MotionDetector as MotionDetector,
     hue_deg as hue_deg,
 )
-from ._demo import run_demo as run_demo
+from ._demo import DEMO_SEED as DEMO_SEED, run_demo as run_demo
 from ._gaze import (
     GAZE_MODELS as GAZE_MODELS,
     GazeMapper as GazeMapper,

@@ -47,6 +47,10 @@ from ._base import CueQueue, Faults, SessionClock
 from ._live import open_live_source
 
 RUNS = (("reactive", True), ("recognition_only", False))
+DEMO_SEED = 8
+"""The demo's default seed: its attention draws have the character looking away at both
+utterance onsets, so the reflex has a movement to show (with most seeds it is on the user at
+one of them, and that row says "already looking")."""
 
 
 @dataclass
@@ -370,7 +374,7 @@ def write_latency_table(out_dir, rows, *, speed: float, seed: int, how: str,
     atomic_write_text(Path(out_dir) / "latency.md", "\n".join(md))
 
 
-def run_demo(out_dir, *, speed: float = 2.0, seed: int = 0, rate_hz: float = 60.0,
+def run_demo(out_dir, *, speed: float = 2.0, seed: int = DEMO_SEED, rate_hz: float = 60.0,
              params=None, scene=None, use_espeak: bool | None = None, progress=None,
              view=None) -> dict:
     """Generate the user's media, run both sessions, write the latency table. Returns a summary.

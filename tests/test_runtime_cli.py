@@ -124,10 +124,16 @@ def test_example_logs_parse_cleanly():
 def test_run_with_a_custom_scene_in_real_time(tmp_path, capsys):
     import time
 
+    from gazeshare.runtime import Controller, load_scene
+
+    # a seed whose first draw is S_u (R = 0.5 at idle), so that the half second shows C_u
+    scene = load_scene(DATA / "minimal_scene.json")
+    seed = next(s for s in range(100) if Controller(scene=scene, seed=s).tick()
+                .attention_state[0] == 1)
     trace = tmp_path / "t.csv"
     t0 = time.monotonic()
     rc = main(["run", "--scene", str(DATA / "minimal_scene.json"), "--seconds", "0.5",
-               "--realtime", "--trace", str(trace), "--seed", "5"])
+               "--realtime", "--trace", str(trace), "--seed", str(seed)])
     wall = time.monotonic() - t0
     assert rc == 0 and "30 ticks (0.50 s" in capsys.readouterr().out
     assert wall >= 0.45  # paced by the clock, not as fast as possible
