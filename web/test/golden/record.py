@@ -10,21 +10,24 @@ columns, numbers written with repr) (test/golden.test.js).
 import json
 import sys
 
-import numpy as np
+from gazeshare.cli.main import main as gazeshare
+from gazeshare.runtime import _controller
 
 
 class _Recorder:
-    def __init__(self, gen, log):
-        self._gen, self._log = gen, log
+    """A PCG32 stream that logs what the controller drew from it."""
 
-    def random(self, size=None):
-        out = self._gen.random(size)
-        self._log.extend(float(x) for x in np.atleast_1d(out))
+    def __init__(self, stream, log):
+        self._stream, self._log = stream, log
+
+    def uniform(self):
+        out = self._stream.uniform()
+        self._log.append(out)
         return out
 
-    def integers(self, *args, **kwargs):
-        out = self._gen.integers(*args, **kwargs)
-        self._log.extend(int(x) for x in np.atleast_1d(out))
+    def below(self, n):
+        out = self._stream.below(n)
+        self._log.append(out)
         return out
 
 
@@ -42,7 +45,6 @@ def _full_rows(c, rows):
 def main(argv):
     out, full, sep, args = argv[0], argv[1], argv[2], argv[3:]
     assert sep == "--", "usage: record.py DRAWS.json FULL.csv -- <gazeshare run arguments>"
-    logs = []
     rows = []
     import gazeshare.runtime as runtime
 
@@ -53,28 +55,27 @@ def main(argv):
         _full_rows(c, rows)
 
     runtime.TraceSink.write = write
-    real = np.random.default_rng
+    logs = {"decisions": [], "idle_targets": []}
+    real = _controller.runtime_streams
 
-    def default_rng(seed=None):
-        logs.append([])
-        return _Recorder(real(seed), logs[-1])
+    def runtime_streams(seed):
+        streams = real(seed)
+        for name, log in logs.items():
+            streams[name] = _Recorder(streams[name], log)
+        return streams
 
-    from gazeshare.cli.main import main as gazeshare
-    from gazeshare.runtime import _controller
-
-    _controller.np.random.default_rng = default_rng
+    _controller.runtime_streams = runtime_streams
     try:
         code = gazeshare(["run", *args])
     finally:
-        _controller.np.random.default_rng = real
+        _controller.runtime_streams = real
         runtime.TraceSink.write = plain_write
     with open(full, "w", encoding="utf-8") as fh:
         for row in rows:
             fh.write(",".join(repr(float(v)) if not isinstance(v, str) else v for v in row)
                      + "\n")
-    decisions, targets = logs if len(logs) == 2 else ([], [])
     with open(out, "w", encoding="utf-8") as fh:
-        json.dump({"decisions": decisions, "targets": targets}, fh)
+        json.dump({"decisions": logs["decisions"], "targets": logs["idle_targets"]}, fh)
     return code
 
 
