@@ -61,6 +61,9 @@ _MIGRATIONS: dict = {}
 
 TOP_LEVEL_KEYS = ("format", "schema_version", "share", "transition", "attention",
                   "uncertainty", "provenance")
+OPTIONAL_TOP_LEVEL_KEYS = ("eyes",)
+"""Sections a file may leave out: they load with their defaults (files written before the
+section existed stay valid)."""
 UNCERTAINTY_KEYS = ("std", "ci95_low", "ci95_high", "identified")
 UTC_PATTERN = r"^[0-9]{4}-[0-9]{2}-[0-9]{2}T[0-9]{2}:[0-9]{2}:[0-9]{2}(\.[0-9]+)?(Z|\+00:00)$"
 SHA256_PATTERN = r"^[0-9a-f]{64}$"
@@ -87,6 +90,35 @@ _PATH_RULES = {
     "transition.eye_max_deg": Range(0.0, 90.0, low_open=True, meaning="oculomotor range, degrees"),
     "transition.eye_max_pitch_deg": Range(0.0, 90.0, low_open=True,
                                           meaning="vertical oculomotor range, degrees"),
+    "eyes.interpupillary_distance_m": Range(0.0, 0.2, low_open=True,
+                                            meaning="distance between the eyes' centres, metres"),
+    "eyes.blink_interval_cv": Range(0.0, 5.0, low_open=True,
+                                    meaning="coefficient of variation of the blink intervals"),
+    "eyes.blink_close_s": Range(0.0, 1.0, low_open=True, meaning="lid closing time, seconds"),
+    "eyes.blink_closed_s": Range(0.0, 1.0, meaning="time the lids stay shut, seconds"),
+    "eyes.blink_open_s": Range(0.0, 2.0, low_open=True, meaning="lid opening time, seconds"),
+    "eyes.gaze_blink_max": Range(0.0, 1.0,
+                                 meaning="gaze-evoked blink probability of the largest shifts"),
+    "eyes.gaze_blink_half_deg": Range(0.0, 180.0,
+                                      meaning="shift amplitude at half that probability, degrees"),
+    "eyes.gaze_blink_width_deg": Range(0.0, 90.0, low_open=True,
+                                       meaning="width of the gaze-evoked blink curve, degrees"),
+    "eyes.lid_per_deg_down": Range(0.0, 1.0,
+                                   meaning="lid closure per degree of downward eye pitch"),
+    "eyes.face_interval_cv": Range(0.0, 5.0, low_open=True,
+                                   meaning="coefficient of variation of the face-saccade intervals"),
+    "eyes.mouth_below_eyes_m": Range(0.0, 0.2, meaning="the user's mouth below their eyes, metres"),
+    "eyes.saccade_base_s": Range(0.0, 0.2, meaning="saccade duration at 0 deg, seconds"),
+    "eyes.saccade_per_deg_s": Range(0.0, 0.05, meaning="saccade duration per degree, seconds"),
+    "eyes.microsaccade_rate_hz": Range(0.0, 10.0, meaning="microsaccades per second (0: none)"),
+    "eyes.microsaccade_interval_cv": Range(0.0, 5.0, low_open=True,
+                                           meaning="coefficient of variation of their intervals"),
+    "eyes.microsaccade_mean_deg": Range(0.0, 2.0, low_open=True,
+                                        meaning="mean microsaccade amplitude, degrees"),
+    "eyes.microsaccade_cv": Range(0.0, 5.0, low_open=True,
+                                  meaning="coefficient of variation of their amplitudes"),
+    "eyes.microsaccade_max_deg": Range(0.0, 2.0, low_open=True,
+                                       meaning="largest microsaccade, degrees"),
 }
 _NAME_RULES = {
     "R": Range(0.0, 1.0, meaning="attention rate: share of time on the user"),
@@ -96,9 +128,12 @@ _NAME_RULES = {
                                       meaning="dB of speech level that halve T_0"),
     "eye_velocity_scale_deg": Range(0.0, low_open=True,
                                     meaning="main-sequence amplitude scale, degrees"),
+    "interval_mean_s": Range(0.05, 60.0, meaning="mean interval between face saccades, seconds"),
+    "mouth_probability": Range(0.0, 1.0, meaning="share of face saccades to the user's mouth"),
 }
 _SUFFIX_RULES = (
     ("_per_deg_s", Range(0.0, meaning="seconds per degree")),
+    ("_per_min", Range(0.0, 120.0, meaning="spontaneous blinks per minute")),
     ("_deg_s", Range(0.0, low_open=True, meaning="a velocity, degrees per second")),
     ("_s", _DURATION),
     ("_dbfs", Range(high=0.0, meaning="a level, dB full scale")),
@@ -455,10 +490,10 @@ class _Checker(Checker):
         while version < SCHEMA_VERSION:
             doc = _MIGRATIONS[version](doc)
             version += 1
-        self.obj(doc, "", required=TOP_LEVEL_KEYS)
+        self.obj(doc, "", required=TOP_LEVEL_KEYS, optional=OPTIONAL_TOP_LEVEL_KEYS)
         tree = field_tree()
         params = Params(**{name: self.node(child, doc[name])
-                           for name, child in tree.children.items()})
+                           for name, child in tree.children.items() if name in doc})
         uncertainty = self.uncertainty(doc["uncertainty"])
         provenance = self.provenance(doc["provenance"])
         return ParamFile(params, uncertainty, provenance)

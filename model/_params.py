@@ -122,12 +122,84 @@ class AttentionParams:
 
 
 @dataclass(frozen=True)
+class BlinkRates:
+    """Spontaneous blinks per minute in each conversation state: about 17 at rest and 26 in
+    conversation (Bentivoglio et al. 1997, Mov Disord 12:1028)."""
+
+    idle: float = 17.0
+    speaking_start: float = 26.0
+    speaking: float = 26.0
+    speaking_end: float = 26.0
+    listening: float = 26.0
+
+
+@dataclass(frozen=True)
+class FaceScan:
+    """Saccades between the user's eyes and mouth while the character looks at the user, in
+    one conversation mode: the mean interval between them and the share aimed at the mouth."""
+
+    interval_mean_s: float = 1.0
+    mouth_probability: float = 0.2
+
+
+@dataclass(frozen=True)
+class EyeParams:
+    """Blinks, saccades while the gaze is held, and the two eyes (docs/eyes.md, with sources).
+
+    - Spontaneous blinks: log-normal intervals with mean ``60 / blink_rate_per_min[state]``
+      and coefficient of variation ``blink_interval_cv``.
+    - A blink closes in ``blink_close_s``, stays shut ``blink_closed_s`` and opens in
+      ``blink_open_s`` (fast down, slower up: VanderWerf et al. 2003, J Neurophysiol 89:2784).
+    - Gaze-evoked blinks (Evinger et al. 1994, Exp Brain Res 100:337): a gaze shift of
+      amplitude A blinks with probability ``gaze_blink_max / (1 + exp(-(A -
+      gaze_blink_half_deg) / gaze_blink_width_deg))``.
+    - The lids follow the eyes down (Becker & Fuchs 1988, J Neurophysiol 60:1227):
+      ``lid_per_deg_down`` of closure per degree of downward eye pitch.
+    - Face scanning in mutual gaze (Lee, Badler & Badler 2002, "Eyes Alive"): per mode
+      (``talking`` while the character speaks, ``listening`` otherwise) a mean interval
+      (log-normal, ``face_interval_cv``) and the share of saccades to the mouth
+      (``mouth_below_eyes_m`` below the user's eyes); a saccade of A degrees lasts ``saccade_base_s + saccade_per_deg_s * A``.
+    - Microsaccades (Martinez-Conde et al. 2004, Nat Rev Neurosci 5:229): about
+      ``microsaccade_rate_hz`` per second, log-normal amplitudes of mean
+      ``microsaccade_mean_deg`` capped at ``microsaccade_max_deg``.
+    - ``interpupillary_distance_m``: the character's eyes (and the user's, for the face
+      features) for vergence.
+
+    Not fitted by the JAX solvers (a pytree with no leaves); ``gazeshare calibrate`` estimates
+    the blink rate and the gaze-evoked blink curve from recordings with blink events.
+    """
+
+    interpupillary_distance_m: float = 0.063
+    blink_rate_per_min: BlinkRates = field(default_factory=BlinkRates)
+    blink_interval_cv: float = 0.8
+    blink_close_s: float = 0.08
+    blink_closed_s: float = 0.03
+    blink_open_s: float = 0.17
+    gaze_blink_max: float = 0.9
+    gaze_blink_half_deg: float = 30.0
+    gaze_blink_width_deg: float = 6.0
+    lid_per_deg_down: float = 0.01
+    face_talking: FaceScan = field(default_factory=lambda: FaceScan(0.8, 0.1))
+    face_listening: FaceScan = field(default_factory=lambda: FaceScan(1.2, 0.3))
+    face_interval_cv: float = 0.5
+    mouth_below_eyes_m: float = 0.07
+    saccade_base_s: float = 0.025
+    saccade_per_deg_s: float = 0.0024
+    microsaccade_rate_hz: float = 1.5
+    microsaccade_interval_cv: float = 0.5
+    microsaccade_mean_deg: float = 0.35
+    microsaccade_cv: float = 0.5
+    microsaccade_max_deg: float = 1.0
+
+
+@dataclass(frozen=True)
 class Params:
-    """Everything a character needs: share, transition and attention parameters."""
+    """Everything a character needs: share, transition, attention and eye parameters."""
 
     share: ShareParams = field(default_factory=ShareParams)
     transition: TransitionParams = field(default_factory=TransitionParams)
     attention: AttentionParams = field(default_factory=AttentionParams)
+    eyes: EyeParams = field(default_factory=EyeParams)
 
     def replace(self, **changes) -> "Params":
         return dataclasses.replace(self, **changes)

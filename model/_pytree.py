@@ -1,7 +1,8 @@
 """Register the parameter dataclasses as JAX pytrees (imported by the JAX modules only).
 
-Every numeric field is a leaf; ``AttentionParams.states`` is a dict of
-``StateAttention`` (dicts are pytrees). Registration happens once, on import.
+Every numeric field of the share, transition and attention parameters is a leaf;
+``AttentionParams.states`` is a dict of ``StateAttention`` (dicts are pytrees). The eye
+parameters are static metadata (no solver fits them). Registration happens once, on import.
 """
 
 from __future__ import annotations
@@ -10,18 +11,30 @@ import dataclasses
 
 import jax
 
-from ._params import AttentionParams, Params, ShareParams, StateAttention, TransitionParams
+from ._params import (
+    AttentionParams,
+    BlinkRates,
+    EyeParams,
+    FaceScan,
+    Params,
+    ShareParams,
+    StateAttention,
+    TransitionParams,
+)
 
 _CLASSES = (ShareParams, TransitionParams, StateAttention, AttentionParams, Params)
+# the eyes are not fitted by the solvers: their fields are static (hashable) metadata
+_STATIC = (BlinkRates, FaceScan, EyeParams)
 
 
-def _register(cls):
+def _register(cls, static=False):
     names = [f.name for f in dataclasses.fields(cls)]
-    jax.tree_util.register_dataclass(cls, data_fields=names, meta_fields=[])
+    jax.tree_util.register_dataclass(cls, data_fields=[] if static else names,
+                                     meta_fields=names if static else [])
 
 
-for _cls in _CLASSES:
+for _cls in _CLASSES + _STATIC:
     try:
-        _register(_cls)
+        _register(_cls, static=_cls in _STATIC)
     except ValueError:  # already registered (module reloaded)
         pass

@@ -27,6 +27,7 @@ from ._paramfile import (
     PROVENANCE_REQUIRED,
     SCHEMA_VERSION,
     SHA256_PATTERN,
+    OPTIONAL_TOP_LEVEL_KEYS,
     TOP_LEVEL_KEYS,
     UTC_PATTERN,
     Leaf,
@@ -151,7 +152,7 @@ def params_json_schema() -> dict:
         },
         "provenance": _provenance(),
     }
-    assert list(props) == list(TOP_LEVEL_KEYS)
+    assert set(props) == set(TOP_LEVEL_KEYS + OPTIONAL_TOP_LEVEL_KEYS)
     return {
         "$schema": "https://json-schema.org/draft/2020-12/schema",
         "$id": SCHEMA_ID,

@@ -29,6 +29,7 @@ from gazeshare.model._transition_np import (
 )
 
 from ._cues import ASR, CHARACTER_SPEECH, MOTION, SPEECH_LEVEL, USER_FACE, USER_GAZE, Cue
+from ._eyes import EyeLayer, direction_deg, wrap_deg
 from ._random import runtime_streams
 from ._scene import Scene, _normalise_text, default_scene
 
@@ -43,16 +44,6 @@ POSE_FIELDS = ("eye_yaw_deg", "eye_pitch_deg", "head_yaw_deg", "head_pitch_deg",
 _PHASE_GROUPS = 8  # N characters decide in 8 staggered groups (batched shift planning)
 _BUFFER_S = 2.0  # seconds of pose samples planned ahead per shift (refilled while moving)
 _DEFAULT_IDLE = ((0.35, -0.45, 1.2), (-0.45, -0.35, 1.3), (0.6, 0.1, 1.0), (-0.7, 0.05, 1.0))
-
-
-def _direction_deg(p):
-    """Yaw (left +) and pitch (up +) of a point seen from the character's eyes at rest."""
-    x, y, z = p
-    return math.degrees(math.atan2(x, z)), math.degrees(math.atan2(y, math.hypot(x, z)))
-
-
-def _wrap(a):
-    return (a + 180.0) % 360.0 - 180.0
 
 
 class Controller:
@@ -74,7 +65,7 @@ class Controller:
     def __init__(self, params: Params | None = None, scene: Scene | None = None, *,
                  n_characters: int = 1, rate_hz: float = 60.0, seed: int = 0,
                  reactive: bool = True, dialogue: bool = True, animate: bool = True,
-                 record_events: bool = False):
+                 record_events: bool = False, record_eyes: bool = False):
         if not (isinstance(n_characters, (int, np.integer)) and n_characters >= 1):
             raise ValueError(f"n_characters must be a positive integer, got {n_characters!r}")
         if not (rate_hz > 0 and math.isfinite(rate_hz)):
@@ -118,14 +109,14 @@ class Controller:
             self._idle = [(p, 1.0) for p in _DEFAULT_IDLE]
         self._idle_m = np.array([p for p, _ in self._idle], dtype=float)
         self._idle_imp = np.array([imp for _, imp in self._idle], dtype=float)
-        self._idle_dir = np.array([_direction_deg(p) for p, _ in self._idle])
+        self._idle_dir = np.array([direction_deg(p) for p, _ in self._idle])
 
         # -- global (one user) state ------------------------------------------------------
         self.k = 0
         self.t = 0.0
         self.conversation_state = IDLE
         self.user_face_m = tuple(self.scene.virtual_camera_m)
-        self._user_dir = _direction_deg(self.user_face_m)
+        self._user_dir = direction_deg(self.user_face_m)
         self._char_speaking = False
         self._char_start_t = 0.0
         self._char_end_t = math.inf  # known end of the current utterance
@@ -170,6 +161,8 @@ class Controller:
         self._pend_yaw = np.zeros(n)
         self._pend_pitch = np.zeros(n)
         self._pend_imp = np.ones(n)
+        self._pend_m = np.tile(np.asarray(self.user_face_m, dtype=float), (n, 1))
+        self._pend_user = np.ones(n, dtype=bool)
         # the speech-onset reflex's shift, until it starts: its T_0 follows the utterance's
         # loudest level so far (sec. 6.3), counted from the reflex's tick
         self._reflex_pending = np.zeros(n, dtype=bool)
@@ -181,6 +174,11 @@ class Controller:
         self._phase_left = 1.0 - (np.arange(n) % groups) / groups
 
         self.pose = np.zeros((n, 7))
+        # the eyes over the pose (docs/eyes.md): blinks, saccades, vergence, lids
+        self.eye_log = [] if record_eyes else None
+        self._eyes = EyeLayer(self.params.eyes, n, self.streams, dt=self.dt, state=IDLE,
+                              log=self.eye_log)
+        self._eye_state = IDLE
         if self.animate:
             kbuf = max(2, int(math.ceil(_BUFFER_S * self.rate_hz)) + 1)
             self._kbuf = kbuf
@@ -199,6 +197,28 @@ class Controller:
             self._pend_min = 0.0
             self._pend_yaw[:] = self._user_dir[0]
             self._pend_pitch[:] = self._user_dir[1]
+
+    @property
+    def eye_angles_deg(self):
+        """(N, 4) per-eye yaw and pitch in the head (left yaw, left pitch, right yaw, right
+        pitch; :data:`~gazeshare.runtime.EYE_FIELDS`): the cyclopean ``pose`` eye with
+        vergence, face saccades and microsaccades (docs/eyes.md)."""
+        return self._eyes.angles_deg
+
+    @property
+    def lid_closed(self):
+        """(N,) lid closure, 0 open .. 1 shut: blinks, and the lids following the eyes down."""
+        return self._eyes.lid_closed
+
+    @property
+    def fixation_m(self):
+        """(N, 3) the point the two eyes converge on (character frame, metres)."""
+        return self._eyes.fixation_m
+
+    @property
+    def blink_counts(self):
+        """(N, 2) blinks so far by cause (spontaneous, gaze-evoked)."""
+        return self._eyes.blinks
 
     @property
     def motion_point_m(self):
@@ -316,8 +336,8 @@ class Controller:
     def _user_face(self, p):
         old = self._user_dir
         self.user_face_m = p
-        self._user_dir = new = _direction_deg(p)
-        moved = abs(_wrap(new[0] - old[0])) + abs(new[1] - old[1])
+        self._user_dir = new = direction_deg(p)
+        moved = abs(wrap_deg(new[0] - old[0])) + abs(new[1] - old[1])
         if moved > self.settings.retarget_threshold_deg:
             rows = (self.attention_state == 1) & (self.target_kind == K_USER)
             if rows.any():
@@ -390,8 +410,23 @@ class Controller:
                     j = k - self._buf_k0
                     np.minimum(j, self._buf_last, out=j)
                     self.pose[:] = self._buf[self._ar, j]
+            self._tick_eyes(k, t)
         self.k += 1
         return self
+
+    def _tick_eyes(self, k, t):
+        """The eyes of the characters whose pose moved on this tick or whose eye events are
+        due (blinks, saccades in flight)."""
+        eyes = self._eyes
+        if self.conversation_state != self._eye_state:
+            self._eye_state = self.conversation_state
+            eyes.set_state(self.conversation_state, t)
+        moving = k <= self._active_until_k
+        if not moving and t < eyes.wake_min:
+            return
+        if self.n > 1:
+            moving = ((k - self._buf_k0) <= self._buf_last) if moving else False
+        eyes.update(t, self.pose, moving)
 
     def _update_conversation(self, t):
         s = self.settings
@@ -541,7 +576,7 @@ class Controller:
         self.target_kind[rows] = kind
         self.target_m[rows] = point
         self.importance[rows] = imp
-        yaw, pitch = _direction_deg(point)
+        yaw, pitch = direction_deg(point)
         self.attention_yaw_deg[rows] = yaw
         self.attention_pitch_deg[rows] = pitch
         self._retarget_t0[rows] = t0
@@ -569,6 +604,8 @@ class Controller:
             self._pend_yaw[rows] = self.attention_yaw_deg[rows]
             self._pend_pitch[rows] = self.attention_pitch_deg[rows]
             self._pend_imp[rows] = self.importance[rows]
+            self._pend_m[rows] = self.target_m[rows]
+            self._pend_user[rows] = self.target_kind[rows] == K_USER
             self._pend_min = float(self._pend_t.min())
         rows[:] = False
 
@@ -577,7 +614,7 @@ class Controller:
         at = np.where(rows, self._pend_t, t)
         root0 = self.pose[:, 6]
         # the target relative to the current root stays within (-180, 180]
-        yaw = root0 + _wrap(self._pend_yaw - root0)
+        yaw = root0 + wrap_deg(self._pend_yaw - root0)
         if rows.all():
             seg = retarget_np(self._segment, at, yaw, self._pend_pitch, self.params,
                               importance=self._pend_imp)
@@ -590,12 +627,26 @@ class Controller:
                               importance=self._pend_imp[idx])
             for full, part in zip(self._segment, new):
                 full[idx] = part
+        self._shifts_to_eyes(np.flatnonzero(rows), t, yaw)
         self._pend_t[rows] = math.inf
         self._reflex_pending[rows] = False
         self._pend_min = float(self._pend_t.min())
         seg_end = (self._segment.start_s + self._segment.duration_s).max(axis=-1)
         self._seg_end[rows] = seg_end[rows]
         self._refill(np.flatnonzero(rows), t)
+
+    def _shifts_to_eyes(self, idx, t, yaw):
+        """Tell the eyes about the shifts starting now (ascending characters): the target
+        point and the gaze amplitude from the current pose (for gaze-evoked blinks)."""
+        pose = self.pose
+        for i in idx.tolist():
+            p = pose[i]
+            gaze_yaw = float(p[0] + p[2] + p[4] + p[6])
+            gaze_pitch = float(p[1] + p[3] + p[5])
+            amp = math.hypot(wrap_deg(float(yaw[i]) - gaze_yaw),
+                             float(self._pend_pitch[i]) - gaze_pitch)
+            self._eyes.shift_started(i, t, tuple(self._pend_m[i].tolist()),
+                                     bool(self._pend_user[i]), amp)
 
     def _sample(self, idx, times):
         """Poses (len(idx), len(times), 7) of the planned shifts of ``idx`` at ``times``.

@@ -3,7 +3,7 @@
 Distribution (docs/runtime.md): the root yaw turns the whole body (``Hips``); the torso
 (torso-on-pelvis) is split over ``Spine`` (40%) and ``Chest`` (60%); the head (head-on-torso)
 over ``Neck`` (40%) and ``Head`` (60%); the eye angle goes to ``LeftEye`` and ``RightEye``
-alike. Each joint gets the offset rotation ``Ry(yaw) @ Rx(-pitch)`` in its parent's frame
+alike, or each eye its own angles (vergence, saccades) when they are given. Each joint gets the offset rotation ``Ry(yaw) @ Rx(-pitch)`` in its parent's frame
 (the character frame: +x left, +y up, +z forward; yaw left +, pitch up +), which is
 post-multiplied onto the base animation's local rotation of that joint, as the paper
 overwrites existing motion. Over a rest pose the offsets are the rotations.
@@ -30,15 +30,23 @@ JOINT_SPLIT = (
 LAYERED_JOINTS = ("Hips",) + tuple(j for j, _, _ in JOINT_SPLIT)
 
 
-def joint_yaw_pitch_deg(pose) -> np.ndarray:
+_LEFT_EYE = LAYERED_JOINTS.index("LeftEye")
+
+
+def joint_yaw_pitch_deg(pose, eyes=None) -> np.ndarray:
     """Per-joint (yaw, pitch) offsets, degrees, shape ``pose.shape[:-1] + (7, 2)`` in the order
-    of :data:`LAYERED_JOINTS` (``Hips`` gets the root yaw and no pitch)."""
+    of :data:`LAYERED_JOINTS` (``Hips`` gets the root yaw and no pitch). ``eyes`` (``(...,
+    4)``: left yaw, left pitch, right yaw, right pitch) gives each eye its own angles."""
     pose = np.asarray(pose, dtype=float)
     out = np.zeros(pose.shape[:-1] + (len(LAYERED_JOINTS), 2))
     out[..., 0, 0] = pose[..., 6]
     for i, (_, src, share) in enumerate(JOINT_SPLIT, start=1):
         out[..., i, 0] = share * pose[..., src]
         out[..., i, 1] = share * pose[..., src + 1]
+    if eyes is not None:
+        eyes = np.asarray(eyes, dtype=float)
+        out[..., _LEFT_EYE, :] = eyes[..., 0:2]
+        out[..., _LEFT_EYE + 1, :] = eyes[..., 2:4]
     return out
 
 
@@ -74,8 +82,9 @@ def quat_multiply(a, b) -> np.ndarray:
     ], axis=-1)
 
 
-def layer_on_base(base_quat, pose) -> np.ndarray:
+def layer_on_base(base_quat, pose, eyes=None) -> np.ndarray:
     """Base local rotations ``(..., 7, 4)`` (``w, x, y, z``, joints of :data:`LAYERED_JOINTS`)
-    with the attention offsets of ``pose`` post-multiplied: ``base @ offset``."""
-    yp = joint_yaw_pitch_deg(pose)
+    with the attention offsets of ``pose`` (and the per-eye ``eyes``) post-multiplied:
+    ``base @ offset``."""
+    yp = joint_yaw_pitch_deg(pose, eyes)
     return quat_multiply(base_quat, quat_from_yaw_pitch(yp[..., 0], yp[..., 1]))

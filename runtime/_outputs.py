@@ -32,7 +32,8 @@ TRACE_COLUMNS = (
     "t", "conversation_state", "attention_state", "target_kind", "target_x_m", "target_y_m",
     "target_z_m", "attention_yaw_deg", "attention_pitch_deg", "eye_yaw_deg", "eye_pitch_deg",
     "head_yaw_deg", "head_pitch_deg", "torso_yaw_deg", "torso_pitch_deg", "root_yaw_deg",
-    "R", "L_s",
+    "R", "L_s", "eye_left_yaw_deg", "eye_left_pitch_deg", "eye_right_yaw_deg",
+    "eye_right_pitch_deg", "lid_closed",
 )
 """The trace columns of docs/runtime.md, in order."""
 
@@ -99,17 +100,19 @@ class TraceSink:
 
     def write(self, c):
         head = f"{c.t:.6f},{CONVERSATION_STATES[c.conversation_state]},"
-        tail = f",{_f(c.R)},{_f(c.L_s)}\n"
+        rl = f",{_f(c.R)},{_f(c.L_s)},"
+        eyes, lids = c.eye_angles_deg, c.lid_closed
         for i in range(self.n):
             tm = c.target_m[i]
             p = c.pose[i]
+            e = eyes[i]
             self._spool.add(
                 (f"{i}," if self.n > 1 else "") + head
                 + f"{ATTENTION_STATES[c.attention_state[i]]},{TARGET_KINDS[c.target_kind[i]]},"
                 f"{_f(tm[0])},{_f(tm[1])},{_f(tm[2])},"
                 f"{_f(c.attention_yaw_deg[i])},{_f(c.attention_pitch_deg[i])},"
                 f"{_f(p[0])},{_f(p[1])},{_f(p[2])},{_f(p[3])},{_f(p[4])},{_f(p[5])},{_f(p[6])}"
-                + tail
+                + rl + f"{_f(e[0])},{_f(e[1])},{_f(e[2])},{_f(e[3])},{_f(lids[i])}\n"
             )
 
     def close(self, ok=True):
@@ -160,7 +163,8 @@ class BvhSink:
         self._zero_text = _f(0.0, self._fmt)
 
     def write(self, c):
-        yp = joint_yaw_pitch_deg(c.pose[self.character])[self._rows]
+        i = self.character
+        yp = joint_yaw_pitch_deg(c.pose[i], c.eye_angles_deg[i])[self._rows]
         fmt, zero = self._fmt, self._zero_text
         parts = [self._hips_text]
         for yaw, pitch in yp:
@@ -215,8 +219,9 @@ class VmcSink:
     """Sends the pose of one character over the VMC protocol (OSC over UDP), one bundle a
     tick, as performer applications do: /VMC/Ext/Root/Pos "root" (the character's placement
     in the scene), /VMC/Ext/Bone/Pos per bone of :data:`VMC_BONES` (local position and
-    rotation in Unity's left-handed frame; ``Hips`` first, with the root yaw), /VMC/Ext/OK 1
-    and /VMC/Ext/T."""
+    rotation in Unity's left-handed frame; ``Hips`` first, with the root yaw; each eye its
+    own rotation), /VMC/Ext/Blend/Val "Blink" (the lid closure, the VRM 0.x preset) and
+    /VMC/Ext/Blend/Apply, /VMC/Ext/OK 1 and /VMC/Ext/T."""
 
     def __init__(self, host="127.0.0.1", port=39539, *, scene=None, eye_height_m=1.55,
                  character: int = 0):
@@ -250,12 +255,15 @@ class VmcSink:
         return m.build()
 
     def write(self, c):
-        yp = joint_yaw_pitch_deg(c.pose[self.character])
+        i = self.character
+        yp = joint_yaw_pitch_deg(c.pose[i], c.eye_angles_deg[i])
         b = self._bundle(self._now)
         b.add_content(self._msg("/VMC/Ext/Root/Pos", ["root", *self._root_pos, *self._root_q]))
         quats = quat_to_unity(quat_from_yaw_pitch(yp[self._rows, 0], yp[self._rows, 1]))
         for bone, q in zip(VMC_BONES, quats):
             b.add_content(self._msg("/VMC/Ext/Bone/Pos", [bone, *self._offsets[bone], *q]))
+        b.add_content(self._msg("/VMC/Ext/Blend/Val", ["Blink", float(c.lid_closed[i])]))
+        b.add_content(self._msg("/VMC/Ext/Blend/Apply", []))
         b.add_content(self._msg("/VMC/Ext/OK", [1]))
         b.add_content(self._msg("/VMC/Ext/T", [float(c.t)]))
         try:

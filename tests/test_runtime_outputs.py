@@ -34,7 +34,8 @@ LOG = DATA / "weapon_shop_cues.jsonl"
 SPEC_COLUMNS = ("t, conversation_state, attention_state, target_kind, target_x_m, target_y_m, "
                 "target_z_m, attention_yaw_deg, attention_pitch_deg, eye_yaw_deg, eye_pitch_deg, "
                 "head_yaw_deg, head_pitch_deg, torso_yaw_deg, torso_pitch_deg, root_yaw_deg, R, "
-                "L_s").split(", ")
+                "L_s, eye_left_yaw_deg, eye_left_pitch_deg, eye_right_yaw_deg, "
+                "eye_right_pitch_deg, lid_closed").split(", ")
 
 
 def session(sinks, *, seconds=None, seed=0, n=1):
@@ -114,12 +115,17 @@ def test_bvh_recording_parses_with_the_motion(tmp_path):
     header, rows = read_trace(trace)
     col = {name: i for i, name in enumerate(header)}
     head_yaw = np.array([float(r[col["head_yaw_deg"]]) for r in rows])
-    eye_pitch = np.array([float(r[col["eye_pitch_deg"]]) for r in rows])
     root = np.array([float(r[col["root_yaw_deg"]]) for r in rows])
     offs = {name: 3 + 3 * k for k, name in enumerate(joints)}  # Yrot Xrot Zrot after Hips pos
     np.testing.assert_allclose(values[:, offs["Head"]] + values[:, offs["Neck"]], head_yaw,
                                atol=2e-4)
-    np.testing.assert_allclose(-values[:, offs["LeftEye"] + 1], eye_pitch, atol=1e-4)
+    # each eye its own rotation: the trace's per-eye angles (vergence makes them differ)
+    for joint, side in (("LeftEye", "left"), ("RightEye", "right")):
+        yaw = np.array([float(r[col[f"eye_{side}_yaw_deg"]]) for r in rows])
+        pitch = np.array([float(r[col[f"eye_{side}_pitch_deg"]]) for r in rows])
+        np.testing.assert_allclose(values[:, offs[joint]], yaw, atol=1e-4)
+        np.testing.assert_allclose(-values[:, offs[joint] + 1], pitch, atol=1e-4)
+    assert np.abs(values[:, offs["LeftEye"]] - values[:, offs["RightEye"]]).max() > 1.0
     np.testing.assert_allclose(values[:, offs["Hips"]], root, atol=1e-4)
     assert np.abs(values[:, offs["Head"]]).max() > 5.0
 
