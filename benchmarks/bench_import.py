@@ -29,7 +29,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from gazeshare.fitting.importers import (
+from gazeshare.importers import (
     align_streams,
     read_bvh,
     read_neon,
@@ -237,7 +237,7 @@ def _child(kind, path, map_path):
     """Run in a fresh process: import, then time read_recordings; peak RSS from the OS."""
     import resource
 
-    from gazeshare.fitting.importers import read_recordings as rr
+    from gazeshare.importers import read_recordings as rr
 
     base = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
     t0 = time.perf_counter()

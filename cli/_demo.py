@@ -45,7 +45,7 @@ def _name_output(tmp, out, summary):
     import json
     import os
 
-    from gazeshare.model import atomic_write_text
+    from gazeshare._io import atomic_write_text
 
     old, new = os.fspath(tmp), os.fspath(out)
     path = os.path.join(old, "summary.json")
@@ -74,7 +74,7 @@ def run(args) -> int:
 
     import shutil
 
-    from gazeshare.model._atomic import new_temp_dir, swap_in_dir
+    from gazeshare._io import new_temp_dir, swap_in_dir
 
     view = open_view(args, default_scene(), "demo",
                      titles=("reactive attention", "recognition only"))

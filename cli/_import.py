@@ -140,8 +140,8 @@ def configure(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args) -> int:
-    from gazeshare.fitting.importers import SegmentOptions, read_recordings, write_tables
-    from gazeshare.model import InputError
+    from gazeshare.importers import SegmentOptions, read_recordings, write_tables
+    from gazeshare.errors import InputError
 
     seg = {}
     for flag, field in (
@@ -157,7 +157,7 @@ def run(args) -> int:
         raise InputError(f"segmentation options: {exc}") from None
     if not str(args.out).lower().endswith((".csv", ".parquet")):
         raise InputError(f"{args.out}: output must end in .csv or .parquet")
-    from gazeshare.fitting.importers._read import table_paths
+    from gazeshare.importers._read import table_paths
 
     from ._overwrite import check_files, record_files
 

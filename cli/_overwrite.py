@@ -58,7 +58,7 @@ def _read_record(folder: Path) -> dict:
 
 
 def _write_record(folder: Path, files: dict) -> None:
-    from gazeshare.model import atomic_write_text
+    from gazeshare._io import atomic_write_text
 
     doc = {"format": FORMAT, "schema_version": SCHEMA_VERSION,
            "note": "files gazeshare wrote here, to replace them without --force",
@@ -79,7 +79,7 @@ def _ours(path: Path, record: dict, name: str) -> bool:
 
 
 def _is_temp(name: str) -> bool:
-    from gazeshare.model._atomic import is_temp_name
+    from gazeshare._io import is_temp_name
 
     return is_temp_name(name)
 
@@ -87,7 +87,7 @@ def _is_temp(name: str) -> bool:
 def check_files(paths, *, force: bool) -> None:
     """Refuse (InputError) to replace an existing file gazeshare did not write, unless
     ``force``; a folder where a file is expected is always refused."""
-    from gazeshare.model import InputError
+    from gazeshare.errors import InputError
 
     records = {}
     for path in map(Path, paths):
@@ -121,7 +121,7 @@ def _key(folder: Path) -> str:
 def check_folder(path, *, force: bool) -> None:
     """Refuse (InputError) to replace an output folder holding files gazeshare did not
     write there (or changed since), unless ``force``."""
-    from gazeshare.model import InputError
+    from gazeshare.errors import InputError
 
     folder = Path(path)
     if not os.path.lexists(folder):

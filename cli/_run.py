@@ -64,7 +64,7 @@ def _all_files(args) -> bool:
         if "://" not in path and (os.path.lexists(path) or Path(path).suffix):
             # meant as a file: a FIFO, a device, a loop or a missing file is one line
             # naming it (not "a device runs in real time")
-            from gazeshare.model._strict import check_input
+            from gazeshare._io import check_input
 
             check_input(path, what="an input file")
         if not Path(path).is_file():
@@ -144,7 +144,7 @@ def _output_files(args) -> list:
 
 
 def run(args) -> int:
-    from gazeshare.model import InputError
+    from gazeshare.errors import InputError
     from gazeshare.runtime import (
         BvhSink, Controller, CueParser, TimelineRecorder, TraceSink, VmcSink, character_paths,
         default_scene, iter_cue_file, load_scene, run_session, timeline_figure,
@@ -167,7 +167,7 @@ def run(args) -> int:
                              "in real time)")
 
     if args.cues:
-        from gazeshare.model._strict import check_input
+        from gazeshare._io import check_input
 
         check_input(args.cues, what="a cue log")
     from ._overwrite import check_files, record_files
@@ -183,7 +183,7 @@ def run(args) -> int:
         params = paper_params()
     scene = load_scene(args.scene) if args.scene else default_scene()
 
-    from gazeshare.model._strict import one_line
+    from gazeshare._io import one_line
 
     pending = []  # a cue log's warnings wait for its first valid cue (see below)
 

@@ -83,7 +83,7 @@ def configure(parser: argparse.ArgumentParser) -> None:
 
 def _values(args):
     """Validated option values; a bad one is an InputError naming the flag."""
-    from gazeshare.model import InputError
+    from gazeshare.errors import InputError
 
     checks = {
         "subjects": lambda v: _int(v, 1), "trials": lambda v: _int(v, 1),
@@ -111,7 +111,7 @@ def run(args) -> int:
     from gazeshare.data_synthetic import (LabFormats, NoiseModel, sample_cohort,
                                           without_group_effects, write_cohort)
     from gazeshare.data_synthetic._write import check_out_dir
-    from gazeshare.model import InputError
+    from gazeshare.errors import InputError
 
     from ._overwrite import check_folder, record_folder
 

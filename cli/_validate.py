@@ -18,7 +18,8 @@ def configure(parser) -> None:
 
 
 def run(args) -> int:
-    from gazeshare.model import InputError, load_params, paper_params
+    from gazeshare.errors import InputError
+    from gazeshare.model import load_params, paper_params
     from gazeshare.model._paramfile import SCHEMA_VERSION
 
     paper = paper_params()

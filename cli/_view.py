@@ -34,7 +34,7 @@ def configure(p: argparse.ArgumentParser) -> None:
 
 
 def run(args) -> int:
-    from gazeshare.model import InputError
+    from gazeshare.errors import InputError
     from gazeshare.runtime import default_scene, load_scene
 
     browser = _find_browser() if args.open else None  # before anything starts
@@ -88,7 +88,7 @@ def run(args) -> int:
 def _find_browser():
     import webbrowser
 
-    from gazeshare.model import InputError
+    from gazeshare.errors import InputError
 
     try:
         return webbrowser.get()

@@ -1,7 +1,7 @@
 """``gazeshare`` entry point: one sub-command per verb.
 
 Each verb lives in ``gazeshare.cli._<verb>`` with ``configure(parser)`` and
-``run(args) -> int``. The shell turns :class:`gazeshare.model.InputError`
+``run(args) -> int``. The shell turns :class:`gazeshare.errors.InputError`
 (and every ``OSError``) into one line on stderr and exit code 1; usage errors
 exit 2 (argparse).
 """
@@ -73,7 +73,7 @@ class _OneLine(logging.Formatter):
         self.verb = verb
 
     def format(self, record):
-        from gazeshare.model._strict import one_line
+        from gazeshare._io import one_line
 
         if record.name == "py.warnings":  # "file:line: Category: message\n  source"
             text = str(record.args[0]) if record.args else record.getMessage()
@@ -126,8 +126,8 @@ def main(argv=None) -> int:
     args = build_parser([verb]).parse_args(argv)
     _route_library_logs(verb)
     from gazeshare._optional import MissingDependency
-    from gazeshare.model import InputError
-    from gazeshare.model._strict import one_line, os_error_line
+    from gazeshare.errors import InputError
+    from gazeshare._io import one_line, os_error_line
 
     try:
         return int(module.run(args) or 0)

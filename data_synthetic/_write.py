@@ -34,8 +34,8 @@ import pyarrow.compute as pc
 import pyarrow.csv as pacsv
 import pyarrow.parquet as pq
 
-from gazeshare.model import InputError
-from gazeshare.model._atomic import new_temp_dir
+from gazeshare.errors import InputError
+from gazeshare._io import new_temp_dir
 from gazeshare.model._bvh_write import bvh_text
 from gazeshare.model._paramfile import file_record
 
@@ -380,7 +380,7 @@ def _move_into(tmp: Path, out: Path, written: list) -> None:
     into place; an existing one (``overwrite``: the CLI's rule allowed it, or --force) is
     replaced as a whole in one atomic exchange, so nothing of what was there before stays
     (a file of an earlier cohort, or with --force one gazeshare did not write)."""
-    from gazeshare.model._atomic import swap_in_dir
+    from gazeshare._io import swap_in_dir
 
     del written  # every file is in tmp
     if not out.exists() or (out.is_dir() and not any(out.iterdir())):

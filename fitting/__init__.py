@@ -1,6 +1,6 @@
 """Calibration: fit share ratios (and timing) to measured eye/head/torso angles.
 
-Light on import: ``import gazeshare.fitting.importers`` does not load JAX; the
+Light on import: ``import gazeshare.importers`` does not load JAX; the
 fitting API below is loaded on first access (``gazeshare.fitting.fit_share``).
 
 - :func:`calibrate` the whole job (load, fit shares, fit timing); the CLI's core

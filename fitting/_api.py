@@ -13,7 +13,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from gazeshare.model import InputError
+from gazeshare.errors import InputError
 
 from ._starts import MAX_START_DEG, START_COLUMNS, start_filter
 from ._starts import merge_summaries as merge_starts
@@ -96,7 +96,7 @@ def load_measurements(paths, *, format: str = "auto", recordings: bool = False,
 
     A ``.csv``/``.parquet`` with the measurement-table columns (docs/conventions.md) is a table (a
     recording if it has ``time_s``); anything else goes to
-    :func:`gazeshare.fitting.importers.read_recordings`, whose *endpoint* table
+    :func:`gazeshare.importers.read_recordings`, whose *endpoint* table
     (the importer's settled poses) is the share table and whose recording table,
     restricted to the same trials, is the timing table. Trials of an endpoint
     table with a ``quality`` column (the importer's flags) carrying any of
@@ -132,7 +132,7 @@ def load_measurements(paths, *, format: str = "auto", recordings: bool = False,
     timing_rec = None
     raw_source = None
     if raw:
-        from .importers import read_recordings
+        from gazeshare.importers import read_recordings
 
         rec, ends, _ = read_recordings(raw, format=format if format != "table" else "auto",
                                        **importer_options)

@@ -97,7 +97,7 @@ def png_bytes(fig) -> bytes:
 
 
 def _save(fig, path):
-    from gazeshare.model._atomic import atomic_write_bytes
+    from gazeshare._io import atomic_write_bytes
 
     atomic_write_bytes(path, png_bytes(fig))
 

@@ -12,7 +12,7 @@ Layout of the output folder ``DIR``::
 
 Atomicity: everything is written into a hidden sibling folder
 ``.DIR.XXXXXXXX.gz-tmp`` which is put at ``DIR`` only when complete (the
-manifest is its last file), by :func:`gazeshare.model._atomic.swap_in_dir`: crash-safe
+manifest is its last file), by :func:`gazeshare._io.swap_in_dir`: crash-safe
 at every instant, ``DIR`` holds the old calibration or the new one. A failure removes
 the temporary folder; a killed run's leftovers are removed by the next write into the
 same parent folder. So a ``DIR`` that exists is always complete. An existing ``DIR`` is replaced only
@@ -30,8 +30,9 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from gazeshare.model import InputError, atomic_write_text
-from gazeshare.model._atomic import new_temp_dir, swap_in_dir
+from gazeshare.errors import InputError
+from gazeshare._io import atomic_write_text
+from gazeshare._io import new_temp_dir, swap_in_dir
 from gazeshare.model._paramfile import make_provenance, save_params
 
 from ._share_fit import PARAM_LABELS

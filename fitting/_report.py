@@ -205,7 +205,7 @@ def write_figures(result, folder, *, group_table=None, worker=None) -> list:
     are taken from it, the rest are sent to it. Without one they are drawn here. The
     files are the same either way (the same drawing code, :mod:`._draw`)."""
     from . import _draw
-    from gazeshare.model._atomic import atomic_write_bytes
+    from gazeshare._io import atomic_write_bytes
 
     folder = Path(folder)
     folder.mkdir(parents=True, exist_ok=True)

@@ -621,7 +621,7 @@ def fit_share(table, *, by: str = "subject", pooling: str | None = None, info=No
         table, unsettled = settled_endpoints(table)
         info = dataclasses.replace(info, unsettled_trials=unsettled)
         if len(table) == 0:
-            from gazeshare.model import InputError
+            from gazeshare.errors import InputError
 
             raise InputError(f"{info.source}: no trial settles within its recording "
                              "(the last 0.3 s still moves faster than 10 deg/s)")

@@ -31,7 +31,8 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from gazeshare.model import IMPORTANCE_SCALE, InputError
+from gazeshare.errors import InputError
+from gazeshare.model import IMPORTANCE_SCALE
 
 from ._solver import CHANNELS
 
@@ -76,7 +77,7 @@ TABLE_MAX_BYTES = 8 << 30
 
 def read_table(path) -> pd.DataFrame:
     """Read a CSV or Parquet measurement table (no checks)."""
-    from gazeshare.model._strict import check_input
+    from gazeshare._io import check_input
 
     path = Path(path)
     if not os.path.lexists(path):

@@ -268,7 +268,7 @@ def fit_timing(share_result, recordings: pd.DataFrame | None = None, *,
     """
     import jax.numpy as jnp
 
-    from gazeshare.model import InputError
+    from gazeshare.errors import InputError
 
     rec = share_result.recordings if recordings is None else recordings
     if rec is None or "time_s" not in rec.columns:

@@ -7,12 +7,7 @@ loaded on first access (``gazeshare.model.smooth_share_angles`` ...).
 
 import sys as _sys
 
-from ._atomic import (
-    atomic_path as atomic_path,
-    atomic_write_bytes as atomic_write_bytes,
-    atomic_write_text as atomic_write_text,
-)
-from ._errors import InputError as InputError
+from gazeshare.errors import InputError as InputError
 from ._params import (
     CONVERSATION_STATES as CONVERSATION_STATES,
     IMPORTANCE_SCALE as IMPORTANCE_SCALE,

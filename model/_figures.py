@@ -27,7 +27,7 @@ def pyplot():
 
 def save_png(fig, path):
     """Write ``fig`` to ``path`` as a PNG atomically, close it and return ``path``."""
-    from ._atomic import atomic_path
+    from gazeshare._io import atomic_path
 
     with atomic_path(path) as tmp:
         fig.savefig(tmp, dpi=110, format="png")

@@ -31,9 +31,9 @@ from typing import Any
 
 import numpy as np
 
-from ._atomic import _fsync_dir, atomic_write_bytes, new_temp_file
-from ._errors import InputError
-from ._strict import (
+from gazeshare._io import fsync_dir, atomic_write_bytes, new_temp_file
+from gazeshare.errors import InputError
+from gazeshare._io import (
     Checker,
     Range,
     describe,
@@ -200,7 +200,7 @@ def numeric_fields() -> types.MappingProxyType:
 
 
 # ---------------------------------------------------------------------------
-# Reading JSON safely: the shared strict reader (:mod:`gazeshare.model._strict`).
+# Reading JSON safely: the shared strict reader (:mod:`gazeshare._io`).
 
 
 def _read_text(path: Path, source: str) -> str:
@@ -717,7 +717,7 @@ def _write_new(path: Path, data: bytes, *, durable: bool = True) -> None:
                 raise FileExistsError(str(path)) from None
             os.replace(tmp, path)
         if durable:
-            _fsync_dir(path.parent)
+            fsync_dir(path.parent)
     finally:
         try:
             os.unlink(tmp)

@@ -213,7 +213,7 @@ def main(argv=None) -> int:
             print(f"{args.output}: stale; run python -m gazeshare.model._schema", file=sys.stderr)
             return 1
         return 0
-    from ._atomic import atomic_write_text
+    from gazeshare._io import atomic_write_text
 
     atomic_write_text(args.output, text)
     print(args.output)

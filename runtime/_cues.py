@@ -19,8 +19,8 @@ from __future__ import annotations
 import math
 from typing import NamedTuple
 
-from gazeshare.model import InputError
-from gazeshare.model._strict import NonFinite, describe, one_line, parse_json
+from gazeshare.errors import InputError
+from gazeshare._io import NonFinite, describe, one_line, parse_json
 
 USER_FACE, USER_GAZE, MOTION, SPEECH_LEVEL, CHARACTER_SPEECH, ASR = range(6)
 CUE_TYPES = ("user_face", "user_gaze", "motion", "speech_level", "character_speech", "asr")
@@ -228,7 +228,7 @@ def iter_cue_file(path, parser: CueParser):
     :data:`MAX_LINE_BYTES` + 1 bytes at a time, so a file without line breaks cannot fill
     the memory. A UTF-8 byte-order mark is dropped.
     """
-    from gazeshare.model._strict import open_input
+    from gazeshare._io import open_input
 
     fh = open_input(path, what="a cue log")
     head = fh.peek(4)[:4]

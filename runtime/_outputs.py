@@ -16,7 +16,7 @@ from pathlib import Path
 
 import numpy as np
 
-from gazeshare.model._atomic import new_temp_file
+from gazeshare._io import new_temp_file
 from gazeshare.model._bvh_write import BvhJoint, BvhSkeleton, motion_header
 
 from ._controller import ATTENTION_STATES, CONVERSATION_STATES, TARGET_KINDS

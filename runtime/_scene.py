@@ -20,7 +20,7 @@ from dataclasses import dataclass, field
 from importlib import resources
 
 from gazeshare.model import IMPORTANCE_SCALE
-from gazeshare.model._strict import (
+from gazeshare._io import (
     ANY,
     NON_NEGATIVE,
     POSITIVE,

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from gazeshare.model import atomic_path
+from gazeshare._io import atomic_path
 
 from ._controller import CONVERSATION_STATES, TARGET_KINDS
 

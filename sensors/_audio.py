@@ -194,8 +194,8 @@ def load_wav_mono(path, sample_rate_hz: int = SAMPLE_RATE_HZ) -> np.ndarray:
 
     sf = require("soundfile", "reading sound files")
 
-    from gazeshare.model import InputError
-    from gazeshare.model._strict import check_input, one_line
+    from gazeshare.errors import InputError
+    from gazeshare._io import check_input, one_line
 
     source = one_line(str(path))
     check_input(path, what="a sound file", max_bytes=SOUND_FILE_MAX_BYTES)

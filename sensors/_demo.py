@@ -40,7 +40,7 @@ from pathlib import Path
 
 import numpy as np
 
-from gazeshare.model import atomic_write_text
+from gazeshare._io import atomic_write_text
 
 from . import _shop
 from ._base import CueQueue, Faults, SessionClock

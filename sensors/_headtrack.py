@@ -150,8 +150,8 @@ def read_head_track(path):
     than ``MAX_CUE_GAP_S`` after the previous row (or after 0 for the first), so a replay
     never waits for ages; a bad row is one line naming its line number, exit 1.
     """
-    from gazeshare.model import InputError
-    from gazeshare.model._strict import one_line, read_input_text
+    from gazeshare.errors import InputError
+    from gazeshare._io import one_line, read_input_text
     from gazeshare.runtime._cues import MAX_CUE_GAP_S
 
     source = one_line(str(path))

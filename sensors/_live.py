@@ -25,7 +25,7 @@ import time
 import urllib.parse
 from pathlib import Path
 
-from gazeshare.model import InputError
+from gazeshare.errors import InputError
 
 from ._base import CueQueue, Faults, SessionClock
 
@@ -57,7 +57,7 @@ class LiveSource:
         self._record_fh = None
         if record_cues is not None:
             path = Path(record_cues)
-            from gazeshare.model._atomic import new_temp_file
+            from gazeshare._io import new_temp_file
 
             self._record_path = path
             fd, self._record_tmp = new_temp_file(path)  # .NAME.XXXXXXXX.gz-tmp

@@ -28,7 +28,7 @@ from pathlib import Path
 
 import numpy as np
 
-from gazeshare.model import atomic_path, atomic_write_text
+from gazeshare._io import atomic_path, atomic_write_text
 
 from ._audio import SAMPLE_RATE_HZ, load_wav_mono
 from ._base import Worker

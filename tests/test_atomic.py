@@ -11,9 +11,9 @@ import time
 import pytest
 
 from gazeshare.cli.main import main
-from gazeshare.model import InputError
-from gazeshare.model import _atomic
-from gazeshare.model._atomic import (
+from gazeshare.errors import InputError
+from gazeshare._io import _atomic
+from gazeshare._io import (
     OLD_MARK,
     atomic_write_text,
     is_temp_name,
@@ -21,7 +21,7 @@ from gazeshare.model._atomic import (
     swap_in_dir,
     sweep_stale,
 )
-from gazeshare.model._strict import TEMP_MARK, read_json
+from gazeshare._io import TEMP_MARK, read_json
 
 STEPS = ("new folder complete", "old folder aside", "new folder in place", "old folder removed")
 

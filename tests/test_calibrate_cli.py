@@ -195,7 +195,7 @@ def real_calibration(tmp_path_factory):
 
 
 def test_real_recordings_calibrate_end_to_end(real_calibration):
-    from gazeshare.fitting.importers import read_recordings
+    from gazeshare.importers import read_recordings
 
     code, out, inputs = real_calibration
     assert code == 0
@@ -274,7 +274,7 @@ def test_real_recordings_start_rule(capsys, tmp_path):
     from pathlib import Path
 
     from gazeshare.fitting._starts import start_filter
-    from gazeshare.fitting.importers import read_recordings
+    from gazeshare.importers import read_recordings
 
     root = Path(__file__).resolve().parents[1]
     _, ends, _ = read_recordings([root / REAL_INPUTS[0]])

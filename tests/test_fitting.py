@@ -11,7 +11,8 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from gazeshare.model import InputError, ShareParams, share_angles
+from gazeshare.errors import InputError
+from gazeshare.model import ShareParams, share_angles
 from gazeshare.fitting import (CHANNELS, PAPER_THETA, PARAM_LABELS, check_table, fit_share,
                                settled_endpoints, validate_against_paper)
 

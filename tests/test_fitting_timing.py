@@ -46,7 +46,7 @@ def test_timing_in_params_and_validation(fitted):
 
 
 def test_timing_needs_recordings():
-    from gazeshare.model import InputError
+    from gazeshare.errors import InputError
 
     cohort = sample_cohort(1, 1, 20, endpoints_only=True)
     ends, info = check_table(cohort.endpoints, "ends", csv=False)

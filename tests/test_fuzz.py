@@ -20,8 +20,9 @@ from hypothesis import strategies as st
 
 import fuzz_inputs as fz
 from gazeshare.cli.main import main
-from gazeshare.model import InputError, params_from_dict
-from gazeshare.model._strict import parse_json
+from gazeshare.errors import InputError
+from gazeshare.model import params_from_dict
+from gazeshare._io import parse_json
 from gazeshare.runtime import CueParser, default_scene, parse_scene
 
 HERE = Path(__file__).parent

@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from gazeshare.cli.main import main
-from gazeshare.model import InputError
+from gazeshare.errors import InputError
 from gazeshare.runtime import CueParser, default_scene
 
 ROOT = Path(__file__).parents[1]
@@ -54,7 +54,7 @@ def test_scene_file(tmp_path, capsys, edit, needle):
 
 
 def test_skeleton_map_fields_checked(tmp_path):
-    from gazeshare.fitting.importers._bvh import load_skeleton_map
+    from gazeshare.importers._bvh import load_skeleton_map
 
     path = tmp_path / "map.json"
     for doc, needle in (({"pelvis": "Hips", "chest": "Chest", "head": "Head", "axes": 5},
@@ -74,7 +74,7 @@ def test_skeleton_map_fields_checked(tmp_path):
      "duplicate key"),
 ])
 def test_clocks_fields_checked(tmp_path, text, needle):
-    from gazeshare.fitting.importers._read import load_clocks
+    from gazeshare.importers._read import load_clocks
 
     path = tmp_path / "clocks.json"
     path.write_text(text)

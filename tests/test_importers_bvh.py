@@ -7,8 +7,9 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from gazeshare.fitting.importers import bvh_angles, read_bvh, read_bvh_motion
-from gazeshare.model import InputError, share_angles
+from gazeshare.importers import bvh_angles, read_bvh, read_bvh_motion
+from gazeshare.errors import InputError
+from gazeshare.model import share_angles
 from gazeshare.model._bvh_write import BvhJoint, BvhSkeleton, bvh_text
 
 DATA = Path(__file__).parent / "data" / "importers" / "bvh"
@@ -295,7 +296,7 @@ def test_joint_prefixes_are_matched(tmp_path):
 def test_bvh_head_turns_become_trials(tmp_path):
     """A mocap-only recording: head + torso turns with pauses are segmented into trials."""
     from gazeshare.data_synthetic._lab import SKELETON
-    from gazeshare.fitting.importers import read_recordings
+    from gazeshare.importers import read_recordings
 
     rate = 120
     t = np.arange(0, 8, 1 / rate)

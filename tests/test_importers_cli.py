@@ -10,8 +10,8 @@ import pandas as pd
 import pytest
 
 from gazeshare.cli.main import main
-from gazeshare.fitting.importers import detect_format, read_recordings
-from gazeshare.model import InputError
+from gazeshare.importers import detect_format, read_recordings
+from gazeshare.errors import InputError
 
 DATA = Path(__file__).parent / "data" / "importers"
 DYN = DATA / "salient360" / "rawDataDyn1.csv"
@@ -194,6 +194,6 @@ def test_cli_format_choices_match_the_readers():
     """cli/_import.py spells the formats out (no importer import at parser setup):
     they must stay the readers' list."""
     from gazeshare.cli import _import
-    from gazeshare.fitting.importers import FORMATS
+    from gazeshare.importers import FORMATS
 
     assert _import.FORMATS == ("auto", *FORMATS)

@@ -12,8 +12,8 @@ import pytest
 from scipy.spatial.transform import Rotation
 
 from gazeshare.cli.main import main
-from gazeshare.fitting.importers import detect_format, read_recordings
-from gazeshare.model import InputError
+from gazeshare.importers import detect_format, read_recordings
+from gazeshare.errors import InputError
 
 RATE = 250.0
 
@@ -289,7 +289,7 @@ def test_detection_message_is_deterministic_and_names_mat(tmp_path):
 
 def test_long_recording_is_segmented_in_pieces(tmp_path, monkeypatch):
     """Pieces (with margins) give the same trials as one pass over the whole recording."""
-    from gazeshare.fitting.importers import _read
+    from gazeshare.importers import _read
 
     trials = _trials(n=40, seed=5)
     t = np.concatenate([tr["time"] + 1.4 * k for k, tr in enumerate(trials)])

@@ -7,8 +7,8 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from gazeshare.fitting.importers import detect_format, read_neon, read_pupil_core
-from gazeshare.model import InputError
+from gazeshare.importers import detect_format, read_neon, read_pupil_core
+from gazeshare.errors import InputError
 
 DATA = Path(__file__).parent / "data" / "importers" / "pupil_invisible_trampoline_01"
 
@@ -229,7 +229,7 @@ def test_neon_radians_are_refused(tmp_path):
 
 
 def test_imu_without_gaze_is_refused(tmp_path):
-    from gazeshare.fitting.importers import read_recordings
+    from gazeshare.importers import read_recordings
 
     _neon_files(tmp_path)
     with pytest.raises(InputError, match="a head file without its gaze.csv"):

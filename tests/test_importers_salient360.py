@@ -6,8 +6,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from gazeshare.fitting.importers import align_streams, detect_format, read_salient360
-from gazeshare.model import InputError
+from gazeshare.importers import align_streams, detect_format, read_salient360
+from gazeshare.errors import InputError
 
 DATA = Path(__file__).parent / "data" / "importers" / "salient360"
 DYN = DATA / "rawDataDyn1.csv"

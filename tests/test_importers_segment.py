@@ -5,7 +5,7 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from gazeshare.fitting.importers import (
+from gazeshare.importers import (
     Recording,
     SegmentOptions,
     Stream,
@@ -14,7 +14,8 @@ from gazeshare.fitting.importers import (
     resample,
     segment_gaze_shifts,
 )
-from gazeshare.model import InputError, share_angles
+from gazeshare.errors import InputError
+from gazeshare.model import share_angles
 
 
 def _ramp(t, t0, dur):

@@ -12,7 +12,7 @@ import pytest
 from scipy.spatial.transform import Rotation
 
 from gazeshare.cli.main import main
-from gazeshare.fitting.importers import align_streams, read_recordings, segment_gaze_shifts
+from gazeshare.importers import align_streams, read_recordings, segment_gaze_shifts
 
 sys.path.insert(0, str(Path(__file__).parent))
 from test_importers_segment import continuous_session  # noqa: E402

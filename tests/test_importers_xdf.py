@@ -6,8 +6,8 @@ import struct
 import numpy as np
 import pytest
 
-from gazeshare.fitting.importers import align_streams, detect_format, read_recordings, read_xdf
-from gazeshare.model import InputError
+from gazeshare.importers import align_streams, detect_format, read_recordings, read_xdf
+from gazeshare.errors import InputError
 
 
 def _chunk(tag, content):

@@ -10,7 +10,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from gazeshare.model import InputError, paper_params
+from gazeshare.errors import InputError
+from gazeshare.model import paper_params
 from gazeshare.runtime import (
     CONVERSATION_STATES,
     TARGET_KINDS,

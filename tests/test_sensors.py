@@ -10,7 +10,7 @@ import uuid
 import numpy as np
 import pytest
 
-from gazeshare.model import InputError
+from gazeshare.errors import InputError
 from gazeshare.runtime import ScreenGeometry, default_scene
 from gazeshare.sensors import (
     CueQueue,

@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from gazeshare.cli.main import main
-from gazeshare.model import InputError
+from gazeshare.errors import InputError
 from gazeshare.runtime import default_scene
 from gazeshare.sensors import (
     LevelConfig,

@@ -6,8 +6,8 @@ import socket
 
 import pytest
 
-from gazeshare.model import InputError
-from gazeshare.model._strict import (
+from gazeshare.errors import InputError
+from gazeshare._io import (
     TEMP_MARK,
     Checker,
     NonFinite,

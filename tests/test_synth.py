@@ -15,7 +15,7 @@ import pytest
 from gazeshare.data_synthetic import (AgeGroup, LabFormats, NoiseModel, Population, SKELETON,
                                       sample_cohort, write_cohort)
 from gazeshare.data_synthetic._noise import CHANNELS
-from gazeshare.fitting.importers import bvh_angles, read_bvh_motion
+from gazeshare.importers import bvh_angles, read_bvh_motion
 from gazeshare.model import (IMPORTANCE_SCALE, InputError, load_params, share_angles,
                              transition_trajectories_np)
 from gazeshare.model._bvh_write import BvhJoint, BvhSkeleton, bvh_text, write_bvh
@@ -618,11 +618,11 @@ def test_truth_files_are_the_bytes_save_params_writes(written, noisy, tmp_path):
         doc = json.loads(data)
         assert data.decode("utf-8") == _reference_dumps(doc) + "\n"
     # every output gets the permissions open() and mkdir() give (mkstemp/mkdtemp do not)
-    from gazeshare.model._atomic import _UMASK
+    from gazeshare._io import UMASK
 
-    assert (out.stat().st_mode & 0o777) == 0o777 & ~_UMASK
-    assert ((out / "truth" / "s0000.json").stat().st_mode & 0o777) == 0o666 & ~_UMASK
-    assert ((tmp_path / "s0000.json").stat().st_mode & 0o777) == 0o666 & ~_UMASK
+    assert (out.stat().st_mode & 0o777) == 0o777 & ~UMASK
+    assert ((out / "truth" / "s0000.json").stat().st_mode & 0o777) == 0o666 & ~UMASK
+    assert ((tmp_path / "s0000.json").stat().st_mode & 0o777) == 0o666 & ~UMASK
 
 
 def _json_values():

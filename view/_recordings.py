@@ -1,7 +1,7 @@
 """Reading what a replay shows: a trace CSV, a BVH recording, a cue log, a demo folder.
 
 Each reader returns :class:`Recording` objects (one per run) or raises
-:class:`gazeshare.model.InputError` with one line naming the file, line and field. Nothing is
+:class:`gazeshare.errors.InputError` with one line naming the file, line and field. Nothing is
 written: a cue log is run through the controller in memory.
 """
 
@@ -15,7 +15,7 @@ from pathlib import Path
 
 import numpy as np
 
-from gazeshare.model import InputError
+from gazeshare.errors import InputError
 
 from ._stage import Frame
 

@@ -12,7 +12,7 @@ import contextlib
 import io
 import socket
 
-from gazeshare.model import InputError
+from gazeshare.errors import InputError
 
 DEFAULT_HOST, DEFAULT_PORT = "127.0.0.1", 8080
 

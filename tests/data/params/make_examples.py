@@ -17,7 +17,8 @@ import copy
 import json
 from pathlib import Path
 
-from gazeshare.model import atomic_write_text, paper_params, save_params
+from gazeshare._io import atomic_write_text
+from gazeshare.model import paper_params, save_params
 from gazeshare.model._paramfile import dumps_params, make_provenance, params_to_dict
 from gazeshare.model._schema import fields_markdown
 

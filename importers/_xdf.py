@@ -22,8 +22,8 @@ from pathlib import Path
 
 import numpy as np
 
-from gazeshare.model import InputError
-from gazeshare.model._strict import open_input
+from gazeshare.errors import InputError
+from gazeshare._io import open_input
 
 from ._common import RECORDING_MAX_BYTES, Recording, Stream, check_degrees, clean_subject
 

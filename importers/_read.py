@@ -11,7 +11,8 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from gazeshare.model import InputError, atomic_path, atomic_write_text
+from gazeshare.errors import InputError
+from gazeshare._io import atomic_path, atomic_write_text
 
 from ._align import align_streams
 from ._bvh import read_bvh
@@ -104,7 +105,7 @@ def load_clocks(path):
     """``clocks.json`` beside a Neon + BVH recording: ``(doc, gaze ns at BVH frame 0, BVH rate
     in Hz or None)``; read by the shared strict reader, every field checked (a boolean is not
     a rate, a rate is finite and positive, the stamp an integer)."""
-    from gazeshare.model._strict import Checker, Range, one_line, read_json
+    from gazeshare._io import Checker, Range, one_line, read_json
 
     check = Checker(one_line(str(path)))
     doc = read_json(path, what="a clocks.json file", max_bytes=1 << 16)
@@ -177,7 +178,7 @@ def read_recording(
     check_units=True,
     **reader_options,
 ):
-    """Read one raw recording into a :class:`~gazeshare.fitting.importers.Recording`.
+    """Read one raw recording into a :class:`~gazeshare.importers.Recording`.
 
     ``check_units=False`` skips the radians-where-degrees check (for recordings
     that truly move by only a few degrees). Reader options: BVH ``up_axis``,

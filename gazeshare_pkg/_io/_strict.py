@@ -17,7 +17,7 @@ anything of ours). Every refusal is one :class:`InputError` line naming the file
   closed key sets, numbers in a :class:`Range`, integers, strings, booleans); the scene,
   skeleton-map, clocks and column-map readers use the same ones.
 
-Temporary outputs carry :data:`TEMP_MARK` in their name (see :mod:`gazeshare.model._atomic`);
+Temporary outputs carry :data:`TEMP_MARK` in their name (see :mod:`gazeshare._io`);
 :func:`open_input` refuses such a file as input.
 """
 
@@ -32,7 +32,7 @@ import re
 import stat
 from dataclasses import dataclass
 
-from ._errors import InputError
+from gazeshare.errors import InputError
 
 MAX_DEPTH = 64
 """Deepest nesting accepted in any JSON input (real files nest 4 or 5 levels)."""

@@ -3,7 +3,7 @@
 A reader never sees a half-written file, and a failure leaves the old file (or
 nothing) in place. Every temporary file or folder is named
 ``.<target name>.<random><TEMP_MARK>[<suffix>]`` (:func:`temp_name`), which no reader
-accepts as input (:func:`gazeshare.model._strict.open_input` refuses the mark). Before a
+accepts as input (:func:`gazeshare._io.open_input` refuses the mark). Before a
 process first writes into a folder, :func:`sweep_stale` removes what killed runs left
 there: temporaries older than this run and owned by this user (also the names older
 versions used). An output folder is replaced by :func:`swap_in_dir`, crash-safe at every
@@ -25,8 +25,8 @@ from pathlib import Path
 from ._strict import TEMP_MARK
 
 # mkstemp creates files 0600; give outputs the permissions open() would (read once, at import).
-_UMASK = os.umask(0)
-os.umask(_UMASK)
+UMASK = os.umask(0)
+os.umask(UMASK)
 
 RUN_STARTED = time.time()
 """When this run started (this module's import): older temporaries are from earlier runs."""
@@ -119,7 +119,7 @@ def new_temp_file(path, suffix: str = "") -> tuple:
     _prepare(path)
     prefix, suf = temp_name(path, suffix)
     fd, tmp = tempfile.mkstemp(prefix=prefix, suffix=suf, dir=path.parent)
-    os.fchmod(fd, 0o666 & ~_UMASK)
+    os.fchmod(fd, 0o666 & ~UMASK)
     return fd, Path(tmp)
 
 
@@ -129,7 +129,7 @@ def new_temp_dir(path) -> Path:
     _prepare(path)
     prefix, suf = temp_name(path)
     tmp = Path(tempfile.mkdtemp(prefix=prefix, suffix=suf, dir=path.parent))
-    os.chmod(tmp, 0o777 & ~_UMASK)
+    os.chmod(tmp, 0o777 & ~UMASK)
     _SWEPT.add(os.path.abspath(tmp))  # nothing stale inside a folder made now
     return tmp
 
@@ -150,7 +150,7 @@ def atomic_path(path, *, suffix=None):
             os.fsync(fh.fileno())
         _step("file written")
         os.replace(tmp, path)
-        _fsync_dir(path.parent)
+        fsync_dir(path.parent)
     except BaseException:
         with contextlib.suppress(FileNotFoundError):
             os.unlink(tmp)
@@ -168,7 +168,7 @@ def atomic_write_text(path, text: str, encoding="utf-8") -> None:
     atomic_write_bytes(path, text.encode(encoding))
 
 
-def _fsync_dir(folder: Path) -> None:
+def fsync_dir(folder: Path) -> None:
     with contextlib.suppress(OSError):
         fd = os.open(folder, os.O_RDONLY)
         try:
@@ -187,7 +187,7 @@ def _fsync_tree(folder: Path) -> None:
                     os.fsync(fd)
                 finally:
                     os.close(fd)
-        _fsync_dir(Path(root))
+        fsync_dir(Path(root))
 
 
 _RENAME_EXCHANGE = 2
@@ -224,7 +224,7 @@ def swap_in_dir(tmp, target, *, durable: bool = True) -> None:
     if not os.path.lexists(target):
         os.rename(tmp, target)
         _step("new folder in place")
-        _fsync_dir(target.parent)
+        fsync_dir(target.parent)
         return
     try:
         _exchange(tmp, target)
@@ -242,6 +242,6 @@ def swap_in_dir(tmp, target, *, durable: bool = True) -> None:
             os.rename(old, target)
             raise
     _step("new folder in place")
-    _fsync_dir(target.parent)
+    fsync_dir(target.parent)
     shutil.rmtree(old, ignore_errors=True)
     _step("old folder removed")

@@ -31,8 +31,8 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from gazeshare.model import InputError
-from gazeshare.model._strict import Checker, read_json
+from gazeshare.errors import InputError
+from gazeshare._io import Checker, read_json
 
 from ._common import ANGLE_COLUMNS, Recording, Stream, canon, clean_subject
 from ._rotation import unwrap_deg, wrap_deg

@@ -29,7 +29,7 @@ import dataclasses
 import numpy as np
 import pandas as pd
 
-from gazeshare.model import InputError
+from gazeshare.errors import InputError
 
 from ._common import ANGLE_COLUMNS, AUX_COLUMNS, Recording
 

@@ -55,7 +55,7 @@ import dataclasses
 import numpy as np
 import pandas as pd
 
-from gazeshare.model import InputError
+from gazeshare.errors import InputError
 
 from ._align import _fill_short, smooth
 from ._common import ANGLE_COLUMNS

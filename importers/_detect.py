@@ -4,8 +4,8 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from gazeshare.model import InputError
-from gazeshare.model._strict import one_line, open_input
+from gazeshare.errors import InputError
+from gazeshare._io import one_line, open_input
 
 from ._common import canon
 

@@ -39,7 +39,7 @@ from pathlib import Path
 
 import numpy as np
 
-from gazeshare.model import InputError
+from gazeshare.errors import InputError
 
 from ._common import (
     Recording,

@@ -32,8 +32,8 @@ from pathlib import Path
 
 import numpy as np
 
-from gazeshare.model import InputError
-from gazeshare.model._strict import decode_utf8, one_line, read_input_bytes
+from gazeshare.errors import InputError
+from gazeshare._io import decode_utf8, one_line, read_input_bytes
 
 from ._common import ANGLE_COLUMNS, AUX_COLUMNS, RECORDING_MAX_BYTES, Recording, Stream, clean_subject
 from ._rotation import direction_yaw_pitch_deg, euler_intrinsic, unwrap_deg
@@ -343,7 +343,7 @@ def load_skeleton_map(path) -> dict:
     ``"axes": {"pelvis": {"up": "+y", "left": "+x"}, ...}``, ``"up_axis"``, ``"forward_axis"``.
 
     Read by the shared strict reader and checked field by field before use."""
-    from gazeshare.model._strict import Checker, one_line, read_json
+    from gazeshare._io import Checker, one_line, read_json
 
     source = one_line(str(path))
     obj = read_json(path, what="a skeleton map", max_bytes=1 << 16)

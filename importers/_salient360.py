@@ -26,8 +26,8 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from gazeshare.model import InputError
-from gazeshare.model._strict import decode_utf8, one_line, read_input_bytes
+from gazeshare.errors import InputError
+from gazeshare._io import decode_utf8, one_line, read_input_bytes
 
 from ._common import (
     RECORDING_MAX_BYTES,

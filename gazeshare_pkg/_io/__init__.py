@@ -1,0 +1,47 @@
+"""Reading and writing files safely, for every layer of gazeshare.
+
+``_strict``: the strict reader (bounded inputs, strict JSON numbers, one-line messages).
+``_atomic``: atomic writes (temp file or folder, then rename or exchange).
+"""
+from ._strict import (
+    MAX_DEPTH as MAX_DEPTH,
+    MAX_NUMBER_CHARS as MAX_NUMBER_CHARS,
+    MAX_JSON_BYTES as MAX_JSON_BYTES,
+    TEMP_MARK as TEMP_MARK,
+    one_line as one_line,
+    os_error_line as os_error_line,
+    join as join,
+    key_text as key_text,
+    short as short,
+    num_text as num_text,
+    describe as describe,
+    open_input as open_input,
+    check_input as check_input,
+    read_input_bytes as read_input_bytes,
+    decode_utf8 as decode_utf8,
+    read_input_text as read_input_text,
+    NonFinite as NonFinite,
+    JSONObject as JSONObject,
+    parse_json as parse_json,
+    read_json as read_json,
+    Range as Range,
+    ANY as ANY,
+    POSITIVE as POSITIVE,
+    NON_NEGATIVE as NON_NEGATIVE,
+    Checker as Checker,
+)
+from ._atomic import (
+    UMASK as UMASK,
+    RUN_STARTED as RUN_STARTED,
+    OLD_MARK as OLD_MARK,
+    is_temp_name as is_temp_name,
+    sweep_stale as sweep_stale,
+    temp_name as temp_name,
+    new_temp_file as new_temp_file,
+    new_temp_dir as new_temp_dir,
+    atomic_path as atomic_path,
+    atomic_write_bytes as atomic_write_bytes,
+    atomic_write_text as atomic_write_text,
+    fsync_dir as fsync_dir,
+    swap_in_dir as swap_in_dir,
+)
