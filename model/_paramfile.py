@@ -78,6 +78,7 @@ _SHA256_RE = re.compile(SHA256_PATTERN)
 _UNIT = Range(0.0, 1.0, meaning="a weight or rate")
 _POSITIVE = Range(0.0, low_open=True, meaning="a positive number")
 _DURATION = Range(0.0, meaning="a duration or latency, seconds")
+_PER_MIN = Range(0.0, 120.0, meaning="spontaneous blinks per minute in this state")
 
 # By dotted path, then by field name, then by unit suffix; anything else must be finite.
 _PATH_RULES = {
@@ -133,7 +134,7 @@ _NAME_RULES = {
 }
 _SUFFIX_RULES = (
     ("_per_deg_s", Range(0.0, meaning="seconds per degree")),
-    ("_per_min", Range(0.0, 120.0, meaning="spontaneous blinks per minute")),
+    ("_per_min", _PER_MIN),
     ("_deg_s", Range(0.0, low_open=True, meaning="a velocity, degrees per second")),
     ("_s", _DURATION),
     ("_dbfs", Range(high=0.0, meaning="a level, dB full scale")),
@@ -146,9 +147,12 @@ _SUFFIX_RULES = (
 def _rule_for(path: str) -> Range:
     if path in _PATH_RULES:
         return _PATH_RULES[path]
-    name = path.rsplit(".", 1)[-1]
+    parts = path.rsplit(".", 2)
+    name = parts[-1]
     if name in _NAME_RULES:
         return _NAME_RULES[name]
+    if len(parts) == 3 and parts[1].endswith("_per_min"):  # a rate per conversation state
+        return _PER_MIN
     for suffix, rule in _SUFFIX_RULES:
         if name.endswith(suffix):
             return rule
