@@ -121,7 +121,7 @@ def _param_variants():
     out = []
     paper = _paper_doc()
     paper.setdefault("uncertainty", {})
-    for path in _leaf_paths({k: v for k, v in paper.items() if k in ("share", "transition", "attention")}):
+    for path in _leaf_paths({k: v for k, v in paper.items() if k in ("share", "transition", "attention", "eyes")}):
         for value in _BAD_VALUES + [_DELETE]:
             doc = copy.deepcopy(paper)
             _set(doc, path, value)
@@ -159,7 +159,10 @@ def _param_variants():
                         (("provenance", "goodness_of_fit"), {"verdict": "adequate", "residual_scale_deg": -1,
                                                              "noise_deg": 1}),
                         (("provenance", "residual_rms_deg"), -0.5), (("provenance", "notes"), 3),
-                        (("provenance", "extra"), []), (("provenance", "tool_version"), None)]:
+                        (("provenance", "extra"), []), (("provenance", "tool_version"), None),
+                        (("eyes",), _DELETE), (("eyes",), []), (("eyes", "blink_rate_per_min", "idle"), 130),
+                        (("eyes", "blink_rate_per_min", "dancing"), 3), (("eyes", "face_talking"), _DELETE),
+                        (("eyes", "face_talking", "interval_mean_s"), 0.01)]:
         doc = copy.deepcopy(paper)
         doc.setdefault("provenance", {"tool_version": "0", "created_utc": "2026-01-01T00:00:00Z"})
         _set(doc, path, value)

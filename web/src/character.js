@@ -8,6 +8,7 @@
 
 import { Controller, ATTENTION_STATES, CONVERSATION_STATES, TARGET_KINDS } from "./controller.js";
 import { CueParser } from "./cues.js";
+import { EYE_FIELDS } from "./eyes.js";
 import { InputError } from "./strict.js";
 
 const FIELDS = ["eye_yaw_deg", "eye_pitch_deg", "head_yaw_deg", "head_pitch_deg", "torso_yaw_deg", "torso_pitch_deg", "root_yaw_deg"];
@@ -112,6 +113,8 @@ export class Character {
       attention_yaw_deg: c.attentionYawDeg[i], attention_pitch_deg: c.attentionPitchDeg[i], R: c.R, L_s: c.L_s,
     };
     FIELDS.forEach((f, j) => (out[f] = c.pose[7 * i + j]));
+    EYE_FIELDS.forEach((f, j) => (out[f] = c.eyeAngles[4 * i + j]));
+    out.lid_closed = c.lidClosed[i];
     return out;
   }
 }

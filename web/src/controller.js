@@ -10,6 +10,7 @@ import { pyFixed, pyG } from "./pyfmt.js";
 import { RandomStreams } from "./random.js";
 import { defaultScene, dist, normaliseText } from "./scene.js";
 import { exactShareModel, importanceScale } from "./share.js";
+import { EyeLayer } from "./eyes.js";
 import { Segment, attentionDelay, retarget, samplePose } from "./transition.js";
 
 export const CONVERSATION_STATES = Object.freeze(["idle", "speaking_start", "speaking", "speaking_end", "listening"]);
@@ -94,15 +95,17 @@ class EventHeap {
  * ``reactive`` (false: the paper's baseline without sec. 6), ``dialogue`` (answer asr cues
  * from the scene's script), ``recordEvents``, ``shareModel`` (an object with
  * ``split(yaw, pitch, share, scale)``; default the paper's exact model), ``random`` (the
- * random streams; default seeded from ``seed``).
+ * random streams; default seeded from ``seed``), ``recordEyes`` (keep the eyes' events in
+ * ``eyeLog``).
  *
  * After each {@link Controller#tick}: ``t``, ``pose`` (Float64Array N*7, POSE_FIELDS per
  * character), ``attentionState``, ``targetKind``, ``targetM`` (N*3), ``attentionYawDeg``,
- * ``attentionPitchDeg``, ``R``, ``L_s``, ``conversationState``.
+ * ``attentionPitchDeg``, ``R``, ``L_s``, ``conversationState``, ``eyeAngles`` (N*4:
+ * EYE_FIELDS per character), ``lidClosed`` (N), ``fixation`` (N*3).
  */
 export class Controller {
   constructor({ params = null, scene = null, characters = 1, rateHz = 60.0, seed = 0, reactive = true, dialogue = true,
-    recordEvents = false, shareModel = exactShareModel, random = null } = {}) {
+    recordEvents = false, recordEyes = false, shareModel = exactShareModel, random = null } = {}) {
     if (!(Number.isInteger(characters) && characters >= 1)) throw new RangeError(`characters must be a positive integer, got ${characters}`);
     if (!(rateHz > 0 && Number.isFinite(rateHz))) throw new RangeError(`rateHz must be positive, got ${rateHz}`);
     this.params = params ?? paperParams();
@@ -186,6 +189,9 @@ export class Controller {
     this.pendYaw = new Float64Array(n);
     this.pendPitch = new Float64Array(n);
     this.pendImp = new Float64Array(n).fill(1.0);
+    this.pendM = new Float64Array(3 * n);
+    for (let i = 0; i < n; i++) this.pendM.set(this.userFaceM, 3 * i);
+    this.pendUser = new Uint8Array(n).fill(1);
     this.reflexPending = new Uint8Array(n);
     this.reflexT = -Infinity;
     this.reflexDbfs = -Infinity;
@@ -195,12 +201,34 @@ export class Controller {
     this.pose = new Float64Array(7 * n);
     this.segments = Array.from({ length: n }, () => retarget(new Segment(), null, 0.0, 0.0, 0.0, tp, this.split));
     this.spare = new Segment();
-    this.settledK = new Float64Array(n).fill(-1); // the tick from which a row's pose is constant
+    // the tick from which a row's pose is constant (Infinity while a shift moves it; at rest
+    // before the first shift)
+    this.settledK = new Float64Array(n).fill(-1);
+    this.movedNow = new Uint8Array(n); // whose pose was sampled on this tick
+    // the eyes over the pose (docs/eyes.md): blinks, saccades, vergence, lids
+    this.eyeLog = recordEyes ? [] : null;
+    this.eyes = new EyeLayer(this.params.eyes, n, this.random.streams, { dt: this.dt, state: IDLE, log: this.eyeLog });
+    this.eyeState = IDLE;
     // start at rest already looking at the user: plan the first shift at t = 0
     this.pendT.fill(0.0);
     this.pendMin = 0.0;
     this.pendYaw.fill(this.userDir[0]);
     this.pendPitch.fill(this.userDir[1]);
+  }
+
+  /** Per-eye yaw and pitch in the head (N*4: left yaw, left pitch, right yaw, right pitch). */
+  get eyeAngles() {
+    return this.eyes.angles;
+  }
+
+  /** Lid closure per character, 0 open .. 1 shut. */
+  get lidClosed() {
+    return this.eyes.lidClosed;
+  }
+
+  /** The point each character's eyes converge on (N*3, character frame, metres). */
+  get fixation() {
+    return this.eyes.fixation;
   }
 
   /** The motion location while the motion rule holds, else null. */
@@ -381,14 +409,35 @@ export class Controller {
     if (this.retargetAny) this.plan(t);
     if (t >= this.pendMin) this.startShifts(t);
     const k = this.k;
+    let moved = false;
     for (let i = 0; i < this.n; i++) {
-      if (this.settledK[i] >= 0 && k > this.settledK[i]) continue;
+      if (k > this.settledK[i]) {
+        this.movedNow[i] = 0;
+        continue;
+      }
       const seg = this.segments[i];
       samplePose(seg, t, this.pose, 7 * i);
+      this.movedNow[i] = 1;
+      moved = true;
       if (t >= seg.end) this.settledK[i] = k; // constant from here until the next shift
     }
+    this.tickEyes(t, moved);
     this.k += 1;
     return this;
+  }
+
+  tickEyes(t, moved) {
+    // the eyes of the characters whose pose moved or whose eye events are due
+    const eyes = this.eyes;
+    if (this.conversationState !== this.eyeState) {
+      this.eyeState = this.conversationState;
+      eyes.setState(this.conversationState, t);
+    }
+    if (!moved && t < eyes.wakeMin) return;
+    // with several characters the Python runtime counts every row as moving on tick 0 when
+    // any row is (the rows at rest read sample 0 of their pose buffer): the same eyes here
+    const all = this.n > 1 && this.k === 0;
+    eyes.update(t, this.pose, all ? () => true : (i) => this.movedNow[i] === 1);
   }
 
   allRows() {
@@ -570,11 +619,22 @@ export class Controller {
         this.pendYaw[i] = this.attentionYawDeg[i];
         this.pendPitch[i] = this.attentionPitchDeg[i];
         this.pendImp[i] = this.importance[i];
+        this.pendM.set(this.targetM.subarray(3 * i, 3 * i + 3), 3 * i);
+        this.pendUser[i] = this.targetKind[i] === K_USER ? 1 : 0;
         this.retargetRow[i] = 0;
       }
       if (this.pendT[i] < min) min = this.pendT[i];
     }
     this.pendMin = min;
+  }
+
+  shiftToEyes(i, t, yaw) {
+    // the target point and the gaze amplitude from the current pose (gaze-evoked blinks)
+    const p = this.pose, o = 7 * i;
+    const gazeYaw = p[o] + p[o + 2] + p[o + 4] + p[o + 6];
+    const gazePitch = p[o + 1] + p[o + 3] + p[o + 5];
+    const amp = Math.hypot(wrap(yaw - gazeYaw), this.pendPitch[i] - gazePitch);
+    this.eyes.shiftStarted(i, t, Array.from(this.pendM.subarray(3 * i, 3 * i + 3)), this.pendUser[i] === 1, amp);
   }
 
   startShifts(t) {
@@ -589,7 +649,8 @@ export class Controller {
           (y, p) => this.split(y, p, scale));
         this.spare = this.segments[i];
         this.segments[i] = next;
-        this.settledK[i] = -1;
+        this.shiftToEyes(i, t, yaw);
+        this.settledK[i] = Infinity;
         this.pendT[i] = Infinity;
         this.reflexPending[i] = 0;
       }

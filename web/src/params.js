@@ -38,6 +38,18 @@ export function paperParams() {
       motion: state(0.1, 1.0),
       speech_onset: state(1.0, 1.5),
     },
+    // blinks, saccades while the gaze is held, the two eyes (docs/eyes.md)
+    eyes: {
+      interpupillary_distance_m: 0.063,
+      blink_rate_per_min: { idle: 17.0, speaking_start: 26.0, speaking: 26.0, speaking_end: 26.0, listening: 26.0 },
+      blink_interval_cv: 0.8, blink_close_s: 0.08, blink_closed_s: 0.03, blink_open_s: 0.17,
+      gaze_blink_max: 0.9, gaze_blink_half_deg: 30.0, gaze_blink_width_deg: 6.0, lid_per_deg_down: 0.01,
+      face_talking: { interval_mean_s: 0.8, mouth_probability: 0.1 },
+      face_listening: { interval_mean_s: 1.2, mouth_probability: 0.3 },
+      face_interval_cv: 0.5, mouth_below_eyes_m: 0.07, saccade_base_s: 0.025, saccade_per_deg_s: 0.0024,
+      microsaccade_rate_hz: 1.5, microsaccade_interval_cv: 0.5, microsaccade_mean_deg: 0.35, microsaccade_cv: 0.5,
+      microsaccade_max_deg: 1.0,
+    },
   });
 }
 
@@ -49,6 +61,8 @@ function deepFreeze(o) {
 // -- the field tree ----------------------------------------------------------------------
 
 const UNIT = new Range({ low: 0, high: 1, meaning: "a weight or rate" });
+const PER_MIN = new Range({ low: 0, high: 120 });
+const r = (low, high, lowOpen = false) => new Range({ low, high, lowOpen });
 const PATH_RULES = {
   "share.yaw_breakpoints_deg": new Range({ low: 0, high: 180, lowOpen: true }),
   "share.pitch_breakpoints_deg": new Range({ low: 0, high: 90, lowOpen: true }),
@@ -56,6 +70,24 @@ const PATH_RULES = {
   "share.beta": new Range({ low: 0, high: 1 }),
   "transition.eye_max_deg": new Range({ low: 0, high: 90, lowOpen: true }),
   "transition.eye_max_pitch_deg": new Range({ low: 0, high: 90, lowOpen: true }),
+  "eyes.interpupillary_distance_m": r(0, 0.2, true),
+  "eyes.blink_interval_cv": r(0, 5, true),
+  "eyes.blink_close_s": r(0, 1, true),
+  "eyes.blink_closed_s": r(0, 1),
+  "eyes.blink_open_s": r(0, 2, true),
+  "eyes.gaze_blink_max": r(0, 1),
+  "eyes.gaze_blink_half_deg": r(0, 180),
+  "eyes.gaze_blink_width_deg": r(0, 90, true),
+  "eyes.lid_per_deg_down": r(0, 1),
+  "eyes.face_interval_cv": r(0, 5, true),
+  "eyes.mouth_below_eyes_m": r(0, 0.2),
+  "eyes.saccade_base_s": r(0, 0.2),
+  "eyes.saccade_per_deg_s": r(0, 0.05),
+  "eyes.microsaccade_rate_hz": r(0, 10),
+  "eyes.microsaccade_interval_cv": r(0, 5, true),
+  "eyes.microsaccade_mean_deg": r(0, 2, true),
+  "eyes.microsaccade_cv": r(0, 5, true),
+  "eyes.microsaccade_max_deg": r(0, 2, true),
 };
 const NAME_RULES = {
   R: UNIT,
@@ -63,9 +95,12 @@ const NAME_RULES = {
   t0_motion_scale: new Range({ low: 0, high: 1, lowOpen: true }),
   t0_speech_db_per_halving: new Range({ low: 0, lowOpen: true }),
   eye_velocity_scale_deg: new Range({ low: 0, lowOpen: true }),
+  interval_mean_s: r(0.05, 60),
+  mouth_probability: r(0, 1),
 };
 const SUFFIX_RULES = [
   ["_per_deg_s", new Range({ low: 0 })],
+  ["_per_min", PER_MIN],
   ["_deg_s", new Range({ low: 0, lowOpen: true })],
   ["_s", new Range({ low: 0 })],
   ["_dbfs", new Range({ high: 0 })],
@@ -76,8 +111,11 @@ const SUFFIX_RULES = [
 
 function ruleFor(path) {
   if (path in PATH_RULES) return PATH_RULES[path];
-  const name = path.split(".").pop();
+  const parts = path.split(".");
+  const name = parts[parts.length - 1];
   if (name in NAME_RULES) return NAME_RULES[name];
+  // a rate per conversation state
+  if (parts.length >= 3 && parts[parts.length - 2].endsWith("_per_min")) return PER_MIN;
   for (const [suffix, rule] of SUFFIX_RULES) if (name.endsWith(suffix)) return rule;
   return new Range();
 }
@@ -126,6 +164,8 @@ function* boundPairs(node) {
 
 const UNCERTAINTY_KEYS = ["std", "ci95_low", "ci95_high", "identified"];
 const TOP_LEVEL_KEYS = ["format", "schema_version", "share", "transition", "attention", "uncertainty", "provenance"];
+// sections a file may leave out: they load with their defaults
+const OPTIONAL_TOP_LEVEL_KEYS = ["eyes"];
 const PROVENANCE_REQUIRED = ["tool_version", "created_utc"];
 const PROVENANCE_OPTIONAL = ["inputs", "counts", "residual_rms_deg", "solver", "goodness_of_fit", "notes", "extra"];
 const GOODNESS_VERDICTS = ["adequate", "inadequate"];
@@ -313,10 +353,12 @@ class ParamChecker extends Checker {
     if (version.big > BigInt(SCHEMA_VERSION))
       this.fail("schema_version", `${version.big} was written by a newer gazeshare (this one reads up to ${SCHEMA_VERSION}); upgrade gazeshare to read it`);
     if (version.big < 1n) this.fail("schema_version", `must be >= 1, got ${version.big}`);
-    this.obj(doc, "", { required: TOP_LEVEL_KEYS });
+    this.obj(doc, "", { required: TOP_LEVEL_KEYS, optional: OPTIONAL_TOP_LEVEL_KEYS });
     const tree = fieldTree();
     const params = {};
-    for (const [name, child] of Object.entries(tree.children)) params[name] = this.node(child, doc.get(name));
+    const paper = paperParams();
+    for (const [name, child] of Object.entries(tree.children))
+      params[name] = doc.has(name) ? this.node(child, doc.get(name)) : paper[name];
     const uncertainty = this.uncertainty(doc.get("uncertainty"));
     const provenance = this.provenance(doc.get("provenance"));
     return { params: deepFreeze(params), uncertainty, provenance };

@@ -71,7 +71,10 @@ export function runtimeStreams(seed) {
   return streams;
 }
 
-/** The controller's draws: ``decisions(n)`` uniforms, ``targets(k, n)`` integers in [0, k). */
+/**
+ * The controller's draws: ``decisions(n)`` uniforms, ``targets(k, n)`` integers in [0, k);
+ * ``streams`` holds every stream of the seed (the eyes draw from theirs).
+ */
 export class RandomStreams {
   constructor(seed = 0) {
     this.seed = seed;
@@ -92,11 +95,13 @@ export class RandomStreams {
 }
 
 /**
- * Draws recorded from another runtime, replayed in order (tests compare the controller's
- * rules apart from the generator). Throws when the recording runs out.
+ * Decision and target draws recorded from another runtime, replayed in order (tests compare
+ * the controller's rules apart from the generator); the eyes' streams are seed ``seed``'s.
+ * Throws when the recording runs out.
  */
 export class ReplayedStreams {
-  constructor(decisions, targets) {
+  constructor(decisions, targets, seed = 0) {
+    this.streams = runtimeStreams(seed);
     this.d = decisions;
     this.g = targets;
     this.i = 0;

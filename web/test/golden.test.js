@@ -12,7 +12,7 @@ import { test } from "node:test";
 import { fileURLToPath } from "node:url";
 import zlib from "node:zlib";
 import { ATTENTION_STATES, CONVERSATION_STATES, ReplayedStreams, TARGET_KINDS } from "../src/index.js";
-import { runCommand } from "../src/run.js";
+import { parseRunArgs, runCommand } from "../src/run.js";
 
 const HERE = path.dirname(fileURLToPath(import.meta.url));
 const ROOT = path.resolve(HERE, "../..");
@@ -25,7 +25,8 @@ function fullRows(c, rows) {
   for (let i = 0; i < c.n; i++) {
     const row = [c.t, CONVERSATION_STATES[c.conversationState], ATTENTION_STATES[c.attentionState[i]],
       TARGET_KINDS[c.targetKind[i]], c.targetM[3 * i], c.targetM[3 * i + 1], c.targetM[3 * i + 2],
-      c.attentionYawDeg[i], c.attentionPitchDeg[i], ...c.pose.subarray(7 * i, 7 * i + 7), c.R, c.L_s];
+      c.attentionYawDeg[i], c.attentionPitchDeg[i], ...c.pose.subarray(7 * i, 7 * i + 7), c.R, c.L_s,
+      ...c.eyeAngles.subarray(4 * i, 4 * i + 4), c.lidClosed[i]];
     rows.push(c.n > 1 ? [i, ...row] : row);
   }
 }
@@ -71,7 +72,7 @@ for (const name of cases) {
       try {
         const trace = path.join(tmp, "trace.csv");
         const rows = [];
-        const random = mode === "seeded" ? null : new ReplayedStreams(draws.decisions, draws.targets);
+        const random = mode === "seeded" ? null : new ReplayedStreams(draws.decisions, draws.targets, parseRunArgs(args).seed);
         runCommand([...args, "--trace", trace], { random, out: () => {}, onTick: (c) => fullRows(c, rows) });
         compare(name, rows, wantFull, columns);
         const got = fs.readFileSync(trace, "utf-8");

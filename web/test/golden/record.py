@@ -38,7 +38,7 @@ def _full_rows(c, rows):
         values = [c.t, CONVERSATION_STATES[c.conversation_state],
                   ATTENTION_STATES[c.attention_state[i]], TARGET_KINDS[c.target_kind[i]],
                   *c.target_m[i], c.attention_yaw_deg[i], c.attention_pitch_deg[i], *c.pose[i],
-                  c.R, c.L_s]
+                  c.R, c.L_s, *c.eye_angles_deg[i], c.lid_closed[i]]
         rows.append(([i] if c.n > 1 else []) + values)
 
 
