@@ -116,13 +116,20 @@ function frame() {
   const dt = Math.min(clock.getDelta(), 0.25);
   const { vrm, character } = state;
   if (vrm && character) {
-    const pose = character.update(dt);
+    const ticks = [];
+    const pose = character.update(dt, 0, probe ? (p) => ticks.push(p) : null);
     applyPose(vrm, pose);
     vrm.update(dt);
     renderer.render(scene, camera);
-    const audioTime = state.audio ? state.audio.context.currentTime : null;
-    log.push({ audioTime, ...pose, ...(probe ? eyeProbe() : {}) });
-    if (log.length > 20000) log.splice(0, 10000);
+    if (probe) {
+      // every tick, stamped on the audio clock (the frame's audio time less the tick's lag
+      // behind the frame's character time), the frame's pixels with its last tick
+      const audio = state.audio ? state.audio.context.currentTime : null;
+      const pixels = eyeProbe();
+      ticks.forEach((p, j) => log.push({ audioTime: audio === null ? null : audio - (character.time - p.t), ...p,
+        ...(j === ticks.length - 1 ? pixels : {}) }));
+      if (log.length > 40000) log.splice(0, 20000);
+    }
     document.getElementById("state").textContent =
       `${pose.conversation_state}  looking at: ${pose.attention_state === "user" ? "you" : pose.target_kind}\n` +
       `eyes ${pose.eye_yaw_deg.toFixed(1)}/${pose.eye_pitch_deg.toFixed(1)}  head ${pose.head_yaw_deg.toFixed(1)}/${pose.head_pitch_deg.toFixed(1)}`;

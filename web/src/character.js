@@ -86,8 +86,11 @@ export class Character {
     this.push(durationS === null ? { type: "character_speech", state } : { type: "character_speech", state, duration_s: durationS });
   }
 
-  /** Advance by ``dt`` seconds; returns the pose (the trace's fields) of ``character``. */
-  update(dt, character = 0) {
+  /**
+   * Advance by ``dt`` seconds; returns the pose (the trace's fields) of ``character``.
+   * ``onTick(pose)``, if given, sees the pose of every tick the frame time covers.
+   */
+  update(dt, character = 0, onTick = null) {
     if (!(dt >= 0 && Number.isFinite(dt))) throw new RangeError(`dt must be a finite number >= 0, got ${dt}`);
     const ctl = this.controller;
     this.time += dt;
@@ -98,6 +101,7 @@ export class Character {
       const due = [];
       while (this.queue.length && this.queue[0].t <= t) due.push(this.queue.shift());
       ctl.tick(due);
+      if (onTick) onTick(this.poseOf(character));
     }
     this.pose = this.poseOf(character);
     return this.pose;

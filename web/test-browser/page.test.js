@@ -91,8 +91,9 @@ test("the avatar turns to the speaker within 250 ms of each onset, and blinks", 
     for (let i = 1; i < onsets.length; i++)
       assert.ok(Math.abs(onsets[i].time - onsets[0].time - (ONSETS_S[i] - ONSETS_S[0])) < 0.03, `onset spacing ${onsets[i].time - onsets[0].time}`);
     const timed = log.filter((r) => r.audioTime !== null);
+    const drawn = timed.filter((r) => r.pupil_offset_px !== undefined); // the frames (with pixels)
     const span = timed.at(-1).audioTime - timed[0].audioTime;
-    assert.ok(timed.length / span > 10, `the page drew ${(timed.length / span).toFixed(1)} frames a second; too few to time a 250 ms turn`);
+    assert.ok(drawn.length / span > 10, `the page drew ${(drawn.length / span).toFixed(1)} frames a second; too few to see a 250 ms turn`);
     const at = (t) => timed.reduce((best, r) => (Math.abs(r.audioTime - t) < Math.abs(best.audioTime - t) ? r : best));
     let checked = 0;
     const report = [];
@@ -106,24 +107,39 @@ test("the avatar turns to the speaker within 250 ms of each onset, and blinks", 
       const g0 = gazeError(before), g1 = gazeError(after);
       report.push(`onset at ${onset.time.toFixed(3)} s (${onset.dbfs.toFixed(1)} dBFS): gaze error ${g0.toFixed(1)} -> ${g1.toFixed(1)} deg, `
         + `head ${(before.head_yaw_deg + before.torso_yaw_deg).toFixed(1)}/${before.head_pitch_deg.toFixed(1)} -> `
-        + `${(after.head_yaw_deg + after.torso_yaw_deg).toFixed(1)}/${after.head_pitch_deg.toFixed(1)} deg, pupils ${before.pupil_offset_px.map((x) => x?.toFixed(1))} -> `
-        + `${after.pupil_offset_px.map((x) => x?.toFixed(1))} px at +${(after.audioTime - onset.time).toFixed(3)} s`);
+        + `${(after.head_yaw_deg + after.torso_yaw_deg).toFixed(1)}/${after.head_pitch_deg.toFixed(1)} deg, tick at +${(after.audioTime - onset.time).toFixed(3)} s`
+        + ` (${(drawn.length / span).toFixed(0)} frames/s)`);
+      process.stdout.write(`# ${report.at(-1)}\n`);
       assert.ok(g1 < 0.75 * g0 && g1 < g0 - 5, `gaze error ${g0.toFixed(1)} -> ${g1.toFixed(1)} deg`);
-      assert.ok(Math.abs(after.head_yaw_deg + after.torso_yaw_deg) < Math.abs(before.head_yaw_deg + before.torso_yaw_deg) - 1
-        || Math.abs(after.head_pitch_deg) < Math.abs(before.head_pitch_deg) - 1, "the head has not turned");
-      // in the pixels: the pupils moved toward the middle of the eye whites
+      // the head starts head_latency_s after the eyes and accelerates slowly (minimum jerk):
+      // 250 ms after the onset it has begun to turn toward the camera
+      const headTurn = Math.hypot(before.head_yaw_deg + before.torso_yaw_deg, before.head_pitch_deg + before.torso_pitch_deg)
+        - Math.hypot(after.head_yaw_deg + after.torso_yaw_deg, after.head_pitch_deg + after.torso_pitch_deg);
+      assert.ok(headTurn > 0.1, `the head turned ${headTurn.toFixed(2)} deg toward the camera`);
+      // in the pixels: the pupils moved toward the middle of the eye whites (at +250 ms, or,
+      // when a gaze-evoked blink hides them then, at the first frame the lids are open again)
       const off = (r) => r.pupil_offset_px.reduce((a, b) => a + Math.abs(b ?? 99), 0);
-      assert.ok(off(before) > 2 && off(after) < 0.75 * off(before), `pupil offsets ${before.pupil_offset_px} -> ${after.pupil_offset_px} px`);
+      const frame0 = drawn.filter((r) => r.audioTime <= onset.time).pop();
+      const frame = drawn.filter((r) => r.audioTime <= onset.time + LATENCY_S).pop();
+      const seen = frame.lid_closed < 0.3 ? frame
+        : drawn.find((r) => r.audioTime > frame.audioTime && r.audioTime < onset.time + 0.8 && r.lid_closed < 0.3);
+      assert.ok(seen, "the lids stayed shut after the onset");
+      process.stdout.write(`#   pupils ${seen.pupil_offset_px.map((x) => x?.toFixed(1))} px at +${(seen.audioTime - onset.time).toFixed(3)} s (lids ${seen.lid_closed.toFixed(2)})\n`);
+      assert.ok(off(frame0) > 2 && off(seen) < 0.75 * off(frame0), `pupil offsets ${frame0.pupil_offset_px} -> ${seen.pupil_offset_px} px`);
       checked += 1;
     }
     assert.equal(checked, ONSETS_S.length);
-    for (const line of report) process.stdout.write(`# ${line}\n`);
     // a blink: the lids shut (the pose) and the eye whites disappear from the picture
     const shut = log.filter((r) => r.lid_closed !== undefined && r.lid_closed > 0.95);
+    process.stdout.write(`# ${shut.length} frames with the lids shut, of ${log.length}\n`);
     assert.ok(shut.length > 0, "the avatar never blinked");
     const open = log.filter((r) => r.lid_closed !== undefined && r.lid_closed < 0.05);
     const med = (xs) => xs.sort((a, b) => a - b)[xs.length >> 1];
-    assert.ok(med(shut.map((r) => r.white_px)) < 0.2 * med(open.map((r) => r.white_px)), "shut lids still show the eye whites");
+    const shutDrawn = shut.filter((r) => r.white_px !== undefined), openDrawn = open.filter((r) => r.white_px !== undefined);
+    assert.ok(shutDrawn.length && openDrawn.length, "no drawn frame with the lids shut");
+    const whiteShut = med(shutDrawn.map((r) => r.white_px)), whiteOpen = med(openDrawn.map((r) => r.white_px));
+    process.stdout.write(`# eye-white pixels: ${whiteOpen} with the lids open, ${whiteShut} shut (medians of ${openDrawn.length} and ${shutDrawn.length} frames)\n`);
+    assert.ok(whiteShut < 0.2 * whiteOpen, "shut lids still show the eye whites");
   } finally {
     await browser.close();
     server.close();

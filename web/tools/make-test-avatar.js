@@ -172,10 +172,10 @@ for (const side of ["left", "right"]) {
   part(`${side}_lower_leg`, bones[`${side}LowerLeg`], box([0, -0.21, 0], [0.09, 0.42, 0.09]), mDark);
   part(`${side}_foot`, bones[`${side}Foot`], box([0, -0.03, 0.04], [0.09, 0.06, 0.18]), mDark);
 }
-// eyelids: open they sit above the eyes in front of the face; the "blink" target moves
-// them down over the eyes
-const LID_W = 2.4 * EYE_R, LID_H = 2.3 * EYE_R;
-const lids = merge(...[1, -1].map((s) => box([s * EYE_X, EYE_Y + EYE_R + LID_H / 2 + 0.002, EYE_Z + EYE_R + 0.004], [LID_W, LID_H, 0.004])));
+// eyelids: open they sit above the eyes, a ridge on the face; the "blink" target moves them
+// down over the eyes, which they enclose (so a shut eye is hidden from the side too)
+const LID_W = 2.4 * EYE_R, LID_H = 2.3 * EYE_R, LID_D = 2.4 * EYE_R;
+const lids = merge(...[1, -1].map((s) => box([s * EYE_X, EYE_Y + EYE_R + LID_H / 2 + 0.002, EYE_Z + 0.1 * EYE_R], [LID_W, LID_H, LID_D])));
 const drop = EYE_R + LID_H / 2 + 0.002; // shut, the lid's centre is at the eye's centre
 const delta = lids.pos.map((_, i) => (i % 3 === 1 ? -drop : 0));
 const lidNode = part("eyelids", bones.head, lids, mLid, { name: "blink", delta });
