@@ -30,7 +30,7 @@ FITTED = ROOT / "tests/data/params/fitted_subject.json"
 MALFORMED = ROOT / "tests/data/params/malformed"
 
 pytestmark = pytest.mark.skipif(
-    NODE is None or not (WEB / "node_modules").is_dir() and not os.environ.get("GAZESHARE_REQUIRE_NODE"),
+    (NODE is None or not (WEB / "node_modules").is_dir()) and not os.environ.get("GAZESHARE_REQUIRE_NODE"),
     reason="Node.js and `npm ci` in web/ are needed for the JavaScript runtime's tests")
 
 
@@ -43,8 +43,13 @@ def _node(*args, env=None, timeout=300, check=True):
     return proc
 
 
+def _test_files(folder):
+    # explicit files: `node --test FOLDER` reads a folder differently across Node versions
+    return sorted(str(p.relative_to(ROOT)) for p in (WEB / folder).glob("*.test.js"))
+
+
 def test_node_test_suite():
-    _node("--test", "web/test/")
+    _node("--test", *_test_files("test"))
 
 
 def test_golden_traces_regenerated_by_the_python_cli(tmp_path):
@@ -305,3 +310,51 @@ def test_node_twin_refuses_as_the_python_command(tmp_path, args):
     assert (p.returncode, j.returncode) == (1, 1)
     assert j.stderr == p.stderr
     assert not list(tmp_path.iterdir())
+
+
+# -- the browser and the package -------------------------------------------------------------
+
+CHROMIUM = os.environ.get("GAZESHARE_CHROMIUM", "/usr/bin/chromium")
+
+
+@pytest.mark.skipif(not Path(CHROMIUM).exists() and not os.environ.get("GAZESHARE_REQUIRE_NODE"),
+                    reason="headless Chromium (/usr/bin/chromium) is needed for the browser test")
+def test_example_page_in_headless_chromium():
+    """The example page with the test avatar and a WAV microphone: eyes and head turn toward
+    the camera within 250 ms of each speech onset, and the avatar blinks (web/test-browser/)."""
+    proc = _node("--test", *_test_files("test-browser"), timeout=240, check=False)
+    assert proc.returncode == 0, proc.stdout[-6000:] + proc.stderr[-3000:]
+
+
+def test_test_avatar_is_what_the_script_builds(tmp_path):
+    out = tmp_path / "avatar.vrm"
+    _node("web/tools/make-test-avatar.js", out)
+    assert out.read_bytes() == (WEB / "examples/assets/gazeshare-test-avatar.vrm").read_bytes()
+
+
+def test_npm_pack_installs_and_imports_in_a_fresh_project(tmp_path):
+    npm = shutil.which("npm")
+    if npm is None:
+        pytest.skip("npm is needed to pack the JavaScript package")
+    packed = subprocess.run([npm, "pack", "--pack-destination", str(tmp_path), "--json"], cwd=WEB,
+                            capture_output=True, text=True, check=True, timeout=120)
+    tarball = tmp_path / json.loads(packed.stdout)[0]["filename"]
+    app = tmp_path / "app"
+    app.mkdir()
+    (app / "package.json").write_text('{"name": "app", "version": "1.0.0", "type": "module"}\n')
+    subprocess.run([npm, "install", "--offline", "--no-audit", "--no-fund", str(tarball)], cwd=app,
+                   capture_output=True, text=True, check=True, timeout=180)
+    (app / "main.js").write_text(
+        'import { Character, Controller, paperParams } from "gazeshare";\n'
+        'import { applyPose } from "gazeshare/vrm";\n'
+        'import { startVoiceActivity } from "gazeshare/vad";\n'
+        'const ch = new Character({ seed: 1 });\n'
+        'ch.update(0.5); ch.speechStart(-20); const p = ch.update(0.5);\n'
+        'console.log(JSON.stringify({ state: p.attention_state, listening: p.conversation_state,\n'
+        '  fns: [typeof applyPose, typeof startVoiceActivity, typeof Controller, typeof paperParams] }));\n')
+    run = _node(app / "main.js")
+    out = json.loads(run.stdout)
+    assert out == {"state": "user", "listening": "listening", "fns": ["function"] * 4}
+    twin = subprocess.run([npm, "exec", "--offline", "--", "gazeshare-run", "--cues", str(SHOP), "--seconds", "2"],
+                          cwd=app, capture_output=True, text=True, timeout=120)
+    assert twin.returncode == 0 and "120 ticks" in twin.stdout, twin.stdout + twin.stderr
