@@ -11,6 +11,7 @@ from ._controller import (
     TARGET_KINDS as TARGET_KINDS,
     Controller as Controller,
 )
+from ._eyes import BLINK_CAUSES as BLINK_CAUSES, EYE_FIELDS as EYE_FIELDS
 from ._cues import (
     BAD_CUE_KINDS as BAD_CUE_KINDS,
     CUE_TYPES as CUE_TYPES,

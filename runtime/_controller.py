@@ -342,6 +342,9 @@ class Controller:
             rows = (self.attention_state == 1) & (self.target_kind == K_USER)
             if rows.any():
                 self._set_target(rows, K_USER, p, 1.0, self._t0_track)
+        elif self.animate:  # the eyes follow (the distance, a small step); the head stays
+            self._pend_m[self._pend_user & (self._pend_t < math.inf)] = p  # not started yet
+            self._eyes.user_moved(self.t, tuple(p))
 
     def _gaze(self, cue):
         s = self.settings

@@ -117,7 +117,8 @@ class EyeLayer:
     (n,), :attr:`fixation_m` (n, 3), :attr:`blinks` (n, 2; counts by :data:`BLINK_CAUSES`).
     ``log`` (a list, or None) receives ``(t, character, kind, value)`` per event: ``shift``
     (its amplitude, degrees), ``blink`` (the cause's index), ``microsaccade`` (amplitude),
-    ``face_saccade`` (the index of :data:`FACE_FEATURES`).
+    ``face_saccade`` (the drawn index of :data:`FACE_FEATURES`; no movement when the eyes
+    are already there).
 
     One character is computed with ``math`` on floats, several with numpy over the rows
     that need it: the same formulas in the same order (equal to rounding, tested).
@@ -156,6 +157,7 @@ class EyeLayer:
         self._b_t0 = np.full(n, -_INF)
         self._next_event = np.full(n, _INF)
         self._busy = np.full(n, -_INF)  # a blink or saccade in flight until then
+        self._face_on = np.zeros(n, dtype=bool)
         self.wake_min = 0.0  # the next tick time at which some character needs an update
         # first draws, character by character: the first spontaneous interval (blinks), then
         # the first microsaccade interval (microsaccades)
@@ -247,6 +249,7 @@ class EyeLayer:
         if u < gaze_blink_probability(amplitude_deg, self.p) and t >= e.blink_end:
             self._blink(i, e, t, 1)
         e.face_on = bool(to_user)
+        self._face_on[i] = e.face_on
         if e.face_on:
             p = self.p
             e.face = (point,) + face_features_m(point, p.interpupillary_distance_m,
@@ -257,6 +260,22 @@ class EyeLayer:
             e.face_next = _INF
         self._schedule(i, e)
         self._set_busy(i, e, t)
+
+    def user_moved(self, t, point):
+        """The user's face point moved without a new shift (by less than the retarget
+        threshold): the eyes of those in mutual gaze follow it (vergence, the face features)
+        while the shift's direction, and so the head, stays."""
+        p = self.p
+        face = None
+        for i in np.flatnonzero(self._face_on).tolist():
+            e = self._eyes[i]
+            if face is None:
+                face = (point,) + face_features_m(point, p.interpupillary_distance_m,
+                                                  p.mouth_below_eyes_m)
+            e.face = face
+            f = face[e.feature]
+            self._set_fix(i, e, f, f, -_INF, 1.0)
+            self._set_busy(i, e, t)
 
     # -- per tick --------------------------------------------------------------------------
     def _blink(self, i, e, t, cause):
@@ -293,7 +312,7 @@ class EyeLayer:
             if t >= e.next_event:
                 self._events(0, e, t)
             if moving or e.busy > t - self.dt:
-                self._pose_one(e, t, pose[0].tolist())
+                self._pose_one(0, e, t, pose[0].tolist())
             self.wake_min = t if e.busy > t else e.next_event
             return
         for i in np.flatnonzero(self._next_event <= t).tolist():
@@ -330,7 +349,9 @@ class EyeLayer:
         u2 = rng.uniform()
         feature = 3 if u1 < scan.mouth_probability else (1 if u2 < 0.5 else 2)
         e.face_next = self._face_interval(t)
-        if feature == e.feature:
+        if self.log is not None:
+            self.log.append((t, i, "face_saccade", feature))
+        if feature == e.feature:  # already there: the fixation goes on
             return
         w = smoothstep((t - e.f_t0) / e.f_d)
         now = e.f1 if w >= 1.0 else _lerp3(e.f0, e.f1, w)
@@ -341,11 +362,9 @@ class EyeLayer:
         e.feature = feature
         self._set_fix(i, e, now, new, t, d)
         self._set_busy(i, e, t + d)
-        if self.log is not None:
-            self.log.append((t, i, "face_saccade", feature))
 
-    def _pose_one(self, e, t, pose):
-        """The one-character path (floats): per-eye angles and the lids of row 0."""
+    def _pose_one(self, i, e, t, pose):
+        """The one-character path (floats): per-eye angles and the lids of row ``i``."""
         eye_yaw, eye_pitch, head_yaw, _, torso_yaw, _, root_yaw = pose
         w = smoothstep((t - e.f_t0) / e.f_d)
         f = e.f1 if w >= 1.0 else _lerp3(e.f0, e.f1, w)
@@ -354,19 +373,19 @@ class EyeLayer:
         if key != e.corr_key:  # vergence only changes with the head's yaw or the fixation
             e.corr_key = key
             e.corr = self._vergence(e.tdir, f, psi_deg * _RAD)
-            self.fixation_m[0] = f
+            self.fixation_m[i] = f
         cyl, cpl, cyr, cpr = e.corr
         w = smoothstep((t - e.m_t0) / e.m_d)
         my, mp = e.m1 if w >= 1.0 else _lerp2(e.m0, e.m1, w)
         eye_yaw += my
         eye_pitch += mp
         left_pitch, right_pitch = eye_pitch + cpl, eye_pitch + cpr
-        self.angles_deg[0] = (eye_yaw + cyl, left_pitch, eye_yaw + cyr, right_pitch)
+        self.angles_deg[i] = (eye_yaw + cyl, left_pitch, eye_yaw + cyr, right_pitch)
         p = self.p
         b = blink_closure(t - e.b_t0, p.blink_close_s, p.blink_closed_s, p.blink_open_s)
         down = -(0.5 * (left_pitch + right_pitch)) * p.lid_per_deg_down
         down = 0.0 if down <= 0.0 else (1.0 if down >= 1.0 else down)
-        self.lid_closed[0] = b + (1.0 - b) * down
+        self.lid_closed[i] = b + (1.0 - b) * down
 
     def _vergence(self, tdir, f, psi):
         """(left yaw, left pitch, right yaw, right pitch) to add to the cyclopean eye: each

@@ -28,7 +28,7 @@ def test_run_replay_end_to_end(tmp_path, capsys):
     assert "user_gaze 255" in line and "asr 2" in line and "bad cues skipped: 0" in line
     with open(trace, newline="") as fh:
         rows = list(csv.reader(fh))
-    assert len(rows) == 1255 and rows[0][0] == "t" and rows[0][-1] == "L_s"
+    assert len(rows) == 1255 and rows[0][0] == "t" and rows[0][-1] == "lid_closed"
     assert bvh.read_text().count("\n") > 1254 and png.stat().st_size > 10_000
 
 

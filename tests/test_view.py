@@ -31,13 +31,13 @@ def _chain_rotation(row, upto):
     """World rotation of a joint from a trace row, composed with scipy (an independent
     reference for the view's quaternion code): root yaw, then per joint Ry(yaw) Rx(-pitch)
     with the layering shares (spine/chest 0.4/0.6 of the torso, neck/head 0.4/0.6 of the
-    head, the eye angle on the eyes)."""
+    head, each eye its own angles)."""
     chain = [("root", row["root_yaw_deg"], 0.0),
              ("spine", 0.4 * row["torso_yaw_deg"], 0.4 * row["torso_pitch_deg"]),
              ("chest", 0.6 * row["torso_yaw_deg"], 0.6 * row["torso_pitch_deg"]),
              ("neck", 0.4 * row["head_yaw_deg"], 0.4 * row["head_pitch_deg"]),
              ("head", 0.6 * row["head_yaw_deg"], 0.6 * row["head_pitch_deg"]),
-             ("eye_left", row["eye_yaw_deg"], row["eye_pitch_deg"])]
+             ("eye_left", row["eye_left_yaw_deg"], row["eye_left_pitch_deg"])]
     r = Rotation.identity()
     for name, yaw, pitch in chain:
         r = r * Rotation.from_euler("YX", [yaw, -pitch], degrees=True)
@@ -151,16 +151,28 @@ def test_settled_gaze_ray_points_at_the_target(weapon_shop_trace):
         if abs(gaze_yaw - row["attention_yaw_deg"]) + abs(gaze_pitch -
                                                           row["attention_pitch_deg"]) > 0.2:
             continue  # moving
-        r, _ = s["eye_world"]
+        r, eye_m = s["eye_world"]
         ray = r.apply([0.0, 0.0, 1.0])
-        # the attention direction is measured from the eyes at rest (the origin); the split
-        # over joints composes to it to first order in the angles
-        to_target = s["target"] / np.linalg.norm(s["target"])
+        # the left eye looks at the target from where it is (vergence); the split over
+        # joints composes to the attention direction to first order in the angles
+        to_target = s["target"] - eye_m
+        to_target /= np.linalg.norm(to_target)
         angle = math.degrees(math.acos(min(1.0, float(np.dot(ray, to_target)))))
+        # the eyes' own saccades ride on top (the user's eyes and mouth, microsaccades): the
+        # left eye's angles less the cyclopean eye and the vergence toward the target
+        psi = math.radians(row["head_yaw_deg"] + row["torso_yaw_deg"] + row["root_yaw_deg"])
+        ex, ez = 0.0315 * math.cos(psi), -0.0315 * math.sin(psi)
+        tx, ty, tz = s["target"]
+        vy = math.degrees(math.atan2(tx - ex, tz - ez) - math.atan2(tx, tz))
+        vp = math.degrees(math.atan2(ty, math.hypot(tx - ex, tz - ez))
+                          - math.atan2(ty, math.hypot(tx, tz)))
+        angle -= math.hypot(row["eye_left_yaw_deg"] - row["eye_yaw_deg"] - vy,
+                            row["eye_left_pitch_deg"] - row["eye_pitch_deg"] - vp)
         # (exact for yaw alone or pitch alone; looking down at the counter, yaw 27 and
-        # pitch -42 deg, the composition is 2.7 deg off)
+        # pitch -42 deg, the composition is 2.7 deg off for the cyclopean eye, up to 4.2 deg
+        # for the left eye, which turns further toward the near counter)
         small = min(abs(row["attention_yaw_deg"]), abs(row["attention_pitch_deg"])) < 3.0
-        assert angle < (0.3 if small else 4.0), (k, angle, row["attention_yaw_deg"],
+        assert angle < (0.3 if small else 4.5), (k, angle, row["attention_yaw_deg"],
                                                  row["attention_pitch_deg"])
         checked += 1
     assert checked >= 3
@@ -183,7 +195,10 @@ def test_bvh_replay_gives_the_trace_angles(tmp_path):
     assert r.returncode == 0, r.stderr
     a, b = read_trace(trace), read_bvh(bvh)
     assert len(a.t) == len(b.t)
-    np.testing.assert_allclose(b.pose, a.pose, atol=2e-3)
+    np.testing.assert_allclose(b.pose[:, 2:], a.pose[:, 2:], atol=2e-3)
+    np.testing.assert_allclose(b.eyes, a.eyes, atol=2e-3)  # each eye its own rotation
+    np.testing.assert_allclose(b.pose[:, :2], 0.5 * (a.eyes[:, 0:2] + a.eyes[:, 2:4]),
+                               atol=2e-3)  # the eye: the two eyes' mean
     np.testing.assert_allclose(b.t, a.t, atol=1e-5)  # the trace keeps 6 decimals
 
 
@@ -335,7 +350,7 @@ def test_demo_folder_side_by_side(tmp_path):
         view.show(t)
         for rec, stage in zip(recs, view.stages):
             row = rec.index_at(t)
-            for n, q in local_rotations(rec.pose[row]).items():
+            for n, q in local_rotations(rec.pose[row], rec.eyes[row]).items():
                 np.testing.assert_allclose(stage.joints[n].wxyz, q, atol=1e-12)
         label = view.cue_labels[0]
         assert label.visible and label.text == "speech onset"  # shown as it happens
@@ -379,7 +394,7 @@ def test_busy_port_bad_file_and_missing_browser_are_one_line(tmp_path):
         assert list(tmp_path.iterdir()) == []  # refused before the demo wrote anything
     bad = tmp_path / "bad.csv"
     bad.write_text(",".join(TRACE_COLUMNS) + "\n0.0,idle,user,user,0,0,1.6,0,0,x,0,0,0,0,0,0,"
-                   "0.5,1\n")
+                   "0.5,1,0,0,0,0,0\n")
     line = _one_error_line(_view([str(bad), "--serve", "127.0.0.1:0", "--seconds", "1"],
                                  tmp_path))
     assert "bad.csv: line 2: column 'eye_yaw_deg'" in line
@@ -535,7 +550,7 @@ def _head_trace(path, seconds=12.0, turn_s=2.0, rate=30.0):
             x, z = 1.6 * math.sin(math.radians(yaw)), 1.6 * math.cos(math.radians(yaw))
             w.writerow([f"{t:.6f}", "idle", "user", "user", f"{x:.4f}", "0", f"{z:.4f}",
                         f"{yaw:.4f}", "0", "0", "0", f"{yaw:.4f}", "0", "0", "0", "0", "0.5",
-                        "1"])
+                        "1", "0", "0", "0", "0", "0"])
 
 
 def test_replay_in_a_real_browser(tmp_path):

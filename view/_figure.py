@@ -4,7 +4,8 @@ Numpy only (no viser): the browser scene, the tests and any other renderer share
 chain is the runtime's recording skeleton (:func:`gazeshare.runtime.character_skeleton`) and
 its layering (:func:`gazeshare.runtime.joint_yaw_pitch_deg`): root yaw on the feet, the
 torso angle split over spine (40 %) and chest (60 %), the head angle over neck (40 %) and
-head (60 %), the eye angle on both eyes. Each joint's local rotation is ``Ry(yaw) @
+head (60 %), the eye angle on both eyes (or each eye its own, from the trace's per-eye
+columns). Each joint's local rotation is ``Ry(yaw) @
 Rx(-pitch)`` in its parent's frame, the character frame being +x to the character's left,
 +y up, +z forward (toward the user), yaw positive to the left and pitch positive up.
 
@@ -65,10 +66,11 @@ class FigureGeometry:
         return -self.rest_eyes_m
 
 
-def local_rotations(pose) -> dict:
+def local_rotations(pose, eyes=None) -> dict:
     """Local rotation quaternions ``(w, x, y, z)`` of every figure joint for ``pose``
-    (the seven angles of a trace row: eye, head, torso yaw/pitch, root yaw)."""
-    yp = joint_yaw_pitch_deg(np.asarray(pose, dtype=float))
+    (the seven angles of a trace row: eye, head, torso yaw/pitch, root yaw), each eye with
+    its own angles when ``eyes`` (left yaw, left pitch, right yaw, right pitch) is given."""
+    yp = joint_yaw_pitch_deg(np.asarray(pose, dtype=float), eyes)
     q = quat_from_yaw_pitch(yp[:, 0], yp[:, 1])
     ident = np.array([1.0, 0.0, 0.0, 0.0])
     return {name: (ident if row is None else q[row]) for name, row in _ROW.items()}
@@ -90,10 +92,11 @@ def quat_mul(a, b) -> np.ndarray:
                      aw * bz + ax * by - ay * bx + az * bw])
 
 
-def world_transforms(pose, geometry: FigureGeometry, origin_m=(0.0, 0.0, 0.0)) -> dict:
+def world_transforms(pose, geometry: FigureGeometry, origin_m=(0.0, 0.0, 0.0),
+                     eyes=None) -> dict:
     """Each joint's world rotation and position, ``{name: (wxyz, position_m)}``, in the
     character frame shifted by ``origin_m`` (side-by-side figures)."""
-    local = local_rotations(pose)
+    local = local_rotations(pose, eyes)
     out = {}
     for name, parent, _ in CHAIN:
         if parent is None:
@@ -105,7 +108,7 @@ def world_transforms(pose, geometry: FigureGeometry, origin_m=(0.0, 0.0, 0.0)) -
     return out
 
 
-def gaze_direction(pose, geometry: FigureGeometry) -> np.ndarray:
-    """Unit direction of the eyes' line of sight (their local +z) in the character frame."""
-    q, _ = world_transforms(pose, geometry)["eye_left"]
+def gaze_direction(pose, geometry: FigureGeometry, eyes=None, eye="eye_left") -> np.ndarray:
+    """Unit direction of an eye's line of sight (its local +z) in the character frame."""
+    q, _ = world_transforms(pose, geometry, eyes=eyes)[eye]
     return quat_rotate(q, (0.0, 0.0, 1.0))

@@ -64,7 +64,8 @@ class ViewSink:
             i = self.character
             self.snap = (c.t, c.pose[i].copy(), c.conversation_state, int(c.attention_state[i]),
                          int(c.target_kind[i]), c.target_m[i].copy(), c.R, c.L_s,
-                         c.user_face_m, c.motion_point_m, c.joint_point_m, c.events)
+                         c.user_face_m, c.motion_point_m, c.joint_point_m, c.events,
+                         c.eye_angles_deg[i].copy(), float(c.lid_closed[i]))
 
     def close(self, ok=True):
         self.ended = True
@@ -80,12 +81,13 @@ def frame_from_snapshot(snap) -> tuple:
     """(:class:`Frame`, the controller's event list or None) from a :class:`ViewSink` slot."""
     from gazeshare.runtime import ATTENTION_STATES, CONVERSATION_STATES, TARGET_KINDS
 
-    (t, pose, conv, att, kind, target, R, L_s, face, motion, joint, events) = snap
+    (t, pose, conv, att, kind, target, R, L_s, face, motion, joint, events, eyes, lid) = snap
     frame = Frame(t=float(t), pose=np.asarray(pose), conversation_state=CONVERSATION_STATES[conv],
                   attention_state=ATTENTION_STATES[att], target_kind=TARGET_KINDS[kind],
                   target_m=tuple(target), R=float(R), L_s=float(L_s), user_face_m=tuple(face),
                   motion_m=None if motion is None else tuple(motion),
-                  joint_m=None if joint is None else tuple(joint))
+                  joint_m=None if joint is None else tuple(joint), eyes=np.asarray(eyes),
+                  lid_closed=float(lid))
     return frame, events
 
 

@@ -37,6 +37,8 @@ class Recording:
     L_s: np.ndarray | None = None
     events: list = field(default_factory=list)
     events_from: str = ""  # where the events come from, shown to the user
+    eyes: np.ndarray | None = None  # (n, 4) per-eye yaw/pitch (EYE_FIELDS)
+    lid_closed: np.ndarray | None = None  # (n,)
     source: str = ""
     character: int = 0
 
@@ -77,6 +79,10 @@ class Recording:
                     f.joint_m = f.target_m
         if self.R is not None:
             f.R, f.L_s = float(self.R[i]), float(self.L_s[i])
+        if self.eyes is not None:
+            f.eyes = self.eyes[i]
+        if self.lid_closed is not None:
+            f.lid_closed = float(self.lid_closed[i])
         return f
 
     def events_until(self, t_s: float) -> list:
@@ -101,7 +107,11 @@ def read_trace(path, character=0) -> Recording:
 def read_trace_characters(path) -> list:
     """Every character's :class:`Recording` in a trace CSV (one without a ``character``
     column has one)."""
-    from gazeshare.runtime import TRACE_COLUMNS
+    from gazeshare.runtime import EYE_FIELDS, TRACE_COLUMNS
+
+    # traces written before the eyes (no per-eye columns) replay with both eyes alike
+    eye_columns = EYE_FIELDS + ("lid_closed",)
+    required = tuple(c for c in TRACE_COLUMNS if c not in eye_columns)
 
     path = Path(path)
     try:
@@ -116,14 +126,17 @@ def read_trace_characters(path) -> list:
             if header is None:
                 raise InputError(f"{path}: empty file, expected a trace CSV header")
             header = [h.strip() for h in header]
-            missing = [c for c in TRACE_COLUMNS if c not in header]
+            missing = [c for c in required if c not in header]
             if missing:
                 raise InputError(f"{path}: line 1: not a gazeshare trace: no column "
                                  f"'{missing[0]}' (a trace has {', '.join(TRACE_COLUMNS)})")
             col = {name: header.index(name) for name in header}
             char = col.get("character")
+            with_eyes = all(c in col for c in eye_columns)
             num_cols = ["t"] + list(POSE_COLUMNS) + ["target_x_m", "target_y_m", "target_z_m",
                                                     "R", "L_s"]
+            if with_eyes:
+                num_cols += list(eye_columns)
             for lineno, row in enumerate(reader, start=2):
                 if not row or (len(row) == 1 and not row[0].strip()):
                     continue
@@ -171,7 +184,9 @@ def read_trace_characters(path) -> list:
         _check_states(path, states, lines)
         name = path.stem if len(by_char) == 1 else f"{path.stem}: character {who}"
         rec = Recording(name=name, t=a[:, 0], pose=a[:, 1:8], states=states,
-                        target_m=a[:, 8:11], R=a[:, 11], L_s=a[:, 12], source=str(path))
+                        target_m=a[:, 8:11], R=a[:, 11], L_s=a[:, 12], source=str(path),
+                        eyes=a[:, 13:17] if with_eyes else None,
+                        lid_closed=a[:, 17] if with_eyes else None)
         rec.character = who
         rec.events = events_from_trace(rec)
         rec.events_from = "derived from the trace's states (a trace has no cue log)"
@@ -222,7 +237,8 @@ _BVH_JOINTS = ("Hips", "Spine", "Chest", "Neck", "Head", "LeftEye", "RightEye")
 def read_bvh(path) -> Recording:
     """A BVH recording written by ``gazeshare run --bvh`` / ``demo`` (its skeleton: Hips >
     Spine > Chest > Neck > Head > LeftEye, RightEye; yaw = Yrotation, pitch = -Xrotation);
-    the seven angles are the sums of each split pair. Other skeletons are refused."""
+    the seven angles are the sums of each split pair, each eye its own angles (the pose's
+    eye: their mean). Other skeletons are refused."""
     path = Path(path)
     try:
         lines = path.read_text(encoding="utf-8").splitlines()
@@ -278,16 +294,17 @@ def read_bvh(path) -> Recording:
         k = at.get((joint, c))
         return m[:, k] if k is not None else np.zeros(len(m))
 
+    eyes = np.stack([ch("LeftEye", "Yrotation"), -ch("LeftEye", "Xrotation"),
+                     ch("RightEye", "Yrotation"), -ch("RightEye", "Xrotation")], axis=1)
     pose = np.zeros((len(m), 7))
-    pose[:, 0] = ch("LeftEye", "Yrotation")
-    pose[:, 1] = -ch("LeftEye", "Xrotation")
+    pose[:, 0:2] = 0.5 * (eyes[:, 0:2] + eyes[:, 2:4])  # the eye: between the two
     pose[:, 2] = ch("Neck", "Yrotation") + ch("Head", "Yrotation")
     pose[:, 3] = -(ch("Neck", "Xrotation") + ch("Head", "Xrotation"))
     pose[:, 4] = ch("Spine", "Yrotation") + ch("Chest", "Yrotation")
     pose[:, 5] = -(ch("Spine", "Xrotation") + ch("Chest", "Xrotation"))
     pose[:, 6] = ch("Hips", "Yrotation")
     return Recording(name=path.stem, t=np.arange(len(m)) * dt, pose=pose, source=str(path),
-                     events_from="none: a BVH file has the motion only")
+                     events_from="none: a BVH file has the motion only", eyes=eyes)
 
 
 # -- cue log --------------------------------------------------------------------------------
@@ -298,7 +315,8 @@ class _Recorder:
 
     def write(self, c):
         self.rows.append((c.t, c.pose[0].copy(), c.conversation_state, int(c.attention_state[0]),
-                          int(c.target_kind[0]), c.target_m[0].copy(), c.R, c.L_s))
+                          int(c.target_kind[0]), c.target_m[0].copy(), c.R, c.L_s,
+                          c.eye_angles_deg[0].copy(), float(c.lid_closed[0])))
 
     def close(self, ok=True):
         pass
@@ -328,6 +346,8 @@ def replay_cue_log(path, *, params=None, scene=None, rate_hz=60.0, seed=0, react
                      states=states, target_m=np.array([r[5] for r in rec.rows]),
                      R=np.array([r[6] for r in rec.rows]), L_s=np.array([r[7] for r in rec.rows]),
                      events=list(ctl.events), source=str(path),
+                     eyes=np.array([r[8] for r in rec.rows]),
+                     lid_closed=np.array([r[9] for r in rec.rows]),
                      events_from="the controller, replaying the cue log "
                      f"({'reactive' if reactive else 'recognition only'}, seed {seed})")
 

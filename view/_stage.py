@@ -30,6 +30,7 @@ _POI = (150, 150, 150)
 _KIND_COLOURS = {"user": (40, 170, 60), "idle": (120, 120, 120), "motion": (240, 130, 20),
                  "joint": (150, 60, 200), "aversion": (60, 120, 200)}
 GAZE_RAY_M = 1.4
+_LID_H = 0.045  # the lid's height: it covers the eye ball (radius 0.021) when shut
 
 
 @dataclass
@@ -47,6 +48,8 @@ class Frame:
     user_face_m: tuple | None = None
     motion_m: tuple | None = None  # the motion location while the motion rule holds
     joint_m: tuple | None = None  # the joint-attention region while it holds
+    eyes: np.ndarray | None = None  # (4,) per-eye yaw/pitch (EYE_FIELDS); None: both = pose's
+    lid_closed: float = 0.0  # 0 open .. 1 shut
 
 
 class Stage:
@@ -62,6 +65,7 @@ class Stage:
         self.joints = {}
         self._last = {}
         self._pose = None
+        self._lid_rest = {}
         self._build_room(title)
         self._build_figure()
 
@@ -143,14 +147,30 @@ class Stage:
             api.add_icosphere(f"{e}/pupil", radius=0.0085, color=_PUPIL, subdivisions=1,
                               position=(0.0, 0.0, 0.018))
             api.add_line_segments(f"{e}/gaze", ray, _GAZE, thickness=0.004)
+        # the upper lids hang from the head (they do not turn with the eyes): a skin-coloured
+        # shell above each eye, lowered over it as the lids close
+        self.lids = {}
+        for eye in ("eye_left", "eye_right"):
+            x, y, z = (float(v) for v in g.offsets[eye])
+            self._lid_rest[eye] = (x, y, z + 0.012)
+            self.lids[eye] = api.add_box(f"{head}/lid_{eye}", _SKIN, (0.05, _LID_H, 0.022),
+                                         position=self._lid_position(eye, 0.0))
+
+    def _lid_position(self, eye, closed):
+        """The lid's centre: just above the eye when open, over it when shut."""
+        x, y, z = self._lid_rest[eye]
+        return (x, y + _LID_H * (1.0 - float(closed)), z)
 
     # -- showing a frame ------------------------------------------------------------------
     def show(self, f: Frame) -> None:
         pose = np.asarray(f.pose, dtype=float)
-        if self._pose is None or not np.array_equal(pose, self._pose):  # settled: no work
-            self._pose = pose.copy()
-            for name, q in local_rotations(pose).items():
+        shown = pose if f.eyes is None else np.concatenate([pose, np.asarray(f.eyes, float)])
+        if self._pose is None or not np.array_equal(shown, self._pose):  # settled: no work
+            self._pose = shown.copy()
+            for name, q in local_rotations(pose, f.eyes).items():
                 self._set(self.joints[name], "wxyz", q)
+        for eye, lid in self.lids.items():
+            self._set(lid, "position", self._lid_position(eye, f.lid_closed))
         if f.user_face_m is not None:
             self._set(self.user, "position", self._p(*f.user_face_m))
         if f.target_m is not None:
