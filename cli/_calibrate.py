@@ -31,6 +31,20 @@ def _degrees(text):
     return value
 
 
+def _states(text):
+    from gazeshare.model import CONVERSATION_STATES
+
+    if text == "all":
+        return CONVERSATION_STATES
+    states = tuple(s.strip() for s in text.split(",") if s.strip())
+    bad = [s for s in states if s not in CONVERSATION_STATES]
+    if bad or not states:
+        raise argparse.ArgumentTypeError(
+            f"unknown conversation state {bad[0] if bad else text!r} (expected "
+            f"{', '.join(CONVERSATION_STATES)} or all)")
+    return states
+
+
 def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("data", nargs="*", metavar="DATA",
                         help="measurement tables (.csv/.parquet; docs/conventions.md), folders "
@@ -73,6 +87,10 @@ def configure(parser: argparse.ArgumentParser) -> None:
                         "torso at the shift's start (default 10)")
     parser.add_argument("--loss", choices=("huber", "cauchy", "linear"), default="huber",
                         help="robust loss (default huber)")
+    parser.add_argument("--blink-states", type=_states, default="all", metavar="STATES",
+                        help="conversation states whose spontaneous blink rate the recordings' "
+                        "blink events give (comma list of idle, speaking_start, speaking, "
+                        "speaking_end, listening, or 'all'; default all)")
     parser.add_argument("--no-figures", action="store_true", help="skip the PNG figures")
     parser.add_argument("--quiet", action="store_true", help="no progress bar or summary")
     from ._overwrite import add_force
@@ -135,10 +153,14 @@ def _run(args, worker) -> int:
                            on_share_fit=worker.prefetch if worker is not None else None)
         out = write_calibration(result, args.out, figures=not args.no_figures,
                                 progress=progress, replace=True, worker=worker)
+        blink_lines = _blinks(args, out)
     finally:
         if bar is not None:
             bar.close()
     record_folder(out)
+    if not args.quiet:
+        for line in blink_lines:
+            print(line)
     from gazeshare.fitting._output import inadequate_units
 
     failed = [str(u) for u, f in zip(result.ids, result.failed) if f] \
@@ -186,3 +208,14 @@ def _run(args, worker) -> int:
             print(f"start position: {st['left_out']} of {st['trials']} trials left out (not "
                   f"starting near rest, {st['max_start_deg']:g} deg; --all-starts keeps them)")
     return 0
+
+
+def _blinks(args, out):
+    """The eyes section from the recordings' blink events (fitting/_blinks.py), if any."""
+    if not args.data:
+        return []
+    from gazeshare.fitting._blinks import estimate_blinks, write_blink_estimates
+
+    estimates = estimate_blinks(args.data, format=args.format)
+    return [f"eyes: {line}" for line in write_blink_estimates(out, estimates,
+                                                              states=args.blink_states)]

@@ -116,7 +116,9 @@ class EyeLayer:
     After :meth:`update`: :attr:`angles_deg` (n, 4; :data:`EYE_FIELDS`), :attr:`lid_closed`
     (n,), :attr:`fixation_m` (n, 3), :attr:`blinks` (n, 2; counts by :data:`BLINK_CAUSES`).
     ``log`` (a list, or None) receives ``(t, character, kind, value)`` per event: ``shift``
-    (its amplitude, degrees), ``blink`` (the cause's index), ``microsaccade`` (amplitude),
+    (its amplitude, degrees), ``blink`` (the cause's index), ``blink_merged`` (a spontaneous
+    blink due while the lids were already in a blink: counted, no second closure),
+    ``microsaccade`` (amplitude),
     ``face_saccade`` (the drawn index of :data:`FACE_FEATURES`; no movement when the eyes
     are already there).
 
@@ -291,11 +293,13 @@ class EyeLayer:
         """Character ``i``'s due events, in this order: spontaneous blink, microsaccade,
         face saccade."""
         if t >= e.blink_next:
-            if t < e.blink_end:  # due during a blink: right after it
-                e.blink_next = e.blink_end
+            if t < e.blink_end:  # due during a blink: merged with it (the lids are closing)
+                self.blinks[i, 0] += 1
+                if self.log is not None:
+                    self.log.append((t, i, "blink_merged", 0))
             else:
                 self._blink(i, e, t, 0)
-                e.blink_next = self._blink_interval(t)
+            e.blink_next = self._blink_interval(t)
         if t >= e.micro_next:
             self._microsaccade(i, e, t)
         if t >= e.face_next:

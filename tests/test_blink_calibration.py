@@ -1,0 +1,105 @@
+"""Blink statistics from recordings with blink events (fitting/_blinks.py): the estimator
+recovers the runtime's own blink parameters from a simulated session, and writes them to the
+eyes section of calibrated parameter files."""
+
+import json
+import math
+
+import numpy as np
+import pytest
+
+from gazeshare.fitting._blinks import (
+    BANDS_DEG,
+    BlinkEvents,
+    estimate_blinks,
+    estimate_from_arrays,
+    write_blink_estimates,
+)
+from gazeshare.model import load_params, paper_params, save_params
+from gazeshare.runtime import Controller, default_scene
+from gazeshare.runtime._eyes import gaze_blink_probability
+
+DATA = "/work/shared/data/pupil_invisible_trampoline_01"
+
+
+@pytest.fixture(scope="module")
+def simulated():
+    """15 simulated minutes of the idle character: its gaze (the pose) and its blinks."""
+    p = paper_params()
+    ctl = Controller(p, default_scene(), seed=11, record_eyes=True)
+    n = int(15 * 60 * 60)
+    t = np.arange(n) / 60.0
+    yaw, pitch = np.empty(n), np.empty(n)
+    for k in range(n):
+        ctl.tick()
+        q = ctl.pose[0]
+        yaw[k] = q[0] + q[2] + q[4] + q[6]
+        pitch[k] = q[1] + q[3] + q[5]
+    e = p.eyes
+    length = e.blink_close_s + e.blink_closed_s + e.blink_open_s
+    starts = np.array([t0 for t0, _, kind, _ in ctl.eye_log if kind == "blink"])
+    events = BlinkEvents("sim", starts, starts + length)
+    return ctl, t, yaw, pitch, events
+
+
+def test_the_estimator_recovers_the_runtime_blink_parameters(simulated):
+    ctl, t, yaw, pitch, events = simulated
+    est = estimate_from_arrays("sim", "sim", t, yaw, pitch, events, bootstrap=50)
+    e = ctl.params.eyes
+    lo, hi = est.rate_ci95
+    assert lo <= e.blink_rate_per_min.idle <= hi, est.rate_ci95
+    assert est.rate_per_min == pytest.approx(17.0, rel=0.15)
+    assert est.blinks == len(events.start_s) and est.shifts > 500
+    # per band: the runtime's probability (a shift blinks when the lids are free)
+    length = e.blink_close_s + e.blink_closed_s + e.blink_open_s
+    last, expect = -math.inf, []
+    for t0, _, kind, v in ctl.eye_log:
+        if kind == "shift":
+            expect.append((v, gaze_blink_probability(v, e) if t0 >= last + length else 0.0))
+        elif kind == "blink":
+            last = t0
+    amp, prob = np.array(expect).T
+    checked = 0
+    for (a, b), band in zip(BANDS_DEG, est.bands):
+        if band["shifts"] < 50:
+            continue
+        want = prob[(amp >= a) & (amp < b)].mean()
+        assert band["ci95_low"] - 0.05 <= want <= band["ci95_high"] + 0.05, (band, want)
+        checked += 1
+    assert checked >= 2
+
+
+def test_blink_estimates_go_to_the_eyes_section(tmp_path, simulated):
+    ctl, t, yaw, pitch, events = simulated
+    est = estimate_from_arrays("sim", "sim", t, yaw, pitch, events, bootstrap=20)
+    save_params(tmp_path / "params.json", paper_params())
+    lines = write_blink_estimates(tmp_path, [est], states=("idle", "listening"))
+    pf = load_params(tmp_path / "params.json")
+    assert pf.params.eyes.blink_rate_per_min.idle == pytest.approx(est.rate_per_min)
+    assert pf.params.eyes.blink_rate_per_min.listening == pytest.approx(est.rate_per_min)
+    assert pf.params.eyes.blink_rate_per_min.speaking == 26.0  # not this recording's state
+    assert pf.ci95("eyes.blink_rate_per_min.idle") == pytest.approx(est.rate_ci95)
+    counts = pf.provenance["extra"]["blinks"]
+    assert counts["blinks"] == est.blinks and counts["spontaneous"] == est.spontaneous
+    assert len(lines) == 1 and f"from {est.spontaneous} spontaneous of {est.blinks} blinks" \
+        in lines[0]
+    table = (tmp_path / "blinks.csv").read_text().splitlines()
+    assert len(table) == 1 + len(BANDS_DEG)
+    if est.curve is None:
+        assert pf.identified("eyes.gaze_blink_max") is False
+    else:
+        lo, hi = pf.ci95("eyes.gaze_blink_half_deg")
+        assert lo <= pf.params.eyes.gaze_blink_half_deg <= hi
+
+
+def test_a_pupil_export_with_blinks_csv():
+    pytest.importorskip("pandas")
+    import os
+
+    if not os.path.isdir(DATA):
+        pytest.skip("shared recordings not here")
+    (est,) = estimate_blinks([DATA])
+    assert est.blinks == 37  # of the 38 in blinks.csv, one starts before the IMU's first sample
+    lo, hi = est.rate_ci95
+    assert lo < est.rate_per_min < hi and est.spontaneous <= est.blinks
+    assert est.curve is None  # 4 gaze shifts in 42 s on a trampoline: not identified
