@@ -356,6 +356,10 @@ export class Controller {
       const rows = [];
       for (let i = 0; i < this.n; i++) if (this.attentionState[i] === 1 && this.targetKind[i] === K_USER) rows.push(i);
       if (rows.length) this.setTarget(rows, K_USER, p, 1.0, this.t0Track);
+    } else {
+      // the eyes follow (the distance, a small step); the head stays
+      for (let i = 0; i < this.n; i++) if (this.pendUser[i] && this.pendT[i] < Infinity) this.pendM.set(p, 3 * i);
+      this.eyes.userMoved(this.t, p.slice());
     }
   }
 
@@ -407,6 +411,11 @@ export class Controller {
       this.decide(due, t, false);
     }
     if (this.retargetAny) this.plan(t);
+    if (this.conversationState !== this.eyeState) {
+      // the eyes' blink rate and face-scan mode
+      this.eyeState = this.conversationState;
+      this.eyes.setState(this.conversationState, t);
+    }
     if (t >= this.pendMin) this.startShifts(t);
     const k = this.k;
     let moved = false;
@@ -429,10 +438,6 @@ export class Controller {
   tickEyes(t, moved) {
     // the eyes of the characters whose pose moved or whose eye events are due
     const eyes = this.eyes;
-    if (this.conversationState !== this.eyeState) {
-      this.eyeState = this.conversationState;
-      eyes.setState(this.conversationState, t);
-    }
     if (!moved && t < eyes.wakeMin) return;
     // with several characters the Python runtime counts every row as moving on tick 0 when
     // any row is (the rows at rest read sample 0 of their pose buffer): the same eyes here

@@ -171,6 +171,25 @@ export class EyeLayer {
     this.setBusy(e, t);
   }
 
+  /**
+   * The user's face point moved without a new shift (by less than the retarget threshold):
+   * the eyes of those in mutual gaze follow it (vergence, the face features) while the
+   * shift's direction, and so the head, stays.
+   */
+  userMoved(t, point) {
+    let face = null;
+    this.eyes.forEach((e) => {
+      if (!e.faceOn) return;
+      face ??= [point, ...faceFeaturesM(point, this.p.interpupillary_distance_m, this.p.mouth_below_eyes_m)];
+      e.face = face;
+      const f = face[e.feature];
+      e.f0 = e.f1 = f;
+      e.fT0 = -Infinity;
+      e.fD = 1.0;
+      this.setBusy(e, t);
+    });
+  }
+
   blink(i, e, t, cause) {
     e.bT0 = t;
     e.blinkEnd = t + this.blinkLen;
@@ -182,11 +201,12 @@ export class EyeLayer {
   events(i, e, t) {
     // due events in this order: spontaneous blink, microsaccade, face saccade
     if (t >= e.blinkNext) {
-      if (t < e.blinkEnd) e.blinkNext = e.blinkEnd; // due during a blink: right after it
-      else {
-        this.blink(i, e, t, 0);
-        e.blinkNext = this.blinkInterval(t);
-      }
+      if (t < e.blinkEnd) {
+        // due during a blink: merged with it (the lids are closing), counted
+        this.blinks[2 * i] += 1;
+        if (this.log) this.log.push([t, i, "blink_merged", 0]);
+      } else this.blink(i, e, t, 0);
+      e.blinkNext = this.blinkInterval(t);
     }
     if (t >= e.microNext) this.microsaccade(i, e, t);
     if (t >= e.faceNext) this.faceSaccade(i, e, t);
@@ -238,7 +258,8 @@ export class EyeLayer {
     const u2 = rng.uniform();
     const feature = u1 < scan.mouth_probability ? 3 : u2 < 0.5 ? 1 : 2;
     e.faceNext = this.faceInterval(t);
-    if (feature === e.feature) return;
+    if (this.log) this.log.push([t, i, "face_saccade", feature]);
+    if (feature === e.feature) return; // already there: the fixation goes on
     const w = smoothstep((t - e.fT0) / e.fD);
     const now = w >= 1.0 ? e.f1 : lerp3(e.f0, e.f1, w);
     const target = e.face[feature];
@@ -251,7 +272,6 @@ export class EyeLayer {
     e.fT0 = t;
     e.fD = d;
     this.setBusy(e, t + d);
-    if (this.log) this.log.push([t, i, "face_saccade", feature]);
   }
 
   poseOne(i, e, t, pose) {
