@@ -19,6 +19,10 @@ const FIELDS = ["eye_yaw_deg", "eye_pitch_deg", "head_yaw_deg", "head_pitch_deg"
  * covers (fixed rate, ``rateHz``) and returns the pose of ``character`` (default 0).
  */
 export class Character {
+  /**
+   * @param {object} [options] the {@link Controller}'s options (params, scene, seed,
+   *   rateHz, characters, reactive, dialogue, shareModel) and ``warn(message)``
+   */
   constructor(options = {}) {
     this.controller = new Controller(options);
     this.scene = this.controller.scene;
@@ -39,7 +43,10 @@ export class Character {
     this.queue.push(cue);
   }
 
-  /** The user started speaking (a voice-activity onset): the speech-onset reflex. */
+  /**
+   * The user started speaking (a voice-activity onset): the speech-onset reflex.
+   * @param {number} [dbfs] the speech level, dB full scale (louder: a quicker reflex)
+   */
   speechStart(dbfs = -25.0) {
     this.speaking = true;
     this.levelDbfs = dbfs;
@@ -89,6 +96,12 @@ export class Character {
   /**
    * Advance by ``dt`` seconds; returns the pose (the trace's fields) of ``character``.
    * ``onTick(pose)``, if given, sees the pose of every tick the frame time covers.
+   */
+  /**
+   * @param {number} dt seconds since the last call (>= 0)
+   * @param {number} [character] which character's pose to return
+   * @param {(pose: object) => void} [onTick]
+   * @returns {object} the pose: the trace's columns (angles in degrees)
    */
   update(dt, character = 0, onTick = null) {
     if (!(dt >= 0 && Number.isFinite(dt))) throw new RangeError(`dt must be a finite number >= 0, got ${dt}`);

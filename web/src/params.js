@@ -391,7 +391,13 @@ export function paramsFromDoc(doc, source = "params") {
   return new ParamChecker(oneLine(String(source))).document(doc);
 }
 
-/** Read a parameter file from its text (``source`` names it in messages). */
+/**
+ * Read a parameter file from its text (``source`` names it in messages).
+ * @param {string} text
+ * @param {string} source
+ * @returns {{params: object, uncertainty: object, provenance: object}}
+ * @throws {InputError} one line: ``<source>: <field>: <what is wrong>``
+ */
 export function parseParamsText(text, source) {
   return paramsFromDoc(parseJson(text, oneLine(source), { duplicates: true }), source);
 }

@@ -77,6 +77,10 @@ export const VAD_DEFAULTS = Object.freeze({
  * Listen to ``stream`` (a MediaStream, e.g. from getUserMedia) and drive ``character``
  * (a {@link Character}, or anything with speechStart/speechLevel/speechEnd). Returns
  * ``{context, stop()}``. ``onEvent(event)`` sees every onset/level/offset event.
+ * @param {MediaStream} stream
+ * @param {{speechStart(dbfs: number): void, speechLevel(dbfs: number): void, speechEnd(dbfs: number): void}} character
+ * @param {object} [options] ``context`` (an AudioContext), ``onEvent``, and VAD_DEFAULTS' keys
+ * @returns {Promise<{context: AudioContext, stop(): void}>}
  */
 export async function startVoiceActivity(stream, character, { context = null, onEvent = null, ...options } = {}) {
   const ctx = context ?? new AudioContext();

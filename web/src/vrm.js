@@ -54,6 +54,10 @@ function setYawPitch(bone, yawDeg, pitchDeg, sign, layer) {
  * ``Character.update(dt)``). Call it before ``vrm.update(dt)`` each frame.
  * ``options.layer``: post-multiply onto the current bone rotations (an animation mixer that
  * writes them every frame) instead of replacing them.
+ * @param {import("@pixiv/three-vrm").VRM} vrm
+ * @param {object} pose the trace's fields (``eye_yaw_deg`` ... ``root_yaw_deg``,
+ *   optionally ``eye_left_yaw_deg`` ... and ``lid_closed``)
+ * @param {{layer?: boolean}} [options]
  */
 export function applyPose(vrm, pose, { layer = false } = {}) {
   const humanoid = vrm.humanoid;
