@@ -1,7 +1,7 @@
 // The example page: a VRM avatar driven by the gazeshare runtime, its speech-onset reflex
 // fired by a voice-activity detector on the microphone. Query options: ?vrm=URL (default
-// the test avatar), ?params=URL (a gazeshare parameter file), ?seed=N, ?autostart=1 (ask
-// for the microphone at once; the browser test uses it).
+// the test avatar), ?params=URL (a gazeshare parameter file), ?seed=N, ?rate=HZ (the tick
+// rate, default 60), ?autostart=1 (ask for the microphone at once; the browser test uses it).
 
 import * as THREE from "three";
 import { GLTFLoader } from "three/addons/loaders/GLTFLoader.js";
@@ -39,7 +39,7 @@ async function makeCharacter() {
     const url = query.get("params");
     params = parseParamsText(await (await fetch(url)).text(), url).params;
   }
-  state.character = new Character({ params, seed: Number(query.get("seed") ?? 0) });
+  state.character = new Character({ params, seed: Number(query.get("seed") ?? 0), rateHz: Number(query.get("rate") ?? 60) });
 }
 
 async function loadVrm(url) {
@@ -65,7 +65,15 @@ async function loadVrm(url) {
 async function startMic() {
   if (state.audio) return;
   const stream = await navigator.mediaDevices.getUserMedia({ audio: { echoCancellation: false, noiseSuppression: false, autoGainControl: false } });
-  state.audio = await startVoiceActivity(stream, state.character, { onEvent: (e) => events.push(e) });
+  // the character is brought up to the moment of each voice event before it hears it, so the
+  // reflex starts on the tick after the onset, not on the next animation frame
+  const c = state.character;
+  const now = (fn) => (dbfs) => {
+    advance();
+    fn.call(c, dbfs);
+  };
+  const listener = { speechStart: now(c.speechStart), speechLevel: now(c.speechLevel), speechEnd: now(c.speechEnd) };
+  state.audio = await startVoiceActivity(stream, listener, { onEvent: (e) => events.push(e) });
   document.getElementById("mic").textContent = "listening";
 }
 document.getElementById("mic").onclick = () => startMic().catch((e) => (document.getElementById("state").textContent = String(e)));
@@ -111,25 +119,33 @@ function eyeProbe() {
   return out;
 }
 
-const clock = new THREE.Clock();
+// the character runs on the page's clock (a long pause counts at most 0.25 s)
+let last = performance.now();
+function advance() {
+  const t = performance.now();
+  const dt = Math.min((t - last) / 1000, 0.25);
+  last = t;
+  const ticks = [];
+  const pose = state.character.update(dt, 0, probe ? (p) => ticks.push(p) : null);
+  if (probe) {
+    // every tick, stamped on the audio clock: the audio time now less the tick's lag behind
+    // the character's time now
+    const audio = state.audio ? state.audio.context.currentTime : null;
+    for (const p of ticks) log.push({ audioTime: audio === null ? null : audio - (state.character.time - p.t), ...p });
+    if (log.length > 40000) log.splice(0, 20000);
+  }
+  return [pose, dt];
+}
+
 function frame() {
-  const dt = Math.min(clock.getDelta(), 0.25);
   const { vrm, character } = state;
   if (vrm && character) {
-    const ticks = [];
-    const pose = character.update(dt, 0, probe ? (p) => ticks.push(p) : null);
+    const [pose, dt] = advance();
     applyPose(vrm, pose);
     vrm.update(dt);
     renderer.render(scene, camera);
-    if (probe) {
-      // every tick, stamped on the audio clock (the frame's audio time less the tick's lag
-      // behind the frame's character time), the frame's pixels with its last tick
-      const audio = state.audio ? state.audio.context.currentTime : null;
-      const pixels = eyeProbe();
-      ticks.forEach((p, j) => log.push({ audioTime: audio === null ? null : audio - (character.time - p.t), ...p,
-        ...(j === ticks.length - 1 ? pixels : {}) }));
-      if (log.length > 40000) log.splice(0, 20000);
-    }
+    // the frame's pixels go with the tick it shows
+    if (probe && log.length && log.at(-1).t === pose.t) Object.assign(log.at(-1), eyeProbe());
     document.getElementById("state").textContent =
       `${pose.conversation_state}  looking at: ${pose.attention_state === "user" ? "you" : pose.target_kind}\n` +
       `eyes ${pose.eye_yaw_deg.toFixed(1)}/${pose.eye_pitch_deg.toFixed(1)}  head ${pose.head_yaw_deg.toFixed(1)}/${pose.head_pitch_deg.toFixed(1)}`;

@@ -3,7 +3,7 @@
 // speech, a quicker reflex) and the end (``speechEnd``). The app's own recogniser calls
 // ``recognized(text)`` later, as the Python runtime's sensors do.
 //
-// Levels are RMS dBFS over 10 ms blocks, measured in an AudioWorklet on the audio thread; the
+// Levels are RMS dBFS over 5 ms blocks, measured in an AudioWorklet on the audio thread; the
 // noise floor follows the quietest blocks. Onset: a block louder than both the floor plus
 // ``onsetAboveFloorDb`` and ``minDbfs``, and the next one too; offset: ``hangoverS`` below
 // floor plus ``offsetAboveFloorDb`` (or below ``minDbfs``). Every event carries the audio-clock time of the first
@@ -69,7 +69,7 @@ registerProcessor("gazeshare-level", GazeshareLevel);
 `;
 
 export const VAD_DEFAULTS = Object.freeze({
-  blockS: 0.01, onsetBlocks: 2, onsetAboveFloorDb: 15, offsetAboveFloorDb: 8, minDbfs: -50,
+  blockS: 0.005, onsetBlocks: 2, onsetAboveFloorDb: 15, offsetAboveFloorDb: 8, minDbfs: -50,
   hangoverS: 0.3, levelEveryS: 0.05, floorRiseDbPerS: 3, initialFloorDbfs: -60, lowestFloorDbfs: -90,
 });
 
