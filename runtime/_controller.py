@@ -399,6 +399,9 @@ class Controller:
         if self._retarget_any:
             self._plan(t)
         if self.animate:
+            if self.conversation_state != self._eye_state:  # the eyes' blink rate, mode
+                self._eye_state = self.conversation_state
+                self._eyes.set_state(self.conversation_state, t)
             if t >= self._pend_min:
                 self._start_shifts(t)
             k = self.k
@@ -421,9 +424,6 @@ class Controller:
         """The eyes of the characters whose pose moved on this tick or whose eye events are
         due (blinks, saccades in flight)."""
         eyes = self._eyes
-        if self.conversation_state != self._eye_state:
-            self._eye_state = self.conversation_state
-            eyes.set_state(self.conversation_state, t)
         moving = k <= self._active_until_k
         if not moving and t < eyes.wake_min:
             return
