@@ -3,11 +3,16 @@ flat memory, reaction latency. Prints measured vs target in one table.
 
     python benchmarks/bench_runtime.py [--quick]
 
+    python benchmarks/bench_runtime.py --ticks-only [--baseline REF]
+
 Targets (issue 5): one character <= 20 us per tick on average; 100 characters vectorised
 <= 500 us per tick; one hour at 60 Hz replays in seconds with no memory growth; the
 attention state changes on the first tick after a speech onset cue. Issue 14: the live
 browser view (``run --view``) with a headless Chromium connected costs at most 10 us more
-per tick than the same ticks without it.
+per tick than the same ticks without it. Issue 28 (the living eyes): one character <= 10
+us per tick, 100 characters <= 500 us, side by side with the code of ``--baseline REF``
+(default ``main``: a git ref of this repository, exported to a temporary folder and imported
+from there in its own processes, alternating with this checkout's).
 """
 
 from __future__ import annotations
@@ -16,6 +21,8 @@ import argparse
 import gc
 import json
 import os
+import subprocess
+import sys
 import tempfile
 import time
 from pathlib import Path
@@ -251,10 +258,84 @@ def reaction_ticks(trials=10):
     return worst
 
 
+TICK_CASES = (("1 character, no cues", 1, 120.0, False),
+              ("1 character, weapon-shop cues", 1, 120.0, True),
+              ("100 characters, weapon-shop cues", 100, 30.0, True))
+
+
+def tick_costs():
+    """us per tick of :data:`TICK_CASES` in this process (whichever gazeshare it imports)."""
+    return [per_tick_us(n, seconds, cues=cues) for _, n, seconds, cues in TICK_CASES]
+
+
+def export_ref(ref, folder):
+    """The package of git ``ref`` as an importable tree under ``folder`` (its pyproject's
+    package-dir mapping laid out with symbolic links); returns the folder to put on
+    PYTHONPATH."""
+    import tomllib
+
+    repo = Path(__file__).resolve().parents[1]
+    src = Path(folder) / "src"
+    src.mkdir()
+    archive = subprocess.run(["git", "-C", str(repo), "archive", ref], check=True,
+                             capture_output=True).stdout
+    subprocess.run(["tar", "-x", "-C", str(src)], input=archive, check=True)
+    dirs = tomllib.loads((src / "pyproject.toml").read_text())["tool"]["setuptools"][
+        "package-dir"]
+    pkg = Path(folder) / "pkg"
+    for name, d in sorted(dirs.items()):
+        target = pkg.joinpath(*name.split("."))
+        target.parent.mkdir(parents=True, exist_ok=True)
+        target.symlink_to(src / d, target_is_directory=True)
+    return pkg
+
+
+def side_by_side(ref, reps=3):
+    """Per-tick costs of this checkout and of ``ref``, in separate processes run in turn
+    (A B A B ...), ``reps`` pairs: [(label, this median, ref median, median of the pair
+    ratios)]."""
+    with tempfile.TemporaryDirectory() as tmp:
+        pkg = export_ref(ref, tmp)
+        code = ("import json, runpy; m = runpy.run_path(%r); print(json.dumps(m['tick_costs']()))"
+                % str(Path(__file__).resolve()))
+        env_base = dict(os.environ, PYTHONPATH=str(pkg))
+        runs = {"this": [], "ref": []}
+        for _ in range(reps):
+            for who, env in (("this", None), ("ref", env_base)):
+                out = subprocess.run([sys.executable, "-c", code], env=env, check=True,
+                                     capture_output=True, text=True, cwd=tmp).stdout
+                runs[who].append(json.loads(out.strip().splitlines()[-1]))
+    a, b = np.array(runs["this"]), np.array(runs["ref"])
+    return [(label, float(np.median(a[:, k])), float(np.median(b[:, k])),
+             float(np.median(a[:, k] / b[:, k]))) for k, (label, *_r) in enumerate(TICK_CASES)]
+
+
+def print_side_by_side(ref):
+    load0 = os.getloadavg()
+    rows = side_by_side(ref)
+    targets = {"1 character, no cues": "<= 10", "1 character, weapon-shop cues": "<= 10",
+               "100 characters, weapon-shop cues": "<= 500"}
+    width = max(len(r[0]) for r in rows) + 10
+    print(f"{'us per tick (median of 3 alternating runs)':<{width}}  {'this':>8}  "
+          f"{ref:>8}  {'ratio':>6}  target")
+    for label, this, base, ratio in rows:
+        print(f"{label:<{width}}  {this:8.1f}  {base:8.1f}  {ratio:6.2f}  {targets[label]}")
+    load = os.getloadavg()
+    print(f"(load average at the start {load0[0]:.2f}, now {load[0]:.2f} on {os.cpu_count()} "
+          "cores; ratios are per alternating pair)")
+
+
 def main():
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true", help="shorter runs (10 min instead of 1 h)")
+    ap.add_argument("--baseline", default="main", metavar="REF",
+                    help="git ref whose tick cost is measured side by side (default main)")
+    ap.add_argument("--ticks-only", action="store_true",
+                    help="only the per-tick costs, side by side with --baseline")
     args = ap.parse_args()
+    if args.ticks_only:
+        print_side_by_side(args.baseline)
+        return
     hour = 600.0 if args.quick else 3600.0
     load0 = os.getloadavg()
     rows = []
@@ -320,6 +401,8 @@ def main():
     load = os.getloadavg()
     print(f"(load average at the start {load0[0]:.2f}, now {load[0]:.2f} on {os.cpu_count()} "
           "cores; numbers from a shared machine)")
+    print()
+    print_side_by_side(args.baseline)
 
 
 if __name__ == "__main__":

@@ -143,6 +143,8 @@ class EyeLayer:
         self._eyes = [_Eye() for _ in range(n)]
         self.angles_deg = np.zeros((n, 4))
         self.lid_closed = np.zeros(n)
+        self._angles_mv = memoryview(self.angles_deg).cast("B").cast("d")
+        self._lid_mv = memoryview(self.lid_closed).cast("B").cast("d")
         self.fixation_m = np.tile((0.0, 0.0, 1.0), (n, 1))
         self.blinks = np.zeros((n, 2), dtype=np.int64)
         # the ramp arrays (rows mirrored in each _Eye): target direction, fixation ramp,
@@ -319,12 +321,12 @@ class EyeLayer:
                 self._pose_one(0, e, t, pose[0].tolist())
             self.wake_min = t if e.busy > t else e.next_event
             return
-        for i in np.flatnonzero(self._next_event <= t).tolist():
-            self._events(i, self._eyes[i], t)
-        busy = self._busy > t - self.dt
-        rows = np.flatnonzero(busy | moving)
-        if len(rows):
-            self._pose_rows(rows, t, pose)
+        due = self._next_event <= t
+        if due.any():
+            for i in np.flatnonzero(due).tolist():
+                self._events(i, self._eyes[i], t)
+        if moving is True or np.any(moving) or (self._busy > t - self.dt).any():
+            self._pose_rows(t, pose)
         self.wake_min = t if (self._busy > t).any() else float(self._next_event.min())
 
     def _microsaccade(self, i, e, t):
@@ -332,8 +334,8 @@ class EyeLayer:
         amp = min(rng.lognormal(p.microsaccade_mean_deg, p.microsaccade_cv),
                   p.microsaccade_max_deg)
         u = rng.uniform()
-        w = smoothstep((t - e.m_t0) / e.m_d)
-        oy, op = e.m1 if w >= 1.0 else _lerp2(e.m0, e.m1, w)
+        x = (t - e.m_t0) / e.m_d
+        oy, op = e.m1 if x >= 1.0 else _lerp2(e.m0, e.m1, smoothstep(x))
         if oy != 0.0 or op != 0.0:  # back toward the fixation point, within +-90 deg
             theta = math.atan2(-op, -oy) + (u - 0.5) * math.pi
         else:
@@ -357,8 +359,8 @@ class EyeLayer:
             self.log.append((t, i, "face_saccade", feature))
         if feature == e.feature:  # already there: the fixation goes on
             return
-        w = smoothstep((t - e.f_t0) / e.f_d)
-        now = e.f1 if w >= 1.0 else _lerp3(e.f0, e.f1, w)
+        x = (t - e.f_t0) / e.f_d
+        now = e.f1 if x >= 1.0 else _lerp3(e.f0, e.f1, smoothstep(x))
         new = e.face[feature]
         y0, p0 = direction_deg(now)
         y1, p1 = direction_deg(new)
@@ -370,8 +372,8 @@ class EyeLayer:
     def _pose_one(self, i, e, t, pose):
         """The one-character path (floats): per-eye angles and the lids of row ``i``."""
         eye_yaw, eye_pitch, head_yaw, _, torso_yaw, _, root_yaw = pose
-        w = smoothstep((t - e.f_t0) / e.f_d)
-        f = e.f1 if w >= 1.0 else _lerp3(e.f0, e.f1, w)
+        x = (t - e.f_t0) / e.f_d
+        f = e.f1 if x >= 1.0 else _lerp3(e.f0, e.f1, smoothstep(x))
         psi_deg = head_yaw + torso_yaw + root_yaw  # the head's yaw in the character frame
         key = (psi_deg, f)
         if key != e.corr_key:  # vergence only changes with the head's yaw or the fixation
@@ -379,17 +381,24 @@ class EyeLayer:
             e.corr = self._vergence(e.tdir, f, psi_deg * _RAD)
             self.fixation_m[i] = f
         cyl, cpl, cyr, cpr = e.corr
-        w = smoothstep((t - e.m_t0) / e.m_d)
-        my, mp = e.m1 if w >= 1.0 else _lerp2(e.m0, e.m1, w)
+        x = (t - e.m_t0) / e.m_d
+        my, mp = e.m1 if x >= 1.0 else _lerp2(e.m0, e.m1, smoothstep(x))
         eye_yaw += my
         eye_pitch += mp
         left_pitch, right_pitch = eye_pitch + cpl, eye_pitch + cpr
-        self.angles_deg[i] = (eye_yaw + cyl, left_pitch, eye_yaw + cyr, right_pitch)
+        out = self._angles_mv  # flat views: a float store without numpy's item machinery
+        out[4 * i] = eye_yaw + cyl
+        out[4 * i + 1] = left_pitch
+        out[4 * i + 2] = eye_yaw + cyr
+        out[4 * i + 3] = right_pitch
         p = self.p
-        b = blink_closure(t - e.b_t0, p.blink_close_s, p.blink_closed_s, p.blink_open_s)
         down = -(0.5 * (left_pitch + right_pitch)) * p.lid_per_deg_down
         down = 0.0 if down <= 0.0 else (1.0 if down >= 1.0 else down)
-        self.lid_closed[i] = b + (1.0 - b) * down
+        tau = t - e.b_t0
+        if tau < self._blink_len:  # as the numpy path's mask
+            b = blink_closure(tau, p.blink_close_s, p.blink_closed_s, p.blink_open_s)
+            down = b + (1.0 - b) * down
+        self._lid_mv[i] = down
 
     def _vergence(self, tdir, f, psi):
         """(left yaw, left pitch, right yaw, right pitch) to add to the cyclopean eye: each
@@ -408,37 +417,48 @@ class EyeLayer:
         cpr = math.atan2(fy, math.hypot(dx, dz)) * _DEG - tp
         return cyl, cpl, cyr, cpr
 
-    def _pose_rows(self, rows, t, pose):
-        """The several-character path: :meth:`_pose_one`'s formulas with numpy over ``rows``."""
+    def _pose_rows(self, t, pose):
+        """The several-character path: :meth:`_pose_one`'s formulas with numpy over every
+        row (a row whose pose and ramps did not change gets the values it had)."""
         p = self.p
-        w = _smooth_np((t - self._f_t0[rows]) / self._f_d[rows])[:, None]
-        f0, f1 = self._f0[rows], self._f1[rows]
-        f = np.where(w >= 1.0, f1, f0 + (f1 - f0) * w)
-        w = _smooth_np((t - self._m_t0[rows]) / self._m_d[rows])[:, None]
-        m0, m1 = self._m0[rows], self._m1[rows]
-        m = np.where(w >= 1.0, m1, m0 + (m1 - m0) * w)
-        pr = pose[rows]
-        psi = (pr[:, 2] + pr[:, 4] + pr[:, 6]) * _RAD
+        f = self._f1.copy()
+        x = (t - self._f_t0) / self._f_d
+        ramp = x < 1.0
+        if ramp.any():
+            w = _smooth_np(x[ramp])[:, None]
+            f0 = self._f0[ramp]
+            f[ramp] = f0 + (self._f1[ramp] - f0) * w
+        m = self._m1.copy()
+        x = (t - self._m_t0) / self._m_d
+        ramp = x < 1.0
+        if ramp.any():
+            w = _smooth_np(x[ramp])[:, None]
+            m0 = self._m0[ramp]
+            m[ramp] = m0 + (self._m1[ramp] - m0) * w
+        psi = (pose[:, 2] + pose[:, 4] + pose[:, 6]) * _RAD
         hc = self._half_ipd * np.cos(psi)
         hs = self._half_ipd * np.sin(psi)
-        ty, tp = self._tdir[rows, 0], self._tdir[rows, 1]
+        ty, tp = self._tdir[:, 0], self._tdir[:, 1]
         fx, fy, fz = f[:, 0], f[:, 1], f[:, 2]
-        eye_yaw = pr[:, 0] + m[:, 0]
-        eye_pitch = pr[:, 1] + m[:, 1]
-        out = np.empty((len(rows), 4))
+        eye_yaw = pose[:, 0] + m[:, 0]
+        eye_pitch = pose[:, 1] + m[:, 1]
+        out = self.angles_deg
         for col, sign in ((0, -1.0), (2, 1.0)):
             dx, dz = fx + sign * hc, fz - sign * hs
             out[:, col] = eye_yaw + wrap_deg(np.arctan2(dx, dz) * _DEG - ty)
             out[:, col + 1] = eye_pitch + (np.arctan2(fy, np.hypot(dx, dz)) * _DEG - tp)
-        self.angles_deg[rows] = out
-        self.fixation_m[rows] = f
-        close, closed, opening = p.blink_close_s, p.blink_closed_s, p.blink_open_s
-        tau = t - self._b_t0[rows]
-        b = np.where(tau < close, _smooth_np(tau / close),
-                     np.where(tau - close < closed, 1.0,
-                              1.0 - _smooth_np((tau - close - closed) / opening)))
-        down = np.clip(-(0.5 * (out[:, 1] + out[:, 3])) * p.lid_per_deg_down, 0.0, 1.0)
-        self.lid_closed[rows] = b + (1.0 - b) * down
+        self.fixation_m[:] = f
+        lid = np.clip(-(0.5 * (out[:, 1] + out[:, 3])) * p.lid_per_deg_down, 0.0, 1.0)
+        tau = t - self._b_t0
+        blinking = tau < self._blink_len
+        if blinking.any():
+            close, closed, opening = p.blink_close_s, p.blink_closed_s, p.blink_open_s
+            tau = tau[blinking]
+            b = np.where(tau < close, _smooth_np(tau / close),
+                         np.where(tau - close < closed, 1.0,
+                                  1.0 - _smooth_np((tau - close - closed) / opening)))
+            lid[blinking] = b + (1.0 - b) * lid[blinking]
+        self.lid_closed[:] = lid
 
 
 def _lerp2(a, b, w):

@@ -302,7 +302,7 @@ def test_one_and_many_characters_use_the_same_formulas():
         if k % 7:
             continue
         rows = np.arange(3)
-        layer._pose_rows(rows, ctl.t, ctl.pose)
+        layer._pose_rows(ctl.t, ctl.pose)
         vec = layer.angles_deg.copy(), layer.lid_closed.copy(), layer.fixation_m.copy()
         for i in rows:
             e = layer._eyes[i]
