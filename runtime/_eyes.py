@@ -421,20 +421,8 @@ class EyeLayer:
         """The several-character path: :meth:`_pose_one`'s formulas with numpy over every
         row (a row whose pose and ramps did not change gets the values it had)."""
         p = self.p
-        f = self._f1.copy()
-        x = (t - self._f_t0) / self._f_d
-        ramp = x < 1.0
-        if ramp.any():
-            w = _smooth_np(x[ramp])[:, None]
-            f0 = self._f0[ramp]
-            f[ramp] = f0 + (self._f1[ramp] - f0) * w
-        m = self._m1.copy()
-        x = (t - self._m_t0) / self._m_d
-        ramp = x < 1.0
-        if ramp.any():
-            w = _smooth_np(x[ramp])[:, None]
-            m0 = self._m0[ramp]
-            m[ramp] = m0 + (self._m1[ramp] - m0) * w
+        f = _ramp_rows(t, self._f0, self._f1, self._f_t0, self._f_d)
+        m = _ramp_rows(t, self._m0, self._m1, self._m_t0, self._m_d)
         psi = (pose[:, 2] + pose[:, 4] + pose[:, 6]) * _RAD
         hc = self._half_ipd * np.cos(psi)
         hs = self._half_ipd * np.sin(psi)
@@ -459,6 +447,18 @@ class EyeLayer:
                                   1.0 - _smooth_np((tau - close - closed) / opening)))
             lid[blinking] = b + (1.0 - b) * lid[blinking]
         self.lid_closed[:] = lid
+
+
+def _ramp_rows(t, a0, a1, t0, d):
+    """Rows of a0 -> a1 ramps (smoothstep from t0 over d) at time t: a1 where done."""
+    out = a1.copy()
+    x = (t - t0) / d
+    ramp = x < 1.0
+    if ramp.any():
+        w = _smooth_np(x[ramp])[:, None]
+        start = a0[ramp]
+        out[ramp] = start + (a1[ramp] - start) * w
+    return out
 
 
 def _lerp2(a, b, w):

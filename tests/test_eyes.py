@@ -3,14 +3,12 @@ simulated sessions of the numpy runtime."""
 
 import dataclasses
 import math
-import threading
-import time
 
 import numpy as np
 import pytest
 
 from gazeshare.model import BlinkRates, FaceScan, StateAttention, paper_params
-from gazeshare.runtime import Controller, CueParser, VmcSink, default_scene
+from gazeshare.runtime import Controller, CueParser, default_scene
 from gazeshare.runtime._eyes import (
     blink_closure,
     face_features_m,
@@ -325,64 +323,6 @@ def test_eyes_never_move_the_head_or_change_the_cyclopean_pose():
     simulate(paper_params(), 30.0, every_tick=lambda c: a.append(c.pose[0].copy()))
     simulate(still, 30.0, every_tick=lambda c: b.append(c.pose[0].copy()))
     assert np.array_equal(np.array(a), np.array(b))
-
-
-def test_vmc_receiver_sees_blink_values_and_distinct_eye_bones():
-    from pythonosc.dispatcher import Dispatcher
-    from pythonosc.osc_server import BlockingOSCUDPServer
-
-    got = []
-    lock = threading.Lock()
-
-    def handler(address, *args):
-        with lock:
-            got.append((address, args))
-
-    disp = Dispatcher()
-    disp.map("/VMC/Ext/*", handler)
-    server = BlockingOSCUDPServer(("127.0.0.1", 0), disp)
-    port = server.server_address[1]
-    thread = threading.Thread(target=server.serve_forever, daemon=True)
-    thread.start()
-    ticks = 90
-    try:
-        ctl = Controller(eyes_params(blink_rate_per_min=BlinkRates(*(120.0,) * 5)), SCENE,
-                         seed=2)
-        sink = VmcSink("127.0.0.1", port, scene=SCENE)
-        sent_lids = []
-        for _ in range(ticks):
-            ctl.tick()
-            sink.write(ctl)
-            sent_lids.append(float(ctl.lid_closed[0]))
-            time.sleep(0.002)
-        sink.close()
-        deadline = time.monotonic() + 3.0
-        while time.monotonic() < deadline:
-            with lock:
-                if sum(a == "/VMC/Ext/T" for a, _ in got) >= ticks:
-                    break
-            time.sleep(0.02)
-    finally:
-        server.shutdown()
-        server.server_close()
-    with lock:
-        msgs = list(got)
-    blend = [args for a, args in msgs if a == "/VMC/Ext/Blend/Val"]
-    apply = [a for a, _ in msgs if a == "/VMC/Ext/Blend/Apply"]
-    assert len(blend) == len(apply) == ticks
-    assert all(b[0] == "Blink" for b in blend)
-    np.testing.assert_allclose([b[1] for b in blend], sent_lids, atol=1e-6)  # float32
-    assert max(b[1] for b in blend) > 0.9  # a blink was seen
-    # Blend/Val comes before its Apply in each tick's bundle
-    order = [a for a, _ in msgs if a in ("/VMC/Ext/Blend/Val", "/VMC/Ext/Blend/Apply")]
-    assert order == ["/VMC/Ext/Blend/Val", "/VMC/Ext/Blend/Apply"] * ticks
-    eyes = {}
-    for a, args in msgs:
-        if a == "/VMC/Ext/Bone/Pos" and args[0] in ("LeftEye", "RightEye"):
-            eyes.setdefault(args[0], []).append(args[4:8])
-    left, right = np.array(eyes["LeftEye"]), np.array(eyes["RightEye"])
-    assert len(left) == len(right) == ticks
-    assert np.abs(left - right).max() > 1e-3  # vergence: the two eyes rotate differently
 
 
 def test_a_parameter_file_without_the_eyes_section_loads_with_the_defaults():

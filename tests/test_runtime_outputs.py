@@ -155,7 +155,9 @@ def test_layering_distribution_and_quaternions():
     np.testing.assert_allclose(layer_on_base(base, pose), quat_from_yaw_pitch(yp[:, 0], yp[:, 1]))
 
 
-def test_vmc_stream_decoded_by_independent_receivers():
+def receive_vmc(ctl, ticks, *, scene, every_tick=None):
+    """Tick ``ctl`` ``ticks`` times into a VmcSink and return the messages a python-osc
+    receiver on loopback decoded, in arrival order: [(address, args)]."""
     from pythonosc.dispatcher import Dispatcher
     # a receiver handles datagrams in arrival order, as a VMC client does (the threading
     # server runs one thread per datagram, so its handlers could append out of order)
@@ -175,27 +177,32 @@ def test_vmc_stream_decoded_by_independent_receivers():
     thread = threading.Thread(target=server.serve_forever, daemon=True)
     thread.start()
     try:
-        scene = default_scene()
-        ctl = Controller(scene=scene, seed=3)
         sink = VmcSink("127.0.0.1", port, scene=scene)
-        poses = []
-        for _ in range(40):
+        for _ in range(ticks):
             ctl.tick()
             sink.write(ctl)
-            poses.append(ctl.pose[0].copy())
+            if every_tick is not None:
+                every_tick(ctl)
             time.sleep(0.002)
         sink.close()
         deadline = time.monotonic() + 3.0
         while time.monotonic() < deadline:
             with lock:
-                if sum(a == "/VMC/Ext/T" for a, _ in got) >= 40:
+                if sum(a == "/VMC/Ext/T" for a, _ in got) >= ticks:
                     break
             time.sleep(0.02)
     finally:
         server.shutdown()
         server.server_close()
     with lock:
-        msgs = list(got)
+        return list(got)
+
+
+def test_vmc_stream_decoded_by_independent_receivers():
+    scene = default_scene()
+    ctl = Controller(scene=scene, seed=3)
+    poses = []
+    msgs = receive_vmc(ctl, 40, scene=scene, every_tick=lambda c: poses.append(c.pose[0].copy()))
     times = [args[0] for a, args in msgs if a == "/VMC/Ext/T"]
     assert len(times) == 40 and times == sorted(times)
     bones = [args for a, args in msgs if a == "/VMC/Ext/Bone/Pos"]
@@ -267,3 +274,34 @@ def test_vmc_stream_received_by_the_vmcp_package():
     times = [e.delta for e in got if isinstance(e, RelativeTimeEvent)]
     assert times == sorted(times) and times[-1] == pytest.approx(19 / 60, abs=1e-6)
     assert all(e.model_state.value == 1 for e in got if isinstance(e, StateEvent))
+
+
+def test_vmc_receiver_sees_blink_values_and_distinct_eye_bones():
+    import dataclasses
+
+    from gazeshare.model import BlinkRates, paper_params
+
+    p = paper_params()
+    p = p.replace(eyes=dataclasses.replace(p.eyes, blink_rate_per_min=BlinkRates(*(120.0,) * 5)))
+    scene = default_scene()
+    ctl = Controller(p, scene, seed=2)
+    ticks = 90
+    sent = []
+    msgs = receive_vmc(ctl, ticks, scene=scene,
+                       every_tick=lambda c: sent.append(float(c.lid_closed[0])))
+    blend = [args for a, args in msgs if a == "/VMC/Ext/Blend/Val"]
+    apply = [a for a, _ in msgs if a == "/VMC/Ext/Blend/Apply"]
+    assert len(blend) == len(apply) == ticks
+    assert all(b[0] == "Blink" for b in blend)
+    np.testing.assert_allclose([b[1] for b in blend], sent, atol=1e-6)  # float32
+    assert max(b[1] for b in blend) > 0.9  # a blink was seen
+    # each tick's Blend/Val comes before its Apply
+    order = [a for a, _ in msgs if a in ("/VMC/Ext/Blend/Val", "/VMC/Ext/Blend/Apply")]
+    assert order == ["/VMC/Ext/Blend/Val", "/VMC/Ext/Blend/Apply"] * ticks
+    eyes = {}
+    for a, args in msgs:
+        if a == "/VMC/Ext/Bone/Pos" and args[0] in ("LeftEye", "RightEye"):
+            eyes.setdefault(args[0], []).append(args[4:8])
+    left, right = np.array(eyes["LeftEye"]), np.array(eyes["RightEye"])
+    assert len(left) == len(right) == ticks
+    assert np.abs(left - right).max() > 1e-3  # vergence: the two eyes rotate differently

@@ -152,8 +152,8 @@ class Stage:
         self.lids = {}
         for eye in ("eye_left", "eye_right"):
             x, y, z = (float(v) for v in g.offsets[eye])
-            self._lid_rest[eye] = (x, y, z + 0.012)
-            self.lids[eye] = api.add_box(f"{head}/lid_{eye}", _SKIN, (0.05, _LID_H, 0.022),
+            self._lid_rest[eye] = (x, y, z + 0.016)
+            self.lids[eye] = api.add_box(f"{head}/lid_{eye}", _SKIN, (0.05, _LID_H, 0.03),
                                          position=self._lid_position(eye, 0.0))
 
     def _lid_position(self, eye, closed):
