@@ -28,6 +28,7 @@ _TALKING_STATES = frozenset((1, 2, 3))  # speaking_start, speaking, speaking_end
 _INF = math.inf
 _DEG = 180.0 / math.pi
 _RAD = math.pi / 180.0
+_EYE_SIGNS = np.array([-1.0, 1.0])  # (left, right): dx = f_x + sign hc, dz = f_z - sign hs
 
 
 def direction_deg(p):
@@ -82,7 +83,7 @@ def face_features_m(user_m, ipd_m, mouth_below_m):
 
 
 def _smooth_np(x):
-    s = np.clip(x, 0.0, 1.0)
+    s = np.minimum(np.maximum(x, 0.0), 1.0)  # clip, without np.clip's Python overhead
     return s * s * (3.0 - 2.0 * s)
 
 
@@ -159,6 +160,7 @@ class EyeLayer:
         self._m_t0 = np.full(n, -_INF)
         self._m_d = np.ones(n)
         self._b_t0 = np.full(n, -_INF)
+        self._f_end = self._m_end = -_INF  # the last end of any row's ramp
         self._next_event = np.full(n, _INF)
         self._busy = np.full(n, -_INF)  # a blink or saccade in flight until then
         self._face_on = np.zeros(n, dtype=bool)
@@ -207,6 +209,7 @@ class EyeLayer:
 
     def _set_fix(self, i, e, f0, f1, t0, d):
         e.f0, e.f1, e.f_t0, e.f_d = f0, f1, t0, d
+        self._f_end = max(self._f_end, t0 + d)  # no row ramps from then on (numpy path)
         self._f0[i] = f0
         self._f1[i] = f1
         self._f_t0[i] = t0
@@ -214,6 +217,7 @@ class EyeLayer:
 
     def _set_micro(self, i, e, m0, m1, t0, d):
         e.m0, e.m1, e.m_t0, e.m_d = m0, m1, t0, d
+        self._m_end = max(self._m_end, t0 + d)
         self._m0[i] = m0
         self._m1[i] = m1
         self._m_t0[i] = t0
@@ -421,22 +425,24 @@ class EyeLayer:
         """The several-character path: :meth:`_pose_one`'s formulas with numpy over every
         row (a row whose pose and ramps did not change gets the values it had)."""
         p = self.p
-        f = _ramp_rows(t, self._f0, self._f1, self._f_t0, self._f_d)
-        m = _ramp_rows(t, self._m0, self._m1, self._m_t0, self._m_d)
+        f = self._f1 if t >= self._f_end else _ramp_rows(t, self._f0, self._f1, self._f_t0,
+                                                          self._f_d)
+        m = self._m1 if t >= self._m_end else _ramp_rows(t, self._m0, self._m1, self._m_t0,
+                                                          self._m_d)
         psi = (pose[:, 2] + pose[:, 4] + pose[:, 6]) * _RAD
-        hc = self._half_ipd * np.cos(psi)
-        hs = self._half_ipd * np.sin(psi)
-        ty, tp = self._tdir[:, 0], self._tdir[:, 1]
-        fx, fy, fz = f[:, 0], f[:, 1], f[:, 2]
-        eye_yaw = pose[:, 0] + m[:, 0]
-        eye_pitch = pose[:, 1] + m[:, 1]
+        hc = (self._half_ipd * np.cos(psi))[:, None]
+        hs = (self._half_ipd * np.sin(psi))[:, None]
+        # both eyes at once, columns (left, right): sign -1 for the left eye's offset
+        dx = f[:, 0:1] + _EYE_SIGNS * hc
+        dz = f[:, 2:3] - _EYE_SIGNS * hs
         out = self.angles_deg
-        for col, sign in ((0, -1.0), (2, 1.0)):
-            dx, dz = fx + sign * hc, fz - sign * hs
-            out[:, col] = eye_yaw + wrap_deg(np.arctan2(dx, dz) * _DEG - ty)
-            out[:, col + 1] = eye_pitch + (np.arctan2(fy, np.hypot(dx, dz)) * _DEG - tp)
+        out[:, 0::2] = (pose[:, 0:1] + m[:, 0:1]) + wrap_deg(
+            np.arctan2(dx, dz) * _DEG - self._tdir[:, 0:1])
+        out[:, 1::2] = (pose[:, 1:2] + m[:, 1:2]) + (
+            np.arctan2(f[:, 1:2], np.hypot(dx, dz)) * _DEG - self._tdir[:, 1:2])
         self.fixation_m[:] = f
-        lid = np.clip(-(0.5 * (out[:, 1] + out[:, 3])) * p.lid_per_deg_down, 0.0, 1.0)
+        lid = np.minimum(np.maximum(-(0.5 * (out[:, 1] + out[:, 3])) * p.lid_per_deg_down,
+                                    0.0), 1.0)
         tau = t - self._b_t0
         blinking = tau < self._blink_len
         if blinking.any():
