@@ -88,6 +88,44 @@ def read_pupil_blinks(folder) -> BlinkEvents | None:
     return BlinkEvents(str(path), (start - t0) * 1e-9, (end - t0) * 1e-9)
 
 
+def read_xdf_blinks(path) -> BlinkEvents | None:
+    """Blink markers of an XDF file: string samples of its ``Markers`` streams that name a
+    blink (``blink``, ``blink_start`` / ``blink onset``: a blink starts; ``blink_end`` /
+    ``blink offset``: the last one ends), on the file's (LSL) clock; None when there are
+    none."""
+    from gazeshare._optional import MissingDependency, require
+
+    try:
+        pyxdf = require("pyxdf", f"{path}: reading XDF markers")
+    except MissingDependency as exc:
+        raise InputError(str(exc)) from None
+    try:
+        streams, _ = pyxdf.load_xdf(str(path))
+    except Exception as exc:  # pyxdf raises many kinds on damaged files
+        raise InputError(f"{path}: cannot read as XDF ({type(exc).__name__})") from None
+    starts, ends = [], []
+    for st in streams:
+        info = st["info"]
+        if str((info.get("type") or [""])[0]).lower() != "markers":
+            continue
+        for t, sample in zip(st["time_stamps"], st["time_series"]):
+            text = " ".join(str(v) for v in np.atleast_1d(sample)).lower()
+            if "blink" not in text:
+                continue
+            if "end" in text or "offset" in text:
+                ends.append(float(t))
+            else:
+                starts.append(float(t))
+    if not starts:
+        return None
+    starts = np.sort(np.array(starts))
+    ends = np.sort(np.array(ends)) if ends else starts.copy()
+    # each start's end: the first end marker after it (its start when it has none)
+    idx = np.searchsorted(ends, starts, side="left")
+    end = np.where(idx < len(ends), ends[np.minimum(idx, len(ends) - 1)], starts)
+    return BlinkEvents(str(path), starts, end)
+
+
 def poisson_rate_ci95(count, minutes):
     """Exact (Garwood) 95% interval of a Poisson rate per minute."""
     from scipy.stats import chi2
@@ -223,19 +261,31 @@ def _less_chance(f, chance):
 
 def estimate_blinks(paths, *, format="auto", window_s=WINDOW_S) -> list:
     """One :class:`BlinkEstimate` per recording among ``paths`` that carries blink events
-    (a Pupil Labs Neon/Invisible export with ``blinks.csv``); the others are skipped."""
+    (a Pupil Labs Neon/Invisible export with ``blinks.csv``, an XDF file with blink
+    markers); the others are skipped."""
     from gazeshare.importers import read_recordings
     from gazeshare.importers._segment import gaze_in_world
+
+    from gazeshare.importers import detect_format
 
     out = []
     for path in paths or ():
         path = Path(path)
-        if format not in ("auto", "neon"):
+        kind = format
+        if kind == "auto":
+            try:
+                kind, _ = detect_format(path)
+            except InputError:
+                continue
+        if kind == "neon":
+            events = read_pupil_blinks(path)
+        elif kind == "xdf":
+            events = read_xdf_blinks(path)
+        else:
             continue
-        events = read_pupil_blinks(path)
         if events is None:
             continue
-        rec, _, info = read_recordings([path], format="neon", segment=False)
+        rec, _, info = read_recordings([path], format=kind, segment=False)
         start_s = info["sources"][0]["alignment"]["start_s"]
         shifted = BlinkEvents(events.source, events.start_s - start_s, events.end_s - start_s)
         yaw, pitch = gaze_in_world(rec)

@@ -103,3 +103,33 @@ def test_a_pupil_export_with_blinks_csv():
     lo, hi = est.rate_ci95
     assert lo < est.rate_per_min < hi and est.spontaneous <= est.blinks
     assert est.curve is None  # 4 gaze shifts in 42 s on a trampoline: not identified
+
+
+def test_blink_markers_of_an_xdf_file(tmp_path):
+    from test_importers_xdf import write_xdf
+
+    rate = 250
+    te = np.arange(0, 20.0, 1 / rate)
+    # gaze shifts of 20 deg every 2 s (a fast ramp), the head still
+    phase = te % 4.0
+    ramp = np.clip((te % 2.0) / 0.05, 0, 1)
+    yaw = np.where(phase < 2.0, 20.0 * (1 - ramp), 20.0 * ramp)
+    yaw[te < 2.0] = 0.0
+    shifts = np.arange(2.0, 20.0, 2.0)
+    evoked = shifts[::2] + 0.02  # half the shifts start with a blink
+    spont = np.array([3.1, 7.4, 11.2, 16.6])  # mid-fixation
+    marks = np.sort(np.r_[evoked, spont])
+    times = np.sort(np.r_[marks, marks + 0.15])
+    labels = ["blink_start" if t in marks else "blink_end" for t in times]
+    path = write_xdf(tmp_path / "blinks.xdf", [
+        {"name": "Gaze", "type": "Gaze", "labels": ["eye_yaw_deg", "eye_pitch_deg"],
+         "rate": rate, "time_s": te + 50.0, "data": np.c_[yaw, np.zeros_like(te)]},
+        {"name": "Events", "type": "Markers", "labels": ["label"], "rate": 0,
+         "time_s": times + 50.0, "data": labels},
+    ])
+    (est,) = estimate_blinks([path])
+    assert est.blinks == len(marks)
+    assert est.spontaneous == len(spont)
+    assert est.shifts == len(shifts)
+    band = est.bands[1]  # 15-30 deg: every shift
+    assert band["shifts"] == len(shifts) and band["with_blink"] == len(evoked)

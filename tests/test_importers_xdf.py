@@ -15,33 +15,41 @@ def _chunk(tag, content):
     return struct.pack("<BI", 4, len(body)) + body
 
 
-def _stream_xml(name, type_, labels, rate):
+def _stream_xml(name, type_, labels, rate, fmt="double64"):
     chans = "".join(f"<channel><label>{lb}</label><unit>degrees</unit></channel>" for lb in labels)
     return (
         f'<?xml version="1.0"?><info><name>{name}</name><type>{type_}</type>'
         f"<channel_count>{len(labels)}</channel_count><nominal_srate>{rate}</nominal_srate>"
-        f"<channel_format>double64</channel_format><source_id>{name}-1</source_id><version>1.1</version>"
+        f"<channel_format>{fmt}</channel_format><source_id>{name}-1</source_id><version>1.1</version>"
         f"<created_at>0</created_at><uid>{name}-uid</uid><session_id>default</session_id>"
         f"<hostname>test</hostname><desc><channels>{chans}</channels></desc></info>"
     ).encode()
 
 
 def write_xdf(path, streams):
-    """streams: list of dicts name, type, labels, rate, time_s (device clock), data (n, c),
-    clock_offset_s (added by the recorder to reach its own clock)."""
+    """streams: list of dicts name, type, labels, rate, time_s (device clock), data (n, c)
+    (numbers; or strings: a one-channel string stream, e.g. markers), clock_offset_s (added
+    by the recorder to reach its own clock)."""
     out = [b"XDF:", _chunk(1, b'<?xml version="1.0"?><info><version>1.0</version></info>')]
     for sid, s in enumerate(streams, 1):
         out.append(
             _chunk(
                 2,
-                struct.pack("<I", sid) + _stream_xml(s["name"], s["type"], s["labels"], s["rate"]),
+                struct.pack("<I", sid) + _stream_xml(s["name"], s["type"], s["labels"], s["rate"],
+                                                     "string" if _strings(s) else "double64"),
             )
         )
     for sid, s in enumerate(streams, 1):
-        t, x = np.asarray(s["time_s"], float), np.asarray(s["data"], float)
+        t = np.asarray(s["time_s"], float)
+        if _strings(s):  # one varlen string per sample: length size 1, length, bytes
+            x = [str(v).encode() for v in s["data"]]
+            value = lambda i: b"\x01" + struct.pack("<B", len(x[i])) + x[i]  # noqa: E731
+        else:
+            x = np.asarray(s["data"], float)
+            value = lambda i: x[i].astype("<f8").tobytes()  # noqa: E731
         for lo in range(0, len(t), 200):  # several sample chunks per stream
             rows = b"".join(
-                b"\x08" + struct.pack("<d", t[i]) + x[i].astype("<f8").tobytes()
+                b"\x08" + struct.pack("<d", t[i]) + value(i)
                 for i in range(lo, min(lo + 200, len(t)))
             )
             n = min(200, len(t) - lo)
@@ -57,6 +65,10 @@ def write_xdf(path, streams):
         out.append(_chunk(6, struct.pack("<I", sid) + footer))
     path.write_bytes(b"".join(out))
     return path
+
+
+def _strings(stream):
+    return len(stream["data"]) > 0 and isinstance(stream["data"][0], str)
 
 
 def _signals(seed=0, seconds=20.0):
