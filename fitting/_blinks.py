@@ -194,7 +194,7 @@ def estimate_from_arrays(subject, source, time_s, gaze_yaw_deg, gaze_pitch_deg, 
                          window_s=WINDOW_S, bootstrap=200, seed=0) -> BlinkEstimate:
     """The estimate of one recording: gaze-in-world samples and its blink events (on the
     same clock)."""
-    from gazeshare.importers._segment import SegmentOptions, detect_shifts
+    from gazeshare.importers import SegmentOptions, detect_shifts
 
     t = np.asarray(time_s, dtype=float)
     yaw, pitch = np.asarray(gaze_yaw_deg, float), np.asarray(gaze_pitch_deg, float)
@@ -263,10 +263,7 @@ def estimate_blinks(paths, *, format="auto", window_s=WINDOW_S) -> list:
     """One :class:`BlinkEstimate` per recording among ``paths`` that carries blink events
     (a Pupil Labs Neon/Invisible export with ``blinks.csv``, an XDF file with blink
     markers); the others are skipped."""
-    from gazeshare.importers import read_recordings
-    from gazeshare.importers._segment import gaze_in_world
-
-    from gazeshare.importers import detect_format
+    from gazeshare.importers import detect_format, gaze_in_world, read_recordings
 
     out = []
     for path in paths or ():
