@@ -146,11 +146,6 @@ def binomial_ci95(k, n):
     return float(lo), float(hi)
 
 
-def _curve(a, p):
-    mx, half, width = p
-    return mx / (1.0 + np.exp(-(a - half) / width))
-
-
 def fit_curve(amplitude_deg, evoked, *, chance=0.0, bootstrap=200, seed=0):
     """The logistic gaze-evoked blink curve by maximum likelihood (a shift's window holds a
     blink with probability ``chance + (1 - chance) * curve``), with percentile bootstrap
@@ -163,21 +158,27 @@ def fit_curve(amplitude_deg, evoked, *, chance=0.0, bootstrap=200, seed=0):
     if len(a) < 10 or y.sum() < 3 or y.sum() > len(y) - 3:
         return None
 
-    def fit(a, y):
-        def nll(p):
-            q = np.clip(chance + (1.0 - chance) * _curve(a, p), 1e-9, 1 - 1e-9)
-            return -np.sum(y * np.log(q) + (1 - y) * np.log(1 - q))
+    def fit(a, y, starts):
+        def nll(p):  # the binomial negative log-likelihood and its gradient
+            mx, half, width = p
+            sig = 1.0 / (1.0 + np.exp(-(a - half) / width))
+            q = np.clip(chance + (1.0 - chance) * mx * sig, 1e-9, 1 - 1e-9)
+            dq = -(y / q - (1 - y) / (1 - q)) * (1.0 - chance)
+            ds = dq * mx * sig * (1.0 - sig)
+            grad = (np.sum(dq * sig), np.sum(ds * (-1.0 / width)),
+                    np.sum(ds * (-(a - half) / width ** 2)))
+            return -np.sum(y * np.log(q) + (1 - y) * np.log(1 - q)), np.array(grad)
 
         best = None
-        for half in (15.0, 30.0, 60.0):
-            r = minimize(nll, (0.8, half, 8.0), method="L-BFGS-B", bounds=_CURVE_BOUNDS)
+        for p0 in starts:
+            r = minimize(nll, p0, jac=True, method="TNC", bounds=_CURVE_BOUNDS)
             if best is None or r.fun < best.fun:
                 best = r
         return best.x
 
-    est = fit(a, y)
+    est = fit(a, y, [(0.8, half, 8.0) for half in (15.0, 30.0, 60.0)])
     rng = np.random.default_rng(seed)
-    boots = np.array([fit(a[i], y[i]) for i in
+    boots = np.array([fit(a[i], y[i], [est]) for i in  # each resample from the estimate
                       (rng.integers(0, len(a), len(a)) for _ in range(bootstrap))])
     lo, hi = np.percentile(boots, 2.5, axis=0), np.percentile(boots, 97.5, axis=0)
     out = {}
@@ -205,14 +206,16 @@ def estimate_from_arrays(subject, source, time_s, gaze_yaw_deg, gaze_pitch_deg, 
     shifts, _, _ = detect_shifts(t, yaw, pitch, options)
     amps, evoked, onsets = [], [], []
     taken = np.zeros(len(starts), dtype=bool)
+    valid = np.flatnonzero(np.isfinite(yaw) & np.isfinite(pitch))
     for s, e in shifts:
         if t[min(e, len(t) - 1)] - t[s] > options.max_trial_s:
             continue  # a drifting gaze, not a shift (the detector's own limit)
-        before = np.flatnonzero(np.isfinite(yaw[:s + 1]) & np.isfinite(pitch[:s + 1]))
-        after = np.flatnonzero(np.isfinite(yaw[e - 1:]) & np.isfinite(pitch[e - 1:]))
-        if not len(before) or not len(after):
+        # the last valid sample at or before the onset, the first at or after the end
+        k = np.searchsorted(valid, s, side="right") - 1
+        m = np.searchsorted(valid, e - 1, side="left")
+        if k < 0 or m >= len(valid):
             continue
-        i, j = before[-1], e - 1 + after[0]
+        i, j = valid[k], valid[m]
         amp = math.hypot(yaw[j] - yaw[i], pitch[j] - pitch[i])
         if amp < BANDS_DEG[0][0]:
             continue
