@@ -32,6 +32,7 @@ def run(args) -> int:
             results.append({"file": str(path), "valid": False, "error": str(exc)})
             continue
         results.append({"file": str(path), "valid": True, "schema_version": SCHEMA_VERSION,
+                        "share_model": pf.params.share.model,
                         "fields": field_rows(pf, paper), "provenance": pf.provenance,
                         "reasons": _reasons(pf.provenance)})
         gof = pf.provenance.get("goodness_of_fit")
@@ -132,6 +133,7 @@ def format_result(result: dict) -> str:
         lines.append(f"  model check: {verdict} (residual scale {_g(gof.get('residual_scale_deg'))} deg, noise "
                      f"{_g(gof.get('noise_deg'))} deg)"
                      + (f": {gof['reason']}" if gof.get("reason") else ""))
+    lines.extend(_model_lines(result.get("share_model", "paper"), prov))
     for item in prov.get("inputs", []):
         lines.append(f"  input {item['path']} sha256 {item['sha256'][:16]}...")
     if prov.get("notes"):
@@ -158,3 +160,21 @@ def format_result(result: dict) -> str:
         lines.append("  ".join(cell.ljust(w) if c in (0, 3, 4) else cell.rjust(w)
                                for c, (cell, w) in enumerate(zip(r, widths))).rstrip())
     return "\n".join(lines)
+
+
+def _model_lines(model: str, prov: dict) -> list:
+    """The share model of the file and, from a calibration, how the data chose it."""
+    what = {"paper": "the paper's eq. 3-8",
+            "eye_range": "eye-range model (start position, head gain, eye motor range; "
+                         "eq. 3-8 at eye_start_gain = head_start_gain = 0, head_gain = 1, "
+                         "eye_range_deg = 180)"}[model]
+    lines = [f"  share model: {model} ({what})"]
+    sel = prov.get("model_selection")
+    if isinstance(sel, dict) and isinstance(sel.get("candidates"), dict):
+        parts = []
+        for name, c in sel["candidates"].items():
+            if isinstance(c, dict):
+                parts.append(f"{name} held-out residual scale "
+                             f"{_g(c.get('heldout_scale_deg'))} deg")
+        lines.append(f"  model selection: {'; '.join(parts)} (rule: {sel.get('rule', '-')})")
+    return lines

@@ -1,4 +1,4 @@
-"""Parameter files: ``gazeshare.params`` JSON, schema_version 1 (docs/parameter-file.md).
+"""Parameter files: ``gazeshare.params`` JSON, schema_version 2 (docs/parameter-file.md).
 
 Numpy and the standard library only (the runtime reads these files and must
 not import JAX). Loading never executes anything: plain ``json`` with hooks
@@ -45,19 +45,36 @@ from gazeshare._io import (
     read_input_text,
     short,
 )
-from ._params import Params, paper_params
+from ._params import SHARE_MODELS, Params, ShareParams, paper_params
 
 FORMAT = "gazeshare.params"
-SCHEMA_VERSION = 1
+SCHEMA_VERSION = 2
 MAX_FILE_BYTES = 1 << 20
 """Files larger than this are refused before they are read (real files are a few KiB)."""
 
 _MAX_DEPTH = 32  # nesting limit for the free-form parts (solver options, extra)
 
 # Pure functions ``dict -> dict`` lifting a document from version v to v + 1.
-# None yet: version 1 is the first. A change to the fields of Params is a
-# schema_version bump plus an entry here (names must not drift silently).
-_MIGRATIONS: dict = {}
+# A change to the fields of Params is a schema_version bump plus an entry here
+# (names must not drift silently).
+
+
+def _v1_to_v2(doc: dict) -> dict:
+    """Version 2 adds the share model's name and the eye-range model's parameters: a
+    version-1 file is the paper's model (eq. 3-8), whose file has none of them."""
+    share = doc.get("share")
+    if not isinstance(share, dict):
+        return doc  # the field walk names what is wrong
+    base = ShareParams()
+    added = {"model": "paper", **{k: float(getattr(base, k)) for k in EYE_RANGE_FIELDS}}
+    clash = sorted(set(added) & set(share))
+    if clash:
+        return doc  # a version-1 file has none of these: the walk refuses the mix below
+    return {**doc, "schema_version": 2, "share": {**share, **added}}
+
+
+_MIGRATIONS: dict = {1: _v1_to_v2}
+EYE_RANGE_FIELDS = ("eye_start_gain", "head_gain", "eye_range_deg", "head_start_gain")
 
 TOP_LEVEL_KEYS = ("format", "schema_version", "share", "transition", "attention",
                   "uncertainty", "provenance")
@@ -84,6 +101,14 @@ _PATH_RULES = {
                                          meaning="pitch breakpoints c1..c2, degrees"),
     "share.alpha": Range(0.0, 1.0, meaning="eye share weight (eq. 3, 6)"),
     "share.beta": Range(0.0, 1.0, meaning="head share weight (eq. 4, 7)"),
+    "share.eye_start_gain": Range(-2.0, 2.0, meaning="degrees the eye-only range moves per "
+                                  "degree of eye start toward the target"),
+    "share.head_gain": Range(0.0, 1.0, meaning="head share of the shift beyond the eye-only "
+                             "range (eye-range model)"),
+    "share.eye_range_deg": Range(0.0, 180.0, low_open=True,
+                                 meaning="eye motor range from centre, degrees"),
+    "share.head_start_gain": Range(-2.0, 2.0, meaning="degrees the torso range moves per "
+                                   "degree of head start toward the target"),
     "transition.eye_max_deg": Range(0.0, 90.0, low_open=True, meaning="oculomotor range, degrees"),
     "transition.eye_max_pitch_deg": Range(0.0, 90.0, low_open=True,
                                           meaning="vertical oculomotor range, degrees"),
@@ -280,7 +305,11 @@ class _Checker(Checker):
         if leaf.kind == "boolean":
             return self.boolean(value, leaf.path)
         if leaf.kind == "string":
-            return self.string(value, leaf.path)
+            text = self.string(value, leaf.path)
+            if leaf.path == "share.model" and text not in SHARE_MODELS:
+                self.fail(leaf.path, f"must be one of {_list(SHARE_MODELS)}, got "
+                          f"{_short(json.dumps(text))}")
+            return text
         if not leaf.shape:
             return self.number(value, leaf.path, leaf.rule)
         n = leaf.shape[0]
@@ -414,6 +443,16 @@ class _Checker(Checker):
                 v = gof[key]
                 rec[key] = None if v is None else self.number(v, f"{gp}.{key}", Range(0.0))
             out["goodness_of_fit"] = rec
+        if "model_selection" in value:
+            mp = f"{p}.model_selection"
+            sel = self.obj(value["model_selection"], mp,
+                           required=("selected", "rule", "candidates"), closed=False)
+            rec = self.free_json(sel, mp)
+            if sel["selected"] not in SHARE_MODELS:
+                self.fail(f"{mp}.selected", f"must be one of {_list(SHARE_MODELS)}, got "
+                          f"{_short(json.dumps(sel['selected']))}")
+            self.obj(sel["candidates"], f"{mp}.candidates", closed=False)
+            out["model_selection"] = rec
         if "notes" in value:
             out["notes"] = self.string(value["notes"], f"{p}.notes")
         if "extra" in value:
@@ -466,7 +505,7 @@ class _Checker(Checker):
 
 PROVENANCE_REQUIRED = ("tool_version", "created_utc")
 PROVENANCE_OPTIONAL = ("inputs", "counts", "residual_rms_deg", "solver", "goodness_of_fit",
-                       "notes", "extra")
+                       "model_selection", "notes", "extra")
 GOODNESS_VERDICTS = ("adequate", "inadequate")
 COUNT_KEYS = ("subjects", "trials", "samples")
 

@@ -19,6 +19,10 @@ from typing import Any
 IMPORTANCE_SCALE = {"low": 1.0, "medium": 0.75, "high": 0.5}
 """Importance of the attended point scales alpha (paper sec. 3.2)."""
 
+SHARE_MODELS = ("paper", "eye_range")
+"""Share models: ``paper`` is eq. 3-8 as printed; ``eye_range`` adds the start position, a
+head gain and the eye's motor range (docs/share-model.md) and contains ``paper``."""
+
 CONVERSATION_STATES = ("idle", "speaking_start", "speaking", "speaking_end", "listening")
 
 
@@ -30,12 +34,32 @@ class ShareParams:
     head+torso b3..b4, root turn beyond b4. Vertical: eye only below c1,
     eye+head c1..c2, head only beyond. ``alpha`` weights the eye share,
     ``beta`` the head share (eq. 3-8).
+
+    ``model="eye_range"`` (Stahl 1999; Freedman & Sparks 1997; Guitton & Volle 1987)
+    moves the eye-only range by ``eye_start_gain`` times the eye's start toward the
+    target, gives the head ``head_gain`` of the shift beyond it (the eye keeps the rest),
+    caps the eye's end position at ``eye_range_deg`` from centre (the head takes what the
+    eye cannot) and moves the torso range by ``head_start_gain`` times the head's start.
+    At ``eye_start_gain = head_start_gain = 0``, ``head_gain = 1`` and
+    ``eye_range_deg = 180`` it is eq. 3-8 exactly.
     """
 
     yaw_breakpoints_deg: tuple = (15.0, 30.0, 50.0, 130.0)
     pitch_breakpoints_deg: tuple = (10.0, 20.0)
     alpha: Any = 1.0
     beta: Any = 1.0
+    # The eye-range model (``model="eye_range"``, docs/share-model.md); at these defaults
+    # it is eq. 3-8 exactly, and ``model="paper"`` ignores them.
+    model: str = "paper"
+    eye_start_gain: Any = 0.0
+    head_gain: Any = 1.0
+    eye_range_deg: Any = 180.0
+    head_start_gain: Any = 0.0
+
+    def __post_init__(self):
+        if self.model not in SHARE_MODELS:
+            raise ValueError(f"share model must be one of {list(SHARE_MODELS)}, "
+                             f"got {self.model!r}")
 
 
 @dataclass(frozen=True)

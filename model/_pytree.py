@@ -16,8 +16,11 @@ _CLASSES = (ShareParams, TransitionParams, StateAttention, AttentionParams, Para
 
 
 def _register(cls):
-    names = [f.name for f in dataclasses.fields(cls)]
-    jax.tree_util.register_dataclass(cls, data_fields=names, meta_fields=[])
+    # a string field (the share model's name) is static: it selects code, not a value
+    fields = dataclasses.fields(cls)
+    meta = [f.name for f in fields if f.type in ("str", str)]
+    data = [f.name for f in fields if f.name not in meta]
+    jax.tree_util.register_dataclass(cls, data_fields=data, meta_fields=meta)
 
 
 for _cls in _CLASSES:

@@ -38,7 +38,7 @@ from ._paramfile import (
 )
 
 SCHEMA_PATH = Path(__file__).with_name("params.schema.json")
-SCHEMA_ID = "urn:gazeshare:params:schema_version:1"
+SCHEMA_ID = "urn:gazeshare:params:schema_version:2"
 
 
 def _number(rule: Range) -> dict:
@@ -54,6 +54,10 @@ def _leaf(leaf: Leaf) -> dict:
     if leaf.kind == "boolean":
         return {"type": "boolean", "default": leaf.default}
     if leaf.kind == "string":
+        if leaf.path == "share.model":
+            from ._params import SHARE_MODELS
+
+            return {"enum": list(SHARE_MODELS), "default": leaf.default}
         return {"type": "string", "default": leaf.default}
     description = f"{leaf.rule.meaning}; {leaf.rule.describe()}"
     if not leaf.shape:
@@ -126,6 +130,13 @@ def _provenance() -> dict:
             "properties": {"verdict": {"enum": ["adequate", "inadequate"]},
                            "residual_scale_deg": {"type": ["number", "null"], "minimum": 0},
                            "noise_deg": {"type": ["number", "null"], "minimum": 0}}},
+        "model_selection": {
+            "type": "object", "required": ["selected", "rule", "candidates"],
+            "description": "which share model the data chose, and each candidate's "
+                           "held-out residual scale (docs/calibration.md)",
+            "properties": {"selected": {"enum": ["paper", "eye_range"]},
+                           "rule": {"type": "string"},
+                           "candidates": {"type": "object"}}},
         "notes": {"type": "string"},
         "extra": {"type": "object", "description": "free-form, for tools"},
     }

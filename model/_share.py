@@ -146,12 +146,28 @@ def exact_split(xp, yaw_deg, pitch_deg, share: ShareParams, scale) -> tuple:
 def _float_share(params) -> ShareParams:
     """The share parameters with every value a float array (the public numpy entry points)."""
     p = _share_params(params)
+    f = lambda x: np.asarray(x, dtype=float)  # noqa: E731
     return ShareParams(
-        yaw_breakpoints_deg=tuple(np.asarray(b, dtype=float) for b in p.yaw_breakpoints_deg),
-        pitch_breakpoints_deg=tuple(np.asarray(c, dtype=float) for c in p.pitch_breakpoints_deg),
-        alpha=np.asarray(p.alpha, dtype=float),
-        beta=np.asarray(p.beta, dtype=float),
+        yaw_breakpoints_deg=tuple(f(b) for b in p.yaw_breakpoints_deg),
+        pitch_breakpoints_deg=tuple(f(c) for c in p.pitch_breakpoints_deg),
+        alpha=f(p.alpha), beta=f(p.beta), model=p.model,
+        eye_start_gain=f(p.eye_start_gain), head_gain=f(p.head_gain),
+        eye_range_deg=f(p.eye_range_deg), head_start_gain=f(p.head_start_gain),
     )
+
+
+def model_split(xp, ops, yaw, pitch, share: ShareParams, scale, starts=(0.0, 0.0, 0.0)):
+    """The split of ``share.model``: eq. 3-8 (``paper``: the start plays no part) or the
+    eye-range model (:mod:`._eye_range`) with ``starts`` = (eye-in-head yaw, eye-in-head
+    pitch, head-on-torso yaw) at the shift's onset, degrees. ``ops`` the eye-range model's
+    primitives (exact or smooth); the paper's exact model is :func:`exact_split`."""
+    if share.model == "paper":
+        return None
+    from ._eye_range import eye_range_split
+
+    e0x, e0y, h0x = (xp.asarray(s) for s in starts)
+    return eye_range_split(ops, xp.asarray(yaw), xp.asarray(pitch), e0x, e0y, h0x, share,
+                           scale)
 
 
 def share_ratios(yaw_deg, pitch_deg, params=None, *, importance="low") -> ShareRatios:
@@ -169,11 +185,15 @@ def root_yaw_deg(yaw_deg, params=None) -> np.ndarray:
     return np.sign(yaw) * np.maximum(np.abs(yaw) - b4, 0.0)
 
 
-def share_angles(yaw_deg, pitch_deg, params=None, *, importance="low") -> ShareAngles:
+def share_angles(yaw_deg, pitch_deg, params=None, *, importance="low", eye_start_yaw_deg=0.0,
+                 eye_start_pitch_deg=0.0, head_start_yaw_deg=0.0) -> ShareAngles:
     """Split an attention direction (degrees, yaw left +, pitch up +) over eye, head, torso, root.
 
     ``params`` is a :class:`Params`, a :class:`ShareParams` or ``None`` (the paper's values).
     ``importance`` is ``"low"``, ``"medium"``, ``"high"`` or an alpha multiplier; arrays broadcast.
+    The start (eye-in-head yaw and pitch, head-on-torso yaw at the shift's onset, degrees)
+    enters the eye-range model (``params.share.model == "eye_range"``); the returned angles
+    are then each joint's change over the shift. The paper's model has no start input.
 
     >>> a = share_angles(40.0, 15.0)
     >>> float(a.eye_yaw_deg), float(a.head_yaw_deg), float(a.torso_yaw_deg)
@@ -186,6 +206,15 @@ def share_angles(yaw_deg, pitch_deg, params=None, *, importance="low") -> ShareA
     yaw, pitch = np.broadcast_arrays(
         np.asarray(yaw_deg, dtype=float), np.asarray(pitch_deg, dtype=float)
     )
-    out = exact_split(np, yaw, pitch, _float_share(params), importance_scale(importance))
-    shape = np.broadcast_shapes(out[0].shape, out[1].shape)
+    share = _float_share(params)
+    scale = importance_scale(importance)
+    if share.model == "paper":
+        out = exact_split(np, yaw, pitch, share, scale)
+    else:
+        from ._eye_range import exact_ops
+
+        starts = tuple(np.asarray(s, dtype=float) for s in (
+            eye_start_yaw_deg, eye_start_pitch_deg, head_start_yaw_deg))
+        out = model_split(np, exact_ops(np), yaw, pitch, share, scale, starts)
+    shape = np.broadcast_shapes(*(np.shape(a) for a in out))
     return ShareAngles(*(np.broadcast_to(a, shape) for a in out))

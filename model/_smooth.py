@@ -32,7 +32,9 @@ import jax.numpy as jnp
 
 from . import _pytree  # noqa: F401  (registers the dataclasses as pytrees)
 from ._params import ShareParams
-from ._share import ShareAngles, ShareRatios, _ratios, importance_scale, split_from_ratios
+from ._eye_range import Ops
+from ._share import (ShareAngles, ShareRatios, _ratios, importance_scale, model_split,
+                     split_from_ratios)
 from ._share import _share_params as _share
 
 YAW_RANGE_DEG = 180.0
@@ -85,19 +87,33 @@ def smooth_share_ratios(
     return _smooth_parts(yaw, pitch, _share(params), importance, t)[0]
 
 
+def smooth_ops(temperature_deg) -> Ops:
+    """The smooth primitives at temperature ``temperature_deg`` (the eye-range model's)."""
+    t = jnp.asarray(temperature_deg)
+    return Ops(jnp, lambda x: _abs(x, t), lambda x: _hinge(x, t),
+               lambda x, lo, hi: _ramp(x, lo, hi, t), lambda x: jnp.tanh(x / t))
+
+
 def smooth_share_angles(
-    yaw_deg, pitch_deg, params=None, *, importance=1.0, temperature_deg=0.5
+    yaw_deg, pitch_deg, params=None, *, importance=1.0, temperature_deg=0.5,
+    eye_start_yaw_deg=0.0, eye_start_pitch_deg=0.0, head_start_yaw_deg=0.0,
 ) -> ShareAngles:
     """Smooth twin of :func:`gazeshare.model.share_angles` (JAX arrays, degrees).
 
     ``importance`` is a name (``"low"``...) or an alpha multiplier (array ok);
-    ``temperature_deg`` sets the smoothing width; the exact model is its limit.
+    ``temperature_deg`` sets the smoothing width; the exact model is its limit. The start
+    enters the eye-range model only, as in the exact model.
     """
     t = jnp.asarray(temperature_deg)
     yaw, pitch = jnp.broadcast_arrays(jnp.asarray(yaw_deg), jnp.asarray(pitch_deg))
-    d, rest, root = _smooth_parts(yaw, pitch, _share(params), importance, t)
-    out = split_from_ratios(d, rest, pitch, root)
-    shape = jnp.broadcast_shapes(out[0].shape, out[1].shape)
+    share = _share(params)
+    if share.model == "paper":
+        d, rest, root = _smooth_parts(yaw, pitch, share, importance, t)
+        out = split_from_ratios(d, rest, pitch, root)
+    else:
+        out = model_split(jnp, smooth_ops(t), yaw, pitch, share, _scale(importance),
+                          (eye_start_yaw_deg, eye_start_pitch_deg, head_start_yaw_deg))
+    shape = jnp.broadcast_shapes(*(jnp.shape(a) for a in out))
     return ShareAngles(*(jnp.broadcast_to(a, shape) for a in out))
 
 

@@ -303,8 +303,10 @@ CASES = [
                  id="missing-ci-high"),
     # unknown keys at every level
     pytest.param(set_(("comment",), "hi"), "comment: unknown key", id="unknown-top"),
-    pytest.param(set_(("share", "gamma"), 0.5), "share.gamma: unknown key; expected "
-                 "yaw_breakpoints_deg, pitch_breakpoints_deg, alpha, beta", id="unknown-share"),
+    pytest.param(set_(("share", "gamma"), 0.5), "share.gamma: unknown key (the fields are "
+                 "listed in docs/parameter-file.md)", id="unknown-share"),
+    pytest.param(set_(("share", "model"), "stahl"), 'share.model: must be one of paper, '
+                 'eye_range, got "stahl"', id="unknown-share-model"),
     pytest.param(set_(("transition", "xyz"), 0.5), "transition.xyz: unknown key (the fields are "
                  "listed in docs/parameter-file.md)", id="unknown-transition"),
     pytest.param(set_(("transition", "head_latency"), 0.05),
@@ -774,7 +776,7 @@ def _cli(*argv):
 def test_validate_prints_table(capsys):
     assert _cli("validate", str(DATA / "fitted_subject.json")) == 0
     out = capsys.readouterr().out
-    assert "valid gazeshare.params (schema_version 1)" in out
+    assert "valid gazeshare.params (schema_version 2)" in out
     lines = out.splitlines()
     header = next(line for line in lines if line.startswith("field"))
     assert header.split() == ["field", "file", "paper/default", "95%", "CI", "note"]
