@@ -64,13 +64,18 @@ def configure(parser: argparse.ArgumentParser) -> None:
                         help="importer quality flags that leave a trial out (comma list, or "
                         "'none'; default lost_samples,blink,locomotion,non_upright); the "
                         "others are kept and counted in the report")
-    parser.add_argument("--all-starts", action="store_true",
-                        help="fit every trial; by default a table that records each trial's "
-                        "start (eye_start_*, head_start_yaw_deg) is fitted on the trials "
-                        "that start near rest (eye centred, head on the torso, not moving)")
+    starts = parser.add_mutually_exclusive_group()
+    starts.add_argument("--rest-starts-only", action="store_true",
+                        help="fit only the trials that start near rest (eye centred, head on "
+                        "the torso, not moving), for protocols from rest; by default every "
+                        "trial is fitted and its start (eye_start_*, head_start_yaw_deg) is "
+                        "an input of the eye-range model")
+    starts.add_argument("--all-starts", action="store_true",
+                        help="fit every trial whatever its start (the default)")
     parser.add_argument("--max-start-deg", type=_degrees, default=10.0, metavar="DEG",
                         help="near rest: eye within DEG of centre and head within DEG of the "
-                        "torso at the shift's start (default 10)")
+                        "torso at the shift's start (default 10; counted in the report, "
+                        "and the threshold of --rest-starts-only)")
     parser.add_argument("--loss", choices=("huber", "cauchy", "linear"), default="huber",
                         help="robust loss (default huber)")
     parser.add_argument("--no-figures", action="store_true", help="skip the PNG figures")
@@ -130,7 +135,8 @@ def _run(args, worker) -> int:
         result = calibrate(args.data or None, by=args.by, pooling=args.pooling, timing=timing,
                            bootstrap=args.bootstrap, seed=args.seed, format=args.format,
                            options=SolverOptions(loss=args.loss), progress=progress,
-                           exclude_flags=args.exclude_flags, all_starts=args.all_starts,
+                           exclude_flags=args.exclude_flags,
+                           all_starts=not args.rest_starts_only,
                            max_start_deg=args.max_start_deg,
                            on_share_fit=worker.prefetch if worker is not None else None)
         out = write_calibration(result, args.out, figures=not args.no_figures,
@@ -184,5 +190,8 @@ def _run(args, worker) -> int:
         st = result.info.starts if result.info is not None else {}
         if st and not st["all_starts"]:
             print(f"start position: {st['left_out']} of {st['trials']} trials left out (not "
-                  f"starting near rest, {st['max_start_deg']:g} deg; --all-starts keeps them)")
+                  f"starting near rest, {st['max_start_deg']:g} deg; --rest-starts-only)")
+        for e in (result.info.empty if result.info is not None else ()):
+            print(f"left out {e['source']}" + (f" block {e['block']}" if e["block"] else "")
+                  + f": all {e['trials']} trials ({e['reason']})")
     return 0

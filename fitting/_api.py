@@ -18,7 +18,7 @@ from gazeshare.errors import InputError
 from ._starts import MAX_START_DEG, START_COLUMNS, start_filter
 from ._starts import merge_summaries as merge_starts
 from ._tables import (EXCLUDE_FLAGS, check_table, looks_like_table, parse_flags,
-                      quality_filter, read_table)
+                      quality_filter, read_table, trial_key, unique_trials)
 
 DEFAULT_COHORT = dict(seed=2024, n_subjects=6, n_trials=60, rate_hz=60.0, duration_s=2.0,
                       yaw_range_deg=(-150.0, 150.0))
@@ -87,7 +87,7 @@ def _table_in_folder(folder: Path, recordings: bool):
 
 
 def load_measurements(paths, *, format: str = "auto", recordings: bool = False,
-                      exclude_flags=EXCLUDE_FLAGS, all_starts: bool = False,
+                      exclude_flags=EXCLUDE_FLAGS, all_starts: bool = True,
                       max_start_deg: float = MAX_START_DEG, **importer_options):
     """Read tables and/or raw lab recordings; return ``(table, info, inputs, timing_table)``.
 
@@ -101,12 +101,14 @@ def load_measurements(paths, *, format: str = "auto", recordings: bool = False,
     restricted to the same trials, is the timing table. Trials of an endpoint
     table with a ``quality`` column (the importer's flags) carrying any of
     ``exclude_flags`` (default :data:`EXCLUDE_FLAGS`: ``lost_samples``, ``blink``)
-    are left out and counted in ``info.quality`` (see :func:`quality_filter`); a
-    table that records each trial's start (``eye_start_*``, ``head_start_yaw_deg``)
-    keeps only the trials that start near rest unless ``all_starts`` (see
+    are left out and counted in ``info.quality`` (see :func:`quality_filter`). Every
+    trial is fitted whatever its start (the start is an input of the eye-range model);
+    ``all_starts=False`` keeps only the trials that start near rest (see
     :mod:`gazeshare.fitting._starts`), counted in ``info.starts``.
     Several tables are concatenated (they must be of one kind and measure the same
-    joints). A folder with ``endpoints``/``recordings`` tables (``gazeshare synth``
+    joints); a table without a ``block`` column is one block, named after its file, and
+    trials are keyed by (subject, block, trial). A table or block left without trials by
+    these rules is counted in ``info.empty`` and the others are fitted. A folder with ``endpoints``/``recordings`` tables (``gazeshare synth``
     output) stands for its endpoint table, or its recordings when ``recordings``
     is true.
     """
@@ -147,39 +149,55 @@ def load_measurements(paths, *, format: str = "auto", recordings: bool = False,
     if len(kinds) > 1:
         raise InputError(f"{frames[0][0]}: cannot mix recording tables (with time_s) and "
                          "endpoint tables in one calibration")
+    if len(frames) > 1:
+        frames = _with_blocks(frames)
     checked = []
     info = None
     summaries = []
     start_summaries = []
+    empty = []
     for p, df in frames:
         label = raw_source if raw_source is not None and str(p) == raw_source else str(p)
+        before = df
+        why = None
         if "time_s" not in df.columns:
             df, summary = quality_filter(df, exclude)
             if summary:
                 summaries.append(summary)
-                if not summary["used"]:
-                    raise InputError(
-                        f"{label}: all {summary['trials']} trials carry an excluding quality "
-                        f"flag ({', '.join(exclude)}); nothing to calibrate (see "
-                        "--exclude-flags)")
-        df, starts = _starts_or_fail(df, label, all_starts, max_start_deg)
+                why = f"every trial carries an excluding quality flag ({', '.join(exclude)})"
+        after_quality = df
+        df, starts = _starts_or_fail(df, label, all_starts, max_start_deg, fail=False)
         start_summaries.append(starts)
+        empty += _emptied(before, after_quality, label, why)
+        empty += _emptied(after_quality, df, label, "no trial starts near rest "
+                          f"(--rest-starts-only, {max_start_deg:g} deg)")
+        if not len(df):
+            continue  # counted in ``empty`` and reported; the other tables are fitted
         clean, inf = check_table(df, label, csv=p.suffix.lower() == ".csv")
         if info is not None and (inf.joints != info.joints or inf.has_root != info.has_root):
             raise InputError(f"{label}: measures {', '.join(inf.joints)} but {info.source} "
                              f"measures {', '.join(info.joints)}; calibrate them separately")
         checked.append((clean, inf))
         info = info or inf
+    if not checked:
+        reasons = "; ".join(f"{e['source']}" + (f" block {e['block']}" if e["block"] else "")
+                            + f": {e['reason']}" for e in empty[:3])
+        raise InputError(f"no trial left to calibrate in any input table ({reasons}"
+                         + (f"; and {len(empty) - 3} more" if len(empty) > 3 else "") + ")")
     if len(checked) == 1:
         table, info = checked[0]
     else:
-        table = pd.concat([c for c, _ in checked], ignore_index=True)
+        table = pd.concat([c.drop(columns=["block_trial"], errors="ignore")
+                           .assign(trial=c["block_trial"]) if "block_trial" in c.columns
+                           else c for c, _ in checked], ignore_index=True)
         if info.kind == "endpoints":
-            dup = table.duplicated(["subject", "trial"])
+            dup = table.duplicated(trial_key(table))
             if dup.any():
                 row = table[dup].iloc[0]
-                raise InputError(f"trial {row['trial']} of subject {row['subject']!r} appears in "
-                                 "more than one input table")
+                blk = f" of block {row['block']!r}" if "block" in table.columns else ""
+                raise InputError(f"trial {row['trial']}{blk} of subject {row['subject']!r} "
+                                 "appears in more than one input table")
+        table = unique_trials(table)
         info = dataclasses.replace(
             info, source=", ".join(i.source for _, i in checked), n_rows=len(table),
             n_subjects=int(table["subject"].nunique()),
@@ -212,7 +230,8 @@ def load_measurements(paths, *, format: str = "auto", recordings: bool = False,
     elif info.kind == "recordings":
         timing_table = "the recording table"
     info = dataclasses.replace(info, share_table=share_table, timing_table=timing_table,
-                               quality=quality, starts=merge_starts(start_summaries))
+                               quality=quality, starts=merge_starts(start_summaries),
+                               empty=tuple(empty))
     inputs = [str(p) for p in paths if p.is_file()]
     if raw:  # a folder export: record its files
         for p in raw:
@@ -222,8 +241,44 @@ def load_measurements(paths, *, format: str = "auto", recordings: bool = False,
     return table, info, inputs, timing_rec
 
 
-def _starts_or_fail(df, label, all_starts, max_start_deg):
-    """The start rule (:mod:`._starts`) on one table; one line when no trial is left."""
+def _with_blocks(frames):
+    """Several tables: each table without a ``block`` column is one block, named after
+    its file (made unique), so one subject's blocks may number their trials alike."""
+    names, out = set(), []
+    for p, df in frames:
+        if "block" not in df.columns:
+            name, k = p.stem or "block", 2
+            while name in names:
+                name, k = f"{p.stem}-{k}", k + 1
+            names.add(name)
+            df = df.assign(block=name)
+        out.append((p, df))
+    return out
+
+
+def _emptied(before, after, label, reason):
+    """The blocks (or the whole table, when it has no ``block`` column) that had trials
+    in ``before`` and have none in ``after``: ``[{source, block, trials, reason}]``."""
+    if reason is None or len(after) == len(before) or "subject" not in before.columns \
+            or "trial" not in before.columns:
+        return []
+    key = ["block"] if "block" in before.columns else []
+    if not key:
+        n = int(before[["subject", "trial"]].drop_duplicates().shape[0])
+        return [] if len(after) else [{"source": label, "block": "", "trials": n,
+                                       "reason": reason}]
+    kept = set(after["block"].astype(str)) if len(after) else set()
+    out = []
+    for b, g in before.groupby(before["block"].astype(str), sort=False):
+        if b not in kept:
+            n = int(g[["subject", "trial"]].drop_duplicates().shape[0])
+            out.append({"source": label, "block": b, "trials": n, "reason": reason})
+    return out
+
+
+def _starts_or_fail(df, label, all_starts, max_start_deg, fail=True):
+    """The start rule (:mod:`._starts`) on one table; one line when no trial is left
+    (unless not ``fail``: then the empty table is returned, and counted by the caller)."""
     if "subject" not in df.columns or "trial" not in df.columns:
         return df, {}  # check_table names the missing column
     csv = label.lower().endswith(".csv")
@@ -237,12 +292,12 @@ def _starts_or_fail(df, label, all_starts, max_start_deg):
                 raise InputError(f"{label}: {where}: column {c}: {str(df[c].iloc[i])[:30]!r} "
                                  "is not a number")
     kept, summary = start_filter(df, max_start_deg=max_start_deg, all_starts=all_starts)
-    if summary and not summary["used"]:
+    if summary and not summary["used"] and fail:
         raise InputError(f"{label}: none of the {summary['trials']} trials starts near rest "
                          f"(eye within {max_start_deg:g} deg of centre, head within "
                          f"{max_start_deg:g} deg of the torso, not moving); nothing to "
-                         "calibrate (--all-starts keeps them, --max-start-deg sets the "
-                         "threshold)")
+                         "calibrate (without --rest-starts-only every trial is fitted, "
+                         "--max-start-deg sets the threshold)")
     return kept, summary
 
 
@@ -268,7 +323,7 @@ def _merge_summaries(summaries):
 def calibrate(data=None, *, by: str = "subject", pooling: str | None = None,
               timing: bool | None = None, bootstrap: int = 0, seed: int = 0,
               format: str = "auto", options=None, timing_options=None, progress=None,
-              exclude_flags=EXCLUDE_FLAGS, all_starts: bool = False,
+              exclude_flags=EXCLUDE_FLAGS, all_starts: bool = True,
               max_start_deg: float = MAX_START_DEG, on_share_fit=None):
     """The whole job: load ``data`` (paths, a DataFrame, or ``None`` for the default
     cohort), fit the shares at level ``by``, fit timing (default: only for the
@@ -277,9 +332,9 @@ def calibrate(data=None, *, by: str = "subject", pooling: str | None = None,
 
     Raw lab files: the shares are fitted to the importer's endpoint table and the
     timing to its recording table, both without the trials carrying any of
-    ``exclude_flags`` (see :func:`load_measurements`). Tables that record each
-    trial's start are fitted on the trials that start near rest, unless
-    ``all_starts`` (threshold ``max_start_deg``; :mod:`gazeshare.fitting._starts`).
+    ``exclude_flags`` (see :func:`load_measurements`). Every trial is fitted whatever its
+    start; ``all_starts=False`` keeps the trials that start near rest (threshold
+    ``max_start_deg``; :mod:`gazeshare.fitting._starts`).
     ``progress``: optional callable ``progress(step_name)``; ``on_share_fit``: optional
     callable ``on_share_fit(result)``, called once the share fit is done, before the
     group statistics and the timing (the CLI's figure worker starts drawing then).

@@ -260,6 +260,8 @@ def _write_all(result, tmp: Path, *, figures, progress, worker=None):
             manifest["input"]["quality"] = info.quality
         if info.starts:
             manifest["input"]["starts"] = info.starts
+        if info.empty:
+            manifest["input"]["empty_blocks"] = [dict(e) for e in info.empty]
     atomic_write_text(tmp / MANIFEST, json.dumps(manifest, indent=2) + "\n")
     step("report")
     return files

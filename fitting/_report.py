@@ -376,6 +376,10 @@ def report_markdown(result, validation, figures, *, group_stats=None, files=()) 
         from ._starts import report_lines as _start_lines
 
         out.extend(_start_lines(info.starts))
+        for e in info.empty:
+            where = f"Block {e['block']} of {e['source']}" if e["block"] else e["source"]
+            out.append(f"- {where}: no trial left, all {e['trials']} left out ({e['reason']}); "
+                       "the other tables and blocks are fitted")
         if result.timing is not None:
             out.append(f"- Timing fit from: {info.timing_table or 'the recording table'}")
         elif info.timing_table:

@@ -1,4 +1,8 @@
-"""Start position: calibrate fits the gaze shifts that start near rest.
+"""Start position: which trials start near rest (the optional start filter).
+
+By default calibrate fits every trial: the start is an input of the eye-range model
+(docs/share-model.md). The filter below is for protocols from rest
+(``--rest-starts-only``).
 
 The paper's share model describes a gaze shift from rest: eyes centred in the head,
 head straight on the torso, nothing moving. How a shift is shared between eye and head
@@ -19,7 +23,8 @@ the world; see docs/importers.md). A trial *starts near rest* unless
 
 A start value that is missing (NaN) is not held against the trial (and counted as
 unknown). The rule applies only to tables that record the start (any of the three
-columns); other tables are used as they are. ``all_starts=True`` keeps every trial.
+columns); other tables are used as they are. ``all_starts=True`` (calibrate's default)
+keeps every trial and only counts.
 """
 
 from __future__ import annotations
@@ -114,8 +119,11 @@ def merge_summaries(summaries):
             out[k] += s[k]
         for r, n in s["left_out_by_reason"].items():
             out["left_out_by_reason"][r] = out["left_out_by_reason"].get(r, 0) + n
-        out["per_subject"].update(s["per_subject"])
-        out["subjects_without_trials"] += s["subjects_without_trials"]
+        for subj, v in s["per_subject"].items():
+            have = out["per_subject"].get(subj, {"trials": 0, "used": 0})
+            out["per_subject"][subj] = {k: have[k] + v[k] for k in ("trials", "used")}
+    out["subjects_without_trials"] = sorted(
+        k for k, v in out["per_subject"].items() if v["used"] == 0)
     return out
 
 
@@ -127,17 +135,19 @@ def report_lines(summary) -> list:
     by = ", ".join(f"{r.replace('_', ' ')} {n}" for r, n in
                    summary["left_out_by_reason"].items())
     if summary["all_starts"]:
-        line = (f"- Start position: all {summary['trials']} trials kept (--all-starts); "
-                f"{summary['off_rest']} of them start away from rest (eye beyond {d:g} deg "
-                "of centre, head beyond {d:g} deg of the torso, or the body moving), where "
-                "the paper's model may not describe the split (Freedman & Sparks 1997)")
+        line = (f"- Start position: all {summary['trials']} trials fitted, the start an "
+                f"input of the eye-range model; {summary['off_rest']} of them start away "
+                f"from rest (eye beyond {d:g} deg of centre, head beyond {d:g} deg of the "
+                "torso, or the body moving), where the paper's model, which has no start, "
+                "may not describe the split (Freedman & Sparks 1997); --rest-starts-only "
+                "fits only the others")
         line = line.replace("{d:g}", f"{d:g}")
     else:
         line = (f"- Start position: only trials starting near rest are fitted (eye within "
                 f"{d:g} deg of centre, head within {d:g} deg of the torso, body not moving; "
                 f"Freedman & Sparks 1997: the initial eye position changes the eye/head "
-                f"split); trials: {summary['trials']}, used: {summary['used']}, left out: "
-                f"{summary['left_out']} ({by}); --all-starts keeps them, --max-start-deg "
+                f"split; --rest-starts-only); trials: {summary['trials']}, used: "
+                f"{summary['used']}, left out: {summary['left_out']} ({by}); --max-start-deg "
                 "sets the threshold")
     lines = [line]
     if summary["unknown_start"]:

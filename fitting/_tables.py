@@ -67,12 +67,37 @@ class TableInfo:
     timing_table: str = ""  # which table feeds the timing fit, "" when none
     quality: dict = field(default_factory=dict)  # importer quality flags, see quality_filter
     starts: dict = field(default_factory=dict)  # the start-position rule, see _starts.py
+    empty: tuple = field(default_factory=tuple)  # tables/blocks with no trial left, see _api
 
 
 MAX_ABS_ANGLE_DEG = 720.0
 """Largest angle accepted in a measurement table (two turns: unwrapped yaw may pass 360)."""
 TABLE_MAX_BYTES = 8 << 30
 """Measurement tables larger than this are refused before they are read."""
+
+
+def trial_key(df: pd.DataFrame) -> list:
+    """The columns that name a trial: subject, block (where the table has one), trial."""
+    return ["subject", "block", "trial"] if "block" in df.columns else ["subject", "trial"]
+
+
+def unique_trials(df: pd.DataFrame) -> pd.DataFrame:
+    """Trial ids unique within each subject: where the blocks of a subject reuse ids
+    (each file numbering its own trials), ``trial`` is renumbered per subject in the
+    order of (block, trial) and the block's own id is kept as ``block_trial``."""
+    if "block" not in df.columns or not len(df) or not (
+            df.groupby(["subject", "trial"], sort=False)["block"].nunique() > 1).any():
+        return df
+    key = df[["subject", "block", "trial"]].astype(str).agg("\x00".join, axis=1)
+    out = df.assign(block_trial=df["trial"])
+    order = pd.factorize(key)[0]
+    first = {}
+    numbers = np.empty(len(df), dtype=np.int64)
+    for i, (s, k) in enumerate(zip(df["subject"].astype(str), order)):
+        per = first.setdefault(s, {})
+        numbers[i] = per.setdefault(k, len(per))
+    out["trial"] = numbers
+    return out
 
 
 def read_table(path) -> pd.DataFrame:
@@ -286,12 +311,16 @@ def check_table(df: pd.DataFrame, source: str = "table", *, csv: bool = True):
     if "age_years" not in cols:
         df["age_years"] = np.nan
 
+    if "block" in cols:
+        b = df["block"].astype(object)
+        df["block"] = b.where(b.notna(), "").astype(str).str.strip()
     if kind == "endpoints":
-        dup = df.duplicated(["subject", "trial"])
+        dup = df.duplicated(trial_key(df))
         if dup.any():
             i = int(np.flatnonzero(dup.to_numpy())[0])
-            raise InputError(f"{source}: {_line(df, i, csv)}: trial {df['trial'].iloc[i]} of "
-                             f"subject {df['subject'].iloc[i]!r} appears twice")
+            blk = f" of block {df['block'].iloc[i]!r}" if "block" in df.columns else ""
+            raise InputError(f"{source}: {_line(df, i, csv)}: trial {df['trial'].iloc[i]}"
+                             f"{blk} of subject {df['subject'].iloc[i]!r} appears twice")
 
     usable = np.isfinite(tgt).all(axis=1) & np.isfinite(df[measured].to_numpy()).any(axis=1)
     if kind == "recordings":
@@ -305,7 +334,7 @@ def check_table(df: pd.DataFrame, source: str = "table", *, csv: bool = True):
         if s not in ok_subjects:
             raise InputError(f"{source}: subject {s!r} has no trial with finite target and "
                              "measured angles")
-    clean = df.loc[usable].reset_index(drop=True)
+    clean = unique_trials(df.loc[usable].reset_index(drop=True))
     notes = []
     if nonfinite:
         notes.append(f"{nonfinite} infinite angle or time values treated as lost samples")

@@ -339,7 +339,40 @@ def read_recordings(
     return _finish(recs, ends, sources, segment)
 
 
+def _as_blocks(recs, ends, sources):
+    """One block per file: a ``block`` column (the file's name, made unique) and trial ids
+    unique within each subject across the files (a file whose ids would repeat an
+    earlier file's of the same subject is renumbered after them, in file order)."""
+    names, next_trial = set(), {}
+    out_r, out_e = [], []
+    for r, e, src in zip(recs, ends, sources):
+        name = Path(src["path"]).stem or "block"
+        k, base = 2, name
+        while name in names:
+            name, k = f"{base}-{k}", k + 1
+        names.add(name)
+        parts = [x.copy() for x in (r, e)]
+        with_trials = [x for x in parts if len(x) and "trial" in x.columns]
+        subjects = {str(v) for x in with_trials for v in x["subject"].astype(str).unique()}
+        for subj in sorted(subjects):
+            masks = [(x, (x["subject"].astype(str) == subj).to_numpy()) for x in with_trials]
+            lo = min(int(x.loc[m, "trial"].min()) for x, m in masks if m.any())
+            hi = max(int(x.loc[m, "trial"].max()) for x, m in masks if m.any())
+            shift = max(next_trial.get(subj, 0) - lo, 0)
+            for x, m in masks:
+                x.loc[m, "trial"] = x.loc[m, "trial"].astype(int) + shift
+            next_trial[subj] = hi + shift + 1
+        for x in parts:
+            if len(x.columns):
+                x["block"] = name
+        src["block"] = name
+        out_r.append(parts[0])
+        out_e.append(parts[1])
+    return out_r, out_e
+
+
 def _finish(recs, ends, sources, segment):
+    recs, ends = _as_blocks(recs, ends, sources)
     rec_df = _concat(recs)
     end_df = _concat(ends)
     refs = {s["head_reference"] for s in sources}
@@ -364,6 +397,7 @@ def _read_mapped(path, cmap, subject, segment, rate_hz, recs, ends, sources):
 
     items, end_table, notes = read_mapped(path, cmap, subject=subject)
     if end_table is not None:
+        recs.append(pd.DataFrame())  # one entry per file in recs, ends and sources
         ends.append(end_table)
         sources.append({"path": str(path), "companion": None, "format": "columns",
                         "column_map": cmap.path, "subject": str(end_table["subject"].iloc[0]),

@@ -87,7 +87,11 @@ def test_calibrate_start_rule(cohort_csv, tmp_path, capsys):
     path = tmp_path / "starts.csv"
     data.to_csv(path, index=False)
     out = tmp_path / "s"
-    assert main(["calibrate", str(path), "-o", str(out), "--no-figures", "--no-timing"]) == 0
+    # by default every trial is fitted (the start is an input of the eye-range model)
+    assert main(["calibrate", str(path), "-o", str(out), "--no-figures", "--quiet"]) == 0
+    assert json.loads((out / "calibration.json").read_text())["input"]["trials_used"] == n
+    assert main(["calibrate", str(path), "-o", str(out), "--no-figures", "--no-timing",
+                 "--rest-starts-only"]) == 0
     said = capsys.readouterr().out
     n_off = int((eye > 10).sum() + (np.abs(head) > 10).sum())
     assert f"start position: {n_off} of {n} trials left out" in said
@@ -96,19 +100,40 @@ def test_calibrate_start_rule(cohort_csv, tmp_path, capsys):
     assert "only trials starting near rest are fitted" in (out / "report.md").read_text()
     v = pd.read_csv(out / "validation.csv")
     assert v.groupby("unit")["n_trials"].first().sum() == n - n_off
-    # --all-starts keeps every trial; a looser threshold keeps the 12-deg heads
+    # a looser threshold keeps the 12-deg heads
     assert main(["calibrate", str(path), "-o", str(out), "--no-figures", "--quiet",
-                 "--all-starts"]) == 0
-    assert json.loads((out / "calibration.json").read_text())["input"]["trials_used"] == n
-    assert main(["calibrate", str(path), "-o", str(out), "--no-figures", "--quiet",
-                 "--max-start-deg", "13"]) == 0
+                 "--rest-starts-only", "--max-start-deg", "13"]) == 0
     st = json.loads((out / "calibration.json").read_text())["input"]["starts"]
     assert st["left_out"] == int((eye > 13).sum())
     # no trial left: one line, exit 1
     data.assign(eye_start_yaw_deg=30.0).to_csv(path, index=False)
-    assert main(["calibrate", str(path), "-o", str(tmp_path / "x"), "--quiet"]) == 1
+    assert main(["calibrate", str(path), "-o", str(tmp_path / "x"), "--quiet",
+                 "--rest-starts-only"]) == 1
     err = capsys.readouterr().err.strip().splitlines()
-    assert len(err) == 1 and "none of the" in err[0] and "--all-starts" in err[0]
+    assert len(err) == 1 and "no trial left" in err[0] and "starts near rest" in err[0]
+
+
+def test_calibrate_several_blocks_of_one_subject(cohort_csv, tmp_path, capsys):
+    """One subject's blocks in several files that each number their trials from 0; a block
+    whose every trial is excluded is counted and reported, the others are fitted."""
+    ends = pd.read_csv(cohort_csv)
+    paths = []
+    cuts = np.linspace(0, len(ends), 4).astype(int)
+    parts = [ends.iloc[a:b] for a, b in zip(cuts[:-1], cuts[1:])]
+    for b, part in enumerate(parts):
+        part = part.assign(trial=part.groupby("subject").cumcount(), quality="ok")
+        if b == 2:
+            part = part.assign(quality="blink")  # every trial of this block excluded
+        paths.append(tmp_path / f"A{b + 1}.csv")
+        part.to_csv(paths[-1], index=False)
+    out = tmp_path / "blocks"
+    assert main(["calibrate", *map(str, paths), "-o", str(out), "--no-figures"]) == 0
+    said = capsys.readouterr().out
+    assert "left out " in said and "block A3: all" in said
+    manifest = json.loads((out / "calibration.json").read_text())
+    n_used = len(parts[0]) + len(parts[1])
+    assert manifest["input"]["trials_used"] == n_used
+    assert "Block A3" in (out / "report.md").read_text()
 
 
 @pytest.mark.parametrize("mutate, code, text", [

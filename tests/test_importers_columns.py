@@ -324,3 +324,35 @@ def test_map_without_time_is_an_endpoint_table(tmp_path):
                                              "subject": "id", "eye_yaw_deg": "eyeH"})
     with pytest.raises(InputError, match="bad.json: subject: is read only from a map without"):
         read_recordings(tmp_path / "ends.tsv", columns=bad)
+
+
+def test_several_files_of_one_subject_are_blocks_with_unique_trials(tmp_path, capsys):
+    """Six-block labs: one continuous file per block, the same subject; the trial ids run on
+    across the files and each trial keeps its file in the ``block`` column."""
+    m = _write_map(tmp_path / "map.json", {"format": "gazeshare.columns", "time_s": "t",
+                                           "eye_yaw_deg": "eye", "head_yaw_deg": "head"})
+    paths = []
+    for b in range(2):
+        trials = _trials(n=4, seed=10 + b)
+        t = np.concatenate([tr["time"] + 1.4 * k for k, tr in enumerate(trials)])
+        base = np.cumsum([0] + [tr["gaze"][-1] for tr in trials[:-1]])
+        hb = np.cumsum([0] + [tr["head"][-1] for tr in trials[:-1]])
+        eye = np.concatenate([tr["eye"] + (g - h) for tr, g, h in zip(trials, base, hb)])
+        head = np.concatenate([tr["head"] + h for tr, h in zip(trials, hb)])
+        paths.append(tmp_path / f"A{b + 1}.csv")
+        pd.DataFrame({"t": t, "eye": eye, "head": head}).to_csv(paths[-1], index=False)
+    out = tmp_path / "p1.csv"
+    assert main(["import", *map(str, paths), "--columns", str(m), "--subject", "p1",
+                 "-o", str(out)]) == 0
+    ends = pd.read_csv(tmp_path / "p1.endpoints.csv")
+    assert ends["trial"].is_unique and set(ends["block"]) == {"A1", "A2"}
+    assert (ends.groupby("block")["trial"].min().sort_index().to_numpy()[1]
+            > ends.loc[ends["block"] == "A1", "trial"].max())
+    rec = pd.read_csv(out)
+    assert set(rec["block"]) == {"A1", "A2"}
+    assert set(zip(rec["block"], rec["trial"])) == set(zip(ends["block"], ends["trial"]))
+    # what calibrate checks first: the table's trials are unique within the subject
+    from gazeshare.fitting._tables import check_table
+
+    clean, _ = check_table(ends, "p1.endpoints.csv")
+    assert len(clean) == len(ends) and "block_trial" not in clean.columns
