@@ -54,11 +54,11 @@ def run(args) -> int:
     return 0 if ok else 1
 
 
-_PARAM_FIELDS = {"b1_deg": "share.yaw_breakpoints_deg[0]", "b2_deg": "share.yaw_breakpoints_deg[1]",
-                 "b3_deg": "share.yaw_breakpoints_deg[2]", "b4_deg": "share.yaw_breakpoints_deg[3]",
-                 "c1_deg": "share.pitch_breakpoints_deg[0]",
-                 "c2_deg": "share.pitch_breakpoints_deg[1]", "alpha": "share.alpha",
-                 "beta": "share.beta"}
+def _param_fields() -> dict:
+    """Share parameter label -> its dotted field in the parameter file."""
+    from gazeshare.fitting import PARAMETERS
+
+    return {p.label: p.field for p in PARAMETERS}
 
 
 def _reasons(prov) -> dict:
@@ -67,7 +67,8 @@ def _reasons(prov) -> dict:
     why = extra.get("not_identified") if isinstance(extra, dict) else None
     if not isinstance(why, dict):
         return {}
-    return {_PARAM_FIELDS[k]: str(v) for k, v in why.items() if k in _PARAM_FIELDS}
+    fields = _param_fields()
+    return {fields[k]: str(v) for k, v in why.items() if k in fields}
 
 
 def field_rows(pf, paper) -> list:

@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from gazeshare.model import ShareParams
+from ._layout import share_params
 
 
 def exact_channels(theta, yaw, pitch, importance, fold=False):
@@ -14,8 +14,7 @@ def exact_channels(theta, yaw, pitch, importance, fold=False):
     from gazeshare.model import share_angles
 
     th = np.asarray(theta, dtype=float)[:, None, :]
-    sp = ShareParams(tuple(th[..., k] for k in range(4)), (th[..., 4], th[..., 5]),
-                     th[..., 6], th[..., 7])
+    sp = share_params(th)
     a = share_angles(yaw, pitch, sp, importance=np.asarray(importance, dtype=float))
     head_x, head_y = a.head_yaw_deg, a.head_pitch_deg
     if fold:

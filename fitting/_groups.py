@@ -45,8 +45,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import pandas as pd
 
-from ._share_fit import PARAM_LABELS
-from ._solver import PAPER_THETA
+from ._layout import PAPER_THETA, PARAM_LABELS
 
 LEVEL = 0.95
 _WEIGHTS = slice(6, 8)  # alpha, beta: intervals clipped to [0, 1]

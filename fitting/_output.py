@@ -35,7 +35,8 @@ from gazeshare._io import atomic_write_text
 from gazeshare._io import new_temp_dir, swap_in_dir
 from gazeshare.model._paramfile import make_provenance, save_params
 
-from ._share_fit import PARAM_LABELS
+from ._layout import HUMAN_RANGE, PARAM_LABELS
+from ._solver import CHANNELS
 from ._validate import validate_against_paper
 
 MANIFEST = "calibration.json"
@@ -69,8 +70,6 @@ def _held_sd(result, i):
     sd = getattr(result, "held_sd", None)
     if sd is None or result.free is None:
         return {}
-    from ._share_fit import PARAM_LABELS
-
     post = getattr(result, "held_posterior", None)
 
     def held_at(k):  # the prior's value, or its posterior mean given this unit's data
@@ -108,8 +107,7 @@ def _provenance(result, unit, i):
              "held_parameter_sd": _held_sd(result, i),
              "bootstrap_refits": int(result.bootstrap),
              "noise_sigma_deg": {c: float(s) for c, s in
-                                 zip(("eye_yaw", "head_yaw", "torso_yaw", "eye_pitch",
-                                      "head_pitch", "torso_pitch", "root_yaw"),
+                                 zip((c.removesuffix("_deg") for c in CHANNELS),
                                      result.sigma_deg[i])},
              "timing_fitted": bool(result.timing is not None and unit in result.timing.ids)}
     extra.update(identification_extra(result, i))
@@ -131,10 +129,7 @@ def identification_extra(result, i) -> dict:
     which were held at the prior in the solve, which estimates fall outside the human
     range, and the channel offsets and residuals the file's values produce (exact model,
     see docs/calibration.md)."""
-    from ._share_fit import HUMAN_RANGE
-
-    names = ("eye_yaw", "head_yaw", "torso_yaw", "eye_pitch", "head_pitch", "torso_pitch",
-             "root_yaw")
+    names = [c.removesuffix("_deg") for c in CHANNELS]
     valid = result.units.valid[i]
     out = {"held_at_prior": [p for k, p in enumerate(PARAM_LABELS)
                              if result.free is not None and not result.free[i, k]],

@@ -28,13 +28,17 @@ import dataclasses
 
 import numpy as np
 
+from . import _layout as L
 from . import _solver as S
+from ._layout import N_PARAMS, Z95
 
-Z95 = 1.959963984540054
 GRID_SE = np.array([0.8, 1.6, 2.4, 3.5, 6.0])
 """Grid of the profile, in Wald standard errors on each side of the estimate."""
-_DOMAIN = np.array([[S._B_MIN, 179.0]] * 4 + [[S._B_MIN, 89.0]] * 2 + [[S._W_LOW + 1e-3,
-                                                                            S._W_HIGH - 1e-3]] * 2)
+_DOMAIN = np.array([[S._B_MIN, p.domain.limit - 1.0] if p.domain.kind == "chain"
+                    else [p.domain.fit_range[0] + 1e-3, p.domain.fit_range[1] - 1e-3]
+                    for p in L.PARAMETERS])
+"""(P, 2) where a profile or posterior grid point may lie: a breakpoint 1 deg inside its
+axis, a weight just inside its fitted range."""
 
 
 @dataclasses.dataclass
@@ -216,7 +220,7 @@ def _crossing(est, v, root, z=Z95):
 
 def _order(start, free, fixed):
     """Nudge free breakpoints of a start so the chain stays ordered around held ones."""
-    for idx in S.CHAINS:
+    for idx in L.CHAINS:
         for j in range(len(idx)):
             k = idx[j]
             for m in range(j + 1, len(idx)):  # below a held one: under it
@@ -260,15 +264,15 @@ def sandwich_ratio(units, theta, free, inv_sigma, prior_info, opts, fit_offsets=
         return r * inv_sigma[:, None, :] * w
 
     r0 = whitened(th)
-    jac = np.zeros(r0.shape + (S.N_PARAMS,))
-    for k in range(S.N_PARAMS):
-        h = 1e-4 if k < 6 else 1e-5
+    jac = np.zeros(r0.shape + (N_PARAMS,))
+    for k in range(N_PARAMS):
+        h = 1e-4 if L.IS_BREAKPOINT[k] else 1e-5
         tp, tm = th.copy(), th.copy()
         tp[:, k] += h
         tm[:, k] -= h
         jac[..., k] = (whitened(tp) - whitened(tm)) / (2 * h)
-    ratio = np.full((u, S.N_PARAMS), np.nan)
-    dofs = np.full((u, S.N_PARAMS), np.nan)
+    ratio = np.full((u, N_PARAMS), np.nan)
+    dofs = np.full((u, N_PARAMS), np.nan)
     n_ch = r0.shape[-1]
     k_h = opts.loss_scale
     for i in range(u):
@@ -277,7 +281,7 @@ def sandwich_ratio(units, theta, free, inv_sigma, prior_info, opts, fit_offsets=
             continue
         m = valid[i].reshape(-1)
         r = r0[i].reshape(-1)[m]
-        j = jac[i].reshape(-1, S.N_PARAMS)[m][:, f]
+        j = jac[i].reshape(-1, N_PARAMS)[m][:, f]
         if opts.loss == "huber":
             psi = np.clip(r, -k_h, k_h)
             dpsi = (np.abs(r) <= k_h).astype(float)
@@ -413,8 +417,7 @@ def held_posterior(run, units, subset, theta, free, held, held_value, held_sd, i
     # peak (so the data, not the model's extrapolation, pin it): read again on a grid ten
     # times finer around the peak
     below, above = units.trials_beside(peak)
-    sides = np.zeros(ok.shape, dtype=bool)  # the weights have no sides
-    sides[:, :6] = np.minimum(below, above) >= min_side
+    sides = L.IS_BREAKPOINT & (np.minimum(below, above) >= min_side)  # weights have no sides
     spacing = float(np.min(np.diff(POSTERIOR_GRID_SD)))
     fine = ok & np.isfinite(peak) & sides
     if fine.any():
@@ -446,7 +449,7 @@ def _posterior_block(run, units, theta, free, held, held_value, held_sd, inv_sig
     vals = centre[ui, ki] + np.tile(grid, len(cells)) * scale[ui, ki]
     # inside the domain and the chain: between the held neighbours of the same chain
     lo_d, hi_d = _DOMAIN[ki, 0].copy(), _DOMAIN[ki, 1].copy()
-    for chain in S.CHAINS:
+    for chain in L.CHAINS:
         for pos, k in enumerate(chain):
             rows = ki == k
             for m_pos, km in enumerate(chain):

@@ -42,16 +42,14 @@ import pandas as pd
 from gazeshare.model import Params, ShareParams, paper_params
 
 from . import _batched
+from . import _layout as L
 from . import _solver as S
 from ._exact import exact_channels
+from ._layout import (HUMAN_RANGE, N_PARAMS, PARAM_LABELS, PARAMETERS, TAU_FLOOR,
+                      UNIDENTIFIED_STD, Z95)
 from ._tables import TableInfo
 
-FIELDS = ("share.yaw_breakpoints_deg",) * 4 + ("share.pitch_breakpoints_deg",) * 2 + (
-    "share.alpha", "share.beta")
-PARAM_LABELS = ("b1_deg", "b2_deg", "b3_deg", "b4_deg", "c1_deg", "c2_deg", "alpha", "beta")
 MIN_TRIALS_SIDE = 3
-UNIDENTIFIED_STD = np.array([10.0, 10.0, 10.0, 15.0, 10.0, 10.0, 0.2, 0.2])
-TAU_FLOOR = np.array([0.5, 0.5, 1.0, 2.0, 0.5, 0.5, 0.01, 0.01])
 _SIGMA_FLOOR_DEG = 0.05
 _SIGMA_INIT_DEG = 2.0
 CHUNK_UNITS = 32
@@ -97,14 +95,20 @@ class UnitData:
         trial = np.arange(valid.shape[1])[None, :] < np.asarray(self.n_trials)[:, None]
         return valid[..., [0, 1, 2, 6]].any(-1) & trial, valid[..., [3, 4, 5]].any(-1) & trial
 
-    def trials_beside(self, value):
-        """``(below, above)``, each (U, 6) int: the measured trials whose |yaw| (for b1-b4)
-        or |pitch| (c1, c2) lies below / above each breakpoint of ``value`` (U, >= 6)."""
+    def axis(self, name):
+        """``(|angle|, measured)``, each (U, N): the target angle of axis ``name`` ("yaw"
+        or "pitch") and the trials with a channel of that axis measured."""
         yaw_ok, pitch_ok = self.measured_trials
-        below = np.zeros((len(self.ids), 6), dtype=int)
-        above = np.zeros((len(self.ids), 6), dtype=int)
-        for k in range(6):
-            a, ok = (np.abs(self.yaw), yaw_ok) if k < 4 else (np.abs(self.pitch), pitch_ok)
+        return (np.abs(self.yaw), yaw_ok) if name == "yaw" else (np.abs(self.pitch), pitch_ok)
+
+    def trials_beside(self, value):
+        """``(below, above)``, each (U, P) int: the measured trials whose |yaw| (for b1-b4)
+        or |pitch| (c1, c2) lies below / above each breakpoint of ``value`` (U, P); 0 for
+        the weights."""
+        below = np.zeros((len(self.ids), N_PARAMS), dtype=int)
+        above = np.zeros((len(self.ids), N_PARAMS), dtype=int)
+        for k in np.flatnonzero(L.IS_BREAKPOINT):
+            a, ok = self.axis(L.AXIS[k])
             v = np.asarray(value, dtype=float)[:, k][:, None]
             below[:, k] = ((a < v) & ok).sum(axis=1)
             above[:, k] = ((a > v) & ok).sum(axis=1)
@@ -160,8 +164,7 @@ class FitResult:
 
     def share_params(self, unit) -> ShareParams:
         t = self.theta[self.index(unit)]
-        return ShareParams(tuple(float(x) for x in t[:4]), (float(t[4]), float(t[5])),
-                           float(t[6]), float(t[7]))
+        return L.share_params(t, as_float=True)
 
     def params(self, unit) -> Params:
         """The unit's full :class:`Params`: fitted share (and timing, if fitted), paper rest."""
@@ -174,9 +177,7 @@ class FitResult:
         """Uncertainty entries for the parameter file (dotted field paths)."""
         i = self.index(unit)
         out = {}
-        for name, sl in (("share.yaw_breakpoints_deg", slice(0, 4)),
-                         ("share.pitch_breakpoints_deg", slice(4, 6)),
-                         ("share.alpha", 6), ("share.beta", 7)):
+        for name, sl in L.FIELD_POSITIONS.items():
             ident = self.identified[i, sl]
             entry = {k: _nan_none(getattr(self, a)[i, sl]) for k, a in
                      (("std", "std"), ("ci95_low", "ci_low"), ("ci95_high", "ci_high"))}
@@ -262,46 +263,117 @@ def build_units(endpoints: pd.DataFrame, by: str, pad_trials: int | None = None)
                     n_trials=counts, group=group, subjects=subjects)
 
 
+def _measured(units: UnitData, *channels) -> np.ndarray:
+    """(U,) bool: every one of ``channels`` (names) has a measured sample in the unit."""
+    valid = units.valid
+    return np.logical_and.reduce([valid[..., S.CHANNELS.index(c)].any(-1) for c in channels])
+
+
+def _any_measured(units: UnitData, channels) -> np.ndarray:
+    """(U,) bool: at least one of ``channels`` (names) has a measured sample in the unit."""
+    return np.logical_or.reduce([_measured(units, c) for c in channels])
+
+
+_NO_TORSO = "no torso measured: head and torso shares cannot be told apart"
+YAW_SHARE_CHANNELS = ("eye_yaw_deg", "head_yaw_deg", "torso_yaw_deg")
+PITCH_SHARE_CHANNELS = ("eye_pitch_deg", "head_pitch_deg", "torso_pitch_deg")
+
+
+def _informed(units: UnitData, fold_torso: bool):
+    """Per parameter label, ``(informed (U,) bool, reason where not)``: which measured
+    channels the parameter's formula needs (b3 splits head from torso, beta weighs the
+    head against the torso; the other breakpoints need their axis, alpha either)."""
+    yaw = _any_measured(units, YAW_SHARE_CHANNELS)
+    pitch = _any_measured(units, PITCH_SHARE_CHANNELS)
+    head_torso = _measured(units, "head_yaw_deg", "torso_yaw_deg")
+    head_torso_p = _measured(units, "head_pitch_deg", "torso_pitch_deg")
+    none = np.zeros_like(yaw)
+    on_yaw, on_pitch = (yaw, "no yaw channel measured"), (pitch, "no pitch channel measured")
+    return {"b1_deg": on_yaw, "b2_deg": on_yaw, "b4_deg": on_yaw,
+            "b3_deg": (none, _NO_TORSO) if fold_torso else (yaw & head_torso,
+                                                            "head or torso yaw not measured"),
+            "c1_deg": on_pitch, "c2_deg": on_pitch, "alpha": (yaw | pitch, ""),
+            "beta": (none, _NO_TORSO) if fold_torso else (head_torso | head_torso_p,
+                                                          "head or torso not measured")}
+
+
 def design_free(units: UnitData, fold_torso: bool, reasons=None) -> np.ndarray:
-    """(U, 8) bool: which parameters the measured channels of each unit can inform.
+    """(U, P) bool: which parameters the measured channels of each unit can inform.
 
     Only the channels are judged here (whether the data can inform a parameter at
     all); whether this unit's trials constrain it is judged after the fit
-    (:func:`judge_identified`). ``reasons``: an optional (U, 8) object array that
+    (:func:`judge_identified`). ``reasons``: an optional (U, P) object array that
     receives the reason of every parameter that is not free.
     """
-    valid = units.valid
-    yaw_ok = valid[..., [0, 1, 2]].any(-1).any(-1)
-    pitch_ok = valid[..., [3, 4, 5]].any(-1).any(-1)
-    head_torso = valid[..., 1].any(-1) & valid[..., 2].any(-1)
-    head_torso_p = valid[..., 4].any(-1) & valid[..., 5].any(-1)
-    u = len(units.ids)
-    free = np.zeros((u, S.N_PARAMS), dtype=bool)
-    why = np.full((u, S.N_PARAMS), "", dtype=object)
-    free[:, [0, 1, 3]] = yaw_ok[:, None]
-    if fold_torso:
-        why[:, 2] = "no torso measured: head and torso shares cannot be told apart"
-        why[:, 7] = "no torso measured: head and torso shares cannot be told apart"
-    else:
-        free[:, 2] = yaw_ok & head_torso
-        free[:, 7] = head_torso | head_torso_p
-        why[~free[:, 2], 2] = "head or torso yaw not measured"
-        why[~free[:, 7], 7] = "head or torso not measured"
-    free[:, 4] = free[:, 5] = pitch_ok
-    why[~pitch_ok, 4] = why[~pitch_ok, 5] = "no pitch channel measured"
-    free[:, 6] = yaw_ok | pitch_ok
-    for k in (0, 1, 3):
-        why[~yaw_ok, k] = "no yaw channel measured"
+    informed = _informed(units, fold_torso)
+    free = np.zeros((len(units.ids), N_PARAMS), dtype=bool)
+    why = np.full(free.shape, "", dtype=object)
+    for k, p in enumerate(PARAMETERS):
+        ok, reason = informed[p.label]
+        free[:, k] = ok
+        why[~ok, k] = reason
     if reasons is not None:
         reasons[...] = np.where(free, reasons, why)
     return free
 
 
-HUMAN_RANGE = np.array([[2.0, 45.0], [5.0, 75.0], [10.0, 120.0], [40.0, 180.0],
-                        [2.0, 35.0], [4.0, 60.0], [0.3, 1.0], [0.3, 1.0]])
-"""Plausible human range of each parameter (b1..b4, c1, c2 in deg; alpha, beta): an
-estimate outside it is reported as fitted and flagged, never replaced."""
-_SIDE_LIMIT = np.array([180.0, 180.0, 180.0, 180.0, 90.0, 90.0])
+WEIGHT_REGIONS = {
+    "alpha": ("<", "b2_deg", "c2_deg", "where the eye takes a share (|yaw| < b2 or |pitch| < c2)"),
+    "beta": (">", "b1_deg", "c1_deg", "where the head takes a share (|yaw| > b1 or |pitch| > c1)"),
+}
+"""Where each weight acts (its formula, eq. 3-8): below (``<``) or above (``>``) a yaw and a
+pitch breakpoint, and the region's description."""
+
+
+def _side_rule(axes, i, k, theta, n_below, n_above):
+    """Why breakpoint ``k`` of unit ``i`` is not constrained by the trials ("" if it is):
+    :data:`MIN_TRIALS_SIDE` measured trials on each side, and one inside its ramp.
+    ``axes``: axis name -> ``(|angle|, measured)`` (:meth:`UnitData.axis`)."""
+    a, ok = axes[L.AXIS[k]]
+    a, ok = a[i], ok[i]
+    v = float(theta[i, k])
+    below, above = int(n_below[i, k]), int(n_above[i, k])
+    amax = float(a[ok].max()) if ok.any() else 0.0
+    if above == 0:
+        return f"no trial beyond {amax:.0f} deg"
+    if above < MIN_TRIALS_SIDE:
+        return f"only {above} trial(s) beyond the fitted {v:.1f} deg"
+    if below < MIN_TRIALS_SIDE:
+        return f"only {below} trial(s) with |{L.AXIS[k]}| below the fitted {v:.1f} deg"
+    # the ramp this breakpoint bounds must hold a trial: with none between the pair, only
+    # the gap between two trials is known, not where in it each lies
+    pair = L.partner(k)
+    lo_v, hi_v = sorted((v, float(theta[i, pair])))
+    if not ((a > lo_v) & (a < hi_v) & ok).any():
+        return (f"no trial between {PARAM_LABELS[min(k, pair)]} and "
+                f"{PARAM_LABELS[max(k, pair)]} ({lo_v:.1f}-{hi_v:.1f} deg, the ramp they bound)")
+    return ""
+
+
+def _region_rule(axes, i, k, theta):
+    """Why weight ``k`` of unit ``i`` is not constrained ("" if it is): fewer than
+    :data:`MIN_TRIALS_SIDE` measured trials where it acts (:data:`WEIGHT_REGIONS`)."""
+    side, by_yaw, by_pitch, region = WEIGHT_REGIONS[PARAM_LABELS[k]]
+    n = 0
+    for axis, label in (("yaw", by_yaw), ("pitch", by_pitch)):
+        a, ok = axes[axis]
+        edge = theta[i, L.INDEX[label]]
+        n += int((((a[i] < edge) if side == "<" else (a[i] > edge)) & ok[i]).sum())
+    return f"fewer than {MIN_TRIALS_SIDE} trials {region}" if n < MIN_TRIALS_SIDE else ""
+
+
+def _interval_rule(k, v, sd):
+    """Why parameter ``k`` at ``v`` with standard error ``sd`` is not identified by its
+    interval ("" if it is): finite, narrower than :data:`UNIDENTIFIED_STD` x 1.96, and for a
+    breakpoint inside its axis."""
+    p = PARAMETERS[k]
+    if not np.isfinite(sd) or sd <= 1e-9:
+        return "the data do not bound it (no curvature of the fit along it)"
+    if sd > UNIDENTIFIED_STD[k]:
+        return f"95% interval wider than +-{Z95 * UNIDENTIFIED_STD[k]:.3g}{p.suffix}"
+    if L.IS_BREAKPOINT[k] and (v - Z95 * sd <= 0.0 or v + Z95 * sd >= L.SIDE_LIMIT[k]):
+        return f"95% interval reaches outside 0-{L.SIDE_LIMIT[k]:.0f} deg"
+    return ""
 
 
 def judge_identified(units: UnitData, theta, std, free, reasons):
@@ -309,64 +381,19 @@ def judge_identified(units: UnitData, theta, std, free, reasons):
     the 95% interval is finite, narrower than :data:`UNIDENTIFIED_STD` x 1.96 and
     inside 0-180 deg (0-90 for pitch), and at least :data:`MIN_TRIALS_SIDE` measured
     trials lie on each side of a fitted breakpoint (in the region a weight acts on).
-    Returns the (U, 8) bool array and writes the reason of every failure into
-    ``reasons`` (U, 8) object array (kept where already set)."""
-    u = len(units.ids)
-    yaw_ok, pitch_ok = units.measured_trials
-    ay, ap = np.abs(units.yaw), np.abs(units.pitch)
+    Returns the (U, P) bool array and writes the reason of every failure into
+    ``reasons`` (U, P) object array (kept where already set)."""
     ident = np.array(free, dtype=bool, copy=True)
-    z = 1.959963984540054
     n_below, n_above = units.trials_beside(theta)
-    for i in range(u):
-        for k in range(S.N_PARAMS):
-            if not free[i, k]:
-                continue
-            why = ""
-            v, sd = float(theta[i, k]), float(std[i, k])
-            if k < 6:
-                a, ok = (ay[i], yaw_ok[i]) if k < 4 else (ap[i], pitch_ok[i])
-                below, above = int(n_below[i, k]), int(n_above[i, k])
-                amax = float(a[ok].max()) if ok.any() else 0.0
-                axis = "|yaw|" if k < 4 else "|pitch|"
-                if above == 0:
-                    why = f"no trial beyond {amax:.0f} deg"
-                elif above < MIN_TRIALS_SIDE:
-                    why = f"only {above} trial(s) beyond the fitted {v:.1f} deg"
-                elif below < MIN_TRIALS_SIDE:
-                    why = f"only {below} trial(s) with {axis} below the fitted {v:.1f} deg"
-            else:
-                if k == 6:
-                    n = int(((ay[i] < theta[i, 1]) & yaw_ok[i]).sum()
-                            + ((ap[i] < theta[i, 5]) & pitch_ok[i]).sum())
-                    region = "where the eye takes a share (|yaw| < b2 or |pitch| < c2)"
-                else:
-                    n = int(((ay[i] > theta[i, 0]) & yaw_ok[i]).sum()
-                            + ((ap[i] > theta[i, 4]) & pitch_ok[i]).sum())
-                    region = "where the head takes a share (|yaw| > b1 or |pitch| > c1)"
-                if n < MIN_TRIALS_SIDE:
-                    why = f"fewer than {MIN_TRIALS_SIDE} trials {region}"
-            if not why and k < 6:
-                # the ramp this breakpoint bounds must hold a trial: with none between the
-                # pair, only the gap between two trials is known, not where in it each lies
-                pair = {0: 1, 1: 0, 2: 3, 3: 2, 4: 5, 5: 4}[k]
-                lo_v, hi_v = sorted((v, float(theta[i, pair])))
-                a, ok = (ay[i], yaw_ok[i]) if k < 4 else (ap[i], pitch_ok[i])
-                if not ((a > lo_v) & (a < hi_v) & ok).any():
-                    why = (f"no trial between {PARAM_LABELS[min(k, pair)]} and "
-                           f"{PARAM_LABELS[max(k, pair)]} ({lo_v:.1f}-{hi_v:.1f} deg, the ramp "
-                           "they bound)")
-            if not why:
-                if not np.isfinite(sd) or sd <= 1e-9:
-                    why = "the data do not bound it (no curvature of the fit along it)"
-                elif sd > UNIDENTIFIED_STD[k]:
-                    why = (f"95% interval wider than +-{z * UNIDENTIFIED_STD[k]:.3g}"
-                           + (" deg" if k < 6 else ""))
-                elif k < 6 and (v - z * sd <= 0.0 or v + z * sd >= _SIDE_LIMIT[k]):
-                    why = f"95% interval reaches outside 0-{_SIDE_LIMIT[k]:.0f} deg"
-            if why:
-                ident[i, k] = False
-                if not reasons[i, k]:
-                    reasons[i, k] = why
+    axes = {name: units.axis(name) for name in ("yaw", "pitch")}
+    for i, k in zip(*np.nonzero(free)):
+        why = (_side_rule(axes, i, k, theta, n_below, n_above) if L.IS_BREAKPOINT[k]
+               else _region_rule(axes, i, k, theta))
+        why = why or _interval_rule(k, float(theta[i, k]), float(std[i, k]))
+        if why:
+            ident[i, k] = False
+            if not reasons[i, k]:
+                reasons[i, k] = why
     return ident
 
 
@@ -481,7 +508,7 @@ def _covariance(out, free, n_valid, n_offsets=0):
     added to ``J^T J / s^2``.
     """
     u = free.shape[0]
-    std = np.full((u, S.N_PARAMS), np.nan)
+    std = np.full((u, N_PARAMS), np.nan)
     n_off = np.broadcast_to(np.asarray(n_offsets), (u,))
     for i in range(u):
         f = free[i]
@@ -518,7 +545,7 @@ def held_spread(theta, std, ident, free, held_value, population_sd=None):
     ``source`` (U, 8) "population", "cohort" or "human range"."""
     sd = np.full(theta.shape, np.nan)
     source = []
-    for k in range(S.N_PARAMS):
+    for k in range(N_PARAMS):
         sel = ident[:, k] & free[:, k] & np.isfinite(theta[:, k]) & np.isfinite(std[:, k])
         wide = (HUMAN_RANGE[k, 1] - HUMAN_RANGE[k, 0]) / 4.0
         if sel.sum() >= MIN_POOL_SUBJECTS:
@@ -547,7 +574,7 @@ def _held_variance(out, free, n_valid, n_off, held_sd):
     not used to narrow ``held_sd``: it is held because that curvature is not trusted (a
     kink with too few trials on one side)."""
     u = free.shape[0]
-    extra = np.zeros((u, S.N_PARAMS, S.N_PARAMS))  # [unit, free parameter, held parameter]
+    extra = np.zeros((u, N_PARAMS, N_PARAMS))  # [unit, free parameter, held parameter]
     n_off = np.broadcast_to(np.asarray(n_off), (u,))
     for i in range(u):
         f = free[i]
@@ -575,18 +602,13 @@ def _critical_value(dof):
 
     dof = np.asarray(dof, dtype=float)
     ok = np.isfinite(dof)
-    crit = np.full(dof.shape, 1.959963984540054)
+    crit = np.full(dof.shape, Z95)
     crit[ok] = t_ppf(0.975, np.maximum(dof[ok], 1.0))
     return crit
 
 
-def _intervals(theta, std, crit=1.959963984540054):
-    lo = theta - crit * std
-    hi = theta + crit * std
-    lo[:, 6:] = np.clip(lo[:, 6:], 0.0, 1.0)
-    hi[:, 6:] = np.clip(hi[:, 6:], 0.0, 1.0)
-    lo[:, :6] = np.maximum(lo[:, :6], 0.0)
-    return lo, hi
+def _intervals(theta, std, crit=Z95):
+    return L.clip_interval(theta - crit * std, theta + crit * std)
 
 
 def fit_share(table, *, by: str = "subject", pooling: str | None = None, info=None,
@@ -637,10 +659,10 @@ def fit_share(table, *, by: str = "subject", pooling: str | None = None, info=No
     u = len(units.ids)
     starts_theta = np.asarray(S.DEFAULT_STARTS if starts is None else starts, dtype=float)
     starts_u = np.broadcast_to(starts_theta, (u,) + starts_theta.shape)
-    reasons = np.full((u, S.N_PARAMS), "", dtype=object)
+    reasons = np.full((u, N_PARAMS), "", dtype=object)
     free0 = design_free(units, units.fold, reasons)
-    paper = np.tile(S.PAPER_THETA, (u, 1))
-    zeros = np.zeros((u, S.N_PARAMS))
+    paper = np.tile(L.PAPER_THETA, (u, 1))
+    zeros = np.zeros((u, N_PARAMS))
     valid = units.valid
     n_valid = valid.sum(axis=(1, 2))
     n_off = valid.any(axis=1).sum(axis=1) if opts.fit_offsets else np.zeros(u, dtype=int)
@@ -750,8 +772,8 @@ def fit_share(table, *, by: str = "subject", pooling: str | None = None, info=No
 
     # A held value is an assumption; this unit's data still say where in its spread it
     # lies (the loss is flat on one side of a breakpoint with few trials, not everywhere).
-    held_post = np.zeros((u, S.N_PARAMS), dtype=bool)  # held at a posterior mean
-    pop_sd = np.full((u, S.N_PARAMS), np.nan)  # held values' spread from the population model
+    held_post = np.zeros((u, N_PARAMS), dtype=bool)  # held at a posterior mean
+    pop_sd = np.full((u, N_PARAMS), np.nan)  # held values' spread from the population model
     # So too where holding at the paper's values was rejected: the parameters that stayed
     # held there (no curvature at the all-free optimum) are no better known at the paper's
     # value than anywhere else, and the population model is what says where they lie.
@@ -791,7 +813,7 @@ def fit_share(table, *, by: str = "subject", pooling: str | None = None, info=No
         # partner at its new value.
         moved = np.isfinite(pm) & held_now
         pair = np.zeros(u, dtype=bool)
-        for chain in S.CHAINS:
+        for chain in L.CHAINS:
             pair |= moved[:, list(chain)].sum(axis=1) >= 2
         if pair.any():
             again = held_now & pair[:, None]
@@ -878,18 +900,18 @@ def fit_share(table, *, by: str = "subject", pooling: str | None = None, info=No
             ident[i, k] = False
             big = [j for j in np.argsort(-held_parts[i, k]) if held_parts[i, k, j] > 0.1 * held_var[i, k]]
             names = " and ".join(PARAM_LABELS[j] for j in big[:3])
-            unit = " deg" if k < 6 else ""
+            unit = PARAMETERS[k].suffix
             if std[i, k] > UNIDENTIFIED_STD[k]:
                 reasons[i, k] = (f"with the held {names} uncertain, its 95% interval is wider than "
-                                 f"+-{1.959963984540054 * UNIDENTIFIED_STD[k]:.3g}{unit}")
+                                 f"+-{Z95 * UNIDENTIFIED_STD[k]:.3g}{unit}")
             else:
                 reasons[i, k] = (f"its value rests on the held {names} more than on the data "
-                                 f"(interval +-{1.959963984540054 * std[i, k]:.3g}{unit} with "
-                                 f"{names} uncertain, +-{1.959963984540054 * std_data[i, k]:.3g}"
+                                 f"(interval +-{Z95 * std[i, k]:.3g}{unit} with "
+                                 f"{names} uncertain, +-{Z95 * std_data[i, k]:.3g}"
                                  f"{unit} if they were known)")
         shown = ident & free & ~failed[:, None]
         std = np.where(shown & np.isfinite(std), std, np.nan)
-        theta[:, 6:] = np.clip(theta[:, 6:], 0.0, 1.0)
+        L.clip_weights(theta)
         lo, hi = _intervals(theta, std, crit)
         lo = np.where(np.isfinite(std), lo, np.nan)
         hi = np.where(np.isfinite(std), hi, np.nan)
@@ -914,12 +936,10 @@ def fit_share(table, *, by: str = "subject", pooling: str | None = None, info=No
             profile = part if redo.all() else prev_profile.with_rows(idx, part)
             prev_shown = shown
             pm = np.isfinite(profile.lo) & np.isfinite(profile.hi)
-            z2 = 1.959963984540054 ** 2 * held_var
+            z2 = Z95 ** 2 * held_var
             lo = np.where(pm, theta - np.sqrt(inflate * (theta - profile.lo) ** 2 + z2), lo)
             hi = np.where(pm, theta + np.sqrt(inflate * (profile.hi - theta) ** 2 + z2), hi)
-            lo[:, 6:] = np.clip(lo[:, 6:], 0.0, 1.0)
-            hi[:, 6:] = np.clip(hi[:, 6:], 0.0, 1.0)
-            lo[:, :6] = np.maximum(lo[:, :6], 0.0)
+            L.clip_interval(lo, hi)
         if attempt or profile is None:
             break
         better = _refit_better(units, out, profile, free, prior_theta, fit_sigma, mu_p, isd_p,
@@ -1001,7 +1021,7 @@ def _order_broken(theta, free, fitted):
     order in either chain (yaw b1 < b2 < b3 < b4, pitch c1 < c2)."""
     th = np.where(free, fitted, theta)
     bad = np.zeros(th.shape[0], dtype=bool)
-    for chain in S.CHAINS:
+    for chain in L.CHAINS:
         bad |= (np.diff(th[:, list(chain)], axis=1) < 0.999 * S._MIN_GAP).any(axis=1)
     return bad
 
@@ -1063,12 +1083,12 @@ def _group_prior(theta, std, ident, groups):
     benchmarks/bench_coverage.py)."""
     u = theta.shape[0]
     unresolved = []
-    mu = np.full((u, S.N_PARAMS), np.nan)
-    tau = np.full((u, S.N_PARAMS), np.nan)
+    mu = np.full((u, N_PARAMS), np.nan)
+    tau = np.full((u, N_PARAMS), np.nan)
     groups = np.asarray(groups, dtype=object)
     for g in pd.unique(groups):
         m = groups == g
-        for j in range(S.N_PARAMS):
+        for j in range(N_PARAMS):
             sel = m & ident[:, j]
             n = int(sel.sum())
             if n < MIN_POOL_SUBJECTS:
@@ -1108,8 +1128,8 @@ def _bootstrap(result: FitResult, n_boot: int, seed: int, free, out):
                  np.broadcast_to(S.DEFAULT_STARTS, (u * n_boot,) + S.DEFAULT_STARTS.shape))
     bo = _run(big, fb, prior, np.tile(1.0 / result.sigma_deg, (n_boot, 1)), zeros, zeros,
               warm, opts)
-    est = bo["theta"].reshape(n_boot, u, S.N_PARAMS)
-    est[..., 6:] = np.clip(est[..., 6:], 0.0, 1.0)
+    est = bo["theta"].reshape(n_boot, u, N_PARAMS)
+    L.clip_weights(est)
     shown = np.isfinite(result.std)
     result.std = np.where(shown, est.std(axis=0, ddof=1), np.nan)
     result.ci_low = np.where(shown, np.percentile(est, 2.5, axis=0), np.nan)

@@ -91,27 +91,24 @@ import numpy as np
 
 from gazeshare.model import ShareParams
 
-PARAM_NAMES = ("b1", "b2", "b3", "b4", "c1", "c2", "alpha", "beta")
-N_PARAMS = len(PARAM_NAMES)
+from . import _layout as L
+from ._layout import CHAINS, N_PARAMS, PAPER_THETA
+
 CHANNELS = ("eye_yaw_deg", "head_yaw_deg", "torso_yaw_deg",
             "eye_pitch_deg", "head_pitch_deg", "torso_pitch_deg", "root_yaw_deg")
 N_CHANNELS = len(CHANNELS)
 
 _B_MIN = 0.5
 _MIN_GAP = 1.0
-CHAINS = ((0, 1, 2, 3), (4, 5))
-"""The ordered breakpoint chains: yaw b1 < b2 < b3 < b4, pitch c1 < c2 (parameter indices)."""
-_YAW_LIMIT, _PITCH_LIMIT = 180.0, 90.0
 _BP_SCALE = 10.0
 # Weights are fitted on (-0.05, 1.05) and clipped to [0, 1] when reported: the
 # paper's alpha = beta = 1 is then an interior point with a finite raw value
 # and an honest standard error, instead of a logit drifting to infinity.
-_W_LOW, _W_HIGH = -0.05, 1.05
+_W_LOW, _W_HIGH = L.WEIGHT.fit_range
+_W = L.WEIGHTS
 _SIGMA_FLOOR_DEG = 0.05
 GAP_TOL = 0.01
 _MAX_STEP = 3.0
-
-PAPER_THETA = np.array([15.0, 30.0, 50.0, 130.0, 10.0, 20.0, 1.0, 1.0])
 
 # Starting points (natural units) spread over the plausible human range:
 # the paper, narrow and wide eye ranges, early and late torso recruitment,
@@ -239,12 +236,21 @@ def theta_from_raw(raw, free=None, fixed=None):
     every parameter is free.
     """
     sig, sp = jax.nn.sigmoid, jax.nn.softplus
-    b = _chain_values(jnp, raw, free, fixed, (0, 1, 2, 3), sig, sp, _YAW_LIMIT)
-    c = _chain_values(jnp, raw, free, fixed, (4, 5), sig, sp, _PITCH_LIMIT)
-    w = _W_LOW + (_W_HIGH - _W_LOW) * jax.nn.sigmoid(raw[..., 6:8])
+    vals = [None] * N_PARAMS
+    for domain, idx in L.CHAIN_DOMAINS:
+        for k, v in zip(idx, _chain_values(jnp, raw, free, fixed, idx, sig, sp, domain.limit)):
+            vals[k] = v
+    w = _W_LOW + (_W_HIGH - _W_LOW) * jax.nn.sigmoid(raw[..., _W])
     if free is not None:
-        w = jnp.where(free[..., 6:8], w, fixed[..., 6:8])
-    return jnp.stack([*b, *c, w[..., 0], w[..., 1]], axis=-1)
+        w = jnp.where(free[..., _W], w, fixed[..., _W])
+    _put_weights(vals, w)
+    return jnp.stack(vals, axis=-1)
+
+
+def _put_weights(vals, w):
+    """Write the weights ``w`` (..., weights) into the per-parameter list ``vals``."""
+    for j, k in enumerate(np.flatnonzero(L.IS_WEIGHT)):
+        vals[k] = w[..., j]
 
 
 def _logit(u):
@@ -274,10 +280,12 @@ def feasible(theta, free, fixed):
     """``theta`` (8,) moved into the solver's domain (JAX): held values exact, weights
     within their bounds, breakpoints ordered with their minimum gaps."""
     t = jnp.where(free, theta, fixed)
-    b = [v for v, *_ in _domain_chain(jnp, t, free, fixed, (0, 1, 2, 3), _YAW_LIMIT)]
-    c = [v for v, *_ in _domain_chain(jnp, t, free, fixed, (4, 5), _PITCH_LIMIT)]
-    w = jnp.clip(t[..., 6:8], _W_LOW + 1e-4, _W_HIGH - 1e-4)
-    return jnp.stack([*b, *c, w[..., 0], w[..., 1]], axis=-1)
+    vals = [None] * N_PARAMS
+    for domain, idx in L.CHAIN_DOMAINS:
+        for k, (v, *_) in zip(idx, _domain_chain(jnp, t, free, fixed, idx, domain.limit)):
+            vals[k] = v
+    _put_weights(vals, jnp.clip(t[..., _W], _W_LOW + 1e-4, _W_HIGH - 1e-4))
+    return jnp.stack(vals, axis=-1)
 
 
 def raw_from_theta(theta, free=None, fixed=None):
@@ -291,26 +299,22 @@ def raw_from_theta(theta, free=None, fixed=None):
         fixed = np.broadcast_to(np.asarray(fixed, dtype=float), t.shape)
         t = np.where(free, t, fixed)
     raw = np.zeros_like(t)
-    for idx, limit in (((0, 1, 2, 3), _YAW_LIMIT), ((4, 5), _PITCH_LIMIT)):
+    for domain, idx in L.CHAIN_DOMAINS:
         for k, (v, lo, width, bounded) in zip(idx, _domain_chain(np, t, free, fixed, idx,
-                                                                 limit)):
+                                                                 domain.limit)):
             r = np.where(bounded, _logit((v - lo) / width),
                          _softplus_inv((v - lo) / _BP_SCALE))
             raw[..., k] = r if free is None else np.where(free[..., k], r, 0.0)
-    w = (np.clip(t[..., 6:8], _W_LOW + 1e-4, _W_HIGH - 1e-4) - _W_LOW) / (_W_HIGH - _W_LOW)
-    raw[..., 6:8] = np.log(w) - np.log1p(-w)
+    w = (np.clip(t[..., _W], _W_LOW + 1e-4, _W_HIGH - 1e-4) - _W_LOW) / (_W_HIGH - _W_LOW)
+    raw[..., _W] = np.log(w) - np.log1p(-w)
     if free is not None:
-        raw[..., 6:8] = np.where(free[..., 6:8], raw[..., 6:8], 0.0)
+        raw[..., _W] = np.where(free[..., _W], raw[..., _W], 0.0)
     return raw
 
 
 def share_params_from_theta(theta) -> ShareParams:
-    return ShareParams(
-        yaw_breakpoints_deg=tuple(theta[..., i] for i in range(4)),
-        pitch_breakpoints_deg=(theta[..., 4], theta[..., 5]),
-        alpha=theta[..., 6],
-        beta=theta[..., 7],
-    )
+    """:class:`gazeshare.model.ShareParams` of natural ``theta`` (..., P), by the layout."""
+    return L.share_params(theta)
 
 
 # ---------------------------------------------------------------------------

@@ -13,8 +13,7 @@ from __future__ import annotations
 import numpy as np
 import pandas as pd
 
-from ._share_fit import PARAM_LABELS
-from ._solver import PAPER_THETA
+from ._layout import PAPER_THETA, PARAM_LABELS
 
 VALIDATION_COLUMNS = ("unit", "group", "parameter", "paper", "fitted", "ci95_low", "ci95_high",
                       "std", "identified", "verdict", "n_trials", "model_fit", "note")

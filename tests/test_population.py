@@ -162,8 +162,9 @@ class _Units:
         self.ids = list(range(len(self.yaw)))
 
     def trials_beside(self, value):
-        a = np.abs(self.yaw)[:, None, :]  # every breakpoint read on |yaw| (pitch unused)
-        v = np.asarray(value, dtype=float)[:, :6, None]
+        # every parameter read on |yaw| (pitch unused; the weights' counts are not read)
+        a = np.abs(self.yaw)[:, None, :]
+        v = np.asarray(value, dtype=float)[:, :, None]
         return (a < v).sum(axis=2), (a > v).sum(axis=2)
 
 
