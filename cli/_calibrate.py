@@ -76,6 +76,12 @@ def configure(parser: argparse.ArgumentParser) -> None:
                         help="near rest: eye within DEG of centre and head within DEG of the "
                         "torso at the shift's start (default 10; counted in the report, "
                         "and the threshold of --rest-starts-only)")
+    parser.add_argument("--share-model", choices=("auto", "paper", "eye_range"),
+                        default="auto",
+                        help="auto (default): fit each unit with the paper's model and the "
+                        "eye-range model (start position, head gain, eye motor range) and "
+                        "write the one its held-out trials choose; paper: eq. 3-8 only; "
+                        "eye_range: write the eye-range model")
     parser.add_argument("--loss", choices=("huber", "cauchy", "linear"), default="huber",
                         help="robust loss (default huber)")
     parser.add_argument("--no-figures", action="store_true", help="skip the PNG figures")
@@ -137,7 +143,7 @@ def _run(args, worker) -> int:
                            options=SolverOptions(loss=args.loss), progress=progress,
                            exclude_flags=args.exclude_flags,
                            all_starts=not args.rest_starts_only,
-                           max_start_deg=args.max_start_deg,
+                           max_start_deg=args.max_start_deg, share_model=args.share_model,
                            on_share_fit=worker.prefetch if worker is not None else None)
         out = write_calibration(result, args.out, figures=not args.no_figures,
                                 progress=progress, replace=True, worker=worker)
@@ -152,16 +158,24 @@ def _run(args, worker) -> int:
     for u in failed:
         print(f"gazeshare calibrate: {u}: the fit failed (did not converge); no parameter "
               "file written", file=sys.stderr)
+    from gazeshare.fitting._eye_range_fit import goodness, selected
+
     for u in inadequate_units(result):
-        g = result.goodness[result.ids.index(u)]
-        print(f"gazeshare calibrate: {u}: the paper's model does not describe these data "
-              f"(inadequate: {g['reason']})", file=sys.stderr)
+        i = result.ids.index(u)
+        which = "the eye-range model" if selected(result, i) else "the paper's model"
+        print(f"gazeshare calibrate: {u}: {which} does not describe these data "
+              f"(inadequate: {goodness(result, i)['reason']})", file=sys.stderr)
     if not args.quiet:
         v = validate_against_paper(result)
         counts = v["verdict"].value_counts().to_dict()
         summary = ", ".join(f"{counts.get(k, 0)} {k}" for k in
                             ("consistent", "differs", "not identified"))
         what = "params.json" if result.level == "pooled" else f"params/ ({len(result.ids)} files)"
+        sels = getattr(result, "selection", None)
+        if sels:
+            n_ext = sum(s.selected == "eye_range" for s in sels)
+            print(f"share model chosen on held-out trials: eye_range for {n_ext}, paper for "
+                  f"{len(sels) - n_ext} of {len(sels)} unit(s)")
         print(f"calibrated {len(result.ids)} unit(s) ({result.level}"
               f"{', timing' if result.timing is not None else ''}) -> {out}/{what}, "
               f"report.md, validation.csv; paper check: {summary}")

@@ -22,4 +22,10 @@ from ._population import (
     Population as Population,
     without_group_effects as without_group_effects,
 )
+from ._two_target import (
+    EyeRangePopulation as EyeRangePopulation,
+    TwoTargetCohort as TwoTargetCohort,
+    TwoTargetDesign as TwoTargetDesign,
+    sample_two_target as sample_two_target,
+)
 from ._write import csv_bytes as csv_bytes, write_cohort as write_cohort

@@ -324,7 +324,8 @@ def calibrate(data=None, *, by: str = "subject", pooling: str | None = None,
               timing: bool | None = None, bootstrap: int = 0, seed: int = 0,
               format: str = "auto", options=None, timing_options=None, progress=None,
               exclude_flags=EXCLUDE_FLAGS, all_starts: bool = True,
-              max_start_deg: float = MAX_START_DEG, on_share_fit=None):
+              max_start_deg: float = MAX_START_DEG, on_share_fit=None,
+              share_model: str = "auto"):
     """The whole job: load ``data`` (paths, a DataFrame, or ``None`` for the default
     cohort), fit the shares at level ``by``, fit timing (default: only for the
     default cohort; ``timing=True`` needs recordings: a recording table or raw lab
@@ -335,6 +336,9 @@ def calibrate(data=None, *, by: str = "subject", pooling: str | None = None,
     ``exclude_flags`` (see :func:`load_measurements`). Every trial is fitted whatever its
     start; ``all_starts=False`` keeps the trials that start near rest (threshold
     ``max_start_deg``; :mod:`gazeshare.fitting._starts`).
+    ``share_model``: ``"auto"`` (the default) fits each unit with the eye-range model too
+    and writes the one the held-out trials choose (:mod:`._eye_range_fit`); ``"paper"``
+    fits eq. 3-8 only; ``"eye_range"`` writes the eye-range model whatever they choose.
     ``progress``: optional callable ``progress(step_name)``; ``on_share_fit``: optional
     callable ``on_share_fit(result)``, called once the share fit is done, before the
     group statistics and the timing (the CLI's figure worker starts drawing then).
@@ -373,6 +377,9 @@ def calibrate(data=None, *, by: str = "subject", pooling: str | None = None,
                          "raw lab files); this is an endpoint table")
     result = fit_share(table, by=by, pooling=pooling, info=info, options=options,
                        bootstrap=bootstrap, seed=seed)
+    from ._eye_range_fit import select_units
+
+    select_units(result, share_model=share_model)
     if on_share_fit is not None:
         on_share_fit(result)
     result.group_stats = _group_stats(result, table, info, options, bootstrap, seed)

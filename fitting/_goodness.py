@@ -69,7 +69,7 @@ def _scale(r):
     return float(1.4826 * np.median(np.abs(r - np.median(r))))
 
 
-def _flexible_scale(angle, y, kind):
+def _flexible_scale(angle, y, kind, starts=None):
     """Robust scale (deg) of the flexible fit's two-fold cross-validated residuals.
 
     Trials sorted by ``|angle|`` are split alternately into two halves (each spans the
@@ -77,36 +77,80 @@ def _flexible_scale(angle, y, kind):
     interpolation in ``|angle|``). Cross-validation keeps the flexible fit, which
     has many more degrees of freedom than the paper's model, from passing its
     overfit for a lower noise.
+
+    ``starts`` (n, k): each trial's start positions toward the target (degrees, positive
+    when the joint already points toward it). With a start that varies, the flexible
+    curve adds a linear term in them (degrees per degree of start), fitted by
+    alternating with the share curve, so a split that depends on the start is not
+    mistaken for misfit.
     """
     order = np.argsort(np.abs(angle), kind="stable")
     a = angle[order]
     ax = np.abs(a)
-    share = y[order] / a
+    y = y[order]
+    x = None
+    if starts is not None:
+        x = np.asarray(starts, dtype=float)[order]
+        x = x[:, np.std(x, axis=0) > 0.5] if len(x) else x
+        if not x.size or not x.shape[1]:
+            x = None
     w = a * a
-    resid = np.empty_like(share)
+    resid = np.empty_like(y)
     for fold in (0, 1):
         train = (np.arange(len(a)) % 2) != fold
         test = ~train
-        fit = _flexible_fit(ax[train], share[train], w[train], kind)
-        resid[test] = (share[test] - np.interp(ax[test], ax[train], fit)) * a[test]
+        coef = None
+        yt = y[train]
+        for _ in range(3 if x is not None else 1):
+            target = yt if coef is None else yt - x[train] @ coef
+            fit = _flexible_fit(ax[train], target / a[train], w[train], kind)
+            if x is None:
+                break
+            left = yt - fit * a[train]
+            xt = x[train] - x[train].mean(axis=0)
+            coef, *_ = np.linalg.lstsq(xt, left - left.mean(), rcond=None)
+        y_test = y[test] if coef is None else y[test] - x[test] @ coef
+        resid[test] = (y_test / a[test] - np.interp(ax[test], ax[train], fit)) * a[test]
     return _scale(resid)
+
+
+def toward(starts, angle, c):
+    """(n, k) the starts that act on channel ``c``, signed toward the target of ``angle``:
+    the eye's yaw start and the head's for the yaw channels, the eye's pitch start for
+    the pitch channels (``starts`` (n, 3): eye yaw, eye pitch, head yaw)."""
+    sgn = np.sign(angle)[:, None]
+    cols = [0, 2] if c in (0, 1, 2, 6) else [1]
+    return starts[:, cols] * sgn
 
 
 def goodness_of_fit(result) -> list:
     """Per unit: the ``provenance.goodness_of_fit`` object (see the module doc)."""
     from ._exact import exact_channels
+    from ._starts import has_start_columns, unit_starts
 
     units = result.units
     pred = exact_channels(result.theta, units.yaw, units.pitch, units.importance, units.fold)
+    starts = None
+    if result.endpoints is not None and has_start_columns(result.endpoints):
+        starts = unit_starts(result.endpoints, result.level, result.ids, units.yaw.shape[1])
+    return judge(result.ids, units, pred, result.offsets_deg, result.failed, starts)
+
+
+def judge(ids, units, pred, offsets, failed_units=None, starts=None,
+          model="the paper's model") -> list:
+    """The verdicts of :func:`goodness_of_fit` for model channels ``pred`` (U, N, 7) of
+    ``units`` (a :class:`UnitData`) with channel offsets ``offsets`` (U, 7); ``starts``
+    (U, N, 3) the trial starts the flexible curve takes into account (None: rest);
+    ``model`` names the model in the reasons."""
     out = []
-    for i, unit in enumerate(result.ids):
+    for i, unit in enumerate(ids):
         n_i = int(units.n_trials[i])
         chans = {}
         worst = None
         for c, name in enumerate(CHANNELS):
             angle = (units.yaw if c in (0, 1, 2, 6) else units.pitch)[i, :n_i]
             meas = units.obs[i, :n_i, c]
-            y = meas + result.offsets_deg[i, c]
+            y = meas + offsets[i, c]
             ok = np.isfinite(y) & (np.abs(angle) >= 0.5)
             n = int(ok.sum())
             if n < MIN_SAMPLES:
@@ -115,7 +159,8 @@ def goodness_of_fit(result) -> list:
             if c == 6 and np.nanmax(np.abs(y[ok])) == 0:
                 continue
             s_model = _scale(pred[i, :n_i, c][ok] - y[ok])
-            s_flex = _flexible_scale(angle[ok], y[ok], kind)
+            st = None if starts is None else toward(starts[i, :n_i][ok], angle[ok], c)
+            s_flex = _flexible_scale(angle[ok], y[ok], kind, st)
             ratio = max(s_model, _FLOOR_DEG) / max(s_flex, _FLOOR_DEG)
             excess = float(np.sqrt(max(s_model ** 2 - s_flex ** 2, 0.0)))
             limit = 1.0 + RATIO_MARGIN + RATIO_PER_ROOT_N / np.sqrt(n)
@@ -136,9 +181,9 @@ def goodness_of_fit(result) -> list:
         sm = np.sqrt(np.mean([v["model_scale_deg"] ** 2 for v in chans.values()]))
         sf = np.sqrt(np.mean([v["flexible_scale_deg"] ** 2 for v in chans.values()]))
         bad = [k for k, v in chans.items() if v["misfit"]]
-        failed = result.failed is not None and bool(result.failed[i])
+        failed = failed_units is not None and bool(failed_units[i])
         if bad:
-            reason = ("the paper's model leaves more than noise in " + ", ".join(
+            reason = (f"{model} leaves more than noise in " + ", ".join(
                 f"{k.replace('_deg', '')} ({chans[k]['model_scale_deg']:.2g} deg against "
                 f"{chans[k]['flexible_scale_deg']:.2g} deg for a flexible share curve)"
                 for k in bad))
@@ -151,6 +196,8 @@ def goodness_of_fit(result) -> list:
                     "reason": reason, "worst_channel": worst,
                     "flexible_model": "per channel, isotonic or single-peaked regression of "
                                       "the share (angle / target) on |target|, weights "
-                                      "target^2",
+                                      "target^2" + ("" if starts is None else
+                                                    ", plus a linear term in the start "
+                                                    "toward the target"),
                     "channels": chans})
     return out

@@ -200,3 +200,24 @@ def clip_interval(lo, hi):
     clip_weights(hi)
     lo[..., BREAKPOINTS] = np.maximum(lo[..., BREAKPOINTS], 0.0)
     return lo, hi
+
+
+# The eye-range model's own parameters (docs/share-model.md): the rows above and these.
+# Each is a value with a fixed range in the solver (``bounded``); at the paper's point
+# (eye_start_gain = head_start_gain = 0, head_gain = 1, eye_range_deg = 180) the model is
+# eq. 3-8, so the paper's model is the rows above with these held there.
+EYE_RANGE_ROWS = (
+    Param("eye_start_gain", "share.eye_start_gain", None, "", (0.0, 1.2),
+          Domain("bounded", fit_range=(-0.5, 1.5), report_range=(-2.0, 2.0)), 0.3, 0.05),
+    Param("head_gain", "share.head_gain", None, "", (0.4, 1.0),
+          Domain("bounded", fit_range=(0.0, 1.0), report_range=(0.0, 1.0)), 0.2, 0.02),
+    Param("eye_range_deg", "share.eye_range_deg", None, "deg", (25.0, 60.0),
+          Domain("bounded", fit_range=(10.0, 180.0), report_range=(10.0, 180.0)), 20.0, 2.0),
+    Param("head_start_gain", "share.head_start_gain", None, "", (0.0, 1.2),
+          Domain("bounded", fit_range=(-1.0, 1.5), report_range=(-2.0, 2.0)), 0.3, 0.05),
+)
+EYE_RANGE_PARAMETERS = PARAMETERS + EYE_RANGE_ROWS
+"""The eye-range model's parameter vector: the paper's eight, then its own four."""
+EYE_RANGE_LABELS = tuple(p.label for p in EYE_RANGE_PARAMETERS)
+EYE_RANGE_PAPER_POINT = np.concatenate([PAPER_THETA, [0.0, 1.0, 180.0, 0.0]])
+"""(12,) the eye-range model at the paper's point: eq. 3-8 with the paper's values."""

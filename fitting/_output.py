@@ -37,6 +37,9 @@ from gazeshare.model._paramfile import make_provenance, save_params
 
 from ._layout import HUMAN_RANGE, PARAM_LABELS
 from ._solver import CHANNELS
+from ._eye_range_fit import (HUBER_K, TEMPERATURES_DEG, eye_range_extra, eye_range_share,
+                             eye_range_uncertainty, selected)
+from ._eye_range_fit import goodness as eye_goodness
 from ._validate import validate_against_paper
 
 MANIFEST = "calibration.json"
@@ -110,11 +113,23 @@ def _provenance(result, unit, i):
                                  zip((c.removesuffix("_deg") for c in CHANNELS),
                                      result.sigma_deg[i])},
              "timing_fitted": bool(result.timing is not None and unit in result.timing.ids)}
-    extra.update(identification_extra(result, i))
-    gof = result.goodness[i] if result.goodness else None
-    return make_provenance(result.inputs, counts=counts,
-                           residual_rms_deg=float(np.nan_to_num(result.rms_deg[i])),
-                           solver=solver, notes=notes, extra=extra, goodness_of_fit=gof)
+    sel = selected(result, i)
+    rms = float(np.nan_to_num(result.rms_deg[i]))
+    if sel is None:
+        extra.update(identification_extra(result, i))
+    else:
+        extra.update(eye_range_extra(sel))
+        r = sel.eye_range.residuals
+        rms = float(np.sqrt(np.nanmean(r[np.isfinite(r)] ** 2)))
+        solver = {"name": "scipy.optimize.least_squares (trf), gazeshare eye-range fit",
+                  "options": {"temperatures_deg": list(TEMPERATURES_DEG), "loss": "huber",
+                              "loss_scale_sigma": HUBER_K}}
+    prov = make_provenance(result.inputs, counts=counts, residual_rms_deg=rms, solver=solver,
+                           notes=notes, extra=extra, goodness_of_fit=eye_goodness(result, i))
+    sels = getattr(result, "selection", None)
+    if sels:
+        prov["model_selection"] = sels[i].record()
+    return prov
 
 
 def solver_name(options) -> str:
@@ -151,10 +166,14 @@ def identification_extra(result, i) -> dict:
 
 
 def inadequate_units(result) -> list:
-    """Units whose data the paper's model does not describe (goodness of fit)."""
-    return [str(u) for u, g in zip(result.ids, result.goodness or [])
-            if g.get("verdict") == "inadequate"
-            and not (result.failed is not None and result.failed[result.ids.index(u)])]
+    """Units whose data their selected share model does not describe (goodness of fit)."""
+    out = []
+    for i, u in enumerate(result.ids):
+        g = eye_goodness(result, i)
+        if g and g.get("verdict") == "inadequate" and not (
+                result.failed is not None and result.failed[i]):
+            out.append(str(u))
+    return out
 
 
 def _prepare_target(out_dir: Path, replace: bool = False):
@@ -209,7 +228,13 @@ def _write_all(result, tmp: Path, *, figures, progress, worker=None):
     for i, (unit, rel) in enumerate(targets):
         if failed[i]:  # a failed fit is reported, never written as if fitted
             continue
-        save_params(tmp / rel, result.params(unit), uncertainty=result.uncertainty(unit),
+        params, unc = result.params(unit), result.uncertainty(unit)
+        sel = selected(result, i)
+        if sel is not None:  # the data chose the eye-range model (docs/calibration.md)
+            params = params.replace(share=eye_range_share(sel))
+            unc = {**{k: v for k, v in unc.items() if not k.startswith("share.")},
+                   **eye_range_uncertainty(sel)}
+        save_params(tmp / rel, params, uncertainty=unc,
                     provenance=_provenance(result, unit, i), overwrite=True)
         files.append(rel)
     step("parameter files")
@@ -240,6 +265,9 @@ def _write_all(result, tmp: Path, *, figures, progress, worker=None):
                 "params": {str(u): rel for i, (u, rel) in enumerate(targets) if not failed[i]},
                 "failed_units": [str(u) for i, (u, _) in enumerate(targets) if failed[i]],
                 "inadequate_units": inadequate_units(result),
+                "share_models": {str(u): (s.selected if s is not None else "paper")
+                                 for u, s in zip(result.ids, getattr(result, "selection", None)
+                                                 or [None] * len(result.ids))},
                 "files": files,
                 "timing": result.timing is not None, "bootstrap": int(result.bootstrap),
                 "provenance": make_provenance(result.inputs)}

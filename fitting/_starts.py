@@ -157,3 +157,21 @@ def report_lines(summary) -> list:
         lines.append("- Subjects left out (no trial starts near rest): "
                      + ", ".join(summary["subjects_without_trials"]))
     return lines
+
+
+def unit_starts(endpoints: pd.DataFrame, by: str, ids, n: int) -> np.ndarray:
+    """(U, n, 3) each unit's trial starts (eye-in-head yaw, eye-in-head pitch, head-on-torso
+    yaw, degrees) in the trial order of :func:`gazeshare.fitting._share_fit.build_units`
+    (a stable sort by unit); a start that is not recorded is rest (0)."""
+    if by == "pooled":
+        keys = np.zeros(len(endpoints), dtype=np.int64)
+    else:
+        keys = pd.Categorical(endpoints[by].astype(str).to_numpy(),
+                              categories=[str(u) for u in ids]).codes.astype(np.int64)
+    order = np.argsort(keys, kind="stable")
+    counts = np.bincount(keys[order], minlength=len(ids))
+    pos = np.arange(len(order)) - np.repeat(np.cumsum(counts) - counts, counts)
+    vals = np.nan_to_num(np.stack([_num(endpoints, c) for c in START_COLUMNS], axis=-1))
+    out = np.zeros((len(ids), n, 3))
+    out[keys[order], pos] = vals[order]
+    return out
