@@ -57,9 +57,9 @@ def run(args) -> int:
 
 def _param_fields() -> dict:
     """Share parameter label -> its dotted field in the parameter file."""
-    from gazeshare.fitting import PARAMETERS
+    from gazeshare.fitting._layout import EYE_RANGE_PARAMETERS
 
-    return {p.label: p.field for p in PARAMETERS}
+    return {p.label: p.field for p in EYE_RANGE_PARAMETERS}
 
 
 def _reasons(prov) -> dict:

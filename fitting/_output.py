@@ -119,6 +119,9 @@ def _provenance(result, unit, i):
         extra.update(identification_extra(result, i))
     else:
         extra.update(eye_range_extra(sel))
+        # the paper fit's pooling notes do not apply: the eye-range fit is per unit
+        notes = "; ".join([n for n in (info.notes if info is not None else ())]
+                          + ["eye-range model fitted to this unit alone (no pooling)"])
         r = sel.eye_range.residuals
         rms = float(np.sqrt(np.nanmean(r[np.isfinite(r)] ** 2)))
         solver = {"name": "scipy.optimize.least_squares (trf), gazeshare eye-range fit",
