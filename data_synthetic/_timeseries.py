@@ -40,10 +40,14 @@ def _kernel():
 
 def subject_share(subjects, index) -> ShareParams:
     """ShareParams whose leaves are arrays over ``index`` (subject indices)."""
+    alpha = subjects.alpha[index]
+    base = ShareParams()  # the paper's model: its eye-range fields at the paper's point
     return ShareParams(
         yaw_breakpoints_deg=tuple(subjects.yaw_breakpoints_deg[index, k] for k in range(4)),
         pitch_breakpoints_deg=tuple(subjects.pitch_breakpoints_deg[index, k] for k in range(2)),
-        alpha=subjects.alpha[index], beta=subjects.beta[index])
+        alpha=alpha, beta=subjects.beta[index],
+        **{k: np.full(np.shape(alpha), float(getattr(base, k))) for k in (
+            "eye_start_gain", "head_gain", "eye_range_deg", "head_start_gain")})
 
 
 def subject_transition(subjects, index) -> TransitionParams:

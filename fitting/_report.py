@@ -412,6 +412,9 @@ def report_markdown(result, validation, figures, *, group_stats=None, files=()) 
                "whose value rests on held parameters more than on the data keeps its fitted "
                "value, flagged, without an interval")
     out.extend(_model_check_lines(result))
+    from ._model_report import report_lines as _share_model_lines
+
+    out.extend(_share_model_lines(result, figures))
     out.append("")
     out.append("## Verdicts")
     counts = validation.groupby(["parameter", "verdict"]).size().unstack(fill_value=0)

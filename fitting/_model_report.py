@@ -1,0 +1,125 @@
+"""The report's share-model section: which model the held-out trials chose per unit, the
+eye-range estimates, and a figure of both models' curves over each unit's data with the
+start-position effect (``share_models.png``)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from . import _layout as L
+
+FIGURE = "share_models.png"
+_MAX_PANELS = 12
+_STARTS_SHOWN_DEG = (-20.0, 0.0, 20.0)
+
+
+def _fmt(x, digits=3):
+    if x is None or (isinstance(x, float) and not np.isfinite(x)):
+        return "-"
+    return f"{x:.{digits}g}"
+
+
+def report_lines(result, figures=()) -> list:
+    """Markdown lines of the section (none when the comparison was not run)."""
+    sels = getattr(result, "selection", None)
+    if not sels:
+        return []
+    from ._eye_range_fit import RULE
+
+    out = ["", "## Share model: paper or eye-range, chosen on held-out trials",
+           "Every unit is fitted twice: with the paper's eq. 3-8 and with the eye-range model "
+           "(eq. 3-8 plus an eye-only range that moves with the eye's start, a head gain "
+           "beyond it and the eye's motor range; docs/share-model.md), by the same fitter. "
+           f"Rule: {RULE}. The parameter file holds the chosen model; its model check "
+           "judges that model.", "",
+           "| unit | chosen | z | held-out scale paper (deg) | held-out scale eye-range "
+           "(deg) | verdict on the chosen model |", "|---|---|---|---|---|---|"]
+    from ._eye_range_fit import goodness
+
+    for i, (u, s) in enumerate(zip(result.ids, sels)):
+        g = goodness(result, i) or {}
+        out.append(f"| {u} | **{s.selected}** | {s.z:.2f} | "
+                   f"{_fmt(s.heldout['paper']['heldout_scale_deg'])} | "
+                   f"{_fmt(s.heldout['eye_range']['heldout_scale_deg'])} | "
+                   f"{g.get('verdict', '-')} |")
+    labels = L.EYE_RANGE_LABELS
+    out += ["", "Eye-range estimates (95% Gauss-Newton intervals; `-`: held or not "
+            "identified by the unit's data):", "",
+            "| unit | " + " | ".join(labels) + " |", "|---|" + "---|" * len(labels)]
+    for u, s in zip(result.ids, sels):
+        f = s.eye_range
+        cells = []
+        for k in range(len(labels)):
+            v = _fmt(float(f.theta[k]))
+            if s.identified[k]:
+                h = L.Z95 * f.std[k]
+                v += f" [{_fmt(f.theta[k] - h)}, {_fmt(f.theta[k] + h)}]"
+            else:
+                v += " (not identified)"
+            cells.append(v)
+        out.append(f"| {u} | " + " | ".join(cells) + " |")
+    if FIGURE in figures:
+        out += ["", "Eye change against the shift, per unit (first "
+                f"{_MAX_PANELS}): dots, the measured trials, coloured by the eye's start "
+                "toward the target; dashed, the paper's fit; solid, the eye-range fit at "
+                "the eye starts " + ", ".join(f"{s:+g}" for s in _STARTS_SHOWN_DEG)
+                + " deg (the start-position effect; the head takes the rest of the shift).",
+                f"![share models](figures/{FIGURE})"]
+    return out
+
+
+def write_figure(result, folder) -> list:
+    """Draw ``share_models.png`` into ``folder``; returns the file names written."""
+    sels = getattr(result, "selection", None)
+    if not sels:
+        return []
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from ._eye_range_fit import predict_exact, unit_trials
+
+    info = result.info
+    trials = unit_trials(result.endpoints, result.level, result.ids, result.fold_torso,
+                         bool(info.has_root) if info is not None else False)
+    n = min(len(sels), _MAX_PANELS)
+    cols = min(n, 3)
+    rows = -(-n // cols)
+    fig, axes = plt.subplots(rows, cols, figsize=(4.2 * cols, 3.4 * rows), squeeze=False)
+    for i in range(n):
+        ax = axes[i // cols][i % cols]
+        tr, s = trials[i], sels[i]
+        ok = np.isfinite(tr.obs[:, 0])
+        toward = tr.starts[:, 0] * np.sign(tr.yaw)
+        sc = ax.scatter(np.abs(tr.yaw[ok]), (np.sign(tr.yaw) * tr.obs[:, 0])[ok], s=6,
+                        c=toward[ok], cmap="coolwarm", vmin=-30, vmax=30, alpha=0.7)
+        grid = np.linspace(0.5, max(np.max(np.abs(tr.yaw)), 1.0), 160)
+        for start in _STARTS_SHOWN_DEG:
+            g = _grid_trials(tr, grid, start)
+            ax.plot(grid, predict_exact(s.eye_range.theta, g)[:, 0], "-",
+                    color=plt.get_cmap("coolwarm")((start + 30) / 60), lw=1.6)
+        g0 = _grid_trials(tr, grid, 0.0)
+        ax.plot(grid, predict_exact(s.paper.theta, g0)[:, 0], "k--", lw=1.2)
+        ax.set_title(f"{result.ids[i]}: chosen {s.selected}", fontsize=9)
+        ax.set_xlabel("|shift| (deg)")
+        ax.set_ylabel("eye change toward the target (deg)")
+    for j in range(n, rows * cols):
+        axes[j // cols][j % cols].set_visible(False)
+    fig.colorbar(sc, ax=axes, shrink=0.8, label="eye start toward the target (deg)")
+    Path(folder).mkdir(parents=True, exist_ok=True)
+    fig.savefig(Path(folder) / FIGURE, dpi=90, bbox_inches="tight")
+    plt.close(fig)
+    return [FIGURE]
+
+
+def _grid_trials(tr, grid, eye_start):
+    from ._eye_range_fit import Trials
+
+    m = len(grid)
+    starts = np.zeros((m, 3))
+    starts[:, 0] = eye_start
+    return Trials(grid, np.zeros(m), starts, np.ones(m), np.full((m, 7), np.nan),
+                  np.array([""] * m), tr.fold_torso, tr.fold_root)
