@@ -55,16 +55,23 @@ def _is_exact(temperature_deg) -> bool:
 
 
 def _split(share, importance, temperature_deg):
+    if share.model != "paper":
+        from ._eye_range import exact_ops
+        from ._smooth import smooth_ops
+        from ._transition_np import pose_split
+
+        ops = exact_ops(jnp) if _is_exact(temperature_deg) else smooth_ops(temperature_deg)
+        return pose_split(ops, share, _scale(importance))
     if _is_exact(temperature_deg):
         scale = _scale(importance)
 
-        def split(yaw, pitch):
+        def split(yaw, pitch, *start):
             return exact_split(jnp, yaw, pitch, share, scale)
 
     else:
         from ._smooth import smooth_share_angles
 
-        def split(yaw, pitch):
+        def split(yaw, pitch, *start):
             return tuple(
                 smooth_share_angles(
                     yaw, pitch, share, importance=importance, temperature_deg=temperature_deg

@@ -308,8 +308,10 @@ def build_segment(
 ):
     """Plan a segment from channel states ``p0, v0, a0`` (lists of 7 batch arrays).
 
-    ``eye0`` is the current eye (yaw, pitch). ``split(yaw, pitch)`` returns the seven share
-    angles of the attention direction relative to the current root. Without ``previous`` a
+    ``eye0`` is the current eye (yaw, pitch). ``split(yaw, pitch, root0, base, base_eye)``
+    returns the seven share angles of the attention direction relative to the current root
+    ``root0`` (the joints' goals); ``base``/``base_eye`` are the channels and eye the shift
+    starts from (:func:`pose_split`, for a model whose split depends on the start). Without ``previous`` a
     joint whose velocity and acceleration are zero starts after its latency and a moving one
     at ``onset_s``. With ``previous`` (a retarget at ``onset_s``) a joint whose previous start
     lies ahead keeps that start, one still moving replans at ``onset_s`` keeping its planned
@@ -320,7 +322,13 @@ def build_segment(
     root0 = p0[6]
     target_yaw = xp.asarray(target_yaw_deg)
     target_pitch = xp.asarray(target_pitch_deg)
-    g = split(target_yaw - root0, target_pitch)
+    # where the shift starts from, for a split that depends on the start: the pose the
+    # previous plan is heading to (the pose itself once it has settled), so re-sending
+    # the same target mid-movement changes nothing
+    base = p0 if previous is None else [previous.goal_deg[..., c] for c in range(7)]
+    base_eye = eye if previous is None else (base[0] - base[2] - base[4] - base[6],
+                                             base[1] - base[3] - base[5])
+    g = split(target_yaw - root0, target_pitch, root0, base, base_eye)
     goal = [target_yaw, target_pitch, g[2], g[3], g[4], g[5], root0 + g[6]]
 
     amplitudes = tuple(
@@ -426,10 +434,30 @@ def select(xp, mask, new, old):
 # The numpy public API
 
 
+def pose_split(ops, share, scale):
+    """The goals of a shift under the eye-range model (docs/share-model.md): its split
+    predicts each joint's change from the shift's amplitude (the target minus the current
+    gaze) and its start (the current eye-in-head and head-on-torso angles), so a goal is
+    the current angle plus its change. ``ops``: the model's primitives (exact or smooth)."""
+    from ._eye_range import eye_range_split
+
+    def split(yaw, pitch, root0, p0, eye0):
+        d = eye_range_split(ops, yaw + root0 - p0[0], pitch - p0[1], eye0[0], eye0[1], p0[2],
+                            share, scale)
+        return (eye0[0] + d[0], eye0[1] + d[1], p0[2] + d[2], p0[3] + d[3], p0[4] + d[4],
+                p0[5] + d[5], p0[6] + d[6] - root0)
+
+    return split
+
+
 def _np_split(share, importance):
     scale = importance_scale(importance)
+    if share.model != "paper":
+        from ._eye_range import exact_ops
 
-    def split(yaw, pitch):
+        return pose_split(exact_ops(np), share, np.asarray(scale, dtype=float))
+
+    def split(yaw, pitch, *start):
         return exact_split(np, yaw, pitch, share, scale)
 
     return split
@@ -601,6 +629,8 @@ def _scalar_params(share, tp):
 
 def _retarget_one(segment, t, yaw, pitch, share, tp, importance, where_shape=()):
     """:func:`retarget_np` for a single row in scalar math, or None when not applicable."""
+    if share.model != "paper":
+        return None  # the scalar goals below are eq. 3-8's; the vectorised path splits
     yaw = np.asarray(yaw, dtype=float)
     pitch = np.asarray(pitch, dtype=float)
     scale = np.asarray(importance_scale(importance), dtype=float)

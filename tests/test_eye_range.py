@@ -133,3 +133,29 @@ def test_eye_range_file_round_trips_and_validate_shows_it(tmp_path, capsys):
     assert "eye_range held-out residual scale 2 deg" in out
     row = next(line for line in out.splitlines() if line.startswith("share.head_gain"))
     assert row.split()[1:3] == ["0.72", "1"]
+
+
+def test_transition_goals_start_from_the_pose_the_shift_starts_from():
+    """The runtime's planner: each shift's goals are the pose it starts from plus the
+    eye-range model's changes for the amplitude from there; the same target re-sent mid-way
+    changes nothing; the paper's model plans as before (absolute goals)."""
+    from gazeshare.model import paper_params, retarget_np, transition_segment_np
+
+    share = _fitted_like(model="eye_range", alpha=1.0, beta=1.0, eye_start_gain=0.5,
+                         head_gain=0.7, eye_range_deg=45.0)
+    p = paper_params().replace(share=share)
+    s1 = retarget_np(transition_segment_np(0.0, 0.0, p), 0.5, 60.0, 0.0, p)
+    first = share_angles(60.0, 0.0, share)
+    np.testing.assert_allclose(s1.goal_deg[2], first.head_yaw_deg, atol=1e-9)
+    np.testing.assert_allclose(s1.goal_deg[4], first.torso_yaw_deg, atol=1e-9)
+    again = retarget_np(s1, 0.6, 60.0, 0.0, p)
+    np.testing.assert_allclose(again.goal_deg, s1.goal_deg, atol=1e-9)
+    s2 = retarget_np(s1, 2.0, -20.0, 0.0, p)
+    e0 = float(first.eye_yaw_deg)
+    d = share_angles(-80.0, 0.0, share, eye_start_yaw_deg=e0,
+                     head_start_yaw_deg=float(first.head_yaw_deg))
+    np.testing.assert_allclose(s2.goal_deg[2], first.head_yaw_deg + d.head_yaw_deg, atol=1e-9)
+    paper = paper_params()
+    q = retarget_np(retarget_np(transition_segment_np(0.0, 0.0, paper), 0.5, 60.0, 0.0,
+                                paper), 2.0, -20.0, 0.0, paper)
+    assert q.goal_deg[2] == pytest.approx(float(share_angles(-20.0, 0.0).head_yaw_deg))

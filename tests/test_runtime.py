@@ -33,9 +33,9 @@ def with_settings(**changes):
 
 
 def run(cues=(), *, n=1, seconds=5.0, scene=SCENE, seed=0, reactive=True, animate=False,
-        rate=60.0, dialogue=True):
+        rate=60.0, dialogue=True, params=None):
     """Run a controller over cue dicts; per-tick arrays of what the trace records."""
-    ctl = Controller(paper_params(), scene, n_characters=n, rate_hz=rate, seed=seed,
+    ctl = Controller(params or paper_params(), scene, n_characters=n, rate_hz=rate, seed=seed,
                      reactive=reactive, animate=animate, dialogue=dialogue, record_events=True)
     parser = CueParser(scene)
     parsed = [c for c in (parser.parse(d) for d in cues) if c is not None]
@@ -476,5 +476,30 @@ def test_target_behind_turns_the_root_and_continues_from_it():
     p = r["pose"][-1, 0]
     assert p[6] == pytest.approx(yaw + 130.0, abs=1e-6)  # the feet turn right by |A| - b4
     assert p[0] + p[2] + p[4] + p[6] == pytest.approx(yaw, abs=1e-6)
+    steps = _max_steps(r["pose"])
+    assert all(steps[j] <= BOUNDS_DEG_PER_TICK[j] for j in steps), steps
+
+
+def test_eye_range_model_keeps_the_eye_eccentric():
+    """With an eye-range parameter file the controller applies its split: after a large
+    shift the eye keeps its part of it (head gain below 1), where eq. 3-8 leaves it at 0."""
+    from gazeshare.model import ShareParams, share_angles
+
+    share = ShareParams((8.0, 30.0, 60.0, 170.0), (10.0, 20.0), 1.0, 1.0, model="eye_range",
+                        eye_start_gain=0.5, head_gain=0.7, eye_range_deg=45.0)
+    params = paper_params().replace(share=share)
+    left = (1.2, 0.0, 1.0)
+    yl = math.degrees(math.atan2(left[0], left[2]))
+    cues = [{"t": 0.5, "type": "motion", "scene_m": list(left), "amount": 1.0}]
+    r = run(cues, n=1, seconds=1.5, scene=with_settings(motion_hold_s=30.0), animate=True,
+            params=params)
+    p = r["pose"][-1, 0]
+    assert p[0] + p[2] + p[4] + p[6] == pytest.approx(yl, abs=1e-6)
+    imp = float(r["imp"][np.argmax(r["kind"][:, 0] == K["motion"]), 0])  # when planned
+    want = share_angles(yl, 0.0, share, importance=imp)
+    assert p[0] == pytest.approx(float(want.eye_yaw_deg), abs=1e-6) and p[0] > 5.0
+    paper = run(cues, n=1, seconds=1.5, scene=with_settings(motion_hold_s=30.0),
+                animate=True)["pose"][-1, 0]
+    assert paper[0] == pytest.approx(0.0, abs=1e-9)  # eq. 3-8: no eye beyond b2
     steps = _max_steps(r["pose"])
     assert all(steps[j] <= BOUNDS_DEG_PER_TICK[j] for j in steps), steps
