@@ -2,7 +2,7 @@
 
 Run: ``nice python benchmarks/bench_coverage.py [--subjects N] [--cells NAME,...]
 [--bias N] [--intervals profile|wald] [--groups 2,5,20] [--min-intervals 200]
-[--seeds 1,2] [--per-cohort]``. Every cell draws ``N`` synthetic subjects (default 256)
+[--seeds 1,2] [--per-cohort] [--two-target N [--two-target-cells NAMES]]``. Every cell draws ``N`` synthetic subjects (default 256)
 per seed with :func:`gazeshare.data_synthetic.sample_cohort` and fits them as ``gazeshare
 calibrate`` does, in cohorts of 8 subjects whose groups are their own (one batched solve
 per cell; what the fit computes over all its units, such as a held value's spread, then
@@ -25,6 +25,10 @@ cell's factor differs), so that a factor's effect is not confounded with the dra
 cells of one seed are therefore not independent evidence: a figure that one seed's
 cohorts put at the band's edge sits there in every cell that shares them. More seeds give
 independent cohorts and pool them.
+
+``--two-target N`` adds the two-target cells of the eye-range model
+(``benchmarks/_two_target.py``): 40 and 200 trials per block, eye and head only and with
+the torso, ``N`` subjects each (``--cells -`` skips the others).
 """
 
 from __future__ import annotations
@@ -79,6 +83,10 @@ CELLS = {
 def _args():
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--subjects", type=int, default=256, help="subjects per cell (default 256)")
+    p.add_argument("--two-target", type=int, default=0, metavar="N",
+                   help="subjects per two-target cell (the eye-range model; 0 skips them)")
+    p.add_argument("--two-target-cells", default="", metavar="NAMES",
+                   help="two-target cells to run, separated by ';' (default: all four)")
     p.add_argument("--cells", default="", help="comma list of cell names (default: all; "
                    "'-': none, only the bias table)")
     p.add_argument("--bias", type=int, default=1000,
@@ -270,6 +278,27 @@ def main():
     print(f"\n(* outside 0.92-0.98; (n) intervals; n.i.: not identified in any subject; "
           f"inadequate: share of units the goodness-of-fit check calls inadequate, all "
           f"false here; total {time.perf_counter() - t_all:.0f} s)")
+
+    if args.two_target:
+        import _two_target as tt
+
+        print("\n## Two-target design, eye-range model: coverage of the 95% intervals "
+              "(Gauss-Newton; identified parameters; target 0.92-0.98)")
+        print("| cell | " + " | ".join(tt.NAMES) + " | subjects | s |")
+        print("|---|" + "---|" * (len(tt.NAMES) + 2))
+        bias_rows = []
+        for name, cell in tt.CELLS.items():
+            if args.two_target_cells and name not in args.two_target_cells.split(";"):
+                continue
+            res = tt.run_cell(cell, args.two_target, seeds[0])
+            row, bias = tt.table_rows(name, res)
+            print(row, flush=True)
+            bias_rows.append(bias)
+        print("\nBias: mean (estimate - truth) / SE over the identified intervals "
+              "(target |x| < 0.1)")
+        print("| cell | " + " | ".join(tt.NAMES) + " |")
+        print("|---|" + "---|" * len(tt.NAMES))
+        print("\n".join(bias_rows))
 
     sizes = [int(x) for x in args.groups.split(",") if x.strip()]
     if sizes:

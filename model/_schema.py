@@ -183,7 +183,15 @@ def fields_markdown() -> str:
     rows = ["| field | value | allowed | paper default | meaning |", "|---|---|---|---|---|"]
     for leaf in leaves():
         if leaf.kind != "number":
-            rows.append(f"| `{leaf.path}` | {leaf.kind} | | `{json.dumps(leaf.default)}` | |")
+            allowed, meaning = "", ""
+            if leaf.path == "share.model":
+                from ._params import SHARE_MODELS
+
+                allowed = " or ".join(f"`{json.dumps(m)}`" for m in SHARE_MODELS)
+                meaning = ("the share model: eq. 3-8 as printed, or the eye-range model "
+                           "(docs/share-model.md)")
+            rows.append(f"| `{leaf.path}` | {leaf.kind} | {allowed} | "
+                        f"`{json.dumps(leaf.default)}` | {meaning} |")
             continue
         shape = f"{leaf.shape[0]} numbers" if leaf.shape else "number"
         allowed = leaf.rule.describe()

@@ -47,6 +47,11 @@ def test_default_calibration_parameter_files_are_unchanged(default_calibration):
     for p in files:
         d = json.loads(p.read_text())
         for key in ("share", "transition", "uncertainty"):
-            assert d[key] == want[p.name][key], f"{p.name}: {key} changed"
+            got = d[key]
+            if key == "share":  # schema_version 2 adds the share model's fields: the
+                # default cohort (the paper's model) chooses eq. 3-8, at its paper point
+                got = {k: v for k, v in got.items() if k in want[p.name][key]}
+                assert d["share"]["model"] == "paper", f"{p.name}: share model changed"
+            assert got == want[p.name][key], f"{p.name}: {key} changed"
         for key, value in want[p.name]["provenance"].items():
             assert d["provenance"][key] == value, f"{p.name}: provenance.{key} changed"
