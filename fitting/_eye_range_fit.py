@@ -341,12 +341,16 @@ def _std(theta, free, data, sig, t, jac_nat, whitened):
     psi = np.clip(r, -HUBER_K, HUBER_K)
     dpsi = np.mean(np.abs(r) <= HUBER_K)
     scale = np.sum(psi ** 2) / (len(r) - p) / max(dpsi, 1e-3) ** 2
+    # a direction the data do not constrain (an eigenvalue of J'J near 0, e.g. a breakpoint
+    # with no trial near it, a weight on its bound) has no finite variance: a parameter
+    # that loads on it gets an infinite standard error (not identified), rather than the
+    # garbage an inverse of a near-singular matrix gives every parameter
     h = j.T @ j
-    try:
-        cov = np.linalg.inv(h + 1e-12 * np.eye(p)) * scale
-    except np.linalg.LinAlgError:
-        return std
-    std[free] = np.sqrt(np.clip(np.diag(cov), 0.0, None))
+    w, v = np.linalg.eigh(h)
+    flat = w <= 1e-8 * max(float(w.max()), 1e-300)
+    var = (v[:, ~flat] ** 2) @ (1.0 / w[~flat]) * scale
+    var[(v[:, flat] ** 2).sum(axis=1) > 1e-6] = np.inf
+    std[free] = np.sqrt(var)
     return std
 
 

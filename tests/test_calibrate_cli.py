@@ -264,7 +264,9 @@ def test_real_recordings_calibrate_end_to_end(real_calibration):
         # every file says whether the paper's model describes its data
         gof = pf.provenance["goodness_of_fit"]
         assert gof["verdict"] in ("adequate", "inadequate")
-        assert set(rows["model_fit"]) == {gof["verdict"]}
+        # validation.csv judges the paper's model; the file, the model it holds
+        if pf.provenance["model_selection"]["selected"] == "paper":
+            assert set(rows["model_fit"]) == {gof["verdict"]}
         # a parameter that is not identified says why
         for p in rows.index:
             if not rows.loc[p, "identified"]:
