@@ -28,9 +28,11 @@ _STATIC = (BlinkRates, FaceScan, EyeParams)
 
 
 def _register(cls, static=False):
-    names = [f.name for f in dataclasses.fields(cls)]
-    jax.tree_util.register_dataclass(cls, data_fields=[] if static else names,
-                                     meta_fields=names if static else [])
+    # a string field (the share model's name) is static: it selects code, not a value
+    fields = dataclasses.fields(cls)
+    meta = [f.name for f in fields if static or f.type in ("str", str)]
+    data = [f.name for f in fields if f.name not in meta]
+    jax.tree_util.register_dataclass(cls, data_fields=data, meta_fields=meta)
 
 
 for _cls in _CLASSES + _STATIC:
