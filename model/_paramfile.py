@@ -63,8 +63,8 @@ def _v1_to_v2(doc: dict) -> dict:
     """Version 2 adds the share model's name and the eye-range model's parameters: a
     version-1 file is the paper's model (eq. 3-8), whose file has none of them."""
     share = doc.get("share")
-    if not isinstance(share, dict):
-        return doc  # the field walk names what is wrong
+    if not isinstance(share, dict) or getattr(share, "duplicates", None):
+        return doc  # the field walk names what is wrong (a copy would drop the duplicates)
     base = ShareParams()
     added = {"model": "paper", **{k: float(getattr(base, k)) for k in EYE_RANGE_FIELDS}}
     clash = sorted(set(added) & set(share))

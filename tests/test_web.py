@@ -172,6 +172,7 @@ def _param_variants():
         doc.setdefault("provenance", {"tool_version": "0", "created_utc": "2026-01-01T00:00:00Z"})
         _set(doc, path, value)
         out.append(json.dumps(doc, indent=1))
+    out += _version1_variants(paper)
     text = PAPER.read_text(encoding="utf-8")
     out += ["[1, 2]", "", "  ", '{"format": "gazeshare.params", "schema_version": 1, "share": {"alpha": NaN}}',
             text.replace('"alpha": 1.0', '"alpha": 1.0, "alpha": 0.5'),
@@ -183,6 +184,60 @@ def _param_variants():
         out.append(text[:i])
         out.append(text[:i] + "}" + text[i:])
         out.append(text[:i] + ",," + text[i:])
+    return out
+
+
+_V2_SHARE_FIELDS = ("model", "eye_start_gain", "head_gain", "eye_range_deg", "head_start_gain")
+
+
+def _version1_variants(paper):
+    """Version-1 documents (the paper's model, without the share model's fields), good and
+    bad, and the fields version 2 added given wrong values."""
+    v1 = copy.deepcopy(paper)
+    v1["schema_version"] = 1
+    for key in _V2_SHARE_FIELDS:
+        del v1["share"][key]
+    out = [json.dumps(v1, indent=1)]
+    for path in _leaf_paths({"share": v1["share"]}):
+        for value in _BAD_VALUES + [_DELETE]:
+            doc = copy.deepcopy(v1)
+            _set(doc, path, value)
+            out.append(json.dumps(doc, indent=1))
+    for path, value in [(("share", "model"), "eye_range"), (("share", "model"), "paper"),
+                        (("share", "head_gain"), 0.5), (("share", "alphaa"), 1.0),
+                        (("share",), []), (("share",), _DELETE), (("share",), "x")]:
+        doc = copy.deepcopy(v1)
+        _set(doc, path, value)
+        out.append(json.dumps(doc, indent=1))
+    both = copy.deepcopy(paper)
+    both["schema_version"] = 1  # every version-2 field already there
+    out.append(json.dumps(both, indent=1))
+    text = json.dumps(v1, indent=1)
+    out += [text.replace('"alpha": 1.0', '"alpha": 1.0, "alpha": 0.5'),
+            text.replace('"beta": 1.0', '"beta": 1.0, "model": "paper", "model": "eye_range"')]
+    selection = {"selected": "eye_range", "rule": "5-fold held-out residual, paired one-sided test 5%",
+                 "candidates": {"paper": {"heldout_scale_deg": 9.1}, "eye_range": {"heldout_scale_deg": 2.2}}}
+    for change in [{}, {"selected": "stahl"}, {"selected": 2}, {"selected": ["paper"]},
+                   {"selected": "\u00e9"}, {"candidates": []}, {"candidates": None},
+                   {"rule": _DELETE}, {"candidates": _DELETE}, {"extra": {"a": [1, None]}}]:
+        sel = {**selection, **change}
+        sel = {k: v for k, v in sel.items() if v is not _DELETE}
+        doc = copy.deepcopy(paper)
+        doc["provenance"] = {"tool_version": "0", "created_utc": "2026-01-01T00:00:00Z",
+                             "model_selection": sel}
+        out.append(json.dumps(doc, indent=1))
+    for value in ([], "paper", None):
+        doc = copy.deepcopy(paper)
+        doc["provenance"] = {"tool_version": "0", "created_utc": "2026-01-01T00:00:00Z",
+                             "model_selection": value}
+        out.append(json.dumps(doc, indent=1))
+    for value in ("eye-range", "Paper", "", "\u00e9" * 100):
+        doc = copy.deepcopy(paper)
+        doc["share"]["model"] = value
+        out.append(json.dumps(doc, indent=1))
+    doc = copy.deepcopy(paper)
+    doc["schema_version"] = 3
+    out.append(json.dumps(doc, indent=1))
     return out
 
 

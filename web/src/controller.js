@@ -9,7 +9,7 @@ import { paperParams } from "./params.js";
 import { pyFixed, pyG } from "./pyfmt.js";
 import { RandomStreams } from "./random.js";
 import { defaultScene, dist, normaliseText } from "./scene.js";
-import { exactShareModel, importanceScale } from "./share.js";
+import { importanceScale, shareModelFor } from "./share.js";
 import { EyeLayer } from "./eyes.js";
 import { Segment, attentionDelay, retarget, samplePose } from "./transition.js";
 
@@ -93,8 +93,9 @@ class EventHeap {
  *
  * Options: ``params`` (default the paper's), ``scene`` (default the weapon shop), ``seed``,
  * ``reactive`` (false: the paper's baseline without sec. 6), ``dialogue`` (answer asr cues
- * from the scene's script), ``recordEvents``, ``shareModel`` (an object with
- * ``split(yaw, pitch, share, scale)``; default the paper's exact model), ``random`` (the
+ * from the scene's script), ``recordEvents``, ``shareModel`` (a {@link ShareModel}: an
+ * object with ``split(yaw, pitch, share, scale, start)``; default the one the parameters'
+ * ``share.model`` names, the paper's or the eye-range model), ``random`` (the
  * random streams; default seeded from ``seed``), ``recordEyes`` (keep the eyes' events in
  * ``eyeLog``).
  *
@@ -105,7 +106,7 @@ class EventHeap {
  */
 export class Controller {
   constructor({ params = null, scene = null, characters = 1, rateHz = 60.0, seed = 0, reactive = true, dialogue = true,
-    recordEvents = false, recordEyes = false, shareModel = exactShareModel, random = null } = {}) {
+    recordEvents = false, recordEyes = false, shareModel = null, random = null } = {}) {
     if (!(Number.isInteger(characters) && characters >= 1)) throw new RangeError(`characters must be a positive integer, got ${characters}`);
     if (!(rateHz > 0 && Number.isFinite(rateHz))) throw new RangeError(`rateHz must be positive, got ${rateHz}`);
     this.params = params ?? paperParams();
@@ -120,7 +121,8 @@ export class Controller {
     // two streams from one seed: the S_u/S_o decisions and the choice of idle targets
     this.random = random ?? new RandomStreams(seed);
     const share = this.params.share;
-    this.split = (yaw, pitch, scale) => shareModel.split(yaw, pitch, share, scale);
+    const model = shareModel ?? shareModelFor(share);
+    this.split = (yaw, pitch, scale, start) => model.split(yaw, pitch, share, scale, start);
 
     const att = this.params.attention;
     this.stateParams = CONVERSATION_STATES.map((s) => [att.states[s].R, att.states[s].L_s]);
@@ -199,7 +201,8 @@ export class Controller {
     this.phaseLeft = Float64Array.from({ length: n }, (_, i) => 1.0 - (i % groups) / groups);
 
     this.pose = new Float64Array(7 * n);
-    this.segments = Array.from({ length: n }, () => retarget(new Segment(), null, 0.0, 0.0, 0.0, tp, this.split));
+    this.segments = Array.from({ length: n }, () => retarget(new Segment(), null, 0.0, 0.0, 0.0, tp,
+      (y, p, start) => this.split(y, p, 1.0, start)));
     this.spare = new Segment();
     // the tick from which a row's pose is constant (Infinity while a shift moves it; at rest
     // before the first shift)
@@ -651,7 +654,7 @@ export class Controller {
         const yaw = root0 + wrap(this.pendYaw[i] - root0);
         const scale = this.pendImp[i];
         const next = retarget(this.spare, this.segments[i], this.pendT[i], yaw, this.pendPitch[i], this.tp,
-          (y, p) => this.split(y, p, scale));
+          (y, p, start) => this.split(y, p, scale, start));
         this.spare = this.segments[i];
         this.segments[i] = next;
         this.shiftToEyes(i, t, yaw);

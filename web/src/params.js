@@ -1,5 +1,6 @@
-// Parameter files (gazeshare.params, schema_version 1): the paper's values and the reader,
+// Parameter files (gazeshare.params, schema_version 2): the paper's values and the reader,
 // with the same checks and one-line messages as the Python loader (docs/parameter-file.md).
+// A version-1 file reads as the paper's share model, as in Python.
 
 import { pyRepr } from "./pyfmt.js";
 import {
@@ -8,7 +9,12 @@ import {
 } from "./strict.js";
 
 export const FORMAT = "gazeshare.params";
-export const SCHEMA_VERSION = 1;
+export const SCHEMA_VERSION = 2;
+/** Share models: ``paper`` is eq. 3-8 as printed; ``eye_range`` adds the start position, a
+ * head gain and the eye's motor range (docs/share-model.md) and contains ``paper``. */
+export const SHARE_MODELS = Object.freeze(["paper", "eye_range"]);
+/** The eye-range model's fields of ``share``, in the file's order. */
+export const EYE_RANGE_FIELDS = Object.freeze(["eye_start_gain", "head_gain", "eye_range_deg", "head_start_gain"]);
 export const MAX_FILE_BYTES = 1 << 20;
 export const IMPORTANCE_SCALE = Object.freeze({ low: 1.0, medium: 0.75, high: 0.5 });
 export const CONVERSATION_STATES = Object.freeze(["idle", "speaking_start", "speaking", "speaking_end", "listening"]);
@@ -18,7 +24,11 @@ const state = (R, L_s) => ({ R, L_s });
 /** The paper's values (sec. 3.1-3.2, Table 1, sec. 6) with the literature timing defaults. */
 export function paperParams() {
   return deepFreeze({
-    share: { yaw_breakpoints_deg: [15.0, 30.0, 50.0, 130.0], pitch_breakpoints_deg: [10.0, 20.0], alpha: 1.0, beta: 1.0 },
+    // eq. 3-8; the eye-range fields at the point where that model is eq. 3-8 exactly
+    share: {
+      yaw_breakpoints_deg: [15.0, 30.0, 50.0, 130.0], pitch_breakpoints_deg: [10.0, 20.0], alpha: 1.0, beta: 1.0,
+      model: "paper", eye_start_gain: 0.0, head_gain: 1.0, eye_range_deg: 180.0, head_start_gain: 0.0,
+    },
     transition: {
       eye_peak_velocity_deg_s: 500.0, eye_velocity_scale_deg: 14.0, eye_max_deg: 45.0,
       eye_max_pitch_deg: 40.0, head_latency_s: 0.04, head_duration_base_s: 0.2,
@@ -68,6 +78,10 @@ const PATH_RULES = {
   "share.pitch_breakpoints_deg": new Range({ low: 0, high: 90, lowOpen: true }),
   "share.alpha": new Range({ low: 0, high: 1 }),
   "share.beta": new Range({ low: 0, high: 1 }),
+  "share.eye_start_gain": r(-2, 2),
+  "share.head_gain": r(0, 1),
+  "share.eye_range_deg": r(0, 180, true),
+  "share.head_start_gain": r(-2, 2),
   "transition.eye_max_deg": new Range({ low: 0, high: 90, lowOpen: true }),
   "transition.eye_max_pitch_deg": new Range({ low: 0, high: 90, lowOpen: true }),
   "eyes.interpupillary_distance_m": r(0, 0.2, true),
@@ -123,9 +137,10 @@ function ruleFor(path) {
 function build(value, path) {
   if (Array.isArray(value)) {
     const name = path.split(".").pop();
-    return { leaf: true, path, shape: [value.length], rule: ruleFor(path), increasing: name.includes("breakpoints") };
+    return { leaf: true, kind: "number", path, shape: [value.length], rule: ruleFor(path), increasing: name.includes("breakpoints") };
   }
-  if (typeof value === "number") return { leaf: true, path, shape: [], rule: ruleFor(path), increasing: false };
+  if (typeof value === "number") return { leaf: true, kind: "number", path, shape: [], rule: ruleFor(path), increasing: false };
+  if (typeof value === "string") return { leaf: true, kind: "string", path, shape: [], rule: null, increasing: false };
   const children = {};
   for (const [k, v] of Object.entries(value)) children[k] = build(v, join(path, k));
   return { leaf: false, path, children };
@@ -147,15 +162,15 @@ function* leaves(node = fieldTree()) {
 
 /** Dotted path -> leaf of every numeric field (the keys ``uncertainty`` may use). */
 export function numericFields() {
-  return new Map([...leaves()].map((l) => [l.path, l]));
+  return new Map([...leaves()].filter((l) => l.kind === "number").map((l) => [l.path, l]));
 }
 
 function* boundPairs(node) {
   for (const [name, child] of Object.entries(node.children)) {
-    if (child.leaf && !child.shape.length && name.includes("_min")) {
+    if (child.leaf && child.kind === "number" && !child.shape.length && name.includes("_min")) {
       const other = name.replace("_min", "_max");
       const partner = node.children[other];
-      if (partner && partner.leaf && !partner.shape.length) yield [name, other];
+      if (partner && partner.leaf && partner.kind === "number" && !partner.shape.length) yield [name, other];
     }
   }
 }
@@ -167,11 +182,33 @@ const TOP_LEVEL_KEYS = ["format", "schema_version", "share", "transition", "atte
 // sections a file may leave out: they load with their defaults
 const OPTIONAL_TOP_LEVEL_KEYS = ["eyes"];
 const PROVENANCE_REQUIRED = ["tool_version", "created_utc"];
-const PROVENANCE_OPTIONAL = ["inputs", "counts", "residual_rms_deg", "solver", "goodness_of_fit", "notes", "extra"];
+const PROVENANCE_OPTIONAL = ["inputs", "counts", "residual_rms_deg", "solver", "goodness_of_fit", "model_selection", "notes",
+  "extra"];
 const GOODNESS_VERDICTS = ["adequate", "inadequate"];
 const COUNT_KEYS = ["subjects", "trials", "samples"];
 const UTC_RE = /^[0-9]{4}-[0-9]{2}-[0-9]{2}T[0-9]{2}:[0-9]{2}:[0-9]{2}(\.[0-9]+)?(Z|\+00:00)$/;
 const SHA256_RE = /^[0-9a-f]{64}$/;
+
+// Functions lifting a document (a Map) from version v to v + 1, as the Python loader's.
+const MIGRATIONS = {
+  // Version 2 adds the share model's name and the eye-range model's parameters: a version-1
+  // file is the paper's model (eq. 3-8), whose file has none of them.
+  1: (doc) => {
+    const share = doc.get("share");
+    // not an object, or with keys twice: the field walk names what is wrong
+    if (!(share instanceof Map) || share.duplicates) return doc;
+    const paper = paperParams().share;
+    const added = ["model", ...EYE_RANGE_FIELDS];
+    // a version-1 file has none of these: the walk refuses the mix
+    if (added.some((k) => share.has(k))) return doc;
+    const lifted = new Map(share);
+    for (const k of added) lifted.set(k, paper[k]);
+    const out = new Map(doc);
+    out.set("schema_version", 2);
+    out.set("share", lifted);
+    return out;
+  },
+};
 
 class ParamChecker extends Checker {
   obj(value, path, opts = {}) {
@@ -191,6 +228,12 @@ class ParamChecker extends Checker {
   }
 
   leaf(leaf, value) {
+    if (leaf.kind === "string") {
+      const text = this.string(value, leaf.path);
+      if (leaf.path === "share.model" && !SHARE_MODELS.includes(text))
+        this.fail(leaf.path, `must be one of ${SHARE_MODELS.join(", ")}, got ${short(pyJsonString(text))}`);
+      return text;
+    }
     if (!leaf.shape.length) return this.number(value, leaf.path, leaf.rule);
     const n = leaf.shape[0];
     if (!Array.isArray(value)) this.fail(leaf.path, `must be a list of ${n} numbers, got ${describe(value)}`);
@@ -328,6 +371,15 @@ class ParamChecker extends Checker {
       }
       out.goodness_of_fit = rec;
     }
+    if (value.has("model_selection")) {
+      const mp = `${p}.model_selection`;
+      const sel = this.obj(value.get("model_selection"), mp, { required: ["selected", "rule", "candidates"], closed: false });
+      const rec = this.freeJson(sel, mp);
+      if (!SHARE_MODELS.includes(sel.get("selected")))
+        this.fail(`${mp}.selected`, `must be one of ${SHARE_MODELS.join(", ")}, got ${short(pyJsonDumps(sel.get("selected")))}`);
+      this.obj(sel.get("candidates"), `${mp}.candidates`, { closed: false });
+      out.model_selection = rec;
+    }
     if (value.has("notes")) out.notes = this.string(value.get("notes"), `${p}.notes`);
     if (value.has("extra")) {
       this.obj(value.get("extra"), `${p}.extra`, { closed: false });
@@ -353,6 +405,7 @@ class ParamChecker extends Checker {
     if (version.big > BigInt(SCHEMA_VERSION))
       this.fail("schema_version", `${version.big} was written by a newer gazeshare (this one reads up to ${SCHEMA_VERSION}); upgrade gazeshare to read it`);
     if (version.big < 1n) this.fail("schema_version", `must be >= 1, got ${version.big}`);
+    for (let v = Number(version.big); v < SCHEMA_VERSION; v++) doc = MIGRATIONS[v](doc);
     this.obj(doc, "", { required: TOP_LEVEL_KEYS, optional: OPTIONAL_TOP_LEVEL_KEYS });
     const tree = fieldTree();
     const params = {};

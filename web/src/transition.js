@@ -48,8 +48,11 @@ function freshDuration(tp, j, a) {
 
 /**
  * Plan a shift toward (yaw, pitch) at ``ts`` into ``out``, continuing from ``prev``'s
- * state at ``ts`` (or from rest when ``prev`` is null). ``split(yaw, pitch)`` gives the
- * seven share angles relative to the current root.
+ * state at ``ts`` (or from rest when ``prev`` is null). ``split(yaw, pitch, start)`` gives
+ * the seven share angles relative to the current root ``start.root``; ``start.channels``
+ * and ``start.eye`` are where the shift starts from (for a share model that depends on it):
+ * the pose ``prev`` is heading to (the pose itself once it has settled), so re-sending the
+ * same target mid-movement changes nothing.
  */
 export function retarget(out, prev, ts, ty, tpi, tp, split) {
   const p0 = [0, 0, 0, 0, 0, 0, 0], v0 = [0, 0, 0, 0, 0, 0, 0], a0 = [0, 0, 0, 0, 0, 0, 0];
@@ -77,7 +80,9 @@ export function retarget(out, prev, ts, ty, tpi, tp, split) {
     }
   }
   const root0 = p0[6];
-  const g = split(ty - root0, tpi);
+  const base = prev === null ? p0 : prev.goal;
+  const baseEye = prev === null ? eye : [base[0] - base[2] - base[4] - base[6], base[1] - base[3] - base[5]];
+  const g = split(ty - root0, tpi, { root: root0, channels: base, eye: baseEye });
   const goal = [ty, tpi, g[2], g[3], g[4], g[5], root0 + g[6]];
 
   const eps2 = AMPLITUDE_EPS_DEG ** 2;
