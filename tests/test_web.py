@@ -59,7 +59,13 @@ def test_golden_traces_regenerated_by_the_python_cli(tmp_path):
                    cwd=ROOT, check=True, capture_output=True, timeout=300)
     _node("--test", "web/test/golden.test.js", env={"GAZESHARE_GOLDEN_DIR": str(tmp_path)})
     committed = WEB / "test/golden/cases"
-    for case in sorted(tmp_path.iterdir()):
+    fresh = gzip.decompress((tmp_path / "eye_range_split.json.gz").read_bytes())
+    assert fresh == gzip.decompress((committed / "eye_range_split.json.gz").read_bytes()), (
+        "web/test/golden/cases/eye_range_split.json.gz is stale: rerun "
+        "python web/test/golden/make_golden.py")
+    cases = sorted(p for p in tmp_path.iterdir() if (p / "args.json").is_file())
+    assert len(cases) >= 8
+    for case in cases:
         for name in ("trace.csv.gz", "full.csv.gz"):
             fresh = gzip.decompress((case / name).read_bytes())
             old = gzip.decompress((committed / case.name / name).read_bytes())

@@ -1,7 +1,8 @@
 // The JavaScript runtime against the Python CLI's golden traces (test/golden/make_golden.py):
 // every column at every tick, states exactly, numbers within 1e-6 (degrees, metres,
 // seconds), and the trace CSV byte for byte; once with the seeded streams (as the twin
-// command runs) and once replaying the draws the Python runtime recorded.
+// command runs) and once replaying the draws the Python runtime recorded. And the eye-range
+// share model's split against gazeshare.model.share_angles at inputs reaching its pieces.
 // GAZESHARE_GOLDEN_DIR points at another set (tests/test_web.py makes a fresh one).
 
 import assert from "node:assert/strict";
@@ -11,7 +12,7 @@ import path from "node:path";
 import { test } from "node:test";
 import { fileURLToPath } from "node:url";
 import zlib from "node:zlib";
-import { ATTENTION_STATES, CONVERSATION_STATES, ReplayedStreams, TARGET_KINDS } from "../src/index.js";
+import { ATTENTION_STATES, CONVERSATION_STATES, ReplayedStreams, TARGET_KINDS, eyeRangeSplit } from "../src/index.js";
 import { parseRunArgs, runCommand } from "../src/run.js";
 
 const HERE = path.dirname(fileURLToPath(import.meta.url));
@@ -54,7 +55,27 @@ function compare(name, ours, golden, columns) {
 const cases = fs.existsSync(DIR) ? fs.readdirSync(DIR).filter((d) => fs.existsSync(path.join(DIR, d, "args.json"))).sort() : [];
 
 test("golden cases are there", () => {
-  assert.ok(cases.length >= 6, `expected the golden cases in ${DIR}, found ${cases.length}`);
+  assert.ok(cases.length >= 8, `expected the golden cases in ${DIR}, found ${cases.length}`);
+});
+
+test("the eye-range split is Python's (share_angles with starts)", () => {
+  const data = JSON.parse(gunzip(path.join(DIR, "eye_range_split.json.gz")));
+  const f = Object.fromEntries(data.fields.map((name, i) => [name, i]));
+  let rows = 0, turned = 0, capped = 0;
+  for (const { share, rows: table } of data.shares) {
+    for (const r of table) {
+      const got = eyeRangeSplit(r[f.yaw], r[f.pitch], r[f.eye_start_yaw], r[f.eye_start_pitch], r[f.head_start_yaw], share, r[f.scale]);
+      got.forEach((x, k) => {
+        const want = r[f.eye_yaw + k];
+        assert.ok(Math.abs(x - want) <= 1e-9, `${data.fields[f.eye_yaw + k]} at row ${JSON.stringify(r.slice(0, 6))}: ${x}, Python ${want}`);
+      });
+      rows++;
+      if (got[6] !== 0) turned++;
+      if (Math.abs(r[f.eye_start_yaw] + got[0]) >= share.eye_range_deg - 1e-9) capped++;
+    }
+  }
+  // the cases reach the root turn and the eye's motor range
+  assert.ok(rows > 800 && turned > 20 && capped > 20, `${rows} rows, ${turned} root turns, ${capped} at the eye's range`);
 });
 
 for (const name of cases) {

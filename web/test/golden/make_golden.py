@@ -4,7 +4,8 @@
 for each case, ``gazeshare run`` on its cue log, parameters, scene, seed and character
 count, writing ``trace.csv.gz`` (the CLI's trace), ``full.csv.gz`` (the same columns at full
 precision), ``draws.json`` (the random draws it made) and ``args.json`` (the arguments,
-paths relative to the repository root). tests/test_web.py regenerates them in a temporary
+paths relative to the repository root); and ``eye_range_split.json.gz``, the eye-range share
+model's split at inputs that reach each of its pieces. tests/test_web.py regenerates them in a temporary
 folder and has the JavaScript tests replay them, so a change to either runtime that breaks
 the other fails the suite.
 """
@@ -29,6 +30,9 @@ SHOP = "tests/data/runtime/weapon_shop_cues.jsonl"
 MIXED = "web/test/golden/mixed_cues.jsonl"
 SCENE = "web/test/golden/plain_scene.json"
 FITTED = "tests/data/params/fitted_subject.json"
+# calibrated on a two-target cohort of the eye-range model (make_eye_range_params.py)
+EYE_RANGE = "web/test/golden/eye_range_params.json"
+SPLIT = "eye_range_split.json.gz"
 
 CASES = {
     "shop_seed0": ["--cues", SHOP],
@@ -39,6 +43,9 @@ CASES = {
     "mixed_scene_x10": ["--cues", MIXED, "--scene", SCENE, "--seed", "5", "--characters", "10",
                         "--seconds", "15",
                         "--params", FITTED],
+    "shop_eye_range": ["--cues", SHOP, "--params", EYE_RANGE, "--seed", "3"],
+    "mixed_eye_range_x3": ["--cues", MIXED, "--params", EYE_RANGE, "--seed", "9", "--characters",
+                           "3", "--rate", "45"],
 }
 
 
@@ -133,6 +140,58 @@ def make_case(name: str, args: list, out_dir: Path) -> None:
     (case / "args.json").write_text(json.dumps(args) + "\n", encoding="utf-8")
 
 
+def split_cases(seed: int = 2) -> dict:
+    """The eye-range model's split (gazeshare.model.share_angles) at amplitudes, starts and
+    importance scales that reach every piece of it: inside and at the ramps' ends, the eye's
+    motor range on either side, the root turn beyond b4, starts toward and away from the
+    target; for the calibrated file's share and one with a root turn at 120 deg."""
+    import dataclasses
+
+    import numpy as np
+
+    from gazeshare.model import load_params, share_angles
+
+    fitted = load_params(ROOT / EYE_RANGE).params.share
+    turning = dataclasses.replace(fitted, yaw_breakpoints_deg=(8.0, 30.0, 60.0, 120.0),
+                                  eye_range_deg=30.0, head_start_gain=-0.4, eye_start_gain=1.2)
+    rng = np.random.default_rng(seed)
+    out = {"fields": ["yaw", "pitch", "eye_start_yaw", "eye_start_pitch", "head_start_yaw",
+                      "scale", "eye_yaw", "eye_pitch", "head_yaw", "head_pitch", "torso_yaw",
+                      "torso_pitch", "root_yaw"], "shares": []}
+    for share in (fitted, turning):
+        b = list(share.yaw_breakpoints_deg)
+        edges = [0.0, *b, *(-x for x in b), 179.0, -179.0, 200.0]
+        n = 400
+        yaw = np.concatenate([edges, rng.uniform(-200.0, 200.0, n)])
+        m = len(yaw)
+        pitch = np.where(rng.random(m) < 0.2, 0.0, rng.uniform(-40.0, 40.0, m))
+        e0 = rng.uniform(-50.0, 50.0, m)
+        p0 = rng.uniform(-25.0, 25.0, m)
+        h0 = rng.uniform(-60.0, 60.0, m)
+        scale = rng.choice([1.0, 0.75, 0.5], m)
+        a = share_angles(yaw, pitch, share, importance=scale, eye_start_yaw_deg=e0,
+                         eye_start_pitch_deg=p0, head_start_yaw_deg=h0)
+        rows = np.column_stack([yaw, pitch, e0, p0, h0, scale, *a])
+        out["shares"].append({"share": {f.name: _plain(getattr(share, f.name))
+                                        for f in dataclasses.fields(share)},
+                              "rows": rows.tolist()})
+    return out
+
+
+def _plain(value):
+    if isinstance(value, str):
+        return value
+    if isinstance(value, tuple):
+        return [float(x) for x in value]
+    return float(value)
+
+
+def write_split(out_dir: Path) -> None:
+    data = (json.dumps(split_cases()) + "\n").encode("utf-8")
+    with gzip.GzipFile(str(out_dir / SPLIT), "wb", mtime=0) as dst:
+        dst.write(data)
+
+
 def main(argv) -> int:
     if argv:  # a fresh set from the committed inputs (tests/test_web.py)
         out_dir = Path(argv[0])
@@ -141,6 +200,7 @@ def main(argv) -> int:
         write_inputs()
     for name, args in CASES.items():
         make_case(name, args, out_dir)
+    write_split(out_dir)
     return 0
 
 
