@@ -230,9 +230,7 @@ class ParamChecker extends Checker {
   leaf(leaf, value) {
     if (leaf.kind === "string") {
       const text = this.string(value, leaf.path);
-      if (leaf.path === "share.model" && !SHARE_MODELS.includes(text))
-        this.fail(leaf.path, `must be one of ${SHARE_MODELS.join(", ")}, got ${short(pyJsonString(text))}`);
-      return text;
+      return leaf.path === "share.model" ? this.oneOf(text, leaf.path, SHARE_MODELS) : text;
     }
     if (!leaf.shape.length) return this.number(value, leaf.path, leaf.rule);
     const n = leaf.shape[0];
@@ -363,8 +361,7 @@ class ParamChecker extends Checker {
       const gp = `${p}.goodness_of_fit`;
       const gof = this.obj(value.get("goodness_of_fit"), gp, { required: ["verdict", "residual_scale_deg", "noise_deg"], closed: false });
       const rec = this.freeJson(gof, gp);
-      if (!GOODNESS_VERDICTS.includes(gof.get("verdict")))
-        this.fail(`${gp}.verdict`, `must be one of ${GOODNESS_VERDICTS.join(", ")}, got ${short(pyJsonDumps(gof.get("verdict")))}`);
+      this.oneOf(gof.get("verdict"), `${gp}.verdict`, GOODNESS_VERDICTS);
       for (const key of ["residual_scale_deg", "noise_deg"]) {
         const v = gof.get(key);
         rec[key] = v === null ? null : this.number(v, `${gp}.${key}`, new Range({ low: 0 }));
@@ -375,8 +372,7 @@ class ParamChecker extends Checker {
       const mp = `${p}.model_selection`;
       const sel = this.obj(value.get("model_selection"), mp, { required: ["selected", "rule", "candidates"], closed: false });
       const rec = this.freeJson(sel, mp);
-      if (!SHARE_MODELS.includes(sel.get("selected")))
-        this.fail(`${mp}.selected`, `must be one of ${SHARE_MODELS.join(", ")}, got ${short(pyJsonDumps(sel.get("selected")))}`);
+      this.oneOf(sel.get("selected"), `${mp}.selected`, SHARE_MODELS);
       this.obj(sel.get("candidates"), `${mp}.candidates`, { closed: false });
       out.model_selection = rec;
     }
@@ -386,6 +382,11 @@ class ParamChecker extends Checker {
       out.extra = this.freeJson(value.get("extra"), `${p}.extra`);
     }
     return out;
+  }
+
+  oneOf(value, path, allowed) {
+    if (!allowed.includes(value)) this.fail(path, `must be one of ${allowed.join(", ")}, got ${short(pyJsonDumps(value))}`);
+    return value;
   }
 
   utc(value, path) {
