@@ -276,11 +276,30 @@ def _robust_sigma(resid, old):
     return out
 
 
-def fit_candidate(trials: Trials, free, fixed, starts, *, sigma=None,
-                  temperatures=TEMPERATURES_DEG, max_nfev=80, pad=0) -> CandidateFit:
+def _float64():
+    """A context in which JAX computes in float64 (scipy's solver reads its residuals and
+    Jacobian to its own tolerances; float32 would stop it early), without changing the
+    process's default (the batched solver's programs are float32 unless x64 is on)."""
+    import jax
+
+    if hasattr(jax, "enable_x64"):
+        return jax.enable_x64(True)
+    from jax.experimental import enable_x64  # older JAX
+
+    return enable_x64()
+
+
+def fit_candidate(trials: Trials, free, fixed, starts, **kw) -> CandidateFit:
     """Fit the free parameters (``free`` (12,) bool) from the best of ``starts`` (K, 12)
     natural points; the others are held at ``fixed``. ``sigma`` (7,) fixed noise (None:
-    estimated after every stage)."""
+    estimated after every stage); ``temperatures``, ``max_nfev`` (per stage), ``pad`` (the
+    least padded size: fold fits share their unit's compile)."""
+    with _float64():
+        return _fit_candidate(trials, free, fixed, starts, **kw)
+
+
+def _fit_candidate(trials: Trials, free, fixed, starts, *, sigma=None,
+                   temperatures=TEMPERATURES_DEG, max_nfev=80, pad=0) -> CandidateFit:
     from scipy.optimize import least_squares
 
     resid, jac, jac_nat = _compiled()
@@ -307,7 +326,7 @@ def fit_candidate(trials: Trials, free, fixed, starts, *, sigma=None,
             return full, 0.0
         r = least_squares(f, full[idx], jac=j, bounds=(_Z_LOW[idx], _Z_HIGH[idx]),
                           method="trf", loss="huber", f_scale=HUBER_K, max_nfev=nfev,
-                          x_scale="jac", ftol=1e-6, xtol=1e-6, gtol=1e-6)
+                          x_scale="jac")
         full[idx] = r.x
         return full, float(r.cost)
 
