@@ -176,9 +176,12 @@ def predict_exact(theta, trials: Trials) -> np.ndarray:
 
 # Coordinates of the solver: b1, b2 - b1, then b3, b4 and c2 as fractions of the room
 # above the breakpoint below them, so any box-bounded point is an ordered chain.
-_Z_LOW = np.array([0.5, 1.0, 0.0, 0.0, 0.5, 0.0, 0.0, 0.0]
+# The weights (alpha, beta, head_gain) are fitted a little beyond [0, 1] and clipped when
+# written, as the paper's fit does: a weight near 1 is then an interior point, with an
+# estimate that is not piled on the bound and an honest standard error.
+_Z_LOW = np.array([0.5, 1.0, 0.0, 0.0, 0.5, 0.0, *L.WEIGHT.fit_range[:1] * 2]
                   + [p.domain.fit_range[0] for p in L.EYE_RANGE_ROWS])
-_Z_HIGH = np.array([60.0, 110.0, 1.0, 1.0, 45.0, 1.0, 1.0, 1.0]
+_Z_HIGH = np.array([60.0, 110.0, 1.0, 1.0, 45.0, 1.0, *L.WEIGHT.fit_range[1:] * 2]
                    + [p.domain.fit_range[1] for p in L.EYE_RANGE_ROWS])
 
 
@@ -556,9 +559,17 @@ def selected(result, i) -> Selection | None:
     return sels[i]
 
 
+def reported(theta) -> np.ndarray:
+    """``theta`` (12,) inside each parameter's reported range (the weights in [0, 1])."""
+    lo = np.array([p.domain.report_range[0] for p in L.EYE_RANGE_PARAMETERS])
+    hi = np.array([p.domain.report_range[1] for p in L.EYE_RANGE_PARAMETERS])
+    return np.clip(np.asarray(theta, float), lo, hi)
+
+
 def eye_range_share(sel: Selection):
-    """The chosen eye-range parameters as plain floats (:class:`ShareParams`)."""
-    return share_of([float(x) for x in sel.eye_range.theta])
+    """The chosen eye-range parameters as plain floats (:class:`ShareParams`), the weights
+    clipped to [0, 1]."""
+    return share_of([float(x) for x in reported(sel.eye_range.theta)])
 
 
 def eye_range_uncertainty(sel: Selection) -> dict:

@@ -210,7 +210,7 @@ EYE_RANGE_ROWS = (
     Param("eye_start_gain", "share.eye_start_gain", None, "", (0.0, 1.2),
           Domain("bounded", fit_range=(-0.5, 1.5), report_range=(-2.0, 2.0)), 0.3, 0.05),
     Param("head_gain", "share.head_gain", None, "", (0.4, 1.0),
-          Domain("bounded", fit_range=(0.0, 1.0), report_range=(0.0, 1.0)), 0.2, 0.02),
+          Domain("bounded", fit_range=(0.0, 1.05), report_range=(0.0, 1.0)), 0.2, 0.02),
     Param("eye_range_deg", "share.eye_range_deg", None, "deg", (25.0, 60.0),
           Domain("bounded", fit_range=(10.0, 180.0), report_range=(10.0, 180.0)), 20.0, 2.0),
     Param("head_start_gain", "share.head_start_gain", None, "", (0.0, 1.2),
