@@ -28,6 +28,7 @@ _TALKING_STATES = frozenset((1, 2, 3))  # speaking_start, speaking, speaking_end
 _INF = math.inf
 _DEG = 180.0 / math.pi
 _RAD = math.pi / 180.0
+_EYE_SIGNS = np.array([-1.0, 1.0])  # (left, right): dx = f_x + sign hc, dz = f_z - sign hs
 
 
 def direction_deg(p):
@@ -82,7 +83,7 @@ def face_features_m(user_m, ipd_m, mouth_below_m):
 
 
 def _smooth_np(x):
-    s = np.clip(x, 0.0, 1.0)
+    s = np.minimum(np.maximum(x, 0.0), 1.0)  # clip, without np.clip's Python overhead
     return s * s * (3.0 - 2.0 * s)
 
 
@@ -116,8 +117,11 @@ class EyeLayer:
     After :meth:`update`: :attr:`angles_deg` (n, 4; :data:`EYE_FIELDS`), :attr:`lid_closed`
     (n,), :attr:`fixation_m` (n, 3), :attr:`blinks` (n, 2; counts by :data:`BLINK_CAUSES`).
     ``log`` (a list, or None) receives ``(t, character, kind, value)`` per event: ``shift``
-    (its amplitude, degrees), ``blink`` (the cause's index), ``microsaccade`` (amplitude),
-    ``face_saccade`` (the index of :data:`FACE_FEATURES`).
+    (its amplitude, degrees), ``blink`` (the cause's index), ``blink_merged`` (a spontaneous
+    blink due while the lids were already in a blink: counted, no second closure),
+    ``microsaccade`` (amplitude),
+    ``face_saccade`` (the drawn index of :data:`FACE_FEATURES`; no movement when the eyes
+    are already there).
 
     One character is computed with ``math`` on floats, several with numpy over the rows
     that need it: the same formulas in the same order (equal to rounding, tested).
@@ -140,6 +144,8 @@ class EyeLayer:
         self._eyes = [_Eye() for _ in range(n)]
         self.angles_deg = np.zeros((n, 4))
         self.lid_closed = np.zeros(n)
+        self._angles_mv = memoryview(self.angles_deg).cast("B").cast("d")
+        self._lid_mv = memoryview(self.lid_closed).cast("B").cast("d")
         self.fixation_m = np.tile((0.0, 0.0, 1.0), (n, 1))
         self.blinks = np.zeros((n, 2), dtype=np.int64)
         # the ramp arrays (rows mirrored in each _Eye): target direction, fixation ramp,
@@ -154,8 +160,10 @@ class EyeLayer:
         self._m_t0 = np.full(n, -_INF)
         self._m_d = np.ones(n)
         self._b_t0 = np.full(n, -_INF)
+        self._f_end = self._m_end = -_INF  # the last end of any row's ramp
         self._next_event = np.full(n, _INF)
         self._busy = np.full(n, -_INF)  # a blink or saccade in flight until then
+        self._face_on = np.zeros(n, dtype=bool)
         self.wake_min = 0.0  # the next tick time at which some character needs an update
         # first draws, character by character: the first spontaneous interval (blinks), then
         # the first microsaccade interval (microsaccades)
@@ -201,6 +209,7 @@ class EyeLayer:
 
     def _set_fix(self, i, e, f0, f1, t0, d):
         e.f0, e.f1, e.f_t0, e.f_d = f0, f1, t0, d
+        self._f_end = max(self._f_end, t0 + d)  # no row ramps from then on (numpy path)
         self._f0[i] = f0
         self._f1[i] = f1
         self._f_t0[i] = t0
@@ -208,6 +217,7 @@ class EyeLayer:
 
     def _set_micro(self, i, e, m0, m1, t0, d):
         e.m0, e.m1, e.m_t0, e.m_d = m0, m1, t0, d
+        self._m_end = max(self._m_end, t0 + d)
         self._m0[i] = m0
         self._m1[i] = m1
         self._m_t0[i] = t0
@@ -247,6 +257,7 @@ class EyeLayer:
         if u < gaze_blink_probability(amplitude_deg, self.p) and t >= e.blink_end:
             self._blink(i, e, t, 1)
         e.face_on = bool(to_user)
+        self._face_on[i] = e.face_on
         if e.face_on:
             p = self.p
             e.face = (point,) + face_features_m(point, p.interpupillary_distance_m,
@@ -257,6 +268,22 @@ class EyeLayer:
             e.face_next = _INF
         self._schedule(i, e)
         self._set_busy(i, e, t)
+
+    def user_moved(self, t, point):
+        """The user's face point moved without a new shift (by less than the retarget
+        threshold): the eyes of those in mutual gaze follow it (vergence, the face features)
+        while the shift's direction, and so the head, stays."""
+        p = self.p
+        face = None
+        for i in np.flatnonzero(self._face_on).tolist():
+            e = self._eyes[i]
+            if face is None:
+                face = (point,) + face_features_m(point, p.interpupillary_distance_m,
+                                                  p.mouth_below_eyes_m)
+            e.face = face
+            f = face[e.feature]
+            self._set_fix(i, e, f, f, -_INF, 1.0)
+            self._set_busy(i, e, t)
 
     # -- per tick --------------------------------------------------------------------------
     def _blink(self, i, e, t, cause):
@@ -272,11 +299,13 @@ class EyeLayer:
         """Character ``i``'s due events, in this order: spontaneous blink, microsaccade,
         face saccade."""
         if t >= e.blink_next:
-            if t < e.blink_end:  # due during a blink: right after it
-                e.blink_next = e.blink_end
+            if t < e.blink_end:  # due during a blink: merged with it (the lids are closing)
+                self.blinks[i, 0] += 1
+                if self.log is not None:
+                    self.log.append((t, i, "blink_merged", 0))
             else:
                 self._blink(i, e, t, 0)
-                e.blink_next = self._blink_interval(t)
+            e.blink_next = self._blink_interval(t)
         if t >= e.micro_next:
             self._microsaccade(i, e, t)
         if t >= e.face_next:
@@ -293,15 +322,15 @@ class EyeLayer:
             if t >= e.next_event:
                 self._events(0, e, t)
             if moving or e.busy > t - self.dt:
-                self._pose_one(e, t, pose[0].tolist())
+                self._pose_one(0, e, t, pose[0].tolist())
             self.wake_min = t if e.busy > t else e.next_event
             return
-        for i in np.flatnonzero(self._next_event <= t).tolist():
-            self._events(i, self._eyes[i], t)
-        busy = self._busy > t - self.dt
-        rows = np.flatnonzero(busy | moving)
-        if len(rows):
-            self._pose_rows(rows, t, pose)
+        due = self._next_event <= t
+        if due.any():
+            for i in np.flatnonzero(due).tolist():
+                self._events(i, self._eyes[i], t)
+        if moving is True or np.any(moving) or (self._busy > t - self.dt).any():
+            self._pose_rows(t, pose)
         self.wake_min = t if (self._busy > t).any() else float(self._next_event.min())
 
     def _microsaccade(self, i, e, t):
@@ -309,8 +338,8 @@ class EyeLayer:
         amp = min(rng.lognormal(p.microsaccade_mean_deg, p.microsaccade_cv),
                   p.microsaccade_max_deg)
         u = rng.uniform()
-        w = smoothstep((t - e.m_t0) / e.m_d)
-        oy, op = e.m1 if w >= 1.0 else _lerp2(e.m0, e.m1, w)
+        x = (t - e.m_t0) / e.m_d
+        oy, op = e.m1 if x >= 1.0 else _lerp2(e.m0, e.m1, smoothstep(x))
         if oy != 0.0 or op != 0.0:  # back toward the fixation point, within +-90 deg
             theta = math.atan2(-op, -oy) + (u - 0.5) * math.pi
         else:
@@ -330,10 +359,12 @@ class EyeLayer:
         u2 = rng.uniform()
         feature = 3 if u1 < scan.mouth_probability else (1 if u2 < 0.5 else 2)
         e.face_next = self._face_interval(t)
-        if feature == e.feature:
+        if self.log is not None:
+            self.log.append((t, i, "face_saccade", feature))
+        if feature == e.feature:  # already there: the fixation goes on
             return
-        w = smoothstep((t - e.f_t0) / e.f_d)
-        now = e.f1 if w >= 1.0 else _lerp3(e.f0, e.f1, w)
+        x = (t - e.f_t0) / e.f_d
+        now = e.f1 if x >= 1.0 else _lerp3(e.f0, e.f1, smoothstep(x))
         new = e.face[feature]
         y0, p0 = direction_deg(now)
         y1, p1 = direction_deg(new)
@@ -341,32 +372,37 @@ class EyeLayer:
         e.feature = feature
         self._set_fix(i, e, now, new, t, d)
         self._set_busy(i, e, t + d)
-        if self.log is not None:
-            self.log.append((t, i, "face_saccade", feature))
 
-    def _pose_one(self, e, t, pose):
-        """The one-character path (floats): per-eye angles and the lids of row 0."""
+    def _pose_one(self, i, e, t, pose):
+        """The one-character path (floats): per-eye angles and the lids of row ``i``."""
         eye_yaw, eye_pitch, head_yaw, _, torso_yaw, _, root_yaw = pose
-        w = smoothstep((t - e.f_t0) / e.f_d)
-        f = e.f1 if w >= 1.0 else _lerp3(e.f0, e.f1, w)
+        x = (t - e.f_t0) / e.f_d
+        f = e.f1 if x >= 1.0 else _lerp3(e.f0, e.f1, smoothstep(x))
         psi_deg = head_yaw + torso_yaw + root_yaw  # the head's yaw in the character frame
         key = (psi_deg, f)
         if key != e.corr_key:  # vergence only changes with the head's yaw or the fixation
             e.corr_key = key
             e.corr = self._vergence(e.tdir, f, psi_deg * _RAD)
-            self.fixation_m[0] = f
+            self.fixation_m[i] = f
         cyl, cpl, cyr, cpr = e.corr
-        w = smoothstep((t - e.m_t0) / e.m_d)
-        my, mp = e.m1 if w >= 1.0 else _lerp2(e.m0, e.m1, w)
+        x = (t - e.m_t0) / e.m_d
+        my, mp = e.m1 if x >= 1.0 else _lerp2(e.m0, e.m1, smoothstep(x))
         eye_yaw += my
         eye_pitch += mp
         left_pitch, right_pitch = eye_pitch + cpl, eye_pitch + cpr
-        self.angles_deg[0] = (eye_yaw + cyl, left_pitch, eye_yaw + cyr, right_pitch)
+        out = self._angles_mv  # flat views: a float store without numpy's item machinery
+        out[4 * i] = eye_yaw + cyl
+        out[4 * i + 1] = left_pitch
+        out[4 * i + 2] = eye_yaw + cyr
+        out[4 * i + 3] = right_pitch
         p = self.p
-        b = blink_closure(t - e.b_t0, p.blink_close_s, p.blink_closed_s, p.blink_open_s)
         down = -(0.5 * (left_pitch + right_pitch)) * p.lid_per_deg_down
         down = 0.0 if down <= 0.0 else (1.0 if down >= 1.0 else down)
-        self.lid_closed[0] = b + (1.0 - b) * down
+        tau = t - e.b_t0
+        if tau < self._blink_len:  # as the numpy path's mask
+            b = blink_closure(tau, p.blink_close_s, p.blink_closed_s, p.blink_open_s)
+            down = b + (1.0 - b) * down
+        self._lid_mv[i] = down
 
     def _vergence(self, tdir, f, psi):
         """(left yaw, left pitch, right yaw, right pitch) to add to the cyclopean eye: each
@@ -385,37 +421,50 @@ class EyeLayer:
         cpr = math.atan2(fy, math.hypot(dx, dz)) * _DEG - tp
         return cyl, cpl, cyr, cpr
 
-    def _pose_rows(self, rows, t, pose):
-        """The several-character path: :meth:`_pose_one`'s formulas with numpy over ``rows``."""
+    def _pose_rows(self, t, pose):
+        """The several-character path: :meth:`_pose_one`'s formulas with numpy over every
+        row (a row whose pose and ramps did not change gets the values it had)."""
         p = self.p
-        w = _smooth_np((t - self._f_t0[rows]) / self._f_d[rows])[:, None]
-        f0, f1 = self._f0[rows], self._f1[rows]
-        f = np.where(w >= 1.0, f1, f0 + (f1 - f0) * w)
-        w = _smooth_np((t - self._m_t0[rows]) / self._m_d[rows])[:, None]
-        m0, m1 = self._m0[rows], self._m1[rows]
-        m = np.where(w >= 1.0, m1, m0 + (m1 - m0) * w)
-        pr = pose[rows]
-        psi = (pr[:, 2] + pr[:, 4] + pr[:, 6]) * _RAD
-        hc = self._half_ipd * np.cos(psi)
-        hs = self._half_ipd * np.sin(psi)
-        ty, tp = self._tdir[rows, 0], self._tdir[rows, 1]
-        fx, fy, fz = f[:, 0], f[:, 1], f[:, 2]
-        eye_yaw = pr[:, 0] + m[:, 0]
-        eye_pitch = pr[:, 1] + m[:, 1]
-        out = np.empty((len(rows), 4))
-        for col, sign in ((0, -1.0), (2, 1.0)):
-            dx, dz = fx + sign * hc, fz - sign * hs
-            out[:, col] = eye_yaw + wrap_deg(np.arctan2(dx, dz) * _DEG - ty)
-            out[:, col + 1] = eye_pitch + (np.arctan2(fy, np.hypot(dx, dz)) * _DEG - tp)
-        self.angles_deg[rows] = out
-        self.fixation_m[rows] = f
-        close, closed, opening = p.blink_close_s, p.blink_closed_s, p.blink_open_s
-        tau = t - self._b_t0[rows]
-        b = np.where(tau < close, _smooth_np(tau / close),
-                     np.where(tau - close < closed, 1.0,
-                              1.0 - _smooth_np((tau - close - closed) / opening)))
-        down = np.clip(-(0.5 * (out[:, 1] + out[:, 3])) * p.lid_per_deg_down, 0.0, 1.0)
-        self.lid_closed[rows] = b + (1.0 - b) * down
+        f = self._f1 if t >= self._f_end else _ramp_rows(t, self._f0, self._f1, self._f_t0,
+                                                          self._f_d)
+        m = self._m1 if t >= self._m_end else _ramp_rows(t, self._m0, self._m1, self._m_t0,
+                                                          self._m_d)
+        psi = (pose[:, 2] + pose[:, 4] + pose[:, 6]) * _RAD
+        hc = (self._half_ipd * np.cos(psi))[:, None]
+        hs = (self._half_ipd * np.sin(psi))[:, None]
+        # both eyes at once, columns (left, right): sign -1 for the left eye's offset
+        dx = f[:, 0:1] + _EYE_SIGNS * hc
+        dz = f[:, 2:3] - _EYE_SIGNS * hs
+        out = self.angles_deg
+        out[:, 0::2] = (pose[:, 0:1] + m[:, 0:1]) + wrap_deg(
+            np.arctan2(dx, dz) * _DEG - self._tdir[:, 0:1])
+        out[:, 1::2] = (pose[:, 1:2] + m[:, 1:2]) + (
+            np.arctan2(f[:, 1:2], np.hypot(dx, dz)) * _DEG - self._tdir[:, 1:2])
+        self.fixation_m[:] = f
+        lid = np.minimum(np.maximum(-(0.5 * (out[:, 1] + out[:, 3])) * p.lid_per_deg_down,
+                                    0.0), 1.0)
+        tau = t - self._b_t0
+        blinking = tau < self._blink_len
+        if blinking.any():
+            close, closed, opening = p.blink_close_s, p.blink_closed_s, p.blink_open_s
+            tau = tau[blinking]
+            b = np.where(tau < close, _smooth_np(tau / close),
+                         np.where(tau - close < closed, 1.0,
+                                  1.0 - _smooth_np((tau - close - closed) / opening)))
+            lid[blinking] = b + (1.0 - b) * lid[blinking]
+        self.lid_closed[:] = lid
+
+
+def _ramp_rows(t, a0, a1, t0, d):
+    """Rows of a0 -> a1 ramps (smoothstep from t0 over d) at time t: a1 where done."""
+    out = a1.copy()
+    x = (t - t0) / d
+    ramp = x < 1.0
+    if ramp.any():
+        w = _smooth_np(x[ramp])[:, None]
+        start = a0[ramp]
+        out[ramp] = start + (a1[ramp] - start) * w
+    return out
 
 
 def _lerp2(a, b, w):
