@@ -450,7 +450,7 @@ def _run(units, free, prior_theta, inv_sigma, mu, prior_isd, starts_theta, opts,
             sl[4][n_real:] = 0.0
         sl = _batched.host_arrays(sl)
         outs.append(_batched.call("solve_units", S.solve_scheduled,
-                                  (sl[11], tuple(sl[:9]), sl[9], sl[10], sched),
+                                  (sl[11], S.SolveData(*sl[:9]), sl[9], sl[10], sched),
                                   static={"opts": S.program(opts)}, per_device=chunk))
     outs = [S.unpack(o) for o in _batched.fetch(outs)]
     return {k: np.concatenate([o[k] for o in outs])[:u] for k in outs[0]}

@@ -84,6 +84,7 @@ from __future__ import annotations
 
 import functools
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -142,6 +143,33 @@ def start_grid(n: int = 16, seed: int = 20240607) -> np.ndarray:
 
 
 DEFAULT_STARTS = start_grid(16)
+
+
+class SolveData(NamedTuple):
+    """What a solve reads of each unit: arrays with a leading unit axis U (one unit's
+    slice inside the vmapped solve). Masked samples carry weight 0 and measured value 0."""
+
+    yaw: object  # (U, N) target yaw, deg
+    pitch: object  # (U, N) target pitch, deg
+    importance: object  # (U, N) importance scale of alpha
+    obs: object  # (U, N, C) measured channels (CHANNELS), 0 where masked
+    weight: object  # (U, N, C) 1 where measured, 0 where masked or padding
+    inv_sigma: object  # (U, C) 1 / noise sigma per channel
+    prior_mean: object  # (U, P) partial pooling's prior mean (natural units)
+    prior_isd: object  # (U, P) 1 / its width (0: no prior)
+    fold: object  # (U,) 1 where the torso is folded into the head, else 0
+
+
+def _register_serialization():
+    """Let ``jax.export`` serialise :class:`SolveData` (the solver cache, ``_batched``)."""
+    from jax import export
+
+    register = getattr(export, "register_namedtuple_serialization", None)
+    if register is not None:  # older JAX: the cache falls back to tracing
+        register(SolveData, serialized_name="gazeshare.fitting.SolveData")
+
+
+_register_serialization()
 
 
 @dataclass(frozen=True)
@@ -390,7 +418,7 @@ def _model(theta, data, temperature, exact):
     """Model channels (N, 7): the exact piecewise model when ``exact``, else the smooth one
     at ``temperature``. ``exact`` a Python bool (one model traced) or a traced bool (both
     traced, one run: a ``lax.cond``, a real branch under ``vmap`` while it is unbatched)."""
-    yaw, pitch, imp, fold = data[0], data[1], data[2], data[8]
+    yaw, pitch, imp, fold = data.yaw, data.pitch, data.importance, data.fold
     if isinstance(exact, (bool, np.bool_)):
         return (predict_exact(theta, yaw, pitch, imp, fold) if exact
                 else predict(theta, yaw, pitch, imp, temperature, fold))
@@ -400,20 +428,19 @@ def _model(theta, data, temperature, exact):
 
 def _whitened(theta, data, temperature, opts: SolverOptions, exact=False):
     """Whitened, offset-projected residuals (N, 7) before the robust loss (0 where masked)."""
-    yaw, pitch, imp, obs, w, inv_sigma, mu, prior_isd, fold = data
+    w = data.weight
     pred = _model(theta, data, temperature, exact)
-    d = (pred - obs) * w
+    d = (pred - data.obs) * w
     if opts.fit_offsets:
         count = jnp.maximum(jnp.sum(w, axis=0), 1.0)
         d = (d - jnp.sum(d, axis=0) / count) * w
-    return d * inv_sigma
+    return d * data.inv_sigma
 
 
 def _unit_residuals(theta, data, temperature, opts: SolverOptions, exact=False):
-    w, mu, prior_isd = data[4], data[6], data[7]
     r = _whitened(theta, data, temperature, opts, exact)
-    r = _robust(r, opts.loss, opts.loss_scale) * w
-    return jnp.concatenate([r.reshape(-1), (theta - mu) * prior_isd])
+    r = _robust(r, opts.loss, opts.loss_scale) * data.weight
+    return jnp.concatenate([r.reshape(-1), (theta - data.prior_mean) * data.prior_isd])
 
 
 def _raw_residuals(y, args, opts):
@@ -503,10 +530,9 @@ def _masked_median(x, ok, iters=24):
 
 def _channel_sigma(theta, data, temperature, old_inv_sigma, exact=False):
     """Robust noise sigma per channel (1.4826 MAD of the offset-free residuals)."""
-    obs, w = data[3], data[4]
     pred = _model(theta, data, temperature, exact)
-    ok = w > 0
-    d = pred - obs
+    ok = data.weight > 0
+    d = pred - data.obs
     d = d - _masked_median(d, ok)
     mad = 1.4826 * _masked_median(jnp.abs(d), ok)
     enough = jnp.sum(ok, axis=0) >= 10
@@ -515,8 +541,8 @@ def _channel_sigma(theta, data, temperature, old_inv_sigma, exact=False):
     return 1.0 / sigma
 
 
-def _with_inv_sigma(data, inv_sigma):
-    return data[:5] + (inv_sigma,) + data[6:]
+def _with_inv_sigma(data: SolveData, inv_sigma) -> SolveData:
+    return data._replace(inv_sigma=inv_sigma)
 
 
 MIN_STAGES = 4
@@ -628,7 +654,7 @@ def _solve_unit(starts_raw, data, free, fixed, sched, opts: Program):
         return jax.lax.cond(st["active"], run, lambda c: c, carry), None
 
     stages = {k: sched[k] for k in ("temp", "exact", "cap", "tol", "sigma", "active")}
-    init = (starts_raw[best], data[5], jnp.asarray(0), jnp.asarray(True))
+    init = (starts_raw[best], data.inv_sigma, jnp.asarray(0), jnp.asarray(True))
     (raw, inv_sigma, steps, ok), _ = jax.lax.scan(body, init, stages)
     exact = opts.exact_final
     data = _with_inv_sigma(data, inv_sigma)
@@ -636,18 +662,18 @@ def _solve_unit(starts_raw, data, free, fixed, sched, opts: Program):
     theta = theta_from_raw(raw, free, fixed)
     res = _unit_residuals(theta, data, t_final, opts, exact)
     jac = jax.jacfwd(lambda th: _unit_residuals(th, data, t_final, opts, exact))(theta)
-    n_data = data[0].shape[0] * N_CHANNELS
+    n_data = data.yaw.shape[0] * N_CHANNELS
     rss_data = jnp.sum(res[:n_data] ** 2)
     # Huber's M-estimator covariance (Huber 1981, sec. 7.6) needs the Jacobian of the
     # whitened residuals before the loss, sum psi^2 and the mean psi' over valid samples.
-    wmask = data[4].reshape(-1)
+    wmask = data.weight.reshape(-1)
     jac_w = jax.jacfwd(lambda th: _whitened(th, data, t_final, opts, exact).reshape(-1))(theta)
     jac_w = jac_w * wmask[:, None]
     r_w = _whitened(theta, data, t_final, opts, exact).reshape(-1)
     psi, dpsi = _psi(r_w, opts.loss, opts.loss_scale)
     psi2 = jnp.sum((psi * wmask) ** 2)
     dpsi_mean = jnp.sum(dpsi * wmask) / jnp.maximum(jnp.sum(wmask), 1.0)
-    prior_isd = data[7]
+    prior_isd = data.prior_isd
     # Converged: the Gauss-Newton step still on offer would lower the loss by less
     # than GAP_TOL (whitened units): the estimate is within ~0.1 standard error of
     # the optimum, whatever the solver's own step-size criterion said.
@@ -727,11 +753,8 @@ def unpack(packed) -> dict:
 def solve_units(starts_raw, data, free, fixed, opts: SolverOptions):
     """Fit every unit in one compiled call.
 
-    ``starts_raw`` (U, K, 8) starts of every unit; ``data`` a tuple of arrays with a
-    leading unit axis U: yaw (U, N), pitch (U, N), importance scale (U, N),
-    measured channels (U, N, 7) with NaN already replaced, weights (U, N, 7),
-    1/sigma (U, 7), prior mean mu (U, 8), prior 1/tau (U, 8), torso folded into
-    the head (U,) 0/1; ``free`` (U, 8)
+    ``starts_raw`` (U, K, 8) starts of every unit; ``data`` a :class:`SolveData`;
+    ``free`` (U, 8)
     bool; ``fixed`` (U, 8) natural values of the parameters that are held (they stay
     exactly there: see :func:`theta_from_raw`).
     Returns a dict of arrays with the leading axis U. Options that differ only in
