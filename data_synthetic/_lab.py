@@ -124,7 +124,8 @@ def simulate_lab(entropy, index, subject, params, sn, noise, lab, yaw, pitch, sc
                        zeros, -head_pitch + 0.0, zeros], axis=1)
     mocap = pd.DataFrame({"frame": np.arange(n_frames), "session_s": np.round(frame_s, 9) + 0.0,
                           "trial": k, "time_s": np.round(local, 9) + 0.0,
-                          **{c: m[:, j] for j, c in enumerate(CHANNELS) if j >= 2}})
+                          **{c: m[:, j] for j, c in enumerate(CHANNELS)
+                             if not c.startswith("eye_")}})
 
     # eye tracker: jittered timestamps on another clock
     n_gaze = int(np.floor((end_s - lab.gaze_start_s) * lab.gaze_rate_hz))

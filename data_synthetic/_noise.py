@@ -15,14 +15,14 @@ from dataclasses import dataclass
 import numpy as np
 import pandas as pd
 
+from gazeshare.model import CHANNELS, channel_index
+
 from . import _seeding
 
-CHANNELS = ("eye_yaw_deg", "eye_pitch_deg", "head_yaw_deg", "head_pitch_deg",
-            "torso_yaw_deg", "torso_pitch_deg", "root_yaw_deg")
-EYE = (0, 1)
-HEAD = (2, 3)
-TORSO = (4, 5)
-_IS_EYE = np.array([True, True, False, False, False, False, False])
+EYE = tuple(channel_index("eye_yaw_deg", "eye_pitch_deg"))
+HEAD = tuple(channel_index("head_yaw_deg", "head_pitch_deg"))
+TORSO = tuple(channel_index("torso_yaw_deg", "torso_pitch_deg"))
+_IS_EYE = np.array([c.startswith("eye_") for c in CHANNELS])
 _MAX_EVENTS = 4  # per trial and kind; Poisson counts are capped here (documented)
 
 EVENT_KINDS = ("blink", "eye_dropout", "mocap_dropout", "spike", "swap")

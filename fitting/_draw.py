@@ -265,7 +265,9 @@ def _timecourse(d):
 
     ex, unit = d["example"], d["unit"]
     fig, axes = _figure(1, 2, (12.0, 3.9), right=1.4)
-    for ax, chans, title in ((axes[0, 0], [0, 1, 2, 6], "yaw"), (axes[0, 1], [3, 4, 5], "pitch")):
+    names = list(d["channels"])
+    for ax, title in ((axes[0, 0], "yaw"), (axes[0, 1], "pitch")):
+        chans = [c for c, n in enumerate(names) if n.endswith(f"_{title}_deg")]
         for c in chans:
             joint = d["channels"][c].split("_")[0]
             m = np.isfinite(ex["measured"][:, c])

@@ -25,7 +25,7 @@ from __future__ import annotations
 import numpy as np
 
 from ._numeric import isotonic, isotonic_prefixes
-from ._solver import CHANNELS
+from gazeshare.model import CHANNELS
 
 MIN_SAMPLES = 8
 RATIO_MARGIN = 0.15

@@ -36,7 +36,7 @@ from gazeshare._io import new_temp_dir, swap_in_dir
 from gazeshare.model._paramfile import make_provenance, save_params
 
 from ._layout import HUMAN_RANGE, PARAM_LABELS
-from ._solver import CHANNELS
+from gazeshare.model import CHANNELS
 from ._validate import validate_against_paper
 
 MANIFEST = "calibration.json"

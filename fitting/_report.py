@@ -20,8 +20,9 @@ from pathlib import Path
 
 import numpy as np
 
-from ._share_fit import PARAM_LABELS
-from ._solver import CHANNELS, PAPER_THETA
+from gazeshare.model import CHANNELS, PITCH_CHANNELS, YAW_CHANNELS, channel_index
+
+from ._layout import PAPER_THETA, PARAM_LABELS
 
 _UNIT_COLOURS = ("tab:blue", "tab:orange", "tab:green", "tab:red", "tab:purple", "tab:brown",
                  "tab:pink", "tab:olive", "tab:cyan", "#1a1a1a")
@@ -74,7 +75,7 @@ def _share_data(result, axis):
     from gazeshare.model import share_angles
 
     units = result.units
-    chans = ([0, 1, 2, 6] if axis == "yaw" else [3, 4, 5])
+    chans = channel_index(*(YAW_CHANNELS if axis == "yaw" else PITCH_CHANNELS))
     ang = units.yaw if axis == "yaw" else units.pitch
     lim = 180.0 if axis == "yaw" else 90.0
     span = float(np.nanmax(np.abs(ang))) if ang.size else lim
@@ -91,12 +92,12 @@ def _share_data(result, axis):
         ok = units.valid[..., c] & rows
         # offsets_deg is the mean of measured - model per channel: the tracker's zero
         y = units.obs[..., c] - result.offsets_deg[:, None, c]
-        paper = {0: a.eye_yaw_deg, 1: a.head_yaw_deg, 2: a.torso_yaw_deg, 3: a.eye_pitch_deg,
-                 4: a.head_pitch_deg, 5: a.torso_pitch_deg, 6: a.root_yaw_deg}[c]
-        if result.fold_torso and c in (1, 4):
-            paper = paper + (a.torso_yaw_deg if c == 1 else a.torso_pitch_deg)
+        paper = a[c]  # ShareAngles are in CHANNELS order
+        folded = result.fold_torso and joint == "head"
+        if folded:
+            paper = paper + a[CHANNELS.index(CHANNELS[c].replace("head_", "torso_"))]
         name = f"{joint} {axis}"
-        if result.fold_torso and c in (1, 4):
+        if folded:
             name += " (+ torso)"
         panels.append({"measured": bool(ok.any()),
                        "points": _points_by_colour(result, colours, ang, y, ok),
@@ -116,8 +117,8 @@ def _residual_data(result):
         resid[i] = units.obs[i] - result.offsets_deg[i] - pred
     colours = _colours(result)
     panels = []
-    for c in [0, 1, 2, 6, 3, 4, 5]:
-        axis = "yaw" if c in (0, 1, 2, 6) else "pitch"
+    for c in channel_index(*YAW_CHANNELS, *PITCH_CHANNELS):
+        axis = "yaw" if CHANNELS[c] in YAW_CHANNELS else "pitch"
         ang = units.yaw if axis == "yaw" else units.pitch
         r = resid[..., c]
         ok = np.isfinite(r)
@@ -175,7 +176,8 @@ def figure_payloads(result, *, group_table=None, which=None) -> list:
     out = []
     if want("share_yaw.png"):
         out.append(("share_yaw.png", "share", _share_data(result, "yaw")))
-    if want("share_pitch.png") and np.isfinite(result.units.obs[..., 3:6]).any():
+    if want("share_pitch.png") and np.isfinite(
+            result.units.obs[..., channel_index(*PITCH_CHANNELS)]).any():
         out.append(("share_pitch.png", "share", _share_data(result, "pitch")))
     if want("residuals.png"):
         out.append(("residuals.png", "residuals", _residual_data(result)))

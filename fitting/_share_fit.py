@@ -39,7 +39,8 @@ from dataclasses import dataclass, field
 import numpy as np
 import pandas as pd
 
-from gazeshare.model import Params, ShareParams, paper_params
+from gazeshare.model import (PITCH_CHANNELS, YAW_CHANNELS, Params, ShareParams, channel_index,
+                             paper_params)
 
 from . import _batched
 from . import _layout as L
@@ -93,7 +94,9 @@ class UnitData:
         measured, padding excluded."""
         valid = self.valid
         trial = np.arange(valid.shape[1])[None, :] < np.asarray(self.n_trials)[:, None]
-        return valid[..., [0, 1, 2, 6]].any(-1) & trial, valid[..., [3, 4, 5]].any(-1) & trial
+        yaw = channel_index(*YAW_CHANNELS)
+        pitch = channel_index(*PITCH_CHANNELS)
+        return valid[..., yaw].any(-1) & trial, valid[..., pitch].any(-1) & trial
 
     def axis(self, name):
         """``(|angle|, measured)``, each (U, N): the target angle of axis ``name`` ("yaw"
@@ -200,16 +203,12 @@ class FitResult:
         return pd.DataFrame(rows)
 
     def predict(self, unit=None, yaw_deg=None, pitch_deg=None, importance=1.0):
-        """Exact model channels (..., 7) of a unit's parameters."""
-        from gazeshare.model import share_angles
+        """Exact model channels (..., 7) of a unit's parameters (:data:`CHANNELS` order)."""
+        from gazeshare.model import share_angles, stack_channels
 
         sp = self.share_params(self.ids[0] if unit is None else unit)
         a = share_angles(yaw_deg, pitch_deg, sp, importance=importance)
-        head_x, head_y = a.head_yaw_deg, a.head_pitch_deg
-        if self.fold_torso:
-            head_x, head_y = head_x + a.torso_yaw_deg, head_y + a.torso_pitch_deg
-        return np.stack([a.eye_yaw_deg, head_x, a.torso_yaw_deg, a.eye_pitch_deg, head_y,
-                         a.torso_pitch_deg, a.root_yaw_deg], axis=-1)
+        return stack_channels(np, a, float(self.fold_torso))
 
 
 def _nan_none(x):
@@ -275,8 +274,7 @@ def _any_measured(units: UnitData, channels) -> np.ndarray:
 
 
 _NO_TORSO = "no torso measured: head and torso shares cannot be told apart"
-YAW_SHARE_CHANNELS = ("eye_yaw_deg", "head_yaw_deg", "torso_yaw_deg")
-PITCH_SHARE_CHANNELS = ("eye_pitch_deg", "head_pitch_deg", "torso_pitch_deg")
+YAW_SHARE_CHANNELS = tuple(c for c in YAW_CHANNELS if c != "root_yaw_deg")
 
 
 def _informed(units: UnitData, fold_torso: bool):
@@ -284,7 +282,7 @@ def _informed(units: UnitData, fold_torso: bool):
     channels the parameter's formula needs (b3 splits head from torso, beta weighs the
     head against the torso; the other breakpoints need their axis, alpha either)."""
     yaw = _any_measured(units, YAW_SHARE_CHANNELS)
-    pitch = _any_measured(units, PITCH_SHARE_CHANNELS)
+    pitch = _any_measured(units, PITCH_CHANNELS)
     head_torso = _measured(units, "head_yaw_deg", "torso_yaw_deg")
     head_torso_p = _measured(units, "head_pitch_deg", "torso_pitch_deg")
     none = np.zeros_like(yaw)

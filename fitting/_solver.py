@@ -90,14 +90,10 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from gazeshare.model import ShareParams
+from gazeshare.model import CHANNELS, N_CHANNELS, ShareParams, exact_split, stack_channels
 
 from . import _layout as L
 from ._layout import CHAINS, N_PARAMS, PAPER_THETA
-
-CHANNELS = ("eye_yaw_deg", "head_yaw_deg", "torso_yaw_deg",
-            "eye_pitch_deg", "head_pitch_deg", "torso_pitch_deg", "root_yaw_deg")
-N_CHANNELS = len(CHANNELS)
 
 _B_MIN = 0.5
 _MIN_GAP = 1.0
@@ -349,7 +345,8 @@ def share_params_from_theta(theta) -> ShareParams:
 # Model and residuals.
 
 def predict(theta, yaw_deg, pitch_deg, importance, temperature_deg, fold_torso=0.0):
-    """Model channels (..., 7) in :data:`CHANNELS` order for natural ``theta`` (8,).
+    """Model channels (..., 7) in :data:`CHANNELS` order for natural ``theta`` (P,): the
+    smooth model at ``temperature_deg``.
 
     ``fold_torso`` (0 or 1, traced: no recompile) adds the torso to the head, for
     tables without torso columns whose head is head-in-pelvis.
@@ -358,35 +355,15 @@ def predict(theta, yaw_deg, pitch_deg, importance, temperature_deg, fold_torso=0
 
     a = smooth_share_angles(yaw_deg, pitch_deg, share_params_from_theta(theta),
                             importance=importance, temperature_deg=temperature_deg)
-    head_x, head_y = a.head_yaw_deg, a.head_pitch_deg
-    head_x = head_x + fold_torso * a.torso_yaw_deg
-    head_y = head_y + fold_torso * a.torso_pitch_deg
-    return jnp.stack([a.eye_yaw_deg, head_x, a.torso_yaw_deg, a.eye_pitch_deg, head_y,
-                      a.torso_pitch_deg, a.root_yaw_deg], axis=-1)
+    return stack_channels(jnp, a, fold_torso)
 
 
 def predict_exact(theta, yaw_deg, pitch_deg, importance, fold_torso=0.0):
-    """The exact piecewise model (eq. 3-8) in JAX, channels (..., 7) like :func:`predict`.
-
-    The temperature-0 limit of :func:`predict` (clip, abs and max instead of their
-    smooth twins): several times cheaper, used to rank the grid of starts.
-    """
-    b1, b2, b3, b4, c1, c2, alpha, beta = (theta[..., k] for k in range(N_PARAMS))
-    alpha = alpha * importance
-    root = jnp.sign(yaw_deg) * jnp.maximum(jnp.abs(yaw_deg) - b4, 0.0)
-    rest = yaw_deg - root
-    ax = jnp.abs(rest)
-    ay = jnp.abs(pitch_deg)
-    eye_r = alpha * (1.0 - jnp.clip((ax - b1) / (b2 - b1), 0.0, 1.0))
-    head_r = beta * (1.0 - eye_r - 0.5 * jnp.clip((ax - b3) / (b4 - b3), 0.0, 1.0))
-    eye_pr = alpha * (1.0 - jnp.clip((ay - c1) / (c2 - c1), 0.0, 1.0))
-    head_pr = beta * (1.0 - eye_pr)
-    eye_x, head_x = eye_r * rest, head_r * rest
-    eye_y, head_y = eye_pr * pitch_deg, head_pr * pitch_deg
-    torso_x, torso_y = rest - eye_x - head_x, pitch_deg - eye_y - head_y
-    head_x = head_x + fold_torso * torso_x
-    head_y = head_y + fold_torso * torso_y
-    return jnp.stack([eye_x, head_x, torso_x, eye_y, head_y, torso_y, root], axis=-1)
+    """The exact piecewise model (eq. 3-8, :func:`gazeshare.model.exact_split` on
+    jax.numpy), channels (..., 7) like :func:`predict`: its temperature-0 limit, several
+    times cheaper, used to rank the grid of starts and for the reported fit."""
+    split = exact_split(jnp, yaw_deg, pitch_deg, share_params_from_theta(theta), importance)
+    return stack_channels(jnp, split, fold_torso)
 
 
 def _robust(r, loss, k):

@@ -4,8 +4,10 @@ Per unit (subject, group or pooled, the same units as the share fit) and with
 the unit's fitted share parameters held fixed, the differentiable transition
 model (:func:`gazeshare.model.transition_trajectories`, smooth at
 ``temperature_deg``) is fitted to every measured sample of a subset of trials
-(``max_trials`` per unit, spread over the amplitudes) by the same robust,
-masked Levenberg-Marquardt as the share fit, all units in one ``vmap``.
+(``max_trials`` per unit, spread over the amplitudes) by a robust (Huber), masked
+least-squares fit, all units in one ``vmap``: optimistix's stock
+``LevenbergMarquardt`` (not the share fit's ``ShareLM``: the timing loss has no kinks
+to anneal through, and its stopping rule is the step size), one solve per temperature.
 
 - Baseline: each trial's channels are referenced to their median before the
   target onset (``time_s < 0``), which removes tracker offsets and drift.
@@ -38,9 +40,10 @@ from dataclasses import dataclass
 import numpy as np
 import pandas as pd
 
-from gazeshare.model import TransitionParams
+from gazeshare.model import CHANNELS, N_CHANNELS, TransitionParams, channel_index, stack_channels
 
 from . import _solver as S
+from ._layout import INDEX
 from ._share_fit import _bucket
 from ._validate import _verdict
 
@@ -164,11 +167,7 @@ def _timing_residuals(raw, data, temperature, opts: TimingOptions):
     traj = transition_trajectories(times, yaw[:, None], pitch[:, None], params,
                                    onset_s=(onset + shift)[:, None], importance=imp[:, None],
                                    temperature_deg=temperature)
-    head_x, head_y = traj.head_yaw_deg, traj.head_pitch_deg
-    if opts.fold_torso:
-        head_x, head_y = head_x + traj.torso_yaw_deg, head_y + traj.torso_pitch_deg
-    pred = jnp.stack([traj.eye_yaw_deg, head_x, traj.torso_yaw_deg, traj.eye_pitch_deg, head_y,
-                      traj.torso_pitch_deg, traj.root_yaw_deg], axis=-1)
+    pred = stack_channels(jnp, traj, 1.0 if opts.fold_torso else 0.0)
     r = (pred - obs) * inv_sigma
     return (S._robust(r, "huber", opts.loss_scale) * w).reshape(-1)
 
@@ -287,9 +286,9 @@ def fit_timing(share_result, recordings: pd.DataFrame | None = None, *,
     first_row = np.r_[0, np.cumsum(counts)[:-1]]
     pos = np.arange(len(rec)) - first_row[trials]
     times = np.full((n_tr, t_pad), np.nan)
-    obs = np.full((n_tr, t_pad, S.N_CHANNELS), np.nan)
+    obs = np.full((n_tr, t_pad, N_CHANNELS), np.nan)
     times[trials, pos] = rec["time_s"].to_numpy()
-    obs[trials, pos] = rec[list(S.CHANNELS)].to_numpy(dtype=float)
+    obs[trials, pos] = rec[list(CHANNELS)].to_numpy(dtype=float)
     meta = rec.iloc[first_row]
     tr_unit = unit_col[first_row]
     yaw_t = meta["target_yaw_deg"].to_numpy(dtype=float)
@@ -304,8 +303,10 @@ def fit_timing(share_result, recordings: pd.DataFrame | None = None, *,
     n_pre = np.isfinite(pre).sum(axis=1)
     base = np.where(n_pre >= 2, base, 0.0)
     obs = obs - base[:, None, :]
-    valid_eye = np.isfinite(obs[..., [0, 3]]).any(axis=(1, 2))
-    onset = _onsets(np.nan_to_num(times, nan=-1.0), obs[..., [0, 3]], obs[..., [1, 4]],
+    eye = channel_index("eye_yaw_deg", "eye_pitch_deg")
+    head = channel_index("head_yaw_deg", "head_pitch_deg")
+    valid_eye = np.isfinite(obs[..., eye]).any(axis=(1, 2))
+    onset = _onsets(np.nan_to_num(times, nan=-1.0), obs[..., eye], obs[..., head],
                     valid_eye, opts.onset_threshold_deg)
 
     ids = list(share_result.ids)
@@ -326,25 +327,26 @@ def fit_timing(share_result, recordings: pd.DataFrame | None = None, *,
     w_obs = np.isfinite(obs[s]) & np.isfinite(times[s])[..., None] & has[..., None, None]
     data_np = [np.nan_to_num(times[s], nan=0.0), yaw_t[s], pitch_t[s], imp_t[s],
                np.nan_to_num(onset[s]), np.where(w_obs, obs[s], 0.0), w_obs.astype(float)]
-    eye_any = w_obs[..., [0, 3]].any(axis=(1, 2, 3))
-    torso_any = w_obs[..., [2, 5]].any(axis=(1, 2, 3))
+    eye_any = w_obs[..., eye].any(axis=(1, 2, 3))
+    torso_any = w_obs[..., channel_index("torso_yaw_deg", "torso_pitch_deg")].any(axis=(1, 2, 3))
     big = (np.abs(yaw_t[s]) * has)
     theta = share_result.theta
     free = np.ones((u, N_TIMING + m), dtype=bool)
     free[:, 0] = eye_any
     free[:, 1] = eye_any & ((big > TransitionParams().eye_max_deg + 10).sum(1) >= 3)
     free[:, 2] = eye_any
-    free[:, 5:8] = (torso_any & ((big > theta[:, 2:3] + 10).sum(1) >= 3))[:, None]
+    b3, b4 = INDEX["b3_deg"], INDEX["b4_deg"]
+    free[:, 5:8] = (torso_any & ((big > theta[:, b3:b3 + 1] + 10).sum(1) >= 3))[:, None]
     free[:, 8] = eye_any
-    root_any = w_obs[..., 6].any(axis=(1, 2))
-    free[:, 9:12] = (root_any & ((big > theta[:, 3:4] + 5).sum(1) >= 3))[:, None]
+    root_any = w_obs[..., CHANNELS.index("root_yaw_deg")].any(axis=(1, 2))
+    free[:, 9:12] = (root_any & ((big > theta[:, b4:b4 + 1] + 5).sum(1) >= 3))[:, None]
     base_vals = np.array([getattr(TransitionParams(), f) for f in TIMING_FIELDS])
     free[:, N_TIMING:] = has
     raw0 = np.concatenate([np.tile(_raw_from_values(base_vals), (u, 1)), np.zeros((u, m))], 1)
 
     solve = _compiled(opts)
     refine = _refine_fn(opts)
-    inv_sigma = np.ones((u, S.N_CHANNELS))
+    inv_sigma = np.ones((u, N_CHANNELS))
     # Onsets from the grid at the default timing, then everything jointly.
     data = tuple(jnp.asarray(a) for a in (*data_np, inv_sigma, theta, free))
     data_np[4] = np.asarray(refine(jnp.asarray(raw0), data))
@@ -441,6 +443,6 @@ def _timing_pred(out, data_np, theta, free, opts):
 
     u = theta.shape[0]
     ones = np.ones_like(data_np[6])
-    data = tuple(jnp.asarray(a) for a in (*data_np[:6], ones, np.ones((u, S.N_CHANNELS)),
+    data = tuple(jnp.asarray(a) for a in (*data_np[:6], ones, np.ones((u, N_CHANNELS)),
                                           theta, free))
     return np.asarray(_pred_fn(opts)(jnp.asarray(out["raw"]), data))

@@ -18,8 +18,18 @@ from ._params import (
     TransitionParams as TransitionParams,
     paper_params as paper_params,
 )
+from ._channels import (
+    CHANNELS as CHANNELS,
+    N_CHANNELS as N_CHANNELS,
+    PITCH_CHANNELS as PITCH_CHANNELS,
+    YAW_CHANNELS as YAW_CHANNELS,
+    channel_index as channel_index,
+    joint_of as joint_of,
+    stack_channels as stack_channels,
+)
 from ._share import (
     ShareAngles as ShareAngles,
+    exact_split as exact_split,
     ShareRatios as ShareRatios,
     importance_scale as importance_scale,
     root_yaw_deg as root_yaw_deg,

@@ -36,19 +36,13 @@ from typing import NamedTuple
 
 import numpy as np
 
+from . import _channels
 from ._params import Params, ShareParams, TransitionParams
 from ._share import ShareAngles, exact_split, importance_scale
 
-CHANNELS = (
-    "gaze_yaw_deg",
-    "gaze_pitch_deg",
-    "head_yaw_deg",
-    "head_pitch_deg",
-    "torso_yaw_deg",
-    "torso_pitch_deg",
-    "root_yaw_deg",
-)
-"""The last axis of every :class:`TransitionSegment` array, in this order."""
+CHANNELS = tuple(c.replace("eye_", "gaze_", 1) for c in _channels.CHANNELS)
+"""The last axis of every :class:`TransitionSegment` array: the measured channels
+(:data:`gazeshare.model.CHANNELS`, in that order), the eye's as the gaze it plans."""
 
 JOINTS = ("gaze", "head", "torso", "root")
 _JOINT_CHANNELS = ((0, 1), (2, 3), (4, 5), (6,))

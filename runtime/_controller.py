@@ -18,7 +18,7 @@ import math
 
 import numpy as np
 
-from gazeshare.model import Params, paper_params
+from gazeshare.model import CHANNELS, Params, paper_params
 from gazeshare.model._share import importance_scale
 from gazeshare.model._transition_np import (
     attention_delay_s_np,
@@ -35,8 +35,8 @@ IDLE, SPEAKING_START, SPEAKING, SPEAKING_END, LISTENING = range(5)
 ATTENTION_STATES = ("other", "user")  # index = 1 for S_u
 TARGET_KINDS = ("user", "idle", "motion", "joint", "aversion")
 K_USER, K_IDLE, K_MOTION, K_JOINT, K_AVERSION = range(5)
-POSE_FIELDS = ("eye_yaw_deg", "eye_pitch_deg", "head_yaw_deg", "head_pitch_deg",
-               "torso_yaw_deg", "torso_pitch_deg", "root_yaw_deg")
+POSE_FIELDS = CHANNELS
+"""The columns of a pose (N, 7): the measured channels, :data:`gazeshare.model.CHANNELS`."""
 
 _PHASE_GROUPS = 8  # N characters decide in 8 staggered groups (batched shift planning)
 _BUFFER_S = 2.0  # seconds of pose samples planned ahead per shift (refilled while moving)

@@ -27,6 +27,12 @@ def draw_truth(rng, n):
     return t
 
 
+_DRAW_ORDER = ("eye_yaw_deg", "head_yaw_deg", "torso_yaw_deg", "eye_pitch_deg", "head_pitch_deg",
+               "torso_pitch_deg", "root_yaw_deg")
+"""The order this generator draws the channels' noise in (fixed, so the tables and the
+thresholds they were tuned on stay the same whatever order gazeshare keeps them in)."""
+
+
 def make_table(truth, *, seed, n_trials=N_TRIALS, noise_deg=1.5, yaw_max=150.0,
                pitch_max=40.0, nan_frac=0.0, outlier_frac=0.0, drop=(), groups=None):
     """Endpoint table from the exact model plus Gaussian noise (own generator)."""
@@ -37,7 +43,7 @@ def make_table(truth, *, seed, n_trials=N_TRIALS, noise_deg=1.5, yaw_max=150.0,
         yaw = rng.uniform(-yaw_max, yaw_max, n_trials)
         pitch = rng.uniform(-pitch_max, pitch_max, n_trials)
         a = share_angles(yaw, pitch, sp)
-        obs = np.stack([getattr(a, c) for c in CHANNELS], axis=-1)
+        obs = np.stack([getattr(a, c) for c in _DRAW_ORDER], axis=-1)
         obs = obs + rng.standard_normal(obs.shape) * noise_deg
         if nan_frac:
             obs[rng.random(obs.shape) < nan_frac] = np.nan
@@ -46,8 +52,9 @@ def make_table(truth, *, seed, n_trials=N_TRIALS, noise_deg=1.5, yaw_max=150.0,
             obs[bad] += rng.choice([-1, 1], bad.sum()) * rng.uniform(15, 30, bad.sum())
         df = pd.DataFrame({"subject": f"s{i:02d}", "trial": np.arange(n_trials),
                            "target_yaw_deg": yaw, "target_pitch_deg": pitch})
-        for k, c in enumerate(CHANNELS):
+        for k, c in enumerate(_DRAW_ORDER):
             df[c] = obs[:, k]
+        df = df[list(df.columns[:4]) + list(CHANNELS)]
         df["group"] = groups[i] if groups is not None else "g"
         rows.append(df)
     df = pd.concat(rows, ignore_index=True)
@@ -183,7 +190,7 @@ def test_a_value_pooled_past_the_last_trial_is_not_identified():
     edge = pd.DataFrame({"subject": "edge", "trial": np.arange(n), "target_yaw_deg": yaw,
                          "target_pitch_deg": pitch, "group": "g"})
     noise = rng.standard_normal((n, len(CHANNELS))) * 2.0
-    for k, c in enumerate(CHANNELS):
+    for k, c in enumerate(_DRAW_ORDER):
         edge[c] = getattr(a, c) + noise[:, k]
     df = pd.concat([full, edge], ignore_index=True)
     r = fit(df, by="subject", pooling="partial")
@@ -393,7 +400,8 @@ def test_exact_jax_model_matches_the_numpy_model():
     assert np.abs(got - ref).max() < 1e-9
     folded = np.asarray(predict_exact(jnp.asarray(th), jnp.asarray(yaw), jnp.asarray(pitch),
                                       jnp.asarray(imp), 1.0))
-    assert np.allclose(folded[:, 1], ref[:, 1] + ref[:, 2])
+    head, torso = CHANNELS.index("head_yaw_deg"), CHANNELS.index("torso_yaw_deg")
+    assert np.allclose(folded[:, head], ref[:, head] + ref[:, torso])
 
 
 def test_masked_median_is_the_exact_median_of_valid_entries():
@@ -517,10 +525,11 @@ def test_an_optimum_on_a_bound_is_converged_not_failed():
     n = 200
     yaw, pitch = rng.uniform(-150, 150, n), rng.uniform(-40, 40, n)
     obs = np.asarray(S.predict_exact(theta, yaw, pitch, np.ones(n)), dtype=float)
+    obs = obs[:, [CHANNELS.index(c) for c in _DRAW_ORDER]]
     obs = obs + rng.standard_normal(obs.shape) * 1.0
     df = pd.DataFrame({"subject": "s00", "trial": np.arange(n), "target_yaw_deg": yaw,
                        "target_pitch_deg": pitch, "group": "g"})
-    for k, c in enumerate(CHANNELS):
+    for k, c in enumerate(_DRAW_ORDER):
         df[c] = obs[:, k]
     r = fit(df, by="subject", pooling="none")
     assert r.theta[0, 6] == 1.0  # reported clipped to [0, 1]
