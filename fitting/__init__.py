@@ -23,7 +23,7 @@ _LAZY = {
     "FitResult": "._share_fit",
     "PARAM_LABELS": "._layout",
     "PARAMETERS": "._layout",
-    "build_units": "._share_fit",
+    "build_units": "._units",
     "fit_timing": "._timing",
     "TimingResult": "._timing",
     "TimingOptions": "._timing",
@@ -45,7 +45,7 @@ _LAZY = {
     "PAPER_THETA": "._layout",
     "DEFAULT_STARTS": "._solver",
     "solve_units": "._solver",
-    "solve_devices": "._batched",
+    "solve_devices": "._compile",
 }
 
 __all__ = sorted(_LAZY)

@@ -56,11 +56,11 @@ def enable_compile_cache(path=None):
 
         jax.config.update("jax_compilation_cache_dir", str(path))
         jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.3)
-        from . import _batched
+        from . import _compile
 
         # traced and lowered solvers beside the compiled ones (tracing is not in the
-        # compilation cache): see gazeshare.fitting._batched
-        _batched.set_export_dir(path / "exported")
+        # compilation cache): see gazeshare.fitting._compile
+        _compile.set_export_dir(path / "exported")
     except Exception:  # noqa: BLE001 - a cache is an optimisation, never a failure
         return None
     return path
@@ -316,27 +316,28 @@ def calibrate(data=None, *, by: str = "subject", pooling: str | None = None,
     if timing and info.kind != "recordings" and timing_rec is None:
         raise InputError(f"{info.source}: --timing needs recordings (a table with time_s, or "
                          "raw lab files); this is an endpoint table")
-    result = fit_share(table, by=by, pooling=pooling, info=info, options=options,
-                       bootstrap=bootstrap, seed=seed)
+    result, unpooled = fit_share(table, by=by, pooling=pooling, info=info, options=options,
+                                 bootstrap=bootstrap, seed=seed, also_unpooled=True)
     if on_share_fit is not None:
         on_share_fit(result)
-    result.group_stats = _group_stats(result, table, info, options, bootstrap, seed)
-    result.inputs = inputs
-    if timing_rec is not None:
-        result.recordings = timing_rec
+    stats = _group_stats(result, unpooled, table, info, options, bootstrap, seed)
+    result = dataclasses.replace(
+        result, group_stats=stats, inputs=inputs, recordings=timing_rec if timing_rec is not None else result.recordings)
     step("shares")
     if timing:
         from ._timing import fit_timing
 
-        result.timing = fit_timing(result, timing_rec, options=timing_options)
+        result = dataclasses.replace(result, timing=fit_timing(result, timing_rec,
+                                                               options=timing_options))
         step("timing")
     return result
 
 
-def _group_stats(result, table, info, options, bootstrap, seed):
+def _group_stats(result, unpooled, table, info, options, bootstrap, seed):
     """Population statistics per group (:mod:`._groups`) from unpooled subject fits: the
-    subject fit itself when it is unpooled, else a separate one (partial pooling
-    shrinks subjects toward each other, a group fit has no subjects)."""
+    subject fit itself when it is unpooled; ``unpooled``, the same fit's subjects without
+    pooling, when it pools them (partial pooling shrinks subjects toward each other);
+    else (a group fit has no subjects) a separate subject fit."""
     if result.level == "pooled":
         return None
     from ._groups import group_statistics
@@ -345,6 +346,12 @@ def _group_stats(result, table, info, options, bootstrap, seed):
     if result.level == "subject" and result.pooling == "none":
         subjects = result
         how = "Subject estimates: the per-subject fits above (no pooling)."
+    elif unpooled is not None:
+        subjects = unpooled
+        how = ("Subject estimates: the same per-subject fits without pooling (the solves "
+               "before the pooling step, with Gauss-Newton intervals; the partially pooled "
+               "estimates above borrow from their group, so they cannot estimate its "
+               "spread).")
     else:
         # The group statistics read the estimates, standard errors and identification
         # only, none of which depends on the per-subject intervals: the profile-likelihood
@@ -353,15 +360,10 @@ def _group_stats(result, table, info, options, bootstrap, seed):
         subjects = fit_share(table, by="subject", pooling="none", info=info, options=options,
                              bootstrap=bootstrap, seed=seed, intervals="wald",
                              goodness=False)
-        how = ("Subject estimates: a separate per-subject fit without pooling (" +
-               ("the parameter files above are fitted to each group's trials as one unit; "
-                "their intervals in the validation table describe that fit, not the "
-                "population: compare a group with the paper by the population-mean "
-                "intervals below" if result.level == "group" else "the partially pooled "
-                "estimates above borrow from their group, so they cannot estimate its "
-                "spread") + ").")
+        how = ("Subject estimates: a separate per-subject fit without pooling (the "
+               "parameter files above are fitted to each group's trials as one unit; their "
+               "intervals in the validation table describe that fit, not the population: "
+               "compare a group with the paper by the population-mean intervals below).")
     stats = group_statistics(subjects)
-    if stats is not None:
-        stats.subject_fit = how
-    return stats
+    return None if stats is None else dataclasses.replace(stats, subject_fit=how)
 

@@ -188,7 +188,7 @@ def holm(p):
     return out
 
 
-@dataclass
+@dataclass(frozen=True)
 class GroupStats:
     """The population table (one row per group and parameter) and the differences."""
 

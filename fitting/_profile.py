@@ -80,12 +80,12 @@ waste less (8 x 300 trials, 648 refits: 1.09 s in calls of 8, 1.35 s in calls of
 2.11 s in calls of 128; identical results)."""
 
 
-def profile_intervals(run, units, subset, theta, std, free, shown, prior_theta, inv_sigma, mu,
-                      prior_isd, out, n_valid, n_off, opts, crit=None) -> Profile:
+def profile_intervals(solver, theta, std, free, shown, prior_theta, inv_sigma, mu,
+                      prior_isd, out, n_valid, n_off, crit=None) -> Profile:
     """Profile intervals of every ``shown`` (U, 8) parameter.
 
-    ``run(units, free, fixed, inv_sigma, mu, prior_isd, starts, opts, chunk_units=)`` is
-    the batched solve and ``subset(units, idx)`` picks (repeated) units; ``theta``/``std`` the
+    ``solver``: the fit's :class:`._batch_solver.BatchSolver` (it runs the refits);
+    ``theta``/``std`` the
     estimate and its Wald standard errors; ``out`` the final solve's output (loss,
     psi2, dpsi_mean) at the noise weights ``inv_sigma``. Units are taken in blocks of at
     most :data:`MAX_ROWS` profile fits. ``crit`` (U, 8): the value of the signed root at
@@ -94,9 +94,9 @@ def profile_intervals(run, units, subset, theta, std, free, shown, prior_theta, 
     """
     crit = np.full(theta.shape, Z95) if crit is None else np.asarray(crit, dtype=float)
     rows = (shown & np.isfinite(std) & (std > 0)).sum(axis=1) * 2 * len(GRID_SE) + 1
-    parts = _in_blocks(rows, units, subset, out, lambda b, units_b, out_b: _profile_block(
-        run, units_b, subset, theta[b], std[b], free[b], shown[b], prior_theta[b],
-        inv_sigma[b], mu[b], prior_isd[b], out_b, n_valid[b], n_off[b], opts, crit[b]))
+    parts = _in_blocks(rows, solver, out, lambda b, solver_b, out_b: _profile_block(
+        solver_b, theta[b], std[b], free[b], shown[b], prior_theta[b],
+        inv_sigma[b], mu[b], prior_isd[b], out_b, n_valid[b], n_off[b], crit[b]))
     if len(parts) == 1:
         return parts[0][1]
     return Profile(*(np.concatenate([getattr(p, f.name) for _, p in parts])
@@ -115,21 +115,22 @@ def _blocks(rows):
     return blocks
 
 
-def _in_blocks(rows, units, subset, out, call):
-    """``call(b, units_b, out_b)`` for each block of :func:`_blocks` (``rows`` refits per
-    unit): ``b`` indexes the block's units in the (U, ...) arrays, ``units_b`` and ``out_b``
-    are those units and their rows of ``out`` (loss, psi2, dpsi_mean). One block: every
-    unit as it is (``b`` a full slice, no copies). Returns ``[(b, result), ...]``."""
+def _in_blocks(rows, solver, out, call):
+    """``call(b, solver_b, out_b)`` for each block of :func:`_blocks` (``rows`` refits per
+    unit): ``b`` indexes the block's units in the (U, ...) arrays, ``solver_b`` and ``out_b``
+    are the solver of those units and their rows of ``out`` (loss, psi2, dpsi_mean). One
+    block: every unit as it is (``b`` a full slice, no copies). Returns
+    ``[(b, result), ...]``."""
     blocks = _blocks(rows)
     if len(blocks) == 1:
-        return [(slice(None), call(slice(None), units, out))]
-    return [(idx, call(idx, subset(units, idx),
+        return [(slice(None), call(slice(None), solver, out))]
+    return [(idx, call(idx, solver.subset(idx),
                        {k: np.asarray(out[k])[idx] for k in ("loss", "psi2", "dpsi_mean")}))
             for idx in blocks]
 
 
-def _profile_block(run, units, subset, theta, std, free, shown, prior_theta, inv_sigma, mu,
-                   prior_isd, out, n_valid, n_off, opts, crit) -> Profile:
+def _profile_block(solver, theta, std, free, shown, prior_theta, inv_sigma, mu,
+                   prior_isd, out, n_valid, n_off, crit) -> Profile:
     u = theta.shape[0]
     lo = np.full(theta.shape, np.nan)
     hi = np.full(theta.shape, np.nan)
@@ -146,8 +147,8 @@ def _profile_block(run, units, subset, theta, std, free, shown, prior_theta, inv
     ki = np.repeat(cells[:, 1], g)
     vals = theta[ui, ki] + np.tile(steps, len(cells)) * std[ui, ki]
     vals = np.clip(vals, _DOMAIN[ki, 0], _DOMAIN[ki, 1])
-    o, loss, ref, scale = _refit_grid(run, units, subset, free, prior_theta, theta, ui, ki, vals,
-                                      inv_sigma, mu, prior_isd, out, n_valid, n_off, opts)
+    o, loss, ref, scale = _refit_grid(solver, free, prior_theta, theta, ui, ki, vals,
+                                      inv_sigma, mu, prior_isd, out, n_valid, n_off)
     prof = loss[: len(ui)].reshape(len(cells), g)
     ok = np.isfinite(prof)
     lowest = np.where(ok, prof, np.inf).min(axis=1)
@@ -168,8 +169,8 @@ def _profile_block(run, units, subset, theta, std, free, shown, prior_theta, inv
     return Profile(lo, hi, lo_open, hi_open, better, better_theta)
 
 
-def _refit_grid(run, units, subset, free, fixed, start, ui, ki, vals, inv_sigma, mu, prior_isd,
-                out, n_valid, n_off, opts):
+def _refit_grid(solver, free, fixed, start, ui, ki, vals, inv_sigma, mu, prior_isd,
+                out, n_valid, n_off):
     """Refit unit ``ui[r]`` with parameter ``ki[r]`` fixed at ``vals[r]`` (every other free
     parameter and the offsets refitted, from ``start``; held ones at ``fixed``), in one
     batched solve, plus one free refit per unit from ``start``: the reference loss at exactly
@@ -190,8 +191,8 @@ def _refit_grid(run, units, subset, free, fixed, start, ui, ki, vals, inv_sigma,
     start_p[r, ki] = vals
     # other free breakpoints of the chain are pushed off the fixed value (ordering)
     _order(start_p, free_p, fixed_p)
-    o = run(subset(units, units_p), free_p, fixed_p, inv_sigma[units_p], mu[units_p],
-            prior_isd[units_p], start_p[:, None, :], profile_opts(opts), chunk_units=CHUNK_ROWS)
+    o = solver.refit(units_p, free_p, fixed_p, inv_sigma[units_p], mu[units_p],
+                     prior_isd[units_p], start_p)
     loss = np.asarray(o["loss"], dtype=float)
     ref = np.minimum(loss[len(ui):], np.asarray(out["loss"], dtype=float))
     p = free.sum(axis=1)
@@ -351,8 +352,8 @@ this fraction of the highest's density; otherwise the grid (half a prior SD apar
 resolve it and the held value stays."""
 
 
-def held_posterior(run, units, subset, theta, free, held, held_value, held_sd, inv_sigma, mu,
-                   prior_isd, out, n_valid, n_off, opts, probe=None, probe_sd=None,
+def held_posterior(solver, theta, free, held, held_value, held_sd, inv_sigma, mu,
+                   prior_isd, out, n_valid, n_off, probe=None, probe_sd=None,
                    others=None, *, min_side):
     """Posterior mean (U, 8) of each ``held`` parameter given this unit's data and its prior.
 
@@ -400,10 +401,10 @@ def held_posterior(run, units, subset, theta, free, held, held_value, held_sd, i
         mean, grids = np.full(theta.shape, np.nan), {}
         peak = np.full(theta.shape, np.nan)
         rows = cells.sum(axis=1) * len(grid) + 1
-        for b, (part, g, pk) in _in_blocks(rows, units, subset, out, lambda b, units_b, out_b: (
-                _posterior_block(run, units_b, theta[b], free[b], ok[b], held_value[b],
+        for b, (part, g, pk) in _in_blocks(rows, solver, out, lambda b, solver_b, out_b: (
+                _posterior_block(solver_b, theta[b], free[b], ok[b], held_value[b],
                                  held_sd[b], inv_sigma[b], mu[b], prior_isd[b], out_b,
-                                 n_valid[b], n_off[b], opts, subset, cells[b], centre[b],
+                                 n_valid[b], n_off[b], cells[b], centre[b],
                                  scale[b], grid, others[b]))):
             mean[b] = part
             peak[b] = pk
@@ -416,7 +417,7 @@ def held_posterior(run, units, subset, theta, free, held, held_value, held_sd, i
     # A posterior narrower than the grid's spacing, where trials lie on both sides of its
     # peak (so the data, not the model's extrapolation, pin it): read again on a grid ten
     # times finer around the peak
-    below, above = units.trials_beside(peak)
+    below, above = solver.units.trials_beside(peak)
     sides = L.IS_BREAKPOINT & (np.minimum(below, above) >= min_side)  # weights have no sides
     spacing = float(np.min(np.diff(POSTERIOR_GRID_SD)))
     fine = ok & np.isfinite(peak) & sides
@@ -431,9 +432,8 @@ def held_posterior(run, units, subset, theta, free, held, held_value, held_sd, i
     return mean, grids
 
 
-def _posterior_block(run, units, theta, free, held, held_value, held_sd, inv_sigma, mu,
-                     prior_isd, out, n_valid, n_off, opts, subset, on, centre, scale, grid,
-                     others):
+def _posterior_block(solver, theta, free, held, held_value, held_sd, inv_sigma, mu,
+                     prior_isd, out, n_valid, n_off, on, centre, scale, grid, others):
     """The grid likelihood of the ``on`` cells (``centre + grid x scale``): for the ``held``
     ones, with their posterior mean; for the others (probes), only the likelihood."""
     mean = np.full(theta.shape, np.nan)
@@ -462,9 +462,9 @@ def _posterior_block(run, units, theta, free, held, held_value, held_sd, inv_sig
                 else:
                     hi_d[h] = np.minimum(hi_d[h], others[ui[h], km] - gap)
     vals = np.clip(vals, lo_d, np.maximum(hi_d, lo_d))
-    o, loss, ref, loss_scale = _refit_grid(run, units, subset, free, others,
+    o, loss, ref, loss_scale = _refit_grid(solver, free, others,
                                            np.where(free, theta, others), ui, ki, vals,
-                                           inv_sigma, mu, prior_isd, out, n_valid, n_off, opts)
+                                           inv_sigma, mu, prior_isd, out, n_valid, n_off)
     # the data's likelihood: without a group prior on the parameter itself (partial pooling
     # puts one in the loss; the population model below must not read the group twice) ...
     prof = loss[: len(ui)] - 0.5 * ((vals - mu[ui, ki]) * prior_isd[ui, ki]) ** 2

@@ -5,7 +5,7 @@ cohort. Units are padded to a common trial count with zero weights, so every
 unit of a fit (and every start of every unit) goes through ONE compiled
 ``vmap`` of the whole pipeline (grid, annealed stages, noise re-estimation,
 covariance); nothing loops over subjects in Python except over fixed-size
-chunks of units (``_share_fit.CHUNK_UNITS``), which reuse one compile.
+chunks of units (``_batch_solver.CHUNK_UNITS``), which reuse one compile.
 
 One program for every solve of a study: the stages of a solve (the annealing
 temperatures, the polish, the exact polish) are one Levenberg-Marquardt body traced
@@ -90,10 +90,11 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from gazeshare.model import CHANNELS, N_CHANNELS, ShareParams, exact_split, stack_channels
+from gazeshare.model import CHANNELS  # noqa: F401  (re-exported: gazeshare.fitting.CHANNELS)
+from gazeshare.model import N_CHANNELS, ShareParams, exact_split, stack_channels
 
 from . import _layout as L
-from ._layout import CHAINS, N_PARAMS, PAPER_THETA
+from ._layout import CHAINS, N_PARAMS, PAPER_THETA  # noqa: F401  (CHAINS, PAPER_THETA: re-exported)
 
 _B_MIN = 0.5
 _MIN_GAP = 1.0
@@ -157,7 +158,7 @@ class SolveData(NamedTuple):
 
 
 def _register_serialization():
-    """Let ``jax.export`` serialise :class:`SolveData` (the solver cache, ``_batched``)."""
+    """Let ``jax.export`` serialise :class:`SolveData` (the solver cache, ``_compile``)."""
     from jax import export
 
     register = getattr(export, "register_namedtuple_serialization", None)
@@ -570,7 +571,7 @@ def program(opts: SolverOptions) -> Program:
 
 def schedule(opts: SolverOptions, grid: bool = True) -> dict:
     """The run-time settings of a solve (numpy arrays, each with a leading axis of 1, so
-    the unit-axis sharding of :mod:`._batched` never splits them).
+    the unit-axis sharding of :mod:`._compile` never splits them).
 
     ``temp``, ``exact``, ``cap``, ``tol``, ``sigma``, ``active`` (1, S): per stage its
     temperature, model, step cap, gap tolerance, whether the noise sigmas are

@@ -44,7 +44,7 @@ from gazeshare.model import CHANNELS, N_CHANNELS, TransitionParams, channel_inde
 
 from . import _solver as S
 from ._layout import INDEX
-from ._share_fit import _bucket
+from ._units import bucket as _bucket
 from ._validate import _verdict
 
 TIMING_FIELDS = ("eye_peak_velocity_deg_s", "eye_max_deg", "head_latency_s",
@@ -262,11 +262,10 @@ def fit_timing(share_result, recordings: pd.DataFrame | None = None, *,
     """Fit transition timing per unit of ``share_result`` from its recordings.
 
     ``recordings``: a checked recording table (default: the one the share fit
-    extracted its endpoints from). Returns a :class:`TimingResult`; attach it
-    with ``share_result.timing = result`` to have it written and reported.
+    extracted its endpoints from). Returns a :class:`TimingResult`; a calibration
+    carries it as ``dataclasses.replace(share_result, timing=result)`` to have it
+    written and reported.
     """
-    import jax.numpy as jnp
-
     from gazeshare.errors import InputError
 
     rec = share_result.recordings if recordings is None else recordings
@@ -275,7 +274,47 @@ def fit_timing(share_result, recordings: pd.DataFrame | None = None, *,
                          "not an endpoint table")
     opts = options or TimingOptions()
     opts = dataclasses.replace(opts, fold_torso=bool(share_result.fold_torso))
-    by = share_result.level
+    tr = _trial_arrays(rec, share_result.level, opts)
+    ids = list(share_result.ids)
+    m = opts.max_trials
+    sel = _select_trials(ids, tr, m)
+    has = sel >= 0
+    if not has.any():
+        raise InputError("timing calibration: no trial has a detectable movement onset")
+    s = np.where(has, sel, 0)
+    times, obs, onset = tr["times"], tr["obs"], tr["onset"]
+    w_obs = np.isfinite(obs[s]) & np.isfinite(times[s])[..., None] & has[..., None, None]
+    data_np = [np.nan_to_num(times[s], nan=0.0), tr["yaw"][s], tr["pitch"][s], tr["imp"][s],
+               np.nan_to_num(onset[s]), np.where(w_obs, obs[s], 0.0), w_obs.astype(float)]
+    theta = share_result.theta
+    free, eye_any = _free_timing(w_obs, np.abs(tr["yaw"][s]) * has, theta, has)
+    base_vals = np.array([getattr(TransitionParams(), f) for f in TIMING_FIELDS])
+    u = len(ids)
+    raw0 = np.concatenate([np.tile(_raw_from_values(base_vals), (u, 1)), np.zeros((u, m))], 1)
+    out, resid, inv_sigma = _solve_rounds(raw0, data_np, theta, free, w_obs, opts)
+    std = _timing_std(out, free, w_obs, resid, inv_sigma)
+    values = out["values"]
+    std_v = std[:, :N_TIMING]
+    ident = free[:, :N_TIMING] & np.isfinite(std_v) & (std_v <= _IDENT_REL_STD * np.abs(values))
+    values = np.where(ident, values, base_vals)
+    std_v = np.where(ident, std_v, np.nan)
+    lo = np.maximum(values - 1.96 * std_v, 0.0)
+    hi = values + 1.96 * std_v
+    t0, t0_std = _t0(data_np[4] + out["shift"], has, eye_any)
+    with np.errstate(all="ignore"):
+        rms = np.sqrt(np.nanmean(np.where(w_obs, resid, np.nan) ** 2, axis=(1, 2, 3)))
+    example = _examples(ids, out, data_np, theta, free, has, w_obs, opts)
+    return TimingResult(ids=ids, values=values, std=std_v, ci_low=lo, ci_high=hi,
+                        identified=ident, t0_s=t0, t0_std=t0_std,
+                        onset_s=np.where(has, data_np[4] + out["shift"], np.nan), rms_deg=rms,
+                        n_trials=has.sum(axis=1),
+                        converged=np.asarray(out["converged"], bool), example=example)
+
+
+def _trial_arrays(rec, by, opts) -> dict:
+    """Every trial of the recordings as padded arrays: ``times`` (M, T), ``obs`` (M, T, C)
+    referenced to each channel's median before the target onset, the trial's ``unit``,
+    target ``yaw``, ``pitch``, ``imp`` (importance scale) and detected eye ``onset``."""
     rec = rec.sort_values(["subject", "trial", "time_s"], kind="stable")
     unit_col = (np.zeros(len(rec), dtype=object) + "pooled" if by == "pooled"
                 else rec[by].astype(str).to_numpy())
@@ -290,11 +329,6 @@ def fit_timing(share_result, recordings: pd.DataFrame | None = None, *,
     times[trials, pos] = rec["time_s"].to_numpy()
     obs[trials, pos] = rec[list(CHANNELS)].to_numpy(dtype=float)
     meta = rec.iloc[first_row]
-    tr_unit = unit_col[first_row]
-    yaw_t = meta["target_yaw_deg"].to_numpy(dtype=float)
-    pitch_t = meta["target_pitch_deg"].to_numpy(dtype=float)
-    imp_t = (meta["importance_scale"].to_numpy(dtype=float) if "importance_scale" in meta
-             else np.ones(n_tr))
     # Baseline: median before onset, per trial and channel.
     pre = np.where((times < 0)[..., None], obs, np.nan)
     with warnings.catch_warnings():
@@ -308,50 +342,59 @@ def fit_timing(share_result, recordings: pd.DataFrame | None = None, *,
     valid_eye = np.isfinite(obs[..., eye]).any(axis=(1, 2))
     onset = _onsets(np.nan_to_num(times, nan=-1.0), obs[..., eye], obs[..., head],
                     valid_eye, opts.onset_threshold_deg)
+    return dict(times=times, obs=obs, unit=unit_col[first_row], onset=onset,
+                yaw=meta["target_yaw_deg"].to_numpy(dtype=float),
+                pitch=meta["target_pitch_deg"].to_numpy(dtype=float),
+                imp=(meta["importance_scale"].to_numpy(dtype=float)
+                     if "importance_scale" in meta else np.ones(n_tr)))
 
-    ids = list(share_result.ids)
-    u = len(ids)
-    m = opts.max_trials
-    sel = np.full((u, m), -1)
+
+def _select_trials(ids, tr, m):
+    """(U, m) the trials fitted per unit (-1: none), spread over the amplitudes."""
+    sel = np.full((len(ids), m), -1)
     for i, unit in enumerate(ids):
-        idx = np.flatnonzero((tr_unit == unit) & np.isfinite(onset))
+        idx = np.flatnonzero((tr["unit"] == unit) & np.isfinite(tr["onset"]))
         if idx.size:
-            idx = idx[np.argsort(np.abs(yaw_t[idx]), kind="stable")]
+            idx = idx[np.argsort(np.abs(tr["yaw"][idx]), kind="stable")]
             take = idx[np.unique(np.linspace(0, idx.size - 1, min(m, idx.size)).round()
                                  .astype(int))]
             sel[i, :take.size] = take
-    has = sel >= 0
-    if not has.any():
-        raise InputError("timing calibration: no trial has a detectable movement onset")
-    s = np.where(has, sel, 0)
-    w_obs = np.isfinite(obs[s]) & np.isfinite(times[s])[..., None] & has[..., None, None]
-    data_np = [np.nan_to_num(times[s], nan=0.0), yaw_t[s], pitch_t[s], imp_t[s],
-               np.nan_to_num(onset[s]), np.where(w_obs, obs[s], 0.0), w_obs.astype(float)]
-    eye_any = w_obs[..., eye].any(axis=(1, 2, 3))
+    return sel
+
+
+def _free_timing(w_obs, big, theta, has):
+    """(U, fields + trials) which timing fields (and trial onsets) the trials inform:
+    eye fields need eye samples (``eye_max_deg`` shifts beyond it), torso fields torso
+    samples and shifts beyond b3, root fields root samples and shifts beyond b4; and
+    ``eye_any`` (U,)."""
+    eye_any = w_obs[..., channel_index("eye_yaw_deg", "eye_pitch_deg")].any(axis=(1, 2, 3))
     torso_any = w_obs[..., channel_index("torso_yaw_deg", "torso_pitch_deg")].any(axis=(1, 2, 3))
-    big = (np.abs(yaw_t[s]) * has)
-    theta = share_result.theta
-    free = np.ones((u, N_TIMING + m), dtype=bool)
+    root_any = w_obs[..., CHANNELS.index("root_yaw_deg")].any(axis=(1, 2))
+    b3, b4 = INDEX["b3_deg"], INDEX["b4_deg"]
+    free = np.ones((len(theta), N_TIMING + has.shape[1]), dtype=bool)
     free[:, 0] = eye_any
     free[:, 1] = eye_any & ((big > TransitionParams().eye_max_deg + 10).sum(1) >= 3)
     free[:, 2] = eye_any
-    b3, b4 = INDEX["b3_deg"], INDEX["b4_deg"]
     free[:, 5:8] = (torso_any & ((big > theta[:, b3:b3 + 1] + 10).sum(1) >= 3))[:, None]
     free[:, 8] = eye_any
-    root_any = w_obs[..., CHANNELS.index("root_yaw_deg")].any(axis=(1, 2))
     free[:, 9:12] = (root_any & ((big > theta[:, b4:b4 + 1] + 5).sum(1) >= 3))[:, None]
-    base_vals = np.array([getattr(TransitionParams(), f) for f in TIMING_FIELDS])
     free[:, N_TIMING:] = has
-    raw0 = np.concatenate([np.tile(_raw_from_values(base_vals), (u, 1)), np.zeros((u, m))], 1)
+    return free, eye_any
+
+
+def _solve_rounds(raw0, data_np, theta, free, w_obs, opts):
+    """Onsets from the grid at the default timing, then everything jointly, whitened by
+    the residual sigma after the first round. Returns ``(out, resid, inv_sigma)``;
+    ``data_np[4]`` (the onsets) is refined in place."""
+    import jax.numpy as jnp
 
     solve = _compiled(opts)
     refine = _refine_fn(opts)
-    inv_sigma = np.ones((u, N_CHANNELS))
-    # Onsets from the grid at the default timing, then everything jointly.
+    inv_sigma = np.ones((len(theta), N_CHANNELS))
     data = tuple(jnp.asarray(a) for a in (*data_np, inv_sigma, theta, free))
     data_np[4] = np.asarray(refine(jnp.asarray(raw0), data))
-    out = None
-    for _ in range(max(opts.rounds, 1)):  # whitened by the residual sigma after round 1
+    out = resid = None
+    for _ in range(max(opts.rounds, 1)):
         data = tuple(jnp.asarray(a) for a in (*data_np, inv_sigma, theta, free))
         out = {k: np.asarray(v) for k, v in solve(jnp.asarray(raw0), data).items()}
         resid = _timing_pred(out, data_np, theta, free, opts) - data_np[5]
@@ -361,16 +404,21 @@ def fit_timing(share_result, recordings: pd.DataFrame | None = None, *,
         sig = np.where(np.isfinite(mad), np.maximum(mad, 0.05), 1.0)
         inv_sigma = 1.0 / sig
         raw0 = out["raw"]
-    # Autocorrelation inflation (AR(1) effective sample size).
+    return out, resid, inv_sigma
+
+
+def _timing_std(out, free, w_obs, resid, inv_sigma):
+    """Gauss-Newton standard errors (U, fields + trials), inflated by the lag-1
+    autocorrelation of the residuals (AR(1) effective sample size)."""
     z = resid * inv_sigma[:, None, None, :]
     with np.errstate(all="ignore"):
         r1 = np.nanmean(z[:, :, 1:] * z[:, :, :-1], axis=(1, 2, 3)) / np.nanmean(z ** 2,
                                                                                   axis=(1, 2, 3))
     r1 = np.clip(np.nan_to_num(r1), 0.0, 0.95)
     infl = (1 + r1) / (1 - r1)
-    std = np.full((u, N_TIMING + m), np.nan)
+    std = np.full(free.shape, np.nan)
     n_valid = w_obs.sum(axis=(1, 2, 3))
-    for i in range(u):
+    for i in range(len(free)):
         f = free[i]
         if not f.any():
             continue
@@ -378,25 +426,26 @@ def fit_timing(share_result, recordings: pd.DataFrame | None = None, *,
         s2 = float(out["rss"][i]) / max(int(n_valid[i]) - int(f.sum()), 1) * infl[i]
         cov = np.linalg.pinv(h) * s2
         std[i, f] = np.sqrt(np.maximum(np.diag(cov), 0.0))
-    values = out["values"]
-    std_v = std[:, :N_TIMING]
-    ident = free[:, :N_TIMING] & np.isfinite(std_v) & (std_v <= _IDENT_REL_STD * np.abs(values))
-    values = np.where(ident, values, base_vals)
-    std_v = np.where(ident, std_v, np.nan)
-    lo = np.maximum(values - 1.96 * std_v, 0.0)
-    hi = values + 1.96 * std_v
+    return std
+
+
+def _t0(onsets, has, eye_any):
+    """Per unit, T_0 (the 10%-trimmed mean of its trial onsets) and its standard error;
+    from head onsets only, T_0 = head onset - default head latency (no error)."""
+    u = len(has)
     t0 = np.full(u, np.nan)
     t0_std = np.full(u, np.nan)
-    n_used = has.sum(axis=1)
     for i in range(u):
-        o = (data_np[4] + out["shift"])[i, has[i]]
+        o = onsets[i, has[i]]
         if o.size >= 3 and eye_any[i]:
             t0[i], t0_std[i] = _trimmed_mean(o)
         elif o.size >= 3:  # head onset only: T_0 = head onset - default head latency
             t0[i] = _trimmed_mean(o)[0] - TransitionParams().head_latency_s
-    with np.errstate(all="ignore"):
-        rms = np.sqrt(np.nanmean(np.where(w_obs, resid, np.nan) ** 2, axis=(1, 2, 3)))
-    # An example trial per unit for the report (largest yaw).
+    return t0, t0_std
+
+
+def _examples(ids, out, data_np, theta, free, has, w_obs, opts):
+    """An example trial per unit for the report (largest yaw): times, measured, model."""
     pred = _timing_pred(out, data_np, theta, free, opts)
     example = {}
     for i, unit in enumerate(ids):
@@ -407,10 +456,7 @@ def fit_timing(share_result, recordings: pd.DataFrame | None = None, *,
                                  measured=np.where(w_obs[i, j], data_np[5][i, j], np.nan)[keep],
                                  model=pred[i, j][keep], target=(float(data_np[1][i, j]),
                                                                  float(data_np[2][i, j])))
-    return TimingResult(ids=ids, values=values, std=std_v, ci_low=lo, ci_high=hi,
-                        identified=ident, t0_s=t0, t0_std=t0_std,
-                        onset_s=np.where(has, data_np[4] + out["shift"], np.nan), rms_deg=rms, n_trials=n_used,
-                        converged=np.asarray(out["converged"], bool), example=example)
+    return example
 
 
 def _trimmed_mean(x, cut=0.1):

@@ -99,7 +99,7 @@ def test_variance_degrees_of_freedom_are_those_of_the_noise_sigmas_behind_it():
     about 15; two channels informing a parameter equally give twice that; a parameter that
     one channel informs almost alone has that channel's; the interval's quantile follows."""
     from gazeshare.fitting._profile import MAD_EFFICIENCY, _scale_dof
-    from gazeshare.fitting._share_fit import _critical_value
+    from gazeshare.fitting._uncertainty import critical_value as _critical_value
 
     rng = np.random.default_rng(3)
     n = 40

@@ -461,7 +461,8 @@ def test_goodness_of_fit_names_data_the_model_does_not_describe(truth4):
 
 def test_a_breakpoint_pair_with_no_trial_in_its_ramp_is_not_identified():
     """c1 and c2 fitted into the gap between two trials: only the gap is known."""
-    from gazeshare.fitting._share_fit import build_units, judge_identified
+    from gazeshare.fitting._identify import judge_identified
+    from gazeshare.fitting._units import build_units
 
     th = TRUTH_MEAN[None, :]
     df = make_table(th, seed=21, noise_deg=1.0)
@@ -487,10 +488,14 @@ def test_a_breakpoint_pair_with_no_trial_in_its_ramp_is_not_identified():
 
 
 def test_an_estimate_in_a_local_optimum_is_refitted_from_the_lower_one():
-    """_refit_better replaces a unit's solve by the refit from a lower point its profile
+    """refit_better replaces a unit's solve by the refit from a lower point its profile
     found, and leaves a unit alone where that point is not lower."""
-    from gazeshare.fitting import _share_fit as SF
-    from gazeshare.fitting._profile import Profile, profile_opts
+    import dataclasses
+
+    from gazeshare.fitting._batch_solver import BatchSolver
+    from gazeshare.fitting._profile import Profile
+    from gazeshare.fitting._records import Stage
+    from gazeshare.fitting._uncertainty import refit_better
 
     truth = draw_truth(np.random.default_rng(22), 2)
     df = make_table(truth, seed=22, noise_deg=1.0)
@@ -498,8 +503,8 @@ def test_an_estimate_in_a_local_optimum_is_refitted_from_the_lower_one():
     units, free, u = r.units, r.free, len(r.ids)
     sig = np.asarray(r.sigma_deg)
     z = np.zeros((u, 8))
-    good = SF._run(units, free, r.prior, 1.0 / sig, z, z, r.theta[:, None, :],
-                   profile_opts(r.options))
+    solver = BatchSolver.of(units, r.options)
+    good = solver.refit(np.arange(u), free, r.prior, 1.0 / sig, z, z, r.theta)
     # pretend the first solve had stopped 3 deg off in b2 for unit 0, at a higher loss
     out = {k: np.array(v, copy=True) for k, v in good.items()}
     out["theta"][0, 1] += 3.0
@@ -507,9 +512,13 @@ def test_an_estimate_in_a_local_optimum_is_refitted_from_the_lower_one():
     nan = np.full((u, 8), np.nan)
     prof = Profile(nan, nan, nan.astype(bool), nan.astype(bool),
                    better=np.array([-5.0, 0.0]), better_theta=r.theta.copy())
-    mask = SF._refit_better(units, out, prof, free, r.prior, sig, z, z,
-                            np.zeros(u, dtype=bool), r.options)
-    assert mask is not None and mask.tolist() == [True, False]
+    stage = Stage(out=out, free=free, std=nan, ident=free, reasons=nan.astype(object),
+                  prior=r.prior, sigma=sig, mu=z, isd=z, held_rejected=np.zeros(u, dtype=bool),
+                  held_post=np.zeros((u, 8), dtype=bool), pop_sd=nan)
+    before = dataclasses.replace(stage).out["theta"].copy()
+    out, mask = refit_better(solver, out, prof, stage, sig, np.zeros(u, dtype=bool))
+    assert mask.tolist() == [True, False]
+    assert np.array_equal(stage.out["theta"], before)  # the stage's own record is untouched
     assert abs(out["theta"][0, 1] - r.theta[0, 1]) < 0.05
     assert out["loss"][0] <= float(good["loss"][0]) + 1e-6
 

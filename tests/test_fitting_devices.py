@@ -18,9 +18,9 @@ _FIT = textwrap.dedent("""
     import numpy as np
     from gazeshare.data_synthetic import sample_cohort
     from gazeshare.fitting import check_table, fit_share
-    from gazeshare.fitting import _batched, _share_fit
+    from gazeshare.fitting import _batch_solver, _compile
 
-    _share_fit.CHUNK_UNITS = 8  # 20 subjects -> 3 chunks of 8: sharded calls and a padded one
+    _batch_solver.CHUNK_UNITS = 8  # 20 subjects -> 3 chunks of 8: sharded calls and a padded one
     c = sample_cohort(11, 20, 40, endpoints_only=True, yaw_range_deg=(-150, 150))
     table, info = check_table(c.endpoints, "synthetic", csv=False)
 
@@ -51,14 +51,14 @@ _TWO_AND_ONE = """
     assert len(jax.devices()) == 2, jax.devices()
     enable_compile_cache(sys.argv[-1])
     sharded = []
-    orig = _batched._sharded
+    orig = _compile._sharded
     def spy(name, *a, **k):
         sharded.append(name)
         return orig(name, *a, **k)
-    _batched._sharded = spy
+    _compile._sharded = spy
     two = fit()
-    how = dict(_batched.export_counts)
-    with _batched.devices(jax.devices()[:1]):
+    how = dict(_compile.export_counts)
+    with _compile.devices(jax.devices()[:1]):
         one = fit()
     print(json.dumps({"two": two, "one": one, "sharded": sharded, "how": how}))
 """

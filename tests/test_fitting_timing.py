@@ -1,5 +1,7 @@
 """Timing calibration from recordings: latencies and T_0 recovered from synthetic time series."""
 
+import dataclasses
+
 import pytest
 
 from gazeshare.data_synthetic import NoiseModel, sample_cohort
@@ -14,7 +16,7 @@ def fitted():
     rec, info = check_table(cohort.recordings, "rec", csv=False)
     share = fit_share(rec, info=info, by="subject", pooling="none", pad_trials=384, pad_units=8)
     timing = fit_timing(share, options=TimingOptions(max_trials=16))
-    share.timing = timing
+    share = dataclasses.replace(share, timing=timing)
     return cohort, share, timing
 
 

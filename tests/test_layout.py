@@ -25,3 +25,44 @@ def test_domains_slices_and_chains_follow_the_rows():
     assert lo[0, 6] == hi[0, 6] == 0.0 and lo[0, 7] == hi[0, 7] == 1.0
     assert {p.label: p.field for p in L.PARAMETERS}["c2_deg"] == "share.pitch_breakpoints_deg[1]"
     assert np.all(L.HUMAN_RANGE[:, 0] < L.HUMAN_RANGE[:, 1])
+
+
+def _statement_lines(fn):
+    import ast
+
+    lines = set()
+    for node in ast.walk(fn):
+        if isinstance(node, ast.stmt) and node is not fn:
+            lines.add(node.lineno)
+    return len(lines)
+
+
+_LONG_ELSEWHERE = {"_tables.py:check_table"}
+"""Functions of fitting/ that other work is changing at the moment (the table reader's
+checks): counted, and named in the assertion once they are split."""
+
+
+def test_no_function_in_fitting_is_longer_than_100_statement_lines():
+    import ast
+    from pathlib import Path
+
+    import gazeshare.fitting
+
+    long = []
+    for path in sorted(Path(gazeshare.fitting.__file__).parent.glob("*.py")):
+        for node in ast.walk(ast.parse(path.read_text())):
+            if isinstance(node, (ast.FunctionDef, ast.AsyncFunctionDef)):
+                n = _statement_lines(node)
+                if n > 100 and f"{path.name}:{node.name}" not in _LONG_ELSEWHERE:
+                    long.append(f"{path.name}:{node.name} {n}")
+    assert not long, long
+
+
+def test_fit_share_is_a_short_pipeline():
+    import ast
+    import inspect
+
+    from gazeshare.fitting import _share_fit
+
+    fn = ast.parse(inspect.getsource(_share_fit.fit_share)).body[0]
+    assert _statement_lines(fn) <= 40

@@ -4,7 +4,8 @@ so a centre is not biased by which units happen to identify a parameter."""
 import numpy as np
 
 from gazeshare.fitting._population import held_population
-from gazeshare.fitting._share_fit import HUMAN_RANGE, MIN_POOL_SUBJECTS, TAU_FLOOR
+from gazeshare.fitting._layout import HUMAN_RANGE, TAU_FLOOR
+from gazeshare.fitting._pooling import MIN_POOL_SUBJECTS
 
 
 def _cohort(seed, n=40, centre=14.0, spread=3.5, se=1.0, cut=14.0):
@@ -172,13 +173,24 @@ def _sharp_b1(centre, width):
     """A solver stand-in: the loss of a refit with b1 fixed at ``v`` is
     ``0.5 ((v - centre) / width)^2`` (a free refit: 0), information the identity."""
 
-    def run(units, free, fixed, *args, **kwargs):
+    def refit(rows, free, fixed, *args, **kwargs):
         held = ~free[:, 0]
         loss = np.where(held, 0.5 * ((fixed[:, 0] - centre) / width) ** 2, 0.0)
         r = len(free)
         return {"loss": loss, "jtj": np.tile(np.eye(8), (r, 1, 1)), "theta": fixed}
 
-    return run
+    return refit
+
+
+class _Solver:
+    """The few parts of a BatchSolver the held posterior uses: its units, their subsets,
+    and refits (``refit``)."""
+
+    def __init__(self, units, refit):
+        self.units, self.refit = units, refit
+
+    def subset(self, idx):
+        return self
 
 
 def test_a_posterior_narrower_than_the_grid_is_read_on_a_finer_one():
@@ -186,7 +198,6 @@ def test_a_posterior_narrower_than_the_grid_is_read_on_a_finer_one():
     on both sides of the peak the posterior mean is read on a finer grid (exact here:
     both Gaussian); with no trial below it, the data's reading is an extrapolation of the
     model and the posterior stays unread."""
-    from gazeshare.fitting import _solver as S
     from gazeshare.fitting._profile import held_posterior
 
     u = 1
@@ -199,13 +210,13 @@ def test_a_posterior_narrower_than_the_grid_is_read_on_a_finer_one():
     n = 40
     out = {"loss": np.zeros(u), "psi2": np.full(u, float(n - 7)), "dpsi_mean": np.ones(u)}
     args = (value, value, held, value, sd, np.ones((u, 7)), np.zeros((u, 8)),
-            np.zeros((u, 8)), out, np.full(u, n), np.zeros(u, dtype=int), S.SolverOptions())
+            np.zeros((u, 8)), out, np.full(u, n), np.zeros(u, dtype=int))
 
     def posterior(yaw):
         theta, _, held_, held_value, held_sd, *rest = args
-        units = _Units(yaw)
-        mean, grids = held_posterior(_sharp_b1(11.3, 0.3), units, lambda un, idx: un, theta,
-                                     free, held_, held_value, held_sd, *rest, min_side=3)
+        solver = _Solver(_Units(yaw), _sharp_b1(11.3, 0.3))
+        mean, grids = held_posterior(solver, theta, free, held_, held_value, held_sd, *rest,
+                                     min_side=3)
         return mean[0, 0], (0, 0) in grids
 
     exact = (11.3 / 0.3 ** 2 + 15.0 / 4.0 ** 2) / (1 / 0.3 ** 2 + 1 / 4.0 ** 2)

@@ -5,6 +5,8 @@ the report says what the verdicts mean for synthetic subjects.
 One fit of 6 subjects x 300 trials (the shape test_fitting.py compiles: 8 units x 320).
 """
 
+import dataclasses
+
 import numpy as np
 import pytest
 
@@ -97,11 +99,8 @@ def test_report_says_what_to_expect(fitted, tmp_path):
     folder = tmp_path / "cohort"
     folder.mkdir()
     (folder / "manifest.json").write_text('{"format": "gazeshare.synthetic_cohort"}')
-    fitted.inputs = [str(folder / "endpoints.csv")]
-    try:
-        text = _report.report_markdown(fitted, v, [])
-    finally:
-        fitted.inputs = []
+    text = _report.report_markdown(
+        dataclasses.replace(fitted, inputs=[str(folder / "endpoints.csv")]), v, [])
     assert "these subjects are synthetic (written by gazeshare synth in" in text
     assert "drawn from its group's distribution" in text
 

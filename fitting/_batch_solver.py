@@ -1,0 +1,175 @@
+"""One owner of every solve of a share fit: :class:`BatchSolver`.
+
+A :class:`BatchSolver` holds the units (:class:`._units.UnitData`), the solver options
+and each unit's starts. Every solve of a fit (the first solve, the holds, partial
+pooling, the held posteriors' grids, the profile refits, the bootstrap) asks it:
+:meth:`BatchSolver.solve` pads the unit axis, goes through the one compiled program of
+:func:`._solver.solve_scheduled` in chunks (:mod:`._compile` keys, caches and shards it)
+and returns numpy arrays for the real units; :meth:`BatchSolver.refit` runs rows of
+(repeated) units with one start each on the profile's schedule; :meth:`BatchSolver.subset`
+is the solver of some of the units.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass
+
+import numpy as np
+
+from gazeshare.model import N_CHANNELS
+
+from . import _compile
+from . import _solver as S
+from ._exact import exact_channels
+from ._layout import N_PARAMS
+from ._units import UnitData
+
+CHUNK_UNITS = 32
+
+
+def _pad_units(arrs, u_pad):
+    out = []
+    for a in arrs:
+        if a.shape[0] == u_pad:  # nothing to pad (np.pad would copy it all)
+            out.append(a)
+            continue
+        pad = [(0, u_pad - a.shape[0])] + [(0, 0)] * (a.ndim - 1)
+        out.append(np.pad(a, pad, mode="edge") if a.shape[0] else a)
+    return out
+
+
+@dataclass(frozen=True)
+class BatchSolver:
+    """Every solve of one share fit: the units, the options and each unit's starts."""
+
+    units: UnitData
+    opts: S.SolverOptions
+    starts: np.ndarray  # (U, K, P) starting points of each unit, natural units
+
+    @classmethod
+    def of(cls, units: UnitData, opts: S.SolverOptions, starts=None) -> "BatchSolver":
+        """The solver of ``units``; ``starts`` (K, P) natural (default
+        :data:`._solver.DEFAULT_STARTS`), the same for every unit."""
+        theta = np.asarray(S.DEFAULT_STARTS if starts is None else starts, dtype=float)
+        return cls(units, opts, np.broadcast_to(theta, (len(units.ids),) + theta.shape))
+
+    def subset(self, idx) -> "BatchSolver":
+        """The solver of the units ``idx`` (positions, repeats allowed)."""
+        return dataclasses.replace(self, units=self.units.subset(idx), starts=self.starts[idx])
+
+    def warm(self, theta) -> np.ndarray:
+        """Starts with ``theta`` (U, P) first, then the unit's own (one compiled shape)."""
+        warm = np.array(self.starts, dtype=float, copy=True)
+        warm[:, 0, :] = theta
+        return warm
+
+    def refit(self, rows, free, fixed, inv_sigma, mu, prior_isd, start) -> dict:
+        """Refit rows of units (``rows`` positions, repeats allowed), each from one
+        ``start`` (R, P) with its own ``free``/``fixed``, on the profile's schedule
+        (:func:`._profile.profile_opts`: one temperature, the exact polish)."""
+        from ._profile import CHUNK_ROWS, profile_opts
+
+        return self.subset(rows).solve(free, fixed, inv_sigma, mu, prior_isd,
+                                       np.asarray(start)[:, None, :],
+                                       opts=profile_opts(self.opts), chunk_units=CHUNK_ROWS)
+
+    def solve(self, free, prior_theta, inv_sigma, mu, prior_isd, starts_theta=None, *,
+              opts=None, chunk_units=None) -> dict:
+        """One batched solve of every unit: ``free`` (U, P), the held values
+        ``prior_theta`` (U, P), ``inv_sigma`` (U, C), the pooling prior ``mu`` and
+        ``prior_isd`` (U, P), ``starts_theta`` (U, K, P) natural (default: the solver's
+        starts). Returns the solver's outputs (:func:`._solver.unpack`) for the real units.
+        ``chunk_units``: units per compiled call (default :data:`CHUNK_UNITS`)."""
+        units = self.units
+        opts = opts or self.opts
+        starts_theta = self.starts if starts_theta is None else starts_theta
+        u = len(units.ids)
+        # Unit axis: multiples of 8 up to one chunk (few shapes, little padding), then
+        # whole chunks.
+        u_pad = max(units.pad_units or 1, -(-u // 8) * 8 if u > 1 else 1)
+        valid = units.valid
+        w = valid.astype(float)
+        obs = np.where(valid, units.obs, 0.0)
+        fixed = np.asarray(prior_theta, dtype=float)
+        starts = S.raw_from_theta(starts_theta, free[:, None, :], fixed[:, None, :])  # (U, K, 8)
+        # One start (a warm start, a profile refit) is annealed as it is; several are ranked
+        # first. The start axis is padded (repeating the last: the ranking keeps the first of
+        # equal losses) to the fit's count, so both run one compiled program (_solver.schedule).
+        sched = _compile.host_arrays(S.schedule(opts, grid=starts.shape[1] > 1))
+        k_pad = S.start_count(starts.shape[1])
+        starts = np.pad(starts, [(0, 0), (0, k_pad - starts.shape[1]), (0, 0)], mode="edge")
+        fold = np.full(u, float(units.fold))
+        arrs = [units.yaw, units.pitch, units.importance, obs, w, inv_sigma, mu, prior_isd, fold,
+                free, fixed, starts]
+        arrs = _pad_units(arrs, u_pad)
+        if u_pad > u:  # padding units carry no data
+            arrs[4][u:] = 0.0
+        # Large fits go in chunks of CHUNK_UNITS units (one compiled shape for any cohort
+        # size; a unit that needs many steps only holds up its own chunk). With several JAX
+        # devices, one call takes one chunk per device (gazeshare.fitting._compile).
+        chunk = min(u_pad, chunk_units or CHUNK_UNITS)
+        step = chunk * (_compile.unit_multiple() if u_pad > chunk else 1)
+        outs = []
+        for lo in range(0, u_pad, step):
+            sl = [a[lo:lo + step] for a in arrs]
+            if sl[0].shape[0] < step:  # last call: pad with data-free units
+                n_real = sl[0].shape[0]
+                sl = _pad_units(sl, step)
+                sl[4][n_real:] = 0.0
+            sl = _compile.host_arrays(sl)
+            outs.append(_compile.call("solve_units", S.solve_scheduled,
+                                      (sl[11], S.SolveData(*sl[:9]), sl[9], sl[10], sched),
+                                      static={"opts": S.program(opts)}, per_device=chunk))
+        outs = [S.unpack(o) for o in _compile.fetch(outs)]
+        return {k: np.concatenate([o[k] for o in outs])[:u] for k in outs[0]}
+
+
+def exact_residuals(units, theta, opts):
+    """Residuals (model - measured + offset; NaN where not measured) of the exact model,
+    the model channels and the per-channel offsets (the mean residual of each channel)."""
+    pred = exact_channels(theta, units.yaw, units.pitch, units.importance, units.fold)
+    resid = np.where(units.valid, pred - units.obs, np.nan)
+    offsets = np.zeros((len(units.ids), N_CHANNELS))
+    if opts.fit_offsets:
+        # channels with no finite residual (e.g. torso in an eye+head table) get no offset
+        finite = np.isfinite(resid)
+        total = np.where(finite, resid, 0.0).sum(axis=1)
+        offsets = np.where(finite.any(axis=1), -total / np.maximum(finite.sum(axis=1), 1), 0.0)
+        resid = resid + offsets[:, None, :]
+    return resid, pred, offsets
+
+
+
+def covariance(out, free, n_valid, n_offsets=0):
+    """Standard errors (U, 8) over the free parameters; NaN elsewhere.
+
+    Huber's M-estimator covariance: ``s^2 (J^T J)^-1`` with ``J`` the Jacobian of
+    the whitened residuals (before the robust loss) and ``s^2 = [sum psi^2 / (n - p)]
+    / mean(psi')^2``; with a prior (partial pooling) its information ``1/tau^2`` is
+    added to ``J^T J / s^2``.
+    """
+    u = free.shape[0]
+    std = np.full((u, N_PARAMS), np.nan)
+    n_off = np.broadcast_to(np.asarray(n_offsets), (u,))
+    for i in range(u):
+        f = free[i]
+        p = int(f.sum())
+        if p == 0:
+            continue
+        dof = max(int(n_valid[i]) - p - int(n_off[i]), 1)
+        m = max(float(out["dpsi_mean"][i]), 1e-3)
+        s2 = float(out["psi2"][i]) / dof / m ** 2
+        info = out["jtj_data"][i][np.ix_(f, f)] / max(s2, 1e-12) + np.diag(
+            out["prior_info"][i][f])
+        try:
+            cov = np.linalg.inv(info)
+        except np.linalg.LinAlgError:
+            cov = np.linalg.pinv(info)
+        # a parameter with no information at all (no trial where it acts, no prior) has no
+        # standard error; the pseudo-inverse gives it rounding noise (0, or +-1e-34 from
+        # the SVD), whose sign would otherwise decide whether it counts as flat
+        d = np.where(np.diag(info) > 0, np.diag(cov), np.nan)
+        std[i, f] = np.sqrt(np.where(d > 0, d, np.nan))
+    return std
+
