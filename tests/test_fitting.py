@@ -428,6 +428,14 @@ def test_solver_reports_steps_and_converges(truth4):
     """The optimistix-built LM stops early (statistical rule) and every unit ends converged."""
     r = fit(make_table(truth4, seed=16, noise_deg=1.0), by="subject", pooling="none")
     assert r.converged.all()
+    # a short repr (the arrays are for the attributes), and a frozen record
+    text = repr(r)
+    assert text.startswith("<FitResult subject (pooling none): 4 unit(s), ") and len(text) < 200
+    assert "profile likelihood intervals" in text
+    import dataclasses
+
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        r.theta = None
     with pytest.raises(ValueError, match="linear_solver"):
         from gazeshare.fitting import SolverOptions
 
