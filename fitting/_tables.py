@@ -32,9 +32,7 @@ import numpy as np
 import pandas as pd
 
 from gazeshare.errors import InputError
-from gazeshare.model import IMPORTANCE_SCALE
-
-from ._solver import CHANNELS
+from gazeshare.model import CHANNELS, IMPORTANCE_SCALE
 
 JOINTS = ("eye", "head", "torso")
 AXES = ("yaw", "pitch")

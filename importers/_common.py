@@ -14,20 +14,14 @@ import pandas as pd
 
 from gazeshare.errors import InputError
 from gazeshare._io import decode_utf8, one_line, read_input_bytes
+from gazeshare.model import CHANNELS
 
 RECORDING_MAX_BYTES = 4 << 30
 """Recordings larger than this are refused before they are read."""
 
-# The angle columns of the measurement tables, in chain order (root is whole-body yaw).
-ANGLE_COLUMNS = (
-    "eye_yaw_deg",
-    "eye_pitch_deg",
-    "head_yaw_deg",
-    "head_pitch_deg",
-    "torso_yaw_deg",
-    "torso_pitch_deg",
-    "root_yaw_deg",
-)
+ANGLE_COLUMNS = CHANNELS
+"""The angle columns of the measurement tables: the measured channels,
+:data:`gazeshare.model.CHANNELS` (root is whole-body yaw)."""
 # Per-sample pose context some readers add (not angles of the chain): the body's
 # walking speed in leg lengths per second (BVH root translation) and the tilt of the
 # body's (BVH pelvis/chest) or head's (IMU) up axis from the vertical, degrees.

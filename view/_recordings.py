@@ -16,11 +16,11 @@ from pathlib import Path
 import numpy as np
 
 from gazeshare.errors import InputError
+from gazeshare.model import CHANNELS
 
 from ._stage import Frame
 
-POSE_COLUMNS = ("eye_yaw_deg", "eye_pitch_deg", "head_yaw_deg", "head_pitch_deg",
-                "torso_yaw_deg", "torso_pitch_deg", "root_yaw_deg")
+POSE_COLUMNS = CHANNELS  # the measured channels, gazeshare.model.CHANNELS
 _STATE_COLUMNS = ("conversation_state", "attention_state", "target_kind")
 
 
