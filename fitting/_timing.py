@@ -43,7 +43,7 @@ import pandas as pd
 from gazeshare.model import CHANNELS, N_CHANNELS, TransitionParams, channel_index, stack_channels
 
 from . import _solver as S
-from ._layout import INDEX
+from ._layout import INDEX, Z95
 from ._units import bucket as _bucket
 from ._validate import _verdict
 
@@ -119,8 +119,8 @@ class TimingResult:
         t0 = float(self.t0_s[i])
         out["transition.t0_s"] = {
             "std": float(self.t0_std[i]) if ok else float("nan"),
-            "ci95_low": max(t0 - 1.96 * float(self.t0_std[i]), 0.0) if ok else float("nan"),
-            "ci95_high": t0 + 1.96 * float(self.t0_std[i]) if ok else float("nan"),
+            "ci95_low": max(t0 - Z95 * float(self.t0_std[i]), 0.0) if ok else float("nan"),
+            "ci95_high": t0 + Z95 * float(self.t0_std[i]) if ok else float("nan"),
             "identified": ok}
         return out
 
@@ -298,8 +298,8 @@ def fit_timing(share_result, recordings: pd.DataFrame | None = None, *,
     ident = free[:, :N_TIMING] & np.isfinite(std_v) & (std_v <= _IDENT_REL_STD * np.abs(values))
     values = np.where(ident, values, base_vals)
     std_v = np.where(ident, std_v, np.nan)
-    lo = np.maximum(values - 1.96 * std_v, 0.0)
-    hi = values + 1.96 * std_v
+    lo = np.maximum(values - Z95 * std_v, 0.0)
+    hi = values + Z95 * std_v
     t0, t0_std = _t0(data_np[4] + out["shift"], has, eye_any)
     with np.errstate(all="ignore"):
         rms = np.sqrt(np.nanmean(np.where(w_obs, resid, np.nan) ** 2, axis=(1, 2, 3)))
