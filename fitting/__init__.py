@@ -16,6 +16,7 @@ See docs/calibration.md.
 # name -> private module that defines it
 _LAZY = {
     "calibrate": "._api",
+    "Calibration": "._api",
     "default_cohort": "._api",
     "load_measurements": "._api",
     "DEFAULT_COHORT": "._api",

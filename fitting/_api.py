@@ -20,6 +20,53 @@ from ._starts import merge_summaries as merge_starts
 from ._tables import (EXCLUDE_FLAGS, check_table, looks_like_table, parse_flags,
                       quality_filter, read_table)
 
+@dataclasses.dataclass(frozen=True)
+class Calibration:
+    """The result of :func:`calibrate`: the share fit and what the calibration adds to it.
+
+    ``share`` (:class:`FitResult`), ``timing`` (:class:`TimingResult` or None),
+    ``group_stats`` (:class:`._groups.GroupStats` or None: subject and group level),
+    ``inputs`` (the input files), ``recordings`` (the recording table the timing was
+    fitted to, else the share fit's), ``validation`` (the validation table, computed once:
+    :func:`validate_against_paper` returns it; a record made with other timing or shares
+    by ``dataclasses.replace`` takes ``validation=None`` with them). Every field of the share fit reads through
+    (``calibration.theta`` is ``calibration.share.theta``); :meth:`params` and
+    :meth:`uncertainty` add the timing to the share's.
+    """
+
+    share: object
+    timing: object = None
+    group_stats: object = None
+    inputs: tuple = ()
+    recordings: object = None
+    validation: object = None  # pandas.DataFrame
+
+    def __getattr__(self, name):
+        if name.startswith("__") or name == "share":  # (copy, pickle: not the share's)
+            raise AttributeError(name)
+        return getattr(self.share, name)
+
+    def __repr__(self) -> str:
+        extra = [f"timing for {len(self.timing.ids)}" if self.timing is not None else "",
+                 "group statistics" if self.group_stats is not None else ""]
+        return f"<Calibration {self.share!r}{''.join(f', {e}' for e in extra if e)}>"
+
+    def params(self, unit):
+        """The unit's full :class:`gazeshare.model.Params`: the fitted share and, if fitted,
+        timing; the paper's rest."""
+        p = self.share.params(unit)
+        if self.timing is not None and unit in self.timing.ids:
+            p = p.replace(transition=self.timing.transition_params(unit))
+        return p
+
+    def uncertainty(self, unit) -> dict:
+        """Uncertainty entries for the parameter file (dotted field paths), timing included."""
+        out = self.share.uncertainty(unit)
+        if self.timing is not None and unit in self.timing.ids:
+            out.update(self.timing.uncertainty(unit))
+        return out
+
+
 DEFAULT_COHORT = dict(seed=2024, n_subjects=6, n_trials=60, rate_hz=60.0, duration_s=2.0,
                       yaw_range_deg=(-150.0, 150.0))
 """The embedded default cohort: generated deterministically by
@@ -273,7 +320,8 @@ def calibrate(data=None, *, by: str = "subject", pooling: str | None = None,
     """The whole job: load ``data`` (paths, a DataFrame, or ``None`` for the default
     cohort), fit the shares at level ``by``, fit timing (default: only for the
     default cohort; ``timing=True`` needs recordings: a recording table or raw lab
-    files), return the :class:`FitResult`.
+    files), return the :class:`Calibration` (the :class:`FitResult` and what the
+    calibration adds: timing, group statistics, inputs).
 
     Raw lab files: the shares are fitted to the importer's endpoint table and the
     timing to its recording table, both without the trials carrying any of
@@ -321,16 +369,18 @@ def calibrate(data=None, *, by: str = "subject", pooling: str | None = None,
     if on_share_fit is not None:
         on_share_fit(result)
     stats = _group_stats(result, unpooled, table, info, options, bootstrap, seed)
-    result = dataclasses.replace(
-        result, group_stats=stats, inputs=inputs, recordings=timing_rec if timing_rec is not None else result.recordings)
+    calib = Calibration(share=result, group_stats=stats, inputs=tuple(inputs),
+                        recordings=timing_rec if timing_rec is not None else result.recordings)
     step("shares")
     if timing:
         from ._timing import fit_timing
 
-        result = dataclasses.replace(result, timing=fit_timing(result, timing_rec,
-                                                               options=timing_options))
+        calib = dataclasses.replace(calib, timing=fit_timing(result, calib.recordings,
+                                                             options=timing_options))
         step("timing")
-    return result
+    from ._validate import validate_against_paper
+
+    return dataclasses.replace(calib, validation=validate_against_paper(calib))
 
 
 def _group_stats(result, unpooled, table, info, options, bootstrap, seed):

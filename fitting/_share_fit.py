@@ -55,9 +55,14 @@ class FitResult:
     (NaN where not identified); ``identified`` (U, P) bool; ``prior`` (U, P) the
     value a non-identified parameter keeps; ``sigma_deg`` (U, 7) the estimated
     noise per channel (:data:`gazeshare.model.CHANNELS`). Frozen: :func:`fit_share`
-    builds it once; :func:`gazeshare.fitting.calibrate` returns a new one with the
-    calibration's timing, group statistics and inputs (``dataclasses.replace``).
+    builds it once. A share fit has no timing, group statistics or inputs (``timing``,
+    ``group_stats`` None, ``inputs`` empty): :func:`gazeshare.fitting.calibrate` returns a
+    :class:`gazeshare.fitting.Calibration` that holds them beside the share fit.
     """
+
+    timing = None  # class attributes, not fields: a Calibration carries these
+    group_stats = None
+    inputs = ()
 
     level: str
     pooling: str
@@ -81,10 +86,7 @@ class FitResult:
     endpoints: pd.DataFrame | None = None
     recordings: pd.DataFrame | None = None
     bootstrap: int = 0
-    timing: object = None
     notes: list = field(default_factory=list)
-    inputs: list = field(default_factory=list)
-    group_stats: object = None  # fitting._groups.GroupStats (calibrate: subject / group level)
     free: np.ndarray | None = None  # (U, 8) fitted (True) or held at the prior (False)
     reasons: np.ndarray | None = None  # (U, 8) why a parameter is not identified ("" if it is)
     failed: np.ndarray | None = None  # (U,) the fit failed: nothing is written as fitted
@@ -103,10 +105,9 @@ class FitResult:
     def __repr__(self) -> str:
         n_ident = int(np.asarray(self.identified).sum())
         n_failed = int(np.asarray(self.failed).sum()) if self.failed is not None else 0
-        extra = f", timing for {len(self.timing.ids)}" if self.timing is not None else ""
         return (f"<FitResult {self.level} (pooling {self.pooling}): {len(self.ids)} unit(s), "
                 f"{n_ident}/{np.asarray(self.identified).size} parameters identified, "
-                f"{n_failed} failed, {self.interval_kind} intervals{extra}>")
+                f"{n_failed} failed, {self.interval_kind} intervals>")
 
     @property
     def interval_kind(self) -> str:
@@ -122,11 +123,8 @@ class FitResult:
         return L.share_params(t, as_float=True)
 
     def params(self, unit) -> Params:
-        """The unit's full :class:`Params`: fitted share (and timing, if fitted), paper rest."""
-        p = paper_params().replace(share=self.share_params(unit))
-        if self.timing is not None and unit in self.timing.ids:
-            p = p.replace(transition=self.timing.transition_params(unit))
-        return p
+        """The unit's full :class:`Params`: the fitted share, the paper's rest."""
+        return paper_params().replace(share=self.share_params(unit))
 
     def uncertainty(self, unit) -> dict:
         """Uncertainty entries for the parameter file (dotted field paths)."""
@@ -138,8 +136,6 @@ class FitResult:
                      (("std", "std"), ("ci95_low", "ci_low"), ("ci95_high", "ci_high"))}
             entry["identified"] = ident.tolist() if np.ndim(ident) else bool(ident)
             out[name] = entry
-        if self.timing is not None and unit in self.timing.ids:
-            out.update(self.timing.uncertainty(unit))
         return out
 
     def table(self) -> pd.DataFrame:

@@ -262,9 +262,9 @@ def fit_timing(share_result, recordings: pd.DataFrame | None = None, *,
     """Fit transition timing per unit of ``share_result`` from its recordings.
 
     ``recordings``: a checked recording table (default: the one the share fit
-    extracted its endpoints from). Returns a :class:`TimingResult`; a calibration
-    carries it as ``dataclasses.replace(share_result, timing=result)`` to have it
-    written and reported.
+    extracted its endpoints from). Returns a :class:`TimingResult`; a
+    :class:`gazeshare.fitting.Calibration` carries it beside the share fit
+    (``Calibration(share_result, timing=result)``) to have it written and reported.
     """
     from gazeshare.errors import InputError
 

@@ -26,7 +26,12 @@ def _verdict(ident, ref, lo, hi):
 
 
 def validate_against_paper(result) -> pd.DataFrame:
-    """The validation table of a :class:`FitResult` (columns :data:`VALIDATION_COLUMNS`)."""
+    """The validation table of a :class:`FitResult` or a :class:`Calibration` (columns
+    :data:`VALIDATION_COLUMNS`); a calibration's, computed once by :func:`calibrate`, is
+    returned as it is (a copy)."""
+    done = getattr(result, "validation", None)
+    if done is not None:
+        return done.copy()
     rows = []
     failed = getattr(result, "failed", None)
     goodness = getattr(result, "goodness", None) or []

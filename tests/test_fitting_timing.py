@@ -1,12 +1,10 @@
 """Timing calibration from recordings: latencies and T_0 recovered from synthetic time series."""
 
-import dataclasses
-
 import pytest
 
 from gazeshare.data_synthetic import NoiseModel, sample_cohort
-from gazeshare.fitting import (TIMING_FIELDS, TimingOptions, check_table, fit_share, fit_timing,
-                               validate_against_paper)
+from gazeshare.fitting import (TIMING_FIELDS, Calibration, TimingOptions, check_table, fit_share,
+                               fit_timing, validate_against_paper)
 
 
 @pytest.fixture(scope="module")
@@ -16,7 +14,7 @@ def fitted():
     rec, info = check_table(cohort.recordings, "rec", csv=False)
     share = fit_share(rec, info=info, by="subject", pooling="none", pad_trials=384, pad_units=8)
     timing = fit_timing(share, options=TimingOptions(max_trials=16))
-    share = dataclasses.replace(share, timing=timing)
+    share = Calibration(share, timing=timing, recordings=share.recordings)
     return cohort, share, timing
 
 
