@@ -20,6 +20,56 @@ from ._starts import merge_summaries as merge_starts
 from ._tables import (EXCLUDE_FLAGS, check_table, looks_like_table, parse_flags,
                       quality_filter, read_table, trial_key, unique_trials)
 
+@dataclasses.dataclass(frozen=True)
+class Calibration:
+    """The result of :func:`calibrate`: the share fit and what the calibration adds to it.
+
+    ``share`` (:class:`FitResult`), ``timing`` (:class:`TimingResult` or None),
+    ``group_stats`` (:class:`._groups.GroupStats` or None: subject and group level),
+    ``inputs`` (the input files), ``recordings`` (the recording table the timing was
+    fitted to, else the share fit's), ``validation`` (the validation table, computed once:
+    :func:`validate_against_paper` returns it; a record made with other timing or shares
+    by ``dataclasses.replace`` takes ``validation=None`` with them). Every field of the share fit reads through
+    (``calibration.theta`` is ``calibration.share.theta``); :meth:`params` and
+    :meth:`uncertainty` add the timing to the share's.
+    """
+
+    share: object
+    timing: object = None
+    group_stats: object = None
+    inputs: tuple = ()
+    recordings: object = None
+    validation: object = None  # pandas.DataFrame
+    # the share model the data chose per unit (:mod:`._eye_range_fit`; None: not compared)
+    selection: tuple | None = None  # per unit a Selection
+    eye_range_goodness: tuple = ()  # per unit the verdict on its eye-range fit
+
+    def __getattr__(self, name):
+        if name.startswith("__") or name == "share":  # (copy, pickle: not the share's)
+            raise AttributeError(name)
+        return getattr(self.share, name)
+
+    def __repr__(self) -> str:
+        extra = [f"timing for {len(self.timing.ids)}" if self.timing is not None else "",
+                 "group statistics" if self.group_stats is not None else ""]
+        return f"<Calibration {self.share!r}{''.join(f', {e}' for e in extra if e)}>"
+
+    def params(self, unit):
+        """The unit's full :class:`gazeshare.model.Params`: the fitted share and, if fitted,
+        timing; the paper's rest."""
+        p = self.share.params(unit)
+        if self.timing is not None and unit in self.timing.ids:
+            p = p.replace(transition=self.timing.transition_params(unit))
+        return p
+
+    def uncertainty(self, unit) -> dict:
+        """Uncertainty entries for the parameter file (dotted field paths), timing included."""
+        out = self.share.uncertainty(unit)
+        if self.timing is not None and unit in self.timing.ids:
+            out.update(self.timing.uncertainty(unit))
+        return out
+
+
 DEFAULT_COHORT = dict(seed=2024, n_subjects=6, n_trials=60, rate_hz=60.0, duration_s=2.0,
                       yaw_range_deg=(-150.0, 150.0))
 """The embedded default cohort: generated deterministically by
@@ -56,11 +106,11 @@ def enable_compile_cache(path=None):
 
         jax.config.update("jax_compilation_cache_dir", str(path))
         jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.3)
-        from . import _batched
+        from . import _compile
 
         # traced and lowered solvers beside the compiled ones (tracing is not in the
-        # compilation cache): see gazeshare.fitting._batched
-        _batched.set_export_dir(path / "exported")
+        # compilation cache): see gazeshare.fitting._compile
+        _compile.set_export_dir(path / "exported")
     except Exception:  # noqa: BLE001 - a cache is an optimisation, never a failure
         return None
     return path
@@ -329,7 +379,8 @@ def calibrate(data=None, *, by: str = "subject", pooling: str | None = None,
     """The whole job: load ``data`` (paths, a DataFrame, or ``None`` for the default
     cohort), fit the shares at level ``by``, fit timing (default: only for the
     default cohort; ``timing=True`` needs recordings: a recording table or raw lab
-    files), return the :class:`FitResult`.
+    files), return the :class:`Calibration` (the :class:`FitResult` and what the
+    calibration adds: timing, group statistics, inputs).
 
     Raw lab files: the shares are fitted to the importer's endpoint table and the
     timing to its recording table, both without the trials carrying any of
@@ -375,30 +426,34 @@ def calibrate(data=None, *, by: str = "subject", pooling: str | None = None,
     if timing and info.kind != "recordings" and timing_rec is None:
         raise InputError(f"{info.source}: --timing needs recordings (a table with time_s, or "
                          "raw lab files); this is an endpoint table")
-    result = fit_share(table, by=by, pooling=pooling, info=info, options=options,
-                       bootstrap=bootstrap, seed=seed)
+    result, unpooled = fit_share(table, by=by, pooling=pooling, info=info, options=options,
+                                 bootstrap=bootstrap, seed=seed, also_unpooled=True)
     from ._eye_range_fit import select_units
 
-    select_units(result, share_model=share_model)
+    selection, eye_gof = select_units(result, share_model=share_model)
     if on_share_fit is not None:
         on_share_fit(result)
-    result.group_stats = _group_stats(result, table, info, options, bootstrap, seed)
-    result.inputs = inputs
-    if timing_rec is not None:
-        result.recordings = timing_rec
+    stats = _group_stats(result, unpooled, table, info, options, bootstrap, seed)
+    calib = Calibration(share=result, group_stats=stats, inputs=tuple(inputs),
+                        recordings=timing_rec if timing_rec is not None else result.recordings,
+                        selection=selection, eye_range_goodness=eye_gof)
     step("shares")
     if timing:
         from ._timing import fit_timing
 
-        result.timing = fit_timing(result, timing_rec, options=timing_options)
+        calib = dataclasses.replace(calib, timing=fit_timing(result, calib.recordings,
+                                                             options=timing_options))
         step("timing")
-    return result
+    from ._validate import validate_against_paper
+
+    return dataclasses.replace(calib, validation=validate_against_paper(calib))
 
 
-def _group_stats(result, table, info, options, bootstrap, seed):
+def _group_stats(result, unpooled, table, info, options, bootstrap, seed):
     """Population statistics per group (:mod:`._groups`) from unpooled subject fits: the
-    subject fit itself when it is unpooled, else a separate one (partial pooling
-    shrinks subjects toward each other, a group fit has no subjects)."""
+    subject fit itself when it is unpooled; ``unpooled``, the same fit's subjects without
+    pooling, when it pools them (partial pooling shrinks subjects toward each other);
+    else (a group fit has no subjects) a separate subject fit."""
     if result.level == "pooled":
         return None
     from ._groups import group_statistics
@@ -407,6 +462,12 @@ def _group_stats(result, table, info, options, bootstrap, seed):
     if result.level == "subject" and result.pooling == "none":
         subjects = result
         how = "Subject estimates: the per-subject fits above (no pooling)."
+    elif unpooled is not None:
+        subjects = unpooled
+        how = ("Subject estimates: the same per-subject fits without pooling (the solves "
+               "before the pooling step, with Gauss-Newton intervals; the partially pooled "
+               "estimates above borrow from their group, so they cannot estimate its "
+               "spread).")
     else:
         # The group statistics read the estimates, standard errors and identification
         # only, none of which depends on the per-subject intervals: the profile-likelihood
@@ -415,15 +476,10 @@ def _group_stats(result, table, info, options, bootstrap, seed):
         subjects = fit_share(table, by="subject", pooling="none", info=info, options=options,
                              bootstrap=bootstrap, seed=seed, intervals="wald",
                              goodness=False)
-        how = ("Subject estimates: a separate per-subject fit without pooling (" +
-               ("the parameter files above are fitted to each group's trials as one unit; "
-                "their intervals in the validation table describe that fit, not the "
-                "population: compare a group with the paper by the population-mean "
-                "intervals below" if result.level == "group" else "the partially pooled "
-                "estimates above borrow from their group, so they cannot estimate its "
-                "spread") + ").")
+        how = ("Subject estimates: a separate per-subject fit without pooling (the "
+               "parameter files above are fitted to each group's trials as one unit; their "
+               "intervals in the validation table describe that fit, not the population: "
+               "compare a group with the paper by the population-mean intervals below).")
     stats = group_statistics(subjects)
-    if stats is not None:
-        stats.subject_fit = how
-    return stats
+    return None if stats is None else dataclasses.replace(stats, subject_fit=how)
 

@@ -517,17 +517,18 @@ def select_model(trials: Trials, seed: int = 0) -> Selection:
 SHARE_MODEL_CHOICES = ("auto", "paper", "eye_range")
 
 
-def select_units(result, *, share_model: str = "auto") -> None:
+def select_units(result, *, share_model: str = "auto") -> tuple:
     """Fit both candidates to every unit of ``result`` (a :class:`FitResult` of the
-    paper's model) and record the choice: ``result.selection`` (per unit a
-    :class:`Selection`) and ``result.eye_range_goodness`` (the verdicts on the eye-range
-    fits). ``share_model="eye_range"`` writes the eye-range model whatever the data say
-    (the comparison is still recorded); ``"paper"`` skips the comparison."""
+    paper's model) and choose: ``(selection, goodness)``, per unit a :class:`Selection`
+    and the verdict on its eye-range fit (the :class:`Calibration` record keeps them);
+    ``(None, ())`` when not compared. ``share_model="eye_range"`` writes the eye-range
+    model whatever the data say (the comparison is still recorded); ``"paper"`` skips the
+    comparison."""
     if share_model not in SHARE_MODEL_CHOICES:
         raise ValueError(f"share_model must be one of {SHARE_MODEL_CHOICES}, got "
                          f"{share_model!r}")
     if share_model == "paper" or result.endpoints is None:
-        return
+        return None, ()
     from ._goodness import judge
     from ._starts import has_start_columns, unit_starts
 
@@ -546,9 +547,8 @@ def select_units(result, *, share_model: str = "auto") -> None:
         pred[i, :len(tr)] = predict_exact(sel.eye_range.theta, tr)
     starts = (unit_starts(result.endpoints, result.level, result.ids, units.yaw.shape[1])
               if has_start_columns(result.endpoints) else None)
-    result.selection = sels
-    result.eye_range_goodness = judge(result.ids, units, pred, np.zeros(units.obs.shape[::2]),
-                                      None, starts, model="the eye-range model")
+    return tuple(sels), tuple(judge(result.ids, units, pred, np.zeros(units.obs.shape[::2]),
+                                    None, starts, model="the eye-range model"))
 
 
 def selected(result, i) -> Selection | None:
