@@ -176,9 +176,12 @@ def predict_exact(theta, trials: Trials) -> np.ndarray:
 
 # Coordinates of the solver: b1, b2 - b1, then b3, b4 and c2 as fractions of the room
 # above the breakpoint below them, so any box-bounded point is an ordered chain.
-_Z_LOW = np.array([0.5, 1.0, 0.0, 0.0, 0.5, 0.0, 0.0, 0.0]
+# The weights (alpha, beta, head_gain) are fitted a little beyond [0, 1] and clipped when
+# written, as the paper's fit does: a weight near 1 is then an interior point, with an
+# estimate that is not piled on the bound and an honest standard error.
+_Z_LOW = np.array([0.5, 1.0, 0.0, 0.0, 0.5, 0.0, *L.WEIGHT.fit_range[:1] * 2]
                   + [p.domain.fit_range[0] for p in L.EYE_RANGE_ROWS])
-_Z_HIGH = np.array([60.0, 110.0, 1.0, 1.0, 45.0, 1.0, 1.0, 1.0]
+_Z_HIGH = np.array([60.0, 110.0, 1.0, 1.0, 45.0, 1.0, *L.WEIGHT.fit_range[1:] * 2]
                    + [p.domain.fit_range[1] for p in L.EYE_RANGE_ROWS])
 
 
@@ -276,11 +279,30 @@ def _robust_sigma(resid, old):
     return out
 
 
-def fit_candidate(trials: Trials, free, fixed, starts, *, sigma=None,
-                  temperatures=TEMPERATURES_DEG, max_nfev=80, pad=0) -> CandidateFit:
+def _float64():
+    """A context in which JAX computes in float64 (scipy's solver reads its residuals and
+    Jacobian to its own tolerances; float32 would stop it early), without changing the
+    process's default (the batched solver's programs are float32 unless x64 is on)."""
+    import jax
+
+    if hasattr(jax, "enable_x64"):
+        return jax.enable_x64(True)
+    from jax.experimental import enable_x64  # older JAX
+
+    return enable_x64()
+
+
+def fit_candidate(trials: Trials, free, fixed, starts, **kw) -> CandidateFit:
     """Fit the free parameters (``free`` (12,) bool) from the best of ``starts`` (K, 12)
     natural points; the others are held at ``fixed``. ``sigma`` (7,) fixed noise (None:
-    estimated after every stage)."""
+    estimated after every stage); ``temperatures``, ``max_nfev`` (per stage), ``pad`` (the
+    least padded size: fold fits share their unit's compile)."""
+    with _float64():
+        return _fit_candidate(trials, free, fixed, starts, **kw)
+
+
+def _fit_candidate(trials: Trials, free, fixed, starts, *, sigma=None,
+                   temperatures=TEMPERATURES_DEG, max_nfev=80, pad=0) -> CandidateFit:
     from scipy.optimize import least_squares
 
     resid, jac, jac_nat = _compiled()
@@ -307,7 +329,7 @@ def fit_candidate(trials: Trials, free, fixed, starts, *, sigma=None,
             return full, 0.0
         r = least_squares(f, full[idx], jac=j, bounds=(_Z_LOW[idx], _Z_HIGH[idx]),
                           method="trf", loss="huber", f_scale=HUBER_K, max_nfev=nfev,
-                          x_scale="jac", ftol=1e-6, xtol=1e-6, gtol=1e-6)
+                          x_scale="jac")
         full[idx] = r.x
         return full, float(r.cost)
 
@@ -495,17 +517,18 @@ def select_model(trials: Trials, seed: int = 0) -> Selection:
 SHARE_MODEL_CHOICES = ("auto", "paper", "eye_range")
 
 
-def select_units(result, *, share_model: str = "auto") -> None:
+def select_units(result, *, share_model: str = "auto") -> tuple:
     """Fit both candidates to every unit of ``result`` (a :class:`FitResult` of the
-    paper's model) and record the choice: ``result.selection`` (per unit a
-    :class:`Selection`) and ``result.eye_range_goodness`` (the verdicts on the eye-range
-    fits). ``share_model="eye_range"`` writes the eye-range model whatever the data say
-    (the comparison is still recorded); ``"paper"`` skips the comparison."""
+    paper's model) and choose: ``(selection, goodness)``, per unit a :class:`Selection`
+    and the verdict on its eye-range fit (the :class:`Calibration` record keeps them);
+    ``(None, ())`` when not compared. ``share_model="eye_range"`` writes the eye-range
+    model whatever the data say (the comparison is still recorded); ``"paper"`` skips the
+    comparison."""
     if share_model not in SHARE_MODEL_CHOICES:
         raise ValueError(f"share_model must be one of {SHARE_MODEL_CHOICES}, got "
                          f"{share_model!r}")
     if share_model == "paper" or result.endpoints is None:
-        return
+        return None, ()
     from ._goodness import judge
     from ._starts import has_start_columns, unit_starts
 
@@ -524,9 +547,8 @@ def select_units(result, *, share_model: str = "auto") -> None:
         pred[i, :len(tr)] = predict_exact(sel.eye_range.theta, tr)
     starts = (unit_starts(result.endpoints, result.level, result.ids, units.yaw.shape[1])
               if has_start_columns(result.endpoints) else None)
-    result.selection = sels
-    result.eye_range_goodness = judge(result.ids, units, pred, np.zeros(units.obs.shape[::2]),
-                                      None, starts, model="the eye-range model")
+    return tuple(sels), tuple(judge(result.ids, units, pred, np.zeros(units.obs.shape[::2]),
+                                    None, starts, model="the eye-range model"))
 
 
 def selected(result, i) -> Selection | None:
@@ -537,9 +559,17 @@ def selected(result, i) -> Selection | None:
     return sels[i]
 
 
+def reported(theta) -> np.ndarray:
+    """``theta`` (12,) inside each parameter's reported range (the weights in [0, 1])."""
+    lo = np.array([p.domain.report_range[0] for p in L.EYE_RANGE_PARAMETERS])
+    hi = np.array([p.domain.report_range[1] for p in L.EYE_RANGE_PARAMETERS])
+    return np.clip(np.asarray(theta, float), lo, hi)
+
+
 def eye_range_share(sel: Selection):
-    """The chosen eye-range parameters as plain floats (:class:`ShareParams`)."""
-    return share_of([float(x) for x in sel.eye_range.theta])
+    """The chosen eye-range parameters as plain floats (:class:`ShareParams`), the weights
+    clipped to [0, 1]."""
+    return share_of([float(x) for x in reported(sel.eye_range.theta)])
 
 
 def eye_range_uncertainty(sel: Selection) -> dict:

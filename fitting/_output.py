@@ -36,7 +36,8 @@ from gazeshare._io import new_temp_dir, swap_in_dir
 from gazeshare.model._paramfile import make_provenance, save_params
 
 from ._layout import HUMAN_RANGE, PARAM_LABELS
-from ._solver import CHANNELS
+from gazeshare.model import CHANNELS
+
 from ._eye_range_fit import (HUBER_K, TEMPERATURES_DEG, eye_range_extra, eye_range_share,
                              eye_range_uncertainty, selected)
 from ._eye_range_fit import goodness as eye_goodness

@@ -27,6 +27,12 @@ def draw_truth(rng, n):
     return t
 
 
+_DRAW_ORDER = ("eye_yaw_deg", "head_yaw_deg", "torso_yaw_deg", "eye_pitch_deg", "head_pitch_deg",
+               "torso_pitch_deg", "root_yaw_deg")
+"""The order this generator draws the channels' noise in (fixed, so the tables and the
+thresholds they were tuned on stay the same whatever order gazeshare keeps them in)."""
+
+
 def make_table(truth, *, seed, n_trials=N_TRIALS, noise_deg=1.5, yaw_max=150.0,
                pitch_max=40.0, nan_frac=0.0, outlier_frac=0.0, drop=(), groups=None):
     """Endpoint table from the exact model plus Gaussian noise (own generator)."""
@@ -37,7 +43,7 @@ def make_table(truth, *, seed, n_trials=N_TRIALS, noise_deg=1.5, yaw_max=150.0,
         yaw = rng.uniform(-yaw_max, yaw_max, n_trials)
         pitch = rng.uniform(-pitch_max, pitch_max, n_trials)
         a = share_angles(yaw, pitch, sp)
-        obs = np.stack([getattr(a, c) for c in CHANNELS], axis=-1)
+        obs = np.stack([getattr(a, c) for c in _DRAW_ORDER], axis=-1)
         obs = obs + rng.standard_normal(obs.shape) * noise_deg
         if nan_frac:
             obs[rng.random(obs.shape) < nan_frac] = np.nan
@@ -46,8 +52,9 @@ def make_table(truth, *, seed, n_trials=N_TRIALS, noise_deg=1.5, yaw_max=150.0,
             obs[bad] += rng.choice([-1, 1], bad.sum()) * rng.uniform(15, 30, bad.sum())
         df = pd.DataFrame({"subject": f"s{i:02d}", "trial": np.arange(n_trials),
                            "target_yaw_deg": yaw, "target_pitch_deg": pitch})
-        for k, c in enumerate(CHANNELS):
+        for k, c in enumerate(_DRAW_ORDER):
             df[c] = obs[:, k]
+        df = df[list(df.columns[:4]) + list(CHANNELS)]
         df["group"] = groups[i] if groups is not None else "g"
         rows.append(df)
     df = pd.concat(rows, ignore_index=True)
@@ -183,7 +190,7 @@ def test_a_value_pooled_past_the_last_trial_is_not_identified():
     edge = pd.DataFrame({"subject": "edge", "trial": np.arange(n), "target_yaw_deg": yaw,
                          "target_pitch_deg": pitch, "group": "g"})
     noise = rng.standard_normal((n, len(CHANNELS))) * 2.0
-    for k, c in enumerate(CHANNELS):
+    for k, c in enumerate(_DRAW_ORDER):
         edge[c] = getattr(a, c) + noise[:, k]
     df = pd.concat([full, edge], ignore_index=True)
     r = fit(df, by="subject", pooling="partial")
@@ -393,7 +400,8 @@ def test_exact_jax_model_matches_the_numpy_model():
     assert np.abs(got - ref).max() < 1e-9
     folded = np.asarray(predict_exact(jnp.asarray(th), jnp.asarray(yaw), jnp.asarray(pitch),
                                       jnp.asarray(imp), 1.0))
-    assert np.allclose(folded[:, 1], ref[:, 1] + ref[:, 2])
+    head, torso = CHANNELS.index("head_yaw_deg"), CHANNELS.index("torso_yaw_deg")
+    assert np.allclose(folded[:, head], ref[:, head] + ref[:, torso])
 
 
 def test_masked_median_is_the_exact_median_of_valid_entries():
@@ -420,6 +428,14 @@ def test_solver_reports_steps_and_converges(truth4):
     """The optimistix-built LM stops early (statistical rule) and every unit ends converged."""
     r = fit(make_table(truth4, seed=16, noise_deg=1.0), by="subject", pooling="none")
     assert r.converged.all()
+    # a short repr (the arrays are for the attributes), and a frozen record
+    text = repr(r)
+    assert text.startswith("<FitResult subject (pooling none): 4 unit(s), ") and len(text) < 200
+    assert "profile likelihood intervals" in text
+    import dataclasses
+
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        r.theta = None
     with pytest.raises(ValueError, match="linear_solver"):
         from gazeshare.fitting import SolverOptions
 
@@ -453,7 +469,8 @@ def test_goodness_of_fit_names_data_the_model_does_not_describe(truth4):
 
 def test_a_breakpoint_pair_with_no_trial_in_its_ramp_is_not_identified():
     """c1 and c2 fitted into the gap between two trials: only the gap is known."""
-    from gazeshare.fitting._share_fit import build_units, judge_identified
+    from gazeshare.fitting._identify import judge_identified
+    from gazeshare.fitting._units import build_units
 
     th = TRUTH_MEAN[None, :]
     df = make_table(th, seed=21, noise_deg=1.0)
@@ -479,10 +496,14 @@ def test_a_breakpoint_pair_with_no_trial_in_its_ramp_is_not_identified():
 
 
 def test_an_estimate_in_a_local_optimum_is_refitted_from_the_lower_one():
-    """_refit_better replaces a unit's solve by the refit from a lower point its profile
+    """refit_better replaces a unit's solve by the refit from a lower point its profile
     found, and leaves a unit alone where that point is not lower."""
-    from gazeshare.fitting import _share_fit as SF
-    from gazeshare.fitting._profile import Profile, profile_opts
+    import dataclasses
+
+    from gazeshare.fitting._batch_solver import BatchSolver
+    from gazeshare.fitting._profile import Profile
+    from gazeshare.fitting._records import Stage
+    from gazeshare.fitting._uncertainty import refit_better
 
     truth = draw_truth(np.random.default_rng(22), 2)
     df = make_table(truth, seed=22, noise_deg=1.0)
@@ -490,8 +511,8 @@ def test_an_estimate_in_a_local_optimum_is_refitted_from_the_lower_one():
     units, free, u = r.units, r.free, len(r.ids)
     sig = np.asarray(r.sigma_deg)
     z = np.zeros((u, 8))
-    good = SF._run(units, free, r.prior, 1.0 / sig, z, z, r.theta[:, None, :],
-                   profile_opts(r.options))
+    solver = BatchSolver.of(units, r.options)
+    good = solver.refit(np.arange(u), free, r.prior, 1.0 / sig, z, z, r.theta)
     # pretend the first solve had stopped 3 deg off in b2 for unit 0, at a higher loss
     out = {k: np.array(v, copy=True) for k, v in good.items()}
     out["theta"][0, 1] += 3.0
@@ -499,9 +520,13 @@ def test_an_estimate_in_a_local_optimum_is_refitted_from_the_lower_one():
     nan = np.full((u, 8), np.nan)
     prof = Profile(nan, nan, nan.astype(bool), nan.astype(bool),
                    better=np.array([-5.0, 0.0]), better_theta=r.theta.copy())
-    mask = SF._refit_better(units, out, prof, free, r.prior, sig, z, z,
-                            np.zeros(u, dtype=bool), r.options)
-    assert mask is not None and mask.tolist() == [True, False]
+    stage = Stage(out=out, free=free, std=nan, ident=free, reasons=nan.astype(object),
+                  prior=r.prior, sigma=sig, mu=z, isd=z, held_rejected=np.zeros(u, dtype=bool),
+                  held_post=np.zeros((u, 8), dtype=bool), pop_sd=nan)
+    before = dataclasses.replace(stage).out["theta"].copy()
+    out, mask = refit_better(solver, out, prof, stage, sig, np.zeros(u, dtype=bool))
+    assert mask.tolist() == [True, False]
+    assert np.array_equal(stage.out["theta"], before)  # the stage's own record is untouched
     assert abs(out["theta"][0, 1] - r.theta[0, 1]) < 0.05
     assert out["loss"][0] <= float(good["loss"][0]) + 1e-6
 
@@ -517,10 +542,11 @@ def test_an_optimum_on_a_bound_is_converged_not_failed():
     n = 200
     yaw, pitch = rng.uniform(-150, 150, n), rng.uniform(-40, 40, n)
     obs = np.asarray(S.predict_exact(theta, yaw, pitch, np.ones(n)), dtype=float)
+    obs = obs[:, [CHANNELS.index(c) for c in _DRAW_ORDER]]
     obs = obs + rng.standard_normal(obs.shape) * 1.0
     df = pd.DataFrame({"subject": "s00", "trial": np.arange(n), "target_yaw_deg": yaw,
                        "target_pitch_deg": pitch, "group": "g"})
-    for k, c in enumerate(CHANNELS):
+    for k, c in enumerate(_DRAW_ORDER):
         df[c] = obs[:, k]
     r = fit(df, by="subject", pooling="none")
     assert r.theta[0, 6] == 1.0  # reported clipped to [0, 1]
