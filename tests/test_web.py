@@ -27,6 +27,7 @@ NODE = shutil.which("node")
 SHOP = ROOT / "tests/data/runtime/weapon_shop_cues.jsonl"
 PAPER = ROOT / "tests/data/params/paper.json"
 FITTED = ROOT / "tests/data/params/fitted_subject.json"
+EYE_RANGE = WEB / "test/golden/eye_range_params.json"  # calibrated, share.model "eye_range"
 MALFORMED = ROOT / "tests/data/params/malformed"
 
 pytestmark = pytest.mark.skipif(
@@ -81,6 +82,7 @@ def _summary(text):
     [],
     ["--seed", "7", "--characters", "3"],
     ["--params", str(FITTED), "--seed", "3", "--rate", "45"],
+    ["--params", str(EYE_RANGE), "--seed", "2", "--characters", "2"],
     ["--no-reactive", "--no-dialogue", "--seconds", "8"],
 ])
 def test_node_twin_writes_the_python_trace(tmp_path, args):
@@ -273,7 +275,7 @@ def _compare_readers(kind, files):
 
 
 def test_parameter_files_same_checks_and_messages(tmp_path):
-    files = [str(p) for p in sorted(MALFORMED.iterdir())] + [str(PAPER), str(FITTED)]
+    files = [str(p) for p in sorted(MALFORMED.iterdir())] + [str(PAPER), str(FITTED), str(EYE_RANGE)]
     for i, text in enumerate(_param_variants()):
         path = tmp_path / f"p{i:04d}.json"
         path.write_text(text, encoding="utf-8")
