@@ -60,8 +60,9 @@ export function eyeRangeSplit(yaw, pitch, eyeYaw, eyePitch, headYaw, share, scal
   const [c1, c2] = share.pitch_breakpoints_deg;
   const alpha = share.alpha * scale;
   const beta = share.beta;
-  const sE = share.eye_start_gain, sH = share.head_start_gain;
-  const gain = share.head_gain, eMax = share.eye_range_deg;
+  // a field left out is at the paper's point, as ShareParams' defaults
+  const sE = share.eye_start_gain ?? 0.0, sH = share.head_start_gain ?? 0.0;
+  const gain = share.head_gain ?? 1.0, eMax = share.eye_range_deg ?? 180.0;
   const root = Math.sign(yaw) * Math.max(Math.abs(yaw) - b4, 0.0);
   const rest = yaw - root;
   const ax = Math.abs(rest), ay = Math.abs(pitch);
