@@ -56,9 +56,9 @@ def rss_mib():
         return int(fh.read().split()[1]) * os.sysconf("SC_PAGE_SIZE") / 2**20
 
 
-def per_tick_us(n, seconds, *, cues, rate=60.0, seed=0, sink=None):
+def per_tick_us(n, seconds, *, cues, rate=60.0, seed=0, sink=None, params=None):
     scene = default_scene()
-    ctl = Controller(scene=scene, n_characters=n, rate_hz=rate, seed=seed)
+    ctl = Controller(params, scene=scene, n_characters=n, rate_hz=rate, seed=seed)
     parser = CueParser(scene)
     # parsed beforehand: this times the tick alone (parsing is timed separately)
     stream = iter(list(tiled_cues(parser, seconds)) if cues else ())

@@ -1,5 +1,5 @@
 // The tick cost of the JavaScript runtime (web/) in Node: ``node benchmarks/bench_web_tick.mjs
-// SECONDS N [N ...]`` prints one JSON line per character count: microseconds per tick
+// [--params FILE] SECONDS N [N ...]`` prints one JSON line per character count: microseconds per tick
 // (median and best of 3 runs) over the weapon-shop cue log tiled to SECONDS at 60 Hz, with the
 // cues parsed beforehand (as bench_runtime.py times the Python tick), and without cues.
 // bench_web.py runs it beside the Python runtime.
@@ -7,12 +7,16 @@
 import fs from "node:fs";
 import path from "node:path";
 import { fileURLToPath } from "node:url";
-import { Controller, CueParser, defaultScene } from "../web/src/index.js";
+import { Controller, CueParser, defaultScene, parseParamsText } from "../web/src/index.js";
 
 const ROOT = path.resolve(path.dirname(fileURLToPath(import.meta.url)), "..");
 const LOG = path.join(ROOT, "tests/data/runtime/weapon_shop_cues.jsonl");
 const PERIOD_S = 20.0;
-const [seconds, ...counts] = process.argv.slice(2).map(Number);
+const argv = process.argv.slice(2);
+// a parameter file (default the paper's values): its share model plans the shifts
+const paramsFile = argv[0] === "--params" ? argv.splice(0, 2)[1] : null;
+const params = paramsFile === null ? null : parseParamsText(fs.readFileSync(paramsFile, "utf-8"), paramsFile).params;
+const [seconds, ...counts] = argv.map(Number);
 
 function tiledCues(parser, seconds) {
   const base = fs.readFileSync(LOG, "utf-8").trim().split("\n").map((l) => JSON.parse(l));
@@ -30,7 +34,7 @@ function tiledCues(parser, seconds) {
 
 function perTickUs(n, withCues, rate = 60.0) {
   const scene = defaultScene();
-  const ctl = new Controller({ scene, characters: n, rateHz: rate, seed: 0 });
+  const ctl = new Controller({ params, scene, characters: n, rateHz: rate, seed: 0 });
   const cues = withCues ? tiledCues(new CueParser(scene), seconds) : [];
   const ticks = Math.floor(seconds * rate);
   let j = 0;
