@@ -48,8 +48,11 @@ _SIGMA_FLOOR = 0.05
 _N = len(L.EYE_RANGE_PARAMETERS)
 _K = {p.label: k for k, p in enumerate(L.EYE_RANGE_PARAMETERS)}
 _EXTRA = np.array([_K[p.label] for p in L.EYE_RANGE_ROWS])
-_CHANNELS = ("eye_yaw_deg", "head_yaw_deg", "torso_yaw_deg", "eye_pitch_deg",
-             "head_pitch_deg", "torso_pitch_deg", "root_yaw_deg")
+from gazeshare.model import CHANNELS as _CHANNELS  # noqa: E402  (the one channel order)
+
+_EYE_X, _HEAD_X = _CHANNELS.index("eye_yaw_deg"), _CHANNELS.index("head_yaw_deg")
+_PITCH = [k for k, c in enumerate(_CHANNELS) if c.endswith("_pitch_deg")]
+_EYE_Y = _CHANNELS.index("eye_pitch_deg")
 RULE = (f"{N_FOLDS}-fold cross-validation (folds interleaved within blocks); both models "
         "fitted on each training part, scored on the held-out trials by the Huber loss "
         f"(k = {HUBER_K} sigma) of their whitened residuals; eye_range selected when its "
@@ -155,12 +158,13 @@ def share_of(theta, xp=np):
 
 
 def _channels(a, fold_torso, fold_root, xp):
-    head_x, head_y = a.head_yaw_deg, a.head_pitch_deg
-    if fold_torso:
-        head_x = head_x + a.torso_yaw_deg + (a.root_yaw_deg if fold_root else 0.0)
-        head_y = head_y + a.torso_pitch_deg
-    return xp.stack([a.eye_yaw_deg, head_x, a.torso_yaw_deg, a.eye_pitch_deg, head_y,
-                     a.torso_pitch_deg, a.root_yaw_deg], axis=-1)
+    """(..., 7) in :data:`gazeshare.model.CHANNELS` order; ``fold_torso``: the head is
+    head-in-world (head + torso, + root when ``fold_root``). Numbers or traced values."""
+    a = a._replace(head_yaw_deg=a.head_yaw_deg + fold_torso * (
+        a.torso_yaw_deg + fold_root * a.root_yaw_deg),
+        head_pitch_deg=a.head_pitch_deg + fold_torso * a.torso_pitch_deg)
+    parts = xp.broadcast_arrays(*(getattr(a, c) for c in _CHANNELS))
+    return xp.stack(parts, axis=-1)
 
 
 def predict_exact(theta, trials: Trials) -> np.ndarray:
@@ -171,7 +175,7 @@ def predict_exact(theta, trials: Trials) -> np.ndarray:
                      importance=trials.importance, eye_start_yaw_deg=trials.starts[:, 0],
                      eye_start_pitch_deg=trials.starts[:, 1],
                      head_start_yaw_deg=trials.starts[:, 2])
-    return _channels(a, trials.fold_torso, trials.fold_root, np)
+    return _channels(a, float(trials.fold_torso), float(trials.fold_root), np)
 
 
 # Coordinates of the solver: b1, b2 - b1, then b3, b4 and c2 as fractions of the room
@@ -235,10 +239,7 @@ def _compiled():
                                 temperature_deg=t, eye_start_yaw_deg=starts[:, 0],
                                 eye_start_pitch_deg=starts[:, 1],
                                 head_start_yaw_deg=starts[:, 2])
-        head_x = a.head_yaw_deg + fold_torso * (a.torso_yaw_deg + fold_root * a.root_yaw_deg)
-        head_y = a.head_pitch_deg + fold_torso * a.torso_pitch_deg
-        pred = jnp.stack([a.eye_yaw_deg, head_x, a.torso_yaw_deg, a.eye_pitch_deg, head_y,
-                          a.torso_pitch_deg, a.root_yaw_deg], axis=-1)
+        pred = _channels(a, fold_torso, fold_root, jnp)
         return ((pred - obs) * wt * inv_sigma).reshape(-1)
 
     def natural(theta, data, inv_sigma, t):
@@ -394,11 +395,11 @@ def design(trials: Trials):
         if value is not None:
             fixed[k] = value
 
-    pitch_meas = measured[:, 3:6].any(axis=1) & (np.abs(trials.pitch) >= 5.0)
+    pitch_meas = measured[:, _PITCH].any(axis=1) & (np.abs(trials.pitch) >= 5.0)
     if pitch_meas.sum() < 2 * MIN_SIDE:
         for lab in ("c1_deg", "c2_deg"):
             hold(lab, "no pitch shifts measured")
-    if not measured[:, 0].any() and not measured[:, 3].any():
+    if not measured[:, _EYE_X].any() and not measured[:, _EYE_Y].any():
         hold("alpha", "no eye channel")
     if trials.fold_torso:
         for lab in ("beta", "b3_deg", "head_start_gain"):
@@ -442,7 +443,7 @@ def identified(fit: CandidateFit, trials: Trials) -> np.ndarray:
         if ok[k] and ((a < v).sum() < MIN_SIDE or (a > v).sum() < MIN_SIDE):
             ok[k] = False
     k = _K["eye_range_deg"]
-    end = np.abs(trials.starts[:, 0] + np.nan_to_num(trials.obs[:, 0]))
+    end = np.abs(trials.starts[:, 0] + np.nan_to_num(trials.obs[:, _EYE_X]))
     if ok[k] and (end >= fit.theta[k] - 2.0).sum() < MIN_SIDE:
         ok[k] = False  # the cap binds on too few trials: the data only bound it below
     return ok

@@ -33,8 +33,9 @@ RATIO_PER_ROOT_N = 1.5
 MIN_EXCESS_DEG = 0.5
 _N_SPLITS = 12
 _FLOOR_DEG = 0.05  # scales below this (a channel that is exactly zero) are not compared
-_EYE = (0, 3)
-_MONOTONE_UP = (6,)  # the root only grows with |A|
+_EYE = tuple(k for k, c in enumerate(CHANNELS) if c.startswith("eye_"))
+_MONOTONE_UP = tuple(k for k, c in enumerate(CHANNELS) if c.startswith("root_"))  # only grows
+_YAW = tuple(k for k, c in enumerate(CHANNELS) if c.endswith("_yaw_deg"))
 
 
 def _flexible_fit(ax, share, w, kind):
@@ -119,7 +120,7 @@ def toward(starts, angle, c):
     the eye's yaw start and the head's for the yaw channels, the eye's pitch start for
     the pitch channels (``starts`` (n, 3): eye yaw, eye pitch, head yaw)."""
     sgn = np.sign(angle)[:, None]
-    cols = [0, 2] if c in (0, 1, 2, 6) else [1]
+    cols = [0, 2] if c in _YAW else [1]
     return starts[:, cols] * sgn
 
 
@@ -148,7 +149,7 @@ def judge(ids, units, pred, offsets, failed_units=None, starts=None,
         chans = {}
         worst = None
         for c, name in enumerate(CHANNELS):
-            angle = (units.yaw if c in (0, 1, 2, 6) else units.pitch)[i, :n_i]
+            angle = (units.yaw if c in _YAW else units.pitch)[i, :n_i]
             meas = units.obs[i, :n_i, c]
             y = meas + offsets[i, c]
             ok = np.isfinite(y) & (np.abs(angle) >= 0.5)

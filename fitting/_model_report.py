@@ -80,7 +80,7 @@ def write_figure(result, folder) -> list:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from ._eye_range_fit import predict_exact, unit_trials
+    from ._eye_range_fit import _EYE_X as eye, predict_exact, unit_trials
 
     info = result.info
     trials = unit_trials(result.endpoints, result.level, result.ids, result.fold_torso,
@@ -92,17 +92,17 @@ def write_figure(result, folder) -> list:
     for i in range(n):
         ax = axes[i // cols][i % cols]
         tr, s = trials[i], sels[i]
-        ok = np.isfinite(tr.obs[:, 0])
+        ok = np.isfinite(tr.obs[:, eye])
         toward = tr.starts[:, 0] * np.sign(tr.yaw)
-        sc = ax.scatter(np.abs(tr.yaw[ok]), (np.sign(tr.yaw) * tr.obs[:, 0])[ok], s=6,
+        sc = ax.scatter(np.abs(tr.yaw[ok]), (np.sign(tr.yaw) * tr.obs[:, eye])[ok], s=6,
                         c=toward[ok], cmap="coolwarm", vmin=-30, vmax=30, alpha=0.7)
         grid = np.linspace(0.5, max(np.max(np.abs(tr.yaw)), 1.0), 160)
         for start in _STARTS_SHOWN_DEG:
             g = _grid_trials(tr, grid, start)
-            ax.plot(grid, predict_exact(s.eye_range.theta, g)[:, 0], "-",
+            ax.plot(grid, predict_exact(s.eye_range.theta, g)[:, eye], "-",
                     color=plt.get_cmap("coolwarm")((start + 30) / 60), lw=1.6)
         g0 = _grid_trials(tr, grid, 0.0)
-        ax.plot(grid, predict_exact(s.paper.theta, g0)[:, 0], "k--", lw=1.2)
+        ax.plot(grid, predict_exact(s.paper.theta, g0)[:, eye], "k--", lw=1.2)
         ax.set_title(f"{result.ids[i]}: chosen {s.selected}", fontsize=9)
         ax.set_xlabel("|shift| (deg)")
         ax.set_ylabel("eye change toward the target (deg)")

@@ -84,5 +84,7 @@ def test_paper_point_of_the_fitter_is_the_paper_model():
                   np.ones(n), np.zeros((n, 7)), np.array([""] * n), False, False)
     pred = E.predict_exact(EYE_RANGE_PAPER_POINT, tr)
     a = share_angles(tr.yaw, tr.pitch)
-    np.testing.assert_allclose(pred[:, 0], a.eye_yaw_deg, atol=1e-9)
-    np.testing.assert_allclose(pred[:, 1], a.head_yaw_deg, atol=1e-9)
+    from gazeshare.model import CHANNELS
+
+    for k, name in enumerate(CHANNELS):
+        np.testing.assert_allclose(pred[:, k], getattr(a, name), atol=1e-9)
