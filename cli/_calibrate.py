@@ -46,10 +46,13 @@ def configure(parser: argparse.ArgumentParser) -> None:
                         help="output folder (default ./calibration); replaced if it is new, "
                         "empty or an unchanged earlier output of gazeshare, else only with "
                         "--force")
-    parser.add_argument("--timing", action="store_true",
-                        help="also fit the transition timing (needs recordings)")
-    parser.add_argument("--no-timing", action="store_true",
-                        help="do not fit timing even for the default cohort")
+    timing = parser.add_mutually_exclusive_group()
+    timing.add_argument("--timing", action="store_true",
+                        help="require the timing fit: an input without time courses is "
+                        "refused, and a 'gazeshare synth' folder is fitted from its recordings "
+                        "(default: timing is fitted whenever the input has time courses)")
+    timing.add_argument("--no-timing", action="store_true",
+                        help="skip the timing fit")
     parser.add_argument("--bootstrap", type=_count, default=0, metavar="N",
                         help="parametric bootstrap with N refits for the intervals (default: "
                         "profile-likelihood intervals, widened by what the held parameters "
@@ -106,9 +109,7 @@ def _run(args, worker) -> int:
 
     enable_compile_cache()  # compiled solvers reused across runs (GAZESHARE_CACHE_DIR=off)
     timing = False if args.no_timing else (True if args.timing else None)
-    if not args.data and timing is None:
-        timing = True
-    steps = ["loaded", "shares"] + (["timing"] if timing else []) + [
+    steps = ["loaded", "shares"] + (["timing"] if timing is not False else []) + [
         "parameter files", "tables", "figures", "report"]
     from ._overwrite import record_folder
 
@@ -140,6 +141,13 @@ def _run(args, worker) -> int:
             bar.close()
     record_folder(out)
     from gazeshare.fitting._output import inadequate_units
+    from gazeshare.fitting._report import missing_joint_columns
+
+    missing = missing_joint_columns(result.info) if result.info is not None else []
+    if missing:
+        print(f"gazeshare calibrate: warning: {result.info.source}: no "
+              f"{', '.join(missing)} column{'s' if len(missing) > 1 else ''}; fitted with "
+              f"the joints measured ({', '.join(result.info.joints)})", file=sys.stderr)
 
     failed = [str(u) for u, f in zip(result.ids, result.failed) if f] \
         if result.failed is not None else []
@@ -152,18 +160,36 @@ def _run(args, worker) -> int:
               f"(inadequate: {g['reason']})", file=sys.stderr)
     if not args.quiet:
         v = validate_against_paper(result)
-        counts = v["verdict"].value_counts().to_dict()
-        summary = ", ".join(f"{counts.get(k, 0)} {k}" for k in
-                            ("consistent", "differs", "not identified"))
+
+        def counts(rows):
+            c = rows["verdict"].value_counts().to_dict()
+            return ", ".join(f"{c.get(k, 0)} {k}" for k in
+                             ("consistent", "differs", "not identified"))
+
         what = "params.json" if result.level == "pooled" else f"params/ ({len(result.ids)} files)"
+        share = v[v["reference_source"] == "paper"]
         print(f"calibrated {len(result.ids)} unit(s) ({result.level}"
               f"{', timing' if result.timing is not None else ''}) -> {out}/{what}, "
-              f"report.md, validation.csv; paper check: {summary}")
+              f"report.md, validation.csv; shares against the paper: {counts(share)}")
+        if result.timing is not None:
+            print(f"timing against literature defaults (the paper gives none): "
+                  f"{counts(v[v['reference_source'] != 'paper'])}")
+        elif getattr(result, "timing_note", ""):
+            print(f"timing not fitted: {result.timing_note}")
+        truth = getattr(result, "truth", None)
+        if truth is not None and result.level == "subject":
+            from gazeshare.fitting._truth import truth_table
+
+            t = truth_table(result, v)
+            c = t["covered"].dropna() if t is not None else []
+            if len(c):
+                print(f"against the truth: {int(c.sum())} of {len(c)} 95% intervals cover it "
+                      f"({c.mean():.0%}); truth.csv")
         from gazeshare.fitting._report import synthetic_source
 
         if synthetic_source(result) is not None:
-            print("(synthetic subjects, drawn from their groups' distributions: 'differs' "
-                  "compares them with the paper, not with their truth; see report.md)")
+            print("(synthetic subjects, drawn around the paper's values: 'differs' compares "
+                  "them with the paper; the truth is the test; see report.md)")
         if result.info is not None and result.info.dropped_rows:
             print(f"left out {result.info.dropped_rows} rows without finite target angles "
                   "and at least one finite measured angle")

@@ -104,6 +104,13 @@ def _get(params, path):
     return obj
 
 
+def reference_source(field: str) -> str:
+    """What a field's reference value is: the paper's for the share model and the attention
+    model, a literature default for the timing (the paper gives no timing numbers), as in
+    ``validation.csv``'s ``reference_source``."""
+    return "paper" if field.startswith(("share.", "attention.")) else "literature default"
+
+
 def _g(x) -> str:
     return "-" if x is None else f"{x:.6g}"
 
@@ -136,7 +143,7 @@ def format_result(result: dict) -> str:
         lines.append(f"  input {item['path']} sha256 {item['sha256'][:16]}...")
     if prov.get("notes"):
         lines.append(f"  notes: {prov['notes']}")
-    header = ("field", "file", "paper/default", "95% CI", "note")
+    header = ("field", "file", "reference", "95% CI", "note")
     table = [header]
     for row in result["fields"]:
         ci = ("-" if row["ci95_low"] is None and row["ci95_high"] is None
@@ -144,14 +151,16 @@ def format_result(result: dict) -> str:
         note = [] if row["identified"] else ["not identified" + (
             f": {result['reasons'][row['field']]}" if row["field"] in result.get("reasons", {})
             else "")]
-        # the paper gives no timing numbers: there the reference is the literature default
-        ref = "paper" if row["field"].startswith(("share.", "attention.")) else "default"
+        ref = reference_source(row["field"])
         lo, hi = row["ci95_low"], row["ci95_high"]
         if row["identified"] and lo is not None and hi is not None:
             inside = lo <= row["paper"] <= hi
-            note.append(f"{ref} inside 95% CI" if inside else f"differs from {ref} (outside 95% CI)")
+            note.append(f"{ref} inside 95% CI" if inside else f"differs from the {ref} "
+                        "(outside 95% CI)")
         elif row["identified"] and row["value"] != row["paper"]:
-            note.append(f"differs from {ref}")
+            note.append(f"not the {ref}; no interval to compare")
+        elif row["value"] == row["paper"] and ref != "paper":
+            note.append(ref)
         table.append((row["field"], _g(row["value"]), _g(row["paper"]), ci, "; ".join(note)))
     widths = [max(len(r[c]) for r in table) for c in range(len(header))]
     for r in table:

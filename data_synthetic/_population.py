@@ -227,10 +227,11 @@ class Subjects:
             "head_propensity": self.head_propensity,
             "timing_scale": self.timing_scale,
         }
+        # the names gazeshare calibrate's validation.csv and truth.csv use
         for k, name in enumerate(("b1_deg", "b2_deg", "b3_deg", "b4_deg")):
-            cols[f"yaw_{name}"] = self.yaw_breakpoints_deg[:, k]
+            cols[name] = self.yaw_breakpoints_deg[:, k]
         for k, name in enumerate(("c1_deg", "c2_deg")):
-            cols[f"pitch_{name}"] = self.pitch_breakpoints_deg[:, k]
+            cols[name] = self.pitch_breakpoints_deg[:, k]
         cols["alpha"] = self.alpha
         cols["beta"] = self.beta
         for k, v in self.timing.items():

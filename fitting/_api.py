@@ -88,7 +88,8 @@ def _table_in_folder(folder: Path, recordings: bool):
 
 def load_measurements(paths, *, format: str = "auto", recordings: bool = False,
                       exclude_flags=EXCLUDE_FLAGS, all_starts: bool = False,
-                      max_start_deg: float = MAX_START_DEG, **importer_options):
+                      max_start_deg: float = MAX_START_DEG, timing_courses: bool = False,
+                      **importer_options):
     """Read tables and/or raw lab recordings; return ``(table, info, inputs, timing_table)``.
 
     ``table`` (checked, see :func:`check_table`) feeds the share fit; ``timing_table``
@@ -108,11 +109,17 @@ def load_measurements(paths, *, format: str = "auto", recordings: bool = False,
     Several tables are concatenated (they must be of one kind and measure the same
     joints). A folder with ``endpoints``/``recordings`` tables (``gazeshare synth``
     output) stands for its endpoint table, or its recordings when ``recordings``
-    is true.
+    is true; with ``timing_courses``, the recording table of a folder whose endpoint
+    table is fitted becomes the timing table (the same trials).
     """
     if isinstance(paths, (str, Path)):
         paths = [paths]
     paths = [Path(p) for p in paths]
+    # a folder fitted from its endpoint table keeps its recordings for the timing fit
+    folder_recordings = [r for p in paths if p.is_dir()
+                         for r in [_table_in_folder(p, True)]
+                         if r is not None and r.stem == "recordings"
+                         and _table_in_folder(p, recordings) != r]
     paths = [(_table_in_folder(p, recordings) or p) if p.is_dir() else p for p in paths]
     if not paths:
         raise InputError("no input files given")
@@ -211,6 +218,8 @@ def load_measurements(paths, *, format: str = "auto", recordings: bool = False,
             timing_rec = None
     elif info.kind == "recordings":
         timing_table = "the recording table"
+    elif folder_recordings and timing_courses:
+        timing_rec, timing_table = _folder_timing_table(folder_recordings, table)
     info = dataclasses.replace(info, share_table=share_table, timing_table=timing_table,
                                quality=quality, starts=merge_starts(start_summaries))
     inputs = [str(p) for p in paths if p.is_file()]
@@ -220,6 +229,22 @@ def load_measurements(paths, *, format: str = "auto", recordings: bool = False,
                 inputs.extend(str(c) for c in sorted(p.iterdir())
                               if c.is_file() and c.suffix.lower() == ".csv")
     return table, info, inputs, timing_rec
+
+
+def _folder_timing_table(paths, table):
+    """The recording tables of ``gazeshare synth`` folders, restricted to the trials of the
+    share ``table``, checked: ``(timing table or None, what the report calls it)``."""
+    frames = [read_table(p) for p in paths]
+    rec = frames[0] if len(frames) == 1 else pd.concat(frames, ignore_index=True)
+    keep = table[["subject", "trial"]].drop_duplicates().astype({"subject": str})
+    rec = rec.assign(subject=rec["subject"].astype(str)).merge(keep, on=["subject", "trial"],
+                                                               how="inner")
+    if not len(rec):
+        return None, ""
+    label = ", ".join(str(p) for p in paths)
+    rec, _ = check_table(rec, label, csv=paths[0].suffix.lower() == ".csv")
+    n = rec.groupby(["subject", "trial"]).ngroups
+    return rec, f"{label} (the folder's recording table, {n} of the share fit's trials)"
 
 
 def _starts_or_fail(df, label, all_starts, max_start_deg):
@@ -271,9 +296,14 @@ def calibrate(data=None, *, by: str = "subject", pooling: str | None = None,
               exclude_flags=EXCLUDE_FLAGS, all_starts: bool = False,
               max_start_deg: float = MAX_START_DEG, on_share_fit=None):
     """The whole job: load ``data`` (paths, a DataFrame, or ``None`` for the default
-    cohort), fit the shares at level ``by``, fit timing (default: only for the
-    default cohort; ``timing=True`` needs recordings: a recording table or raw lab
-    files), return the :class:`FitResult`.
+    cohort), fit the shares at level ``by``, fit timing, return the :class:`FitResult`.
+
+    ``timing``: None (the default) fits it whenever the input has time courses (a
+    recording table, raw lab files, a ``gazeshare synth`` folder with recordings, the
+    default cohort); True requires them (an endpoint table is refused); False skips it.
+    ``result.timing_note`` says why timing was not fitted ("" when it was). Where the
+    input carries its truth (the default cohort, a ``gazeshare synth`` folder),
+    ``result.truth`` holds it (:func:`gazeshare.fitting._truth.input_truth`).
 
     Raw lab files: the shares are fitted to the importer's endpoint table and the
     timing to its recording table, both without the trials carrying any of
@@ -311,17 +341,28 @@ def calibrate(data=None, *, by: str = "subject", pooling: str | None = None,
     else:
         table, info, inputs, timing_rec = load_measurements(
             data, format=format, recordings=bool(timing), exclude_flags=exclude_flags,
-            all_starts=all_starts, max_start_deg=max_start_deg)
+            all_starts=all_starts, max_start_deg=max_start_deg,
+            timing_courses=timing is not False)
     step("loaded")
-    if timing and info.kind != "recordings" and timing_rec is None:
+    courses = info.kind == "recordings" or timing_rec is not None
+    if timing and not courses:
         raise InputError(f"{info.source}: --timing needs recordings (a table with time_s, or "
                          "raw lab files); this is an endpoint table")
+    skipped = timing is False
+    if timing is None:
+        timing = courses
+    timing_note = ("" if timing else "skipped (--no-timing)" if skipped
+                   else "the input has no time courses (an endpoint table)")
     result = fit_share(table, by=by, pooling=pooling, info=info, options=options,
                        bootstrap=bootstrap, seed=seed)
     if on_share_fit is not None:
         on_share_fit(result)
     result.group_stats = _group_stats(result, table, info, options, bootstrap, seed)
     result.inputs = inputs
+    result.timing_note = timing_note
+    from ._truth import input_truth
+
+    result.truth = input_truth(result, cohort if data is None else None)
     if timing_rec is not None:
         result.recordings = timing_rec
     step("shares")

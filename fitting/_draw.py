@@ -20,11 +20,16 @@ _JOINT_COLOURS = {"eye": "tab:blue", "head": "tab:orange", "torso": "tab:green",
 _OTHER = "0.72"
 _PAPER_STYLE = dict(color="k", ls="--", lw=1.0)
 _AXIS_LABELS = ("b1 (deg)", "b2 (deg)", "b3 (deg)", "b4 (deg)", "c1 (deg)", "c2 (deg)",
-                "alpha (eye share, 0-1)", "beta (head share, 0-1)")
-_TITLES = ("b1: eye share starts to fall", "b2: eye share reaches 0", "b3: torso joins",
-           "b4: root turns beyond", "c1: eye pitch share falls", "c2: eye pitch share 0",
-           "alpha: eye weight", "beta: head weight")
-_DPI = 100
+                "alpha (0-1)", "beta (0-1)")
+_TITLES = ("b1: eye share falls", "b2: eye share 0", "b3: torso joins", "b4: root turns",
+           "c1: pitch share falls", "c2: pitch share 0", "alpha: eye weight",
+           "beta: head weight")
+WIDTH_IN = 9.0
+"""Every figure is drawn at its print size, this wide (a landscape page inside its margins),
+so that its text is at least :data:`FONT_PT` printed."""
+FONT_PT = 9
+_TITLE_PT = 10
+_DPI = 150
 _TITLE_Y = 1.0
 """Titles sit just above their panel (where matplotlib's automatic placement puts them
 when, as here, no tick labels are at the top); a fixed position spares the automatic
@@ -40,16 +45,31 @@ def preload() -> None:
     from matplotlib.lines import Line2D  # noqa: F401
 
 
+def share_grid(n_panels):
+    """(rows, columns) of a share figure with ``n_panels`` channels: two columns."""
+    cols = max(min(n_panels, 2), 1)
+    return (n_panels + cols - 1) // cols, cols
+
+
 def share_size(n_panels):
     """Figure size (inches) of a share figure with ``n_panels`` channels."""
-    return (3.3 * n_panels + 1.6, 3.4)
+    rows = share_grid(n_panels)[0]
+    return (WIDTH_IN, 2.6 * rows + _VGAP_IN * (rows - 1) + 1.15)
 
 
-LAYOUTS = {"share": ((1, 4, share_size(4), 1.6), (1, 3, share_size(3), 1.6)),
-           "residuals": ((2, 4, (14.0, 6.0), 0.0),),
-           "breakpoints": ((1, 8, (17.5, 3.8), 1.5),),
-           "groups": ((1, 8, (17.5, 3.8), 1.5),),
-           "timecourse": ((1, 2, (12.0, 3.9), 1.4),)}
+_SHARE_LEGEND_IN = 2.1
+_VGAP_IN = 1.0
+"""Inches between rows of panels: the upper row's x labels and the lower row's titles."""
+_GRID_SIZE = (WIDTH_IN, 6.4)
+"""The 2 x 4 small multiples (one parameter per panel), their legend below."""
+_GRID_BOTTOM_IN = 1.55
+
+LAYOUTS = {"share": ((2, 2, share_size(4), _SHARE_LEGEND_IN),
+                     (2, 2, share_size(3), _SHARE_LEGEND_IN)),
+           "residuals": ((2, 4, (WIDTH_IN, 5.8), 0.0),),
+           "breakpoints": ((2, 4, _GRID_SIZE, 0.0, _GRID_BOTTOM_IN),),
+           "groups": ((2, 4, _GRID_SIZE, 0.0, _GRID_BOTTOM_IN),),
+           "timecourse": ((1, 2, (WIDTH_IN, 3.8), 1.8),)}
 """The figure layouts (rows, columns, size, legend space) each kind draws on."""
 
 _READY: dict = {}
@@ -66,26 +86,33 @@ def prebuild(kinds) -> None:
             _READY.setdefault(layout, []).append(_new_figure(*layout))
 
 
-def _figure(rows, cols, size, right):
-    """A matplotlib Figure on the Agg canvas (no pyplot) with fixed margins; ``right``:
-    inches kept free at the right for the figure legend (one built ahead, if any)."""
-    ready = _READY.get((rows, cols, tuple(size), right))
+def _figure(rows, cols, size, right, bottom=0.75):
+    """A matplotlib Figure on the Agg canvas (no pyplot) with fixed margins; ``right`` and
+    ``bottom``: inches kept free for the figure legend (one built ahead, if any)."""
+    ready = _READY.get((rows, cols, tuple(size), right, bottom))
+    if ready is None and bottom == 0.75:
+        ready = _READY.get((rows, cols, tuple(size), right))
     if ready:
         return ready.pop()
-    return _new_figure(rows, cols, size, right)
+    return _new_figure(rows, cols, size, right, bottom)
 
 
-def _new_figure(rows, cols, size, right):
+def _new_figure(rows, cols, size, right, bottom=0.75):
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
 
     fig = Figure(figsize=size, dpi=_DPI)
     FigureCanvasAgg(fig)
     axes = fig.subplots(rows, cols, squeeze=False)
+    for ax in axes.flat:
+        ax.tick_params(labelsize=FONT_PT)
     w, h = size
-    fig.subplots_adjust(left=0.75 / w, right=1.0 - (right + 0.15) / w, bottom=0.75 / h,
-                        top=1.0 - 0.45 / h, wspace=0.42 * 4.2 / (w / cols) if cols > 1 else 0.2,
-                        hspace=0.55)
+    gap = 1.0 if cols > 2 else 0.85  # inches between panels: tick labels and the y label
+    panel_w = (w - 0.85 - right - gap * (cols - 1)) / cols
+    panel_h = (h - bottom - 0.4 - _VGAP_IN * (rows - 1)) / rows
+    fig.subplots_adjust(left=0.7 / w, right=1.0 - (right + 0.15) / w, bottom=bottom / h,
+                        top=1.0 - 0.4 / h, wspace=gap / panel_w if cols > 1 else 0.2,
+                        hspace=_VGAP_IN / panel_h if rows > 1 else 0.2)
     return fig, axes
 
 
@@ -103,8 +130,16 @@ def _save(fig, path):
 
 
 def _legend(fig, handles, title=None):
-    fig.legend(handles=handles, loc="upper right", bbox_to_anchor=(0.995, 0.97), fontsize=7,
-               title=title, title_fontsize=7, frameon=False)
+    """The figure's legend at its right, outside every panel."""
+    fig.legend(handles=handles, loc="upper right", bbox_to_anchor=(0.995, 0.97),
+               fontsize=FONT_PT, title=title, title_fontsize=FONT_PT, frameon=False)
+
+
+def _legend_below(fig, handles, title=None):
+    """The figure's legend under its panels, outside every panel."""
+    fig.legend(handles=handles, loc="lower center", bbox_to_anchor=(0.5, 0.005),
+               ncol=min(len(handles), 4), fontsize=FONT_PT, title=title,
+               title_fontsize=FONT_PT, frameon=False)
 
 
 def _unit_handles(legend, marker=".", line=True):
@@ -129,7 +164,7 @@ def _paper_handle(label="paper's model"):
 
 def _not_measured(ax):
     ax.text(0.5, 0.5, "not measured\nin this table", ha="center", va="center",
-            transform=ax.transAxes, color="0.4")
+            transform=ax.transAxes, color="0.4", fontsize=FONT_PT)
 
 
 def _flush(y):
@@ -142,9 +177,13 @@ def _flush(y):
 
 def _share(d):
     """``share_yaw.png`` / ``share_pitch.png``."""
-    fig, axes = _figure(1, len(d["panels"]), d["size"], right=1.6)
+    rows, cols = share_grid(len(d["panels"]))
+    rows, cols = (2, 2) if len(d["panels"]) in (3, 4) else (rows, cols)
+    fig, axes = _figure(rows, cols, d["size"], right=_SHARE_LEGEND_IN)
     grid, axis = d["grid"], d["axis"]
-    for ax, p in zip(axes[0], d["panels"]):
+    for ax in axes.flat[len(d["panels"]):]:
+        ax.axis("off")
+    for ax, p in zip(axes.flat, d["panels"]):
         if not p["measured"]:
             _not_measured(ax)
         # the measured points go over the fitted lines (beneath, the lines hid them where the
@@ -153,11 +192,13 @@ def _share(d):
             ax.plot(grid, _flush(y), "-", lw=1.1, color=col, alpha=0.85, zorder=2)
         ax.plot(grid, _flush(p["paper"]), zorder=3, **_PAPER_STYLE)
         for col, xs, ys, coloured in p["points"]:
-            ax.plot(xs, ys, ".", ms=3.0 if coloured else 1.5, alpha=0.5 if coloured else 0.3,
-                    color=col, mec="none", zorder=5 if coloured else 4)
-        ax.set_title(p["name"], fontsize=10, y=_TITLE_Y)
-        ax.set_xlabel(f"target {axis} (deg)")
-        ax.set_ylabel(f"{p['name']} (deg)")
+            # over the lines, large and nearly opaque, with a white rim that parts them
+            ax.plot(xs, ys, "o", ms=4.0 if coloured else 2.5, alpha=0.85 if coloured else 0.5,
+                    color=col, mec="white" if coloured else "none", mew=0.4,
+                    zorder=5 if coloured else 4)
+        ax.set_title(p["name"], fontsize=_TITLE_PT, y=_TITLE_Y)
+        ax.set_xlabel(f"target {axis} (deg)", fontsize=FONT_PT)
+        ax.set_ylabel(f"{p['name']} (deg)", fontsize=FONT_PT)
         ax.grid(alpha=0.3)
     _legend(fig, _unit_handles(d["legend"]) + [_paper_handle()],
             title=f"{d['legend']['word']}: dots measured\n(offsets removed),\nline fitted")
@@ -168,16 +209,16 @@ def _residuals(d):
     """``residuals.png``."""
     from matplotlib.lines import Line2D
 
-    fig, axes = _figure(2, 4, (14.0, 6.0), right=0.0)
+    fig, axes = _figure(2, 4, (WIDTH_IN, 5.8), right=0.0)
     for k, p in enumerate(d["panels"]):
         ax = axes.flat[k]
         for col, xs, ys, coloured in p["points"]:
-            ax.plot(xs, ys, ".", ms=2 if coloured else 1.5, alpha=0.5 if coloured else 0.3,
-                    color=col, zorder=2 if coloured else 1)
+            ax.plot(xs, ys, "o", ms=2.5 if coloured else 1.8, alpha=0.7 if coloured else 0.4,
+                    color=col, mec="none", zorder=2 if coloured else 1)
         ax.axhline(0, color="k", lw=0.8)
-        ax.set_title(p["name"], fontsize=10, y=_TITLE_Y)
-        ax.set_xlabel(f"target {p['axis']} (deg)")
-        ax.set_ylabel(f"{p['name']}: measured - fit (deg)", fontsize=8)
+        ax.set_title(p["name"], fontsize=_TITLE_PT, y=_TITLE_Y)
+        ax.set_xlabel(f"target {p['axis']} (deg)", fontsize=FONT_PT)
+        ax.set_ylabel("measured - fit (deg)", fontsize=FONT_PT)
         ax.grid(alpha=0.3)
         if p["ylim"] is not None:
             ax.set_ylim(*p["ylim"])
@@ -186,10 +227,10 @@ def _residuals(d):
     legend_ax = axes.flat[-1]
     legend_ax.axis("off")
     hs = _unit_handles(d["legend"], line=False)
-    hs.append(Line2D([], [], color="k", lw=0.8, label="zero (measured = fit)"))
-    legend_ax.legend(handles=hs, loc="center", fontsize=7, frameon=False,
-                     title=f"{d['legend']['word']} (dots: residuals,\nmeasured - fitted, "
-                     "offsets removed)", title_fontsize=7)
+    hs.append(Line2D([], [], color="k", lw=0.8, label="zero"))
+    legend_ax.legend(handles=hs, loc="center", fontsize=FONT_PT, frameon=False,
+                     title=f"{d['legend']['word']}: dots are\nmeasured - fitted,\n"
+                     "offsets removed", title_fontsize=FONT_PT)
     return fig
 
 
@@ -197,11 +238,11 @@ def _style_parameter_axis(ax, k, names, paper):
     """One parameter per panel: the paper's value dashed, one tick per group, y unit."""
     ax.axhline(paper, **_PAPER_STYLE)
     ax.set_xticks(range(len(names)))
-    ax.set_xticklabels(names, rotation=45, fontsize=7)
+    ax.set_xticklabels(names, rotation=30 if len(names) > 2 else 0, fontsize=FONT_PT)
     ax.set_xlim(-0.6, len(names) - 0.4)
-    ax.set_title(_TITLES[k], fontsize=8, y=_TITLE_Y)
-    ax.set_ylabel(_AXIS_LABELS[k], fontsize=8)
-    ax.set_xlabel("group", fontsize=8)
+    ax.set_title(_TITLES[k], fontsize=FONT_PT, y=_TITLE_Y)
+    ax.set_ylabel(_AXIS_LABELS[k], fontsize=FONT_PT)
+    ax.set_xlabel("group", fontsize=FONT_PT)
     ax.grid(alpha=0.3)
 
 
@@ -209,10 +250,10 @@ def _breakpoints(d):
     """``breakpoints.png``: per-subject estimates by group."""
     from matplotlib.lines import Line2D
 
-    fig, axes = _figure(1, 8, (17.5, 3.8), right=1.5)
+    fig, axes = _figure(2, 4, _GRID_SIZE, right=0.0, bottom=_GRID_BOTTOM_IN)
     x, col, theta, identified = d["x"], d["colours"], d["theta"], d["identified"]
     any_prior = False
-    for k, ax in enumerate(axes[0]):
+    for k, ax in enumerate(axes.flat):
         ident = identified[:, k]
         # one artist for the bars and one for the points of each panel (cheap to draw)
         # the file's interval (profile likelihood: not always symmetric)
@@ -230,7 +271,7 @@ def _breakpoints(d):
         hs.append(Line2D([], [], color="0.35", marker="o", mfc="none", ms=4, ls="none",
                          label="not identified\n(held, or no interval)"))
     hs.append(_paper_handle("paper's value"))
-    _legend(fig, hs, title=d["legend"]["word"])
+    _legend_below(fig, hs)
     return fig
 
 
@@ -238,9 +279,9 @@ def _groups(d):
     """``groups.png``: group estimates with their intervals."""
     from matplotlib.lines import Line2D
 
-    fig, axes = _figure(1, 8, (17.5, 3.8), right=1.5)
+    fig, axes = _figure(2, 4, _GRID_SIZE, right=0.0, bottom=_GRID_BOTTOM_IN)
     no_ci = False
-    for k, ax in enumerate(axes[0]):
+    for k, ax in enumerate(axes.flat):
         gx, y, lo, hi = d["panels"][k]
         ci = np.isfinite(lo) & np.isfinite(hi)
         ax.vlines(gx[ci], lo[ci], hi[ci], colors="tab:blue", lw=1.0)
@@ -250,12 +291,12 @@ def _groups(d):
             ax.plot(gx[~ci], y[~ci], "s", ms=5, mfc="none", mec="tab:blue", zorder=3)
         _style_parameter_axis(ax, k, d["names"], d["paper"][k])
     hs = [Line2D([], [], color="tab:blue", marker="s", ms=5, ls="-", lw=1,
-                 label="group estimate,\n95% interval")]
+                 label="population mean, 95% interval")]
     if no_ci:
         hs.append(Line2D([], [], color="tab:blue", marker="s", mfc="none", ms=5, ls="none",
-                         label="no interval\n(see groups.csv)"))
+                         label="no interval (see groups.csv)"))
     hs.append(_paper_handle("paper's value"))
-    _legend(fig, hs)
+    _legend_below(fig, hs)
     return fig
 
 
@@ -264,7 +305,7 @@ def _timecourse(d):
     from matplotlib.lines import Line2D
 
     ex, unit = d["example"], d["unit"]
-    fig, axes = _figure(1, 2, (12.0, 3.9), right=1.4)
+    fig, axes = _figure(1, 2, (WIDTH_IN, 3.8), right=1.8)
     for ax, chans, title in ((axes[0, 0], [0, 1, 2, 6], "yaw"), (axes[0, 1], [3, 4, 5], "pitch")):
         for c in chans:
             joint = d["channels"][c].split("_")[0]
@@ -277,14 +318,14 @@ def _timecourse(d):
         gaze = np.nansum(ex["model"][:, chans], axis=1)
         ax.plot(ex["times"], gaze, "k:", lw=1)
         ax.set_title(f"{unit}: target {title} {ex['target'][0 if title == 'yaw' else 1]:.1f} deg",
-                     fontsize=10, y=_TITLE_Y)
-        ax.set_xlabel("time from target onset (s)")
-        ax.set_ylabel(f"{title} angle (deg)")
+                     fontsize=_TITLE_PT, y=_TITLE_Y)
+        ax.set_xlabel("time from target onset (s)", fontsize=FONT_PT)
+        ax.set_ylabel(f"{title} angle (deg)", fontsize=FONT_PT)
         ax.grid(alpha=0.3)
     hs = [Line2D([], [], color=_JOINT_COLOURS[j], marker=".", ms=6, lw=1.4, label=j)
           for j in ("eye", "head", "torso", "root")]
-    hs.append(Line2D([], [], color="0.4", marker=".", ls="none", ms=6, label="dots: measured"))
-    hs.append(Line2D([], [], color="0.4", lw=1.4, label="line: fitted model"))
+    hs.append(Line2D([], [], color="0.4", marker=".", ls="none", ms=6, label="measured"))
+    hs.append(Line2D([], [], color="0.4", lw=1.4, label="fitted model"))
     hs.append(Line2D([], [], color="k", ls=":", lw=1, label="gaze (model sum)"))
     _legend(fig, hs)
     return fig

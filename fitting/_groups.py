@@ -317,14 +317,13 @@ def report_lines(stats: GroupStats) -> list:
     if stats.subject_fit:
         out.append(stats.subject_fit)
         out.append("")
-    out.append("Each group's subjects are fitted one by one without pooling; per parameter a "
-               "random-effects model separates the within-subject error (each subject's own "
-               "standard error, *within SE*, RMS over subjects) from the between-subject "
-               "spread (*between SD*, REML, with a Q-profile 95% interval). The population "
-               "mean is the mean of the subject estimates; its 95% interval is the t "
-               "interval with n - 1 degrees of freedom, valid for small groups: with 2 "
-               "subjects t = 12.7, so the interval is wide. *between share*: "
-               "between SD^2 / (between SD^2 + within SE^2).")
+    out.append("Each group's subjects are fitted one by one without pooling. Per parameter, a "
+               "random-effects model separates two sources of spread. *within SE* is each "
+               "subject's own standard error, RMS over subjects. *between SD* is the spread "
+               "between subjects (REML, with a Q-profile 95% interval). The population mean "
+               "is the mean of the subject estimates, with a t interval on n - 1 degrees of "
+               "freedom. It is valid for small groups, and wide: with 2 subjects t = 12.7. "
+               "*between share*: between SD^2 / (between SD^2 + within SE^2).")
     failed = {g: n for g, n in stats.excluded.items() if n}
     if failed:
         out.append("")
@@ -343,10 +342,10 @@ def report_lines(stats: GroupStats) -> list:
     d = stats.differences
     if len(d):
         out.append("")
-        out.append(f"Group differences (Welch t test on the two population means, "
-                   f"Welch-Satterthwaite df; {len(d)} comparisons: at the 5% level about 1 in "
-                   "20 true nulls reads *differs* by chance, `p_holm` (Holm) controls the "
-                   "chance of any false *differs* among all of them):")
+        out.append(f"Group differences: a Welch t test on the two population means, with "
+                   f"Welch-Satterthwaite df. There are {len(d)} comparisons. At the 5% level "
+                   "about 1 in 20 true nulls reads *differs* by chance. `p_holm` (Holm) "
+                   "controls the chance of any false *differs* among them all.")
         out.append("")
         cols = ["difference", "parameter", "estimate", "95% interval", "df", "p", "p (Holm)",
                 "verdict"]

@@ -7,6 +7,7 @@ Layout of the output folder ``DIR``::
     DIR/validation.csv           parameter, paper value, fit, 95% interval, verdict
     DIR/estimates.csv            every unit and parameter with std and identified flag
     DIR/groups.csv               population mean, between-subject SD per group; differences
+    DIR/truth.csv                truth, fit, error, covered, per subject (synthetic inputs)
     DIR/report.md, DIR/figures/*.png
     DIR/calibration.json         manifest, written last
 
@@ -112,6 +113,8 @@ def _provenance(result, unit, i):
                                       "head_pitch", "torso_pitch", "root_yaw"),
                                      result.sigma_deg[i])},
              "timing_fitted": bool(result.timing is not None and unit in result.timing.ids)}
+    if extra["timing_fitted"]:
+        extra["timing_goodness_of_fit"] = result.timing.verdict(result.timing.ids.index(unit))
     extra.update(identification_extra(result, i))
     gof = result.goodness[i] if result.goodness else None
     return make_provenance(result.inputs, counts=counts,
@@ -222,6 +225,12 @@ def _write_all(result, tmp: Path, *, figures, progress, worker=None):
     atomic_write_text(tmp / "validation.csv", validation.to_csv(index=False))
     atomic_write_text(tmp / "estimates.csv", result.table().to_csv(index=False))
     files += ["validation.csv", "estimates.csv"]
+    from ._truth import truth_table
+
+    truth = truth_table(result, validation)
+    if truth is not None:
+        atomic_write_text(tmp / "truth.csv", truth.to_csv(index=False))
+        files.append("truth.csv")
     stats = getattr(result, "group_stats", None)
     gt = stats.figure_table() if stats is not None else None
     if stats is not None:
@@ -238,7 +247,8 @@ def _write_all(result, tmp: Path, *, figures, progress, worker=None):
     from ._report import report_markdown
 
     atomic_write_text(tmp / "report.md", report_markdown(result, validation, fig_names,
-                                                         group_stats=stats, files=files))
+                                                         group_stats=stats, files=files,
+                                                         truth=truth))
     files.append("report.md")
     manifest = {"format": "gazeshare.calibration", "schema_version": 1, "level": result.level,
                 "pooling": result.pooling, "units": [str(u) for u in result.ids],
@@ -246,7 +256,9 @@ def _write_all(result, tmp: Path, *, figures, progress, worker=None):
                 "failed_units": [str(u) for i, (u, _) in enumerate(targets) if failed[i]],
                 "inadequate_units": inadequate_units(result),
                 "files": files,
-                "timing": result.timing is not None, "bootstrap": int(result.bootstrap),
+                "timing": result.timing is not None,
+                "timing_not_fitted": getattr(result, "timing_note", ""),
+                "truth": truth is not None, "bootstrap": int(result.bootstrap),
                 "provenance": make_provenance(result.inputs)}
     info = result.info
     if info is not None:

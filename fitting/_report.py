@@ -132,8 +132,10 @@ def _residual_data(result):
 
 
 def _breakpoint_data(result):
+    from ._groups import _ordered_groups
+
     groups = [result.group_of.get(u, "") for u in result.ids]
-    names = list(dict.fromkeys(groups))
+    names = _ordered_groups(result, groups)  # groups.csv's order, so every figure agrees
     gi = np.array([names.index(g) for g in groups])
     colours = _colours(result)
     rng = np.random.default_rng(0)  # jitter only, fixed
@@ -236,12 +238,9 @@ def _fmt(x, digits=3):
     return f"{float(x):.{digits}g}" if abs(float(x)) < 1000 else f"{float(x):.0f}"
 
 
-def _md_table(df, columns):
-    lines = ["| " + " | ".join(columns) + " |", "|" + "---|" * len(columns)]
-    for _, row in df.iterrows():
-        lines.append("| " + " | ".join(_fmt(row[c]) if not isinstance(row[c], str) else row[c]
-                                       for c in columns) + " |")
-    return "\n".join(lines)
+def _cell(text) -> str:
+    """Text for a Markdown table cell (a bar would end the cell)."""
+    return str(text).replace("|", "\\|")
 
 
 def _quality_lines(q) -> list:
@@ -250,14 +249,15 @@ def _quality_lines(q) -> list:
         return []
     excl = q.get("exclude_flags") or []
     by = ", ".join(f"{f} {n}" for f, n in q.get("excluded_by_flag", {}).items()) or "none"
-    lines = [f"- Importer trials: {q['trials']}; used: {q['used']}; left out: {q['excluded']} "
-             f"(excluding flags: {', '.join(excl) if excl else 'none'}; trials left out "
-             f"carrying each: {by})"]
+    lines = [f"- Importer trials: {q['trials']}; used: {q['used']}; left out: {q['excluded']}. "
+             f"Excluding flags: {', '.join(excl) if excl else 'none'}. Trials left out "
+             f"carrying each: {by}."]
     kept = q.get("kept_flags", {})
     if kept:
-        lines.append("- Flags kept (used trials carrying each; they describe how far a trial "
-                     "is from the paper's protocol, not a broken measurement): "
-                     + ", ".join(f"{f} {n}" for f, n in sorted(kept.items())))
+        lines.append("- Flags kept, with the used trials carrying each: "
+                     + ", ".join(f"{f} {n}" for f, n in sorted(kept.items()))
+                     + ". They say how far a trial is from the paper's protocol, not that it "
+                     "is broken.")
     per = q.get("per_subject", {})
     if len(per) > 1:
         lines.append("- Per subject (used / trials): " + ", ".join(
@@ -289,57 +289,240 @@ def synthetic_source(result):
 
 
 def expectation(result) -> str:
-    """One sentence on what the verdicts mean for this input (report and command line)."""
+    """What the verdicts against the paper mean for this input (report and command line)."""
     src = synthetic_source(result)
     if src is not None:
-        return (f"these subjects are synthetic ({src}): each was drawn from its group's "
-                "distribution around the paper's values, with alpha and beta below the "
-                "paper's 1 on purpose, so most *differ* from the paper by design; 'differs' "
-                "compares them with the paper, not with the truth they were drawn from "
-                "(truth/cohort.csv beside a synth table).")
-    return ("'differs' compares each unit with the paper's values, which describe the "
-            "paper's own subjects; people differ in how far they move eyes, head and torso, "
-            "so a subject that differs is a finding about that subject, not an error.")
+        return (f"These subjects are synthetic ({src}). They were drawn around the paper's "
+                "values, with alpha and beta below 1 on purpose, so most *differ* from the "
+                "paper by design. Their truth is the test (see *Truth*).")
+    return ("*Differs* compares a unit with the paper's values, which describe the paper's "
+            "own subjects. People differ in how far they move eyes, head and torso, so a "
+            "unit that differs is a finding about that unit, not an error.")
+
+
+_REFERENCE = {"paper": "paper", "literature default": "literature default"}
+
+
+def _share_rows(validation):
+    return validation[validation["reference_source"] == "paper"]
+
+
+def _timing_rows(validation):
+    return validation[validation["reference_source"] != "paper"]
+
+
+def _parameter_table(rows, truth, reference) -> list:
+    """One row per parameter: the reference, median and range of the fits over the units,
+    the verdict counts, and (with truth) how many intervals cover the truth."""
+    cols = ["parameter", reference, "median fit", "range over units", "consistent", "differs",
+            "not identified"] + (["truth covered"] if truth is not None else [])
+    out = ["| " + " | ".join(cols) + " |", "|" + "---|" * len(cols)]
+    cover = {}
+    if truth is not None:
+        from ._truth import coverage
+
+        cover = {r["parameter"]: r for _, r in coverage(truth).iterrows()}
+    for p, g in rows.groupby("parameter", sort=False):
+        fit = g.loc[g["identified"].astype(bool), "fitted"].to_numpy(float)
+        counts = g["verdict"].value_counts()
+        cells = [p, _fmt(float(g["reference"].iloc[0])),
+                 _fmt(float(np.median(fit))) if fit.size else "-",
+                 f"{_fmt(float(fit.min()))} to {_fmt(float(fit.max()))}" if fit.size else "-",
+                 str(int(counts.get("consistent", 0))), str(int(counts.get("differs", 0))),
+                 str(int(counts.get("not identified", 0)))]
+        if truth is not None:
+            c = cover.get(p)
+            cells.append(f"{c['covered']} of {c['intervals']}" if c is not None else "-")
+        out.append("| " + " | ".join(cells) + " |")
+    return out
+
+
+def _shape(reason: str) -> str:
+    """A reason with its numbers taken out, so that reasons of one kind count together."""
+    import re
+
+    return re.sub(r"[-+]?\d[\d.,e+-]*", "#", reason)
+
+
+def _not_identified(validation):
+    """(count, total, the commonest reason with an example) over unit-parameter pairs."""
+    ni = validation[validation["verdict"] == "not identified"]
+    if not len(ni):
+        return 0, len(validation), ""
+    notes = ni["note"].fillna("").astype(str)
+    notes = notes.where(notes != "", "no reason recorded")
+    shapes = notes.map(_shape)
+    top = shapes.value_counts().index[0]
+    example = notes[shapes == top].iloc[0]
+    return len(ni), len(validation), example
+
+
+def _direction_lines(rows, reference_word) -> list:
+    """The parameters where most units differ from the reference, largest first."""
+    found = []
+    for p, g in rows.groupby("parameter", sort=False):
+        d = g[g["verdict"] == "differs"]
+        if len(d) * 2 <= len(g):
+            continue
+        ref = float(g["reference"].iloc[0])
+        med = float(np.median(d["fitted"].to_numpy(float)))
+        rel = abs(med - ref) / max(abs(ref), 1e-9)
+        found.append((rel, f"{p} {'lower' if med < ref else 'higher'} ({_fmt(med)} against "
+                           f"{_fmt(ref)}, {len(d)} of {len(g)})"))
+    found.sort(key=lambda x: -x[0])
+    if not found:
+        return [f"- Against the {reference_word}: no parameter differs in most units."]
+    words = [f for _, f in found]
+    lines, chunk = [], []
+    for w in words:  # a few parameters per line keeps every sentence short
+        chunk.append(w)
+        if len(chunk) == 3:
+            lines.append(chunk)
+            chunk = []
+    if chunk:
+        lines.append(chunk)
+    head = f"- Most units differ from the {reference_word} in"
+    return [f"{head if k == 0 else '- Also'}: " + "; ".join(c) + "." for k, c in
+            enumerate(lines[:2])]
+
+
+def summary_lines(result, validation, truth=None) -> list:
+    """The report's opening summary (at most 10 lines)."""
+    n = len(result.ids)
+    word = _unit_word(result)
+    info = result.info
+    levels = {"pooled": "one parameter set for all subjects", "subject": "one set per subject",
+              "group": "one set per group"}
+    src = f" from {info.source}" if info is not None else ""
+    out = [f"- Fitted: {n} {word}{'s' if n != 1 else ''}, {levels[result.level]}"
+           f"{' (partial pooling)' if result.pooling == 'partial' else ''}, "
+           f"{int(np.sum(result.n_trials))} trials{src}."]
+    if result.timing is not None:
+        tv = [result.timing.verdict(i)["verdict"] for i in range(len(result.timing.ids))]
+        out.append(f"- Timing fitted for {len(result.timing.ids)} {word}s; the transition model "
+                   f"is adequate for {tv.count('adequate')} of them.")
+    else:
+        note = getattr(result, "timing_note", "") or "not requested"
+        out.append(f"- Timing not fitted: {note}.")
+    g = [x.get("verdict") for x in (result.goodness or [])]
+    failed = int(np.sum(result.failed)) if result.failed is not None else 0
+    out.append(f"- The share model is adequate for {g.count('adequate')} of {n} {word}s"
+               + (f"; {failed} fits failed." if failed else "."))
+    out.extend(_direction_lines(_share_rows(validation), "paper"))
+    if truth is not None:
+        c = truth["covered"].dropna()
+        out.append(f"- Against the truth: {int(c.sum())} of {len(c)} 95% intervals cover it "
+                   f"({c.mean():.0%}); per parameter below, per unit in `truth.csv`.")
+    k, total, why = _not_identified(validation)
+    if k:
+        out.append(f"- Not identified: {k} of {total} {word}-parameter pairs. Commonest "
+                   f"reason: {why.split(';')[0]}.")
+    out.append(f"- {expectation(result).split('. ')[0]}.")
+    return out[:10]
+
+
+def _method_lines(result) -> list:
+    """How the data were read and fitted (short sentences, one topic per bullet)."""
+    info = result.info
+    out = []
+    if info is not None:
+        out.append(f"- Input: {info.source} ({info.kind}).")
+        out.append(_joints_line(info))
+        if info.dropped_rows:
+            out.append(f"- Rows left out (no finite target or measured angle): "
+                       f"{info.dropped_rows}.")
+        if info.share_table:
+            out.append(f"- Share fit from: {info.share_table}.")
+        if info.kind == "recordings":
+            out.append("- Settled pose of a recorded trial: the median of its last 0.3 s. "
+                       "A trial is kept when every channel's slope there is below 10 deg/s. "
+                       f"Trials still moving at their end, left out: {info.unsettled_trials}.")
+        out.extend(_quality_lines(info.quality))
+        from ._starts import report_lines as _start_lines
+
+        out.extend(_start_lines(info.starts))
+        if result.timing is not None:
+            out.append(f"- Timing fit from: {info.timing_table or 'the recording table'}.")
+    for note in result.notes:
+        out.append(f"- Note: {note}.")
+    n_bad = int((~result.converged).sum())
+    out.append("- Solver: Levenberg-Marquardt (optimistix.least_squares, our damping and "
+               "stopping rule) on the smooth share model, annealed over "
+               f"{', '.join(f'{t:g}' for t in result.options.temperatures_deg)} deg. "
+               f"It is polished on the exact piecewise model, {result.options.loss} loss. "
+               f"Units not converged: {n_bad}.")
+    if result.bootstrap:
+        unc = f"parametric bootstrap, {result.bootstrap} refits, percentile intervals"
+    elif getattr(result, "profile", None) is not None:
+        unc = "95% profile-likelihood intervals (robust likelihood ratio against Student's t)"
+    else:
+        unc = "Gauss-Newton covariance at the optimum, against Student's t"
+    out.append(f"- Uncertainty: {unc}. Intervals are widened by what the held parameters "
+               "leave uncertain.")
+    out.append("- *Not identified*: the unit's own data do not constrain the parameter. It is "
+               "held in the solve at its prior, or at its posterior mean where the data "
+               "resolve it, and gets no interval.")
+    return out
+
+
+def _joints_line(info) -> str:
+    """The measured joints, said per axis where only one is measured."""
+    parts = []
+    for j in info.joints:
+        axes = info.axes.get(j, ()) if isinstance(info.axes, dict) else ()
+        parts.append(j if not axes or len(axes) > 1 else f"{j} ({axes[0]} only)")
+    line = f"- Measured joints: {', '.join(parts) if parts else 'none'}"
+    line += "; root yaw measured." if info.has_root else "."
+    missing = missing_joint_columns(info)
+    if missing:
+        line += f" Missing: {', '.join(missing)}."
+    return line
+
+
+def missing_joint_columns(info) -> list:
+    """The angle columns of measured joints that a table lacks where another joint has that
+    axis (a head with pitch but no yaw beside an eye with both): the CLI warns once on these.
+    A joint with no column at all (no torso, no eye tracker) is a design the notes explain."""
+    axes = info.axes if isinstance(info.axes, dict) else {}
+    union = {a for j in info.joints for a in axes.get(j, ())}
+    return [f"{j}_{a}_deg" for j in info.joints for a in ("yaw", "pitch")
+            if a in union and a not in axes.get(j, ())]
 
 
 def _model_check_lines(result) -> list:
-    """The goodness-of-fit verdicts, failed fits and why parameters are not identified."""
-    out = ["", "## Does the paper's model describe the data?"]
-    out.append("Each unit's residuals from the fitted exact model are compared, channel by "
-               "channel, with those of a flexible share curve (isotonic or single-peaked share "
-               "against |target|, cross-validated); *inadequate* means the model leaves more "
-               "than measurement noise (docs/calibration.md).")
+    """The goodness-of-fit verdicts of the share model and, if fitted, the timing model."""
+    out = ["", "## Does the model describe the data?"]
+    out.append("Share model: each unit's residuals are compared with those of a flexible share "
+               "curve (isotonic or single-peaked, cross-validated). *Inadequate* means the "
+               "model leaves more than measurement noise.")
+    timing = result.timing
+    if timing is not None:
+        out.append("Timing model: each channel's residual while the joints move is compared "
+                   "with its residual while they are still. *Inadequate* means more than twice "
+                   "the still noise, and above 0.5 deg.")
     out.append("")
     failed = result.failed if result.failed is not None else np.zeros(len(result.ids), bool)
-    out.append("| unit | verdict | model residual (deg) | flexible-curve residual (deg) | "
-               "reason |")
-    out.append("|---|---|---|---|---|")
+    cols = ["unit", "share model", "model residual (deg)", "flexible-curve residual (deg)",
+            "reason"] + (["timing model", "timing reason"] if timing is not None else [])
+    out.append("| " + " | ".join(cols) + " |")
+    out.append("|" + "---|" * len(cols))
     for i, u in enumerate(result.ids):
         g = result.goodness[i] if result.goodness else {}
         verdict = "FIT FAILED" if failed[i] else g.get("verdict", "-")
         if verdict == "inadequate":
             verdict = "**inadequate**"
-        out.append(f"| {u} | {verdict} | {_fmt(g.get('residual_scale_deg'))} | "
-                   f"{_fmt(g.get('noise_deg'))} | {g.get('reason', '')} |")
+        cells = [str(u), verdict, _fmt(g.get("residual_scale_deg")), _fmt(g.get("noise_deg")),
+                 _cell(g.get("reason", ""))]
+        if timing is not None:
+            tv = (timing.verdict(timing.ids.index(u)) if u in timing.ids
+                  else {"verdict": "-", "reason": ""})
+            v = tv["verdict"]
+            cells += ["**inadequate**" if v == "inadequate" else v, _cell(tv["reason"])]
+        out.append("| " + " | ".join(cells) + " |")
     if failed.any():
         out.append("")
         out.append("Failed fits (no parameter file written): "
                    + ", ".join(str(u) for u, f in zip(result.ids, failed) if f))
-    if result.reasons is not None:
-        rows = [(u, PARAM_LABELS[k], result.reasons[i, k])
-                for i, u in enumerate(result.ids) for k in range(len(PARAM_LABELS))
-                if not result.identified[i, k] and result.reasons[i, k]]
-        if rows:
-            out.append("")
-            out.append("Not identified by the unit's own data (held in the solve, at the prior "
-                       "or its posterior mean, unless the data reject that; no interval):")
-            out.append("")
-            out.append("| unit | parameter | reason |")
-            out.append("|---|---|---|")
-            for u, p, why in rows[:200]:
-                out.append(f"| {u} | {p} | {why} |")
-            if len(rows) > 200:
-                out.append(f"\n({len(rows) - 200} more in validation.csv, column note)")
     if result.out_of_range is not None and result.out_of_range.any():
         out.append("")
         out.append("Estimates outside the plausible human range (reported as fitted, "
@@ -350,138 +533,102 @@ def _model_check_lines(result) -> list:
     return out
 
 
-def report_markdown(result, validation, figures, *, group_stats=None, files=()) -> str:
-    """The report text (Markdown); ``figures`` are names under ``figures/``."""
-    info = result.info
-    out = ["# gazeshare calibration report", ""]
-    levels = {"pooled": "one parameter set for all subjects (pooled)",
-              "subject": "one parameter set per subject", "group": "one parameter set per group"}
-    out.append(f"- Level: {levels[result.level]}"
-               + (", partial pooling toward each group" if result.pooling == "partial" else ""))
-    out.append(f"- Units: {len(result.ids)}; trials used: {int(np.sum(result.n_trials))}")
-    if info is not None:
-        out.append(f"- Input: {info.source} ({info.kind}); measured joints: "
-                   f"{', '.join(info.joints)}" + ("; root yaw measured" if info.has_root else ""))
-        if info.dropped_rows:
-            out.append(f"- Rows without finite target or any measured angle, left out: "
-                       f"{info.dropped_rows}")
-        if info.share_table:
-            out.append(f"- Share fit from: {info.share_table}")
-        if info.kind == "recordings":
-            out.append("- Settled pose of each recorded trial: median of its last 0.3 s, "
-                       "accepted when the median-based slope of every channel is below 10 "
-                       f"deg/s; trials still moving at their end, left out: "
-                       f"{info.unsettled_trials}")
-        out.extend(_quality_lines(info.quality))
-        from ._starts import report_lines as _start_lines
+def _reason_lines(validation) -> list:
+    """Why parameters are not identified: one row per parameter and kind of reason."""
+    ni = validation[validation["verdict"] == "not identified"]
+    if not len(ni):
+        return []
+    out = ["", "## Not identified", "Held in the solve, with no interval. "
+           "Per unit in `validation.csv`, column `note`.", "",
+           "| parameter | units | reason (first unit) |", "|---|---|---|"]
+    notes = ni["note"].fillna("").astype(str).where(lambda x: x != "", "no reason recorded")
+    for (p, _), g in ni.assign(note=notes, shape=notes.map(_shape)).groupby(
+            ["parameter", "shape"], sort=False):
+        out.append(f"| {p} | {len(g)} | {_cell(g['note'].iloc[0])} |")
+    return out
 
-        out.extend(_start_lines(info.starts))
-        if result.timing is not None:
-            out.append(f"- Timing fit from: {info.timing_table or 'the recording table'}")
-        elif info.timing_table:
-            out.append("- Timing: not fitted (pass --timing to fit it from "
-                       f"{info.timing_table})")
-    for note in result.notes:
-        out.append(f"- Note: {note}")
-    n_bad = int((~result.converged).sum())
-    method = "Levenberg-Marquardt (optimistix.least_squares with our damping and stopping rule)"
-    out.append(f"- Solver: {method} on the smooth share model, annealed "
-               f"over {', '.join(f'{t:g}' for t in result.options.temperatures_deg)} deg, "
-               "then polished on the exact piecewise model (the reported optimum), "
-               f"{result.options.loss} loss; units not converged (a Gauss-Newton step would still "
-               f"lower the whitened loss by more than 0.01): {n_bad}")
-    if result.bootstrap:
-        unc = f"parametric bootstrap ({result.bootstrap} refits, percentile intervals)"
-    elif getattr(result, "profile", None) is not None:
-        unc = ("95% profile-likelihood intervals (each parameter fixed on a grid, the others "
-               "refitted; the robust likelihood ratio's signed root against Student's t with "
-               "the degrees of freedom of the noise estimates behind it), widened by what the "
-               "held parameters leave uncertain")
-    else:
-        unc = ("Gauss-Newton covariance at the optimum (Student's t with the degrees of "
-               "freedom of the noise estimates behind it), widened by what the held "
-               "parameters leave uncertain")
-    out.append(f"- Uncertainty: {unc}; a parameter this unit's data do not constrain is "
-               "marked *not identified* (with the reason) and held in the solve: at the prior "
-               "(the paper's value, or the group's under partial pooling), or where this "
-               "unit's data resolve it, at its posterior mean given them and that prior; one "
-               "whose value rests on held parameters more than on the data keeps its fitted "
-               "value, flagged, without an interval")
-    out.extend(_model_check_lines(result))
+
+def _truth_lines(truth) -> list:
+    from ._truth import coverage
+
+    out = ["", "## Truth", "The input carries its truth, so each fit is compared with it. "
+           "A 95% interval should cover the truth in about 95% of cases.", "",
+           "| parameter | units | intervals | cover the truth | coverage | median abs error |",
+           "|---|---|---|---|---|---|"]
+    for _, r in coverage(truth).iterrows():
+        out.append(f"| {r['parameter']} | {r['units']} | {r['intervals']} | {r['covered']} | "
+                   f"{_fmt(r['coverage'], 2)} | {_fmt(r['median_abs_error'])} |")
     out.append("")
-    out.append("## Verdicts")
-    counts = validation.groupby(["parameter", "verdict"]).size().unstack(fill_value=0)
-    cols = [c for c in ("consistent", "differs", "not identified") if c in counts.columns]
-    out.append("Units per parameter whose 95% interval contains the paper's value "
-               "(*consistent*), excludes it (*differs*), or that cannot be estimated:")
-    out.append("")
-    out.append(f"What to expect: {expectation(result)}")
-    out.append("")
-    out.append("| parameter | " + " | ".join(cols) + " |")
-    out.append("|---|" + "---|" * len(cols))
-    for p, row in counts.iterrows():
-        out.append(f"| {p} | " + " | ".join(str(int(row[c])) for c in cols) + " |")
-    out.append("")
-    out.append("## Share curves (paper fig. 5/6)")
-    out.append("Dots: measured settled angles (channel offsets removed), one colour per "
-               f"{_unit_word(result)} (the {len(_UNIT_COLOURS)} with most trials; the others "
-               "grey); lines: their fitted curves in the same colour; black dashed: the "
-               "paper's model.")
+    out.append("Per unit and parameter: `truth.csv` (truth, fit, error, interval, covered).")
+    return out
+
+
+def _timing_lines(result, figures) -> list:
+    out = ["", "## Timing (transition model, sec. 3.3)",
+           "Fitted on whole time series, with each trial's onset as a nuisance parameter. "
+           "The paper gives no timing numbers: the reference values are literature defaults "
+           "(`TransitionParams`)."]
+    if "timecourse.png" in figures:
+        out += ["", "![timecourse](figures/timecourse.png)",
+                "Dots: measured; lines: the fitted model; dotted: the model's gaze."]
+    return out
+
+
+def report_markdown(result, validation, figures, *, group_stats=None, files=(),
+                    truth=None) -> str:
+    """The report text (Markdown); ``figures`` are names under ``figures/``."""
+    out = ["# gazeshare calibration report", "", "## Summary", ""]
+    out += summary_lines(result, validation, truth)
+    out += ["", "## Parameters",
+            "Median and range of the identified fits over the units, with verdict counts. "
+            "The full per-unit table is `validation.csv`.", ""]
+    out += _parameter_table(_share_rows(validation), truth, "paper")
+    timing_rows = _timing_rows(validation)
+    if len(timing_rows):
+        out += [""]
+        out += _parameter_table(timing_rows, truth, "literature default")
+    out += ["", f"What to expect: {expectation(result)}"]
+    if truth is not None:
+        out += _truth_lines(truth)
+    out += ["", "## Input and method"]
+    out += _method_lines(result)
+    out += _model_check_lines(result)
+    out += _reason_lines(validation)
+    out += ["", "## Share curves (paper fig. 5/6)",
+            f"Dots: measured settled angles, channel offsets removed, one colour per "
+            f"{_unit_word(result)} (the {len(_UNIT_COLOURS)} with most trials; the others "
+            "grey). Lines: their fitted curves. Black dashed: the paper's model."]
     for name in ("share_yaw.png", "share_pitch.png"):
         if name in figures:
             out.append(f"![{name}](figures/{name})")
-    out.append("")
-    out.append("## Residuals")
+    out += ["", "## Residuals"]
     rms = ", ".join(f"{u}: {r:.2f}" for u, r in list(zip(result.ids, result.rms_deg))[:12])
     out.append(f"RMS residual (deg): {rms}" + (" ..." if len(result.ids) > 12 else ""))
-    out.append("")
-    out.append("Estimated noise per channel (deg, first units): ")
-    out.append("")
+    out += ["", "Estimated noise per channel (deg, first units):", ""]
     out.append("| unit | " + " | ".join(c.replace("_deg", "") for c in CHANNELS) + " |")
     out.append("|---|" + "---|" * len(CHANNELS))
     for i, u in enumerate(result.ids[:12]):
         out.append(f"| {u} | " + " | ".join(
             _fmt(s) if result.units.valid[i, :, k].any() else "-"
             for k, s in enumerate(result.sigma_deg[i])) + " |")
-    out.append("")
-    out.append("![residuals](figures/residuals.png)")
+    if "residuals.png" in figures:
+        out += ["", "![residuals](figures/residuals.png)"]
     if "breakpoints.png" in figures:
-        out.append("")
-        out.append("## Per-subject parameters")
-        out.append("Each point a subject (95% interval bars, colours as above), grouped; "
-                   "open circles: not identified (held at the prior, or fitted without an "
-                   "interval); black dashed: the paper.")
-        out.append("![breakpoints](figures/breakpoints.png)")
+        out += ["", "## Per-subject parameters",
+                "Each point a subject with its 95% interval, colours as above, grouped. Open "
+                "circles: not identified. Black dashed: the paper.",
+                "![breakpoints](figures/breakpoints.png)"]
     if group_stats is not None:
         from ._groups import report_lines
 
         out.append("")
         out.extend(report_lines(group_stats))
         if "groups.png" in figures:
-            out.append("")
-            out.append("![groups](figures/groups.png)")
+            out += ["", "![groups](figures/groups.png)"]
     if result.timing is not None:
-        out.append("")
-        out.append("## Timing (transition model, sec. 3.3)")
-        out.append("Fitted on whole time series with the trial onsets as nuisance parameters; "
-                   "compared with the literature defaults (the paper gives none).")
-        if "timecourse.png" in figures:
-            out.append("")
-            out.append("![timecourse](figures/timecourse.png)")
-            out.append("Dots: measured; lines: the fitted model; dotted: model gaze.")
-    out.append("")
-    out.append("## Validation table")
-    out.append("Also as `validation.csv`.")
-    out.append("")
-    show = validation if len(validation) <= 400 else validation.head(400)
-    out.append(_md_table(show, ["unit", "parameter", "paper", "fitted", "ci95_low", "ci95_high",
-                                "verdict"]))
-    if len(validation) > 400:
-        out.append(f"\n({len(validation) - 400} more rows in validation.csv)")
+        out += _timing_lines(result, figures)
     if files:
-        out.append("")
-        out.append("## Files")
-        for f in files:
-            out.append(f"- `{f}`")
+        out += ["", "## Files"]
+        out += [f"- `{f}`" for f in files]
     out.append("")
     return "\n".join(out)

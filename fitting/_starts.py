@@ -127,18 +127,17 @@ def report_lines(summary) -> list:
     by = ", ".join(f"{r.replace('_', ' ')} {n}" for r, n in
                    summary["left_out_by_reason"].items())
     if summary["all_starts"]:
-        line = (f"- Start position: all {summary['trials']} trials kept (--all-starts); "
-                f"{summary['off_rest']} of them start away from rest (eye beyond {d:g} deg "
-                "of centre, head beyond {d:g} deg of the torso, or the body moving), where "
-                "the paper's model may not describe the split (Freedman & Sparks 1997)")
-        line = line.replace("{d:g}", f"{d:g}")
+        line = (f"- Start position: all {summary['trials']} trials kept (--all-starts). "
+                f"{summary['off_rest']} of them start away from rest: eye beyond {d:g} deg "
+                f"of centre, head beyond {d:g} deg of the torso, or the body moving. There "
+                "the paper's model may not describe the split (Freedman & Sparks 1997).")
     else:
-        line = (f"- Start position: only trials starting near rest are fitted (eye within "
-                f"{d:g} deg of centre, head within {d:g} deg of the torso, body not moving; "
-                f"Freedman & Sparks 1997: the initial eye position changes the eye/head "
-                f"split); trials: {summary['trials']}, used: {summary['used']}, left out: "
-                f"{summary['left_out']} ({by}); --all-starts keeps them, --max-start-deg "
-                "sets the threshold")
+        line = (f"- Start position: only trials starting near rest are fitted: eye within "
+                f"{d:g} deg of centre, head within {d:g} deg of the torso, body not moving. "
+                f"The initial eye position changes the eye/head split (Freedman & Sparks "
+                f"1997). Trials: {summary['trials']}, used: {summary['used']}, left out: "
+                f"{summary['left_out']} ({by}). --all-starts keeps them; --max-start-deg "
+                "sets the threshold.")
     lines = [line]
     if summary["unknown_start"]:
         lines.append(f"- Trials with no recorded start (not checked): "

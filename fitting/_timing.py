@@ -84,6 +84,8 @@ class TimingResult:
     n_trials: np.ndarray
     converged: np.ndarray
     example: dict  # unit -> dict(times, measured (T, 7), model (T, 7), target) for the report
+    reasons: np.ndarray | None = None  # (U, N_TIMING) why a field is not identified, or ""
+    goodness: list | None = None  # per unit: {"verdict", "reason", "channels": {...}}
 
     def transition_params(self, unit) -> TransitionParams:
         i = self.ids.index(unit)
@@ -121,20 +123,147 @@ class TimingResult:
             "identified": ok}
         return out
 
+    def reason(self, i, k) -> str:
+        """Why timing field ``k`` of unit ``i`` is not identified ("" when it is)."""
+        if self.identified[i, k]:
+            return ""
+        return str(self.reasons[i, k]) if self.reasons is not None else ""
+
+    def verdict(self, i) -> dict:
+        """The timing fit's goodness of fit for unit ``i`` (see :func:`_goodness`)."""
+        if self.goodness is None or i >= len(self.goodness):
+            return {"verdict": "", "reason": ""}
+        return self.goodness[i]
+
     def validation_rows(self, unit, group) -> list:
+        """One row per timing field and ``t0_s``, compared with the literature defaults of
+        :class:`TransitionParams` (the paper gives no timing numbers)."""
         i = self.ids.index(unit)
         base = TransitionParams()
+        model_fit = self.verdict(i)["verdict"]
         rows = []
         for k, f in enumerate(TIMING_FIELDS):
             ok = bool(self.identified[i, k])
             lo, hi = float(self.ci_low[i, k]), float(self.ci_high[i, k])
             ref = float(getattr(base, f))
-            verdict = _verdict(ok, ref, lo, hi)
-            rows.append({"unit": unit, "group": group, "parameter": f, "paper": ref,
-                         "fitted": float(self.values[i, k]), "ci95_low": lo, "ci95_high": hi,
-                         "std": float(self.std[i, k]), "identified": ok, "verdict": verdict,
-                         "n_trials": int(self.n_trials[i])})
+            rows.append(_row(unit, group, f, ref, float(self.values[i, k]), lo, hi,
+                             float(self.std[i, k]), ok, int(self.n_trials[i]), model_fit,
+                             self.reason(i, k)))
+        unc = self.uncertainty(unit)["transition.t0_s"]
+        ok = unc["identified"]
+        rows.append(_row(unit, group, "t0_s", float(base.t0_s),
+                         float(self.t0_s[i]) if ok else float(base.t0_s), unc["ci95_low"],
+                         unc["ci95_high"], unc["std"], ok, int(self.n_trials[i]), model_fit,
+                         "" if ok else "no onset estimate within the model's T_0 range"))
         return rows
+
+
+LITERATURE_DEFAULT = "literature default"
+"""What a timing row's reference value is (the paper gives no timing numbers)."""
+
+
+def _row(unit, group, name, ref, value, lo, hi, std, ok, n, model_fit, note):
+    return {"unit": unit, "group": group, "parameter": name, "reference": ref,
+            "reference_source": LITERATURE_DEFAULT, "fitted": value, "ci95_low": lo,
+            "ci95_high": hi, "std": std, "identified": ok,
+            "verdict": _verdict(ok, ref, lo, hi), "n_trials": n, "model_fit": model_fit,
+            "note": note}
+
+
+_ROOT_MARGIN_DEG = 5.0
+_MIN_BEYOND = 3
+"""A root (torso, eye-range) timing field is fitted when at least this many of the trials
+used go beyond its breakpoint by the margin: the joint moves only there."""
+
+
+def _select_trials(amp, m, root_from_deg):
+    """Indices of at most ``m`` trials spread over the amplitudes ``amp``, with every trial
+    beyond ``root_from_deg`` (where the root turns) kept first, up to a quarter of ``m``
+    (at least :data:`_MIN_BEYOND`): spread evenly, the few shifts beyond b4 were mostly
+    left out, and the root's timing could never be fitted."""
+    order = np.argsort(amp, kind="stable")
+    beyond = order[amp[order] > root_from_deg]
+    k = min(beyond.size, max(_MIN_BEYOND, m // 4), m)
+    keep = beyond[np.unique(np.linspace(0, beyond.size - 1, k).round().astype(int))] \
+        if k else beyond[:0]
+    rest = np.setdiff1d(order, keep, assume_unique=True)
+    rest = rest[np.argsort(amp[rest], kind="stable")]
+    n = min(m - keep.size, rest.size)
+    spread = rest[np.unique(np.linspace(0, rest.size - 1, n).round().astype(int))] \
+        if n > 0 else rest[:0]
+    out = np.concatenate([spread, keep])
+    return out[np.argsort(amp[out], kind="stable")]
+
+
+def _reasons(free, eye_any, torso_any, root_any, big, theta, has):
+    """(U, N_TIMING) why each field is held at its literature default, "" where it is fitted."""
+    out = np.full(free[:, :N_TIMING].shape, "", dtype=object)
+    n_used = has.sum(axis=1)
+    eye_max = TransitionParams().eye_max_deg
+    for i in range(out.shape[0]):
+        def beyond(limit, what):
+            n = int((big[i] > limit).sum())
+            return (f"{n} of the {int(n_used[i])} trials used go beyond {what} "
+                    f"({limit:.0f} deg); {_MIN_BEYOND} are needed")
+        for k in (0, 2, 8):
+            out[i, k] = "" if eye_any[i] else "no eye columns"
+        out[i, 1] = ("no eye columns" if not eye_any[i]
+                     else beyond(eye_max + 10, "the eye's range + 10 deg"))
+        for k in (5, 6, 7):
+            out[i, k] = ("no torso columns" if not torso_any[i]
+                         else beyond(float(theta[i, 2]) + 10, "b3 + 10 deg"))
+        for k in (9, 10, 11):
+            out[i, k] = ("no root_yaw column" if not root_any[i]
+                         else beyond(float(theta[i, 3]) + _ROOT_MARGIN_DEG,
+                                     f"b4 + {_ROOT_MARGIN_DEG:g} deg"))
+    return np.where(free[:, :N_TIMING], "", out)
+
+
+_GOF_RATIO = 2.0
+_GOF_FLOOR_DEG = 0.5
+
+
+def _goodness(resid, times, onset, w_obs):
+    """Per unit: does the transition model describe the movement? Each channel's robust
+    residual scale while the joints move (from the eye onset to 0.3 s before the trial's
+    end) against the same channel's scale while they are still (before the onset, and the
+    last 0.3 s), which is the tracker's own noise. *inadequate*: a channel's moving scale
+    is above twice its still scale and above 0.5 deg (a lag or a wrong duration shows
+    there, not in the settled pose)."""
+    names = ("eye_yaw", "head_yaw", "torso_yaw", "eye_pitch", "head_pitch", "torso_pitch",
+             "root_yaw")
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)  # padded trial slots: no sample
+        end = np.nanmax(np.where(w_obs.any(-1), times, np.nan), axis=-1, keepdims=True)
+    moving = (times >= onset[..., None]) & (times < end - 0.3)
+    still = (times < np.minimum(onset[..., None], 0.0)) | (times >= end - 0.3)
+    out = []
+    for i in range(resid.shape[0]):
+        channels, worst = {}, None
+        for c, name in enumerate(names):
+            r = resid[i, ..., c]
+            mv = r[moving[i] & w_obs[i, ..., c]]
+            st = r[still[i] & w_obs[i, ..., c]]
+            mv, st = mv[np.isfinite(mv)], st[np.isfinite(st)]
+            if mv.size < 10 or st.size < 10:
+                continue
+            s_mv = 1.4826 * float(np.median(np.abs(mv - np.median(mv))))
+            s_st = 1.4826 * float(np.median(np.abs(st - np.median(st))))
+            ratio = s_mv / max(s_st, 1e-6)
+            channels[name] = {"moving_deg": round(s_mv, 4), "still_deg": round(s_st, 4)}
+            if s_mv > _GOF_FLOOR_DEG and ratio > _GOF_RATIO and (
+                    worst is None or ratio > worst[1]):
+                worst = (name, ratio, s_mv, s_st)
+        if not channels:
+            out.append({"verdict": "not checked", "reason": "too few samples", "channels": {}})
+        elif worst is None:
+            out.append({"verdict": "adequate", "reason": "", "channels": channels})
+        else:
+            name, ratio, s_mv, s_st = worst
+            out.append({"verdict": "inadequate", "channels": channels,
+                        "reason": f"{name.replace('_', ' ')}: {s_mv:.2f} deg left while moving "
+                                  f"against {s_st:.2f} deg still ({ratio:.1f}x)"})
+    return out
 
 
 def _values_from_raw(raw):
@@ -248,8 +377,10 @@ def _onsets(times, eye, head, valid_eye, threshold):
     """(M,) eye onset per trial (NaN when not found); eye/head (M, T, 2) baseline-free."""
     src = np.where(valid_eye[:, None, None], eye, head)
     disp = np.sqrt(np.nansum(src ** 2, axis=-1))
-    final = np.nanmedian(np.where(times >= np.nanmax(times, axis=1, keepdims=True) - 0.3,
-                                  disp, np.nan), axis=1)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)  # a trial with no sample at its end
+        final = np.nanmedian(np.where(times >= np.nanmax(times, axis=1, keepdims=True) - 0.3,
+                                      disp, np.nan), axis=1)
     thr = np.maximum(threshold, 0.2 * np.nan_to_num(final))[:, None]
     above = (disp > thr) & (times >= 0)
     both = above[:, :-1] & above[:, 1:]
@@ -312,13 +443,12 @@ def fit_timing(share_result, recordings: pd.DataFrame | None = None, *,
     u = len(ids)
     m = opts.max_trials
     sel = np.full((u, m), -1)
+    theta = share_result.theta
     for i, unit in enumerate(ids):
         idx = np.flatnonzero((tr_unit == unit) & np.isfinite(onset))
         if idx.size:
-            idx = idx[np.argsort(np.abs(yaw_t[idx]), kind="stable")]
-            take = idx[np.unique(np.linspace(0, idx.size - 1, min(m, idx.size)).round()
-                                 .astype(int))]
-            sel[i, :take.size] = take
+            take = _select_trials(np.abs(yaw_t[idx]), m, float(theta[i, 3]) + _ROOT_MARGIN_DEG)
+            sel[i, :take.size] = idx[take]
     has = sel >= 0
     if not has.any():
         raise InputError("timing calibration: no trial has a detectable movement onset")
@@ -329,15 +459,16 @@ def fit_timing(share_result, recordings: pd.DataFrame | None = None, *,
     eye_any = w_obs[..., [0, 3]].any(axis=(1, 2, 3))
     torso_any = w_obs[..., [2, 5]].any(axis=(1, 2, 3))
     big = (np.abs(yaw_t[s]) * has)
-    theta = share_result.theta
     free = np.ones((u, N_TIMING + m), dtype=bool)
     free[:, 0] = eye_any
-    free[:, 1] = eye_any & ((big > TransitionParams().eye_max_deg + 10).sum(1) >= 3)
+    free[:, 1] = eye_any & ((big > TransitionParams().eye_max_deg + 10).sum(1) >= _MIN_BEYOND)
     free[:, 2] = eye_any
-    free[:, 5:8] = (torso_any & ((big > theta[:, 2:3] + 10).sum(1) >= 3))[:, None]
+    free[:, 5:8] = (torso_any & ((big > theta[:, 2:3] + 10).sum(1) >= _MIN_BEYOND))[:, None]
     free[:, 8] = eye_any
     root_any = w_obs[..., 6].any(axis=(1, 2))
-    free[:, 9:12] = (root_any & ((big > theta[:, 3:4] + 5).sum(1) >= 3))[:, None]
+    free[:, 9:12] = (root_any & ((big > theta[:, 3:4] + _ROOT_MARGIN_DEG).sum(1)
+                                 >= _MIN_BEYOND))[:, None]
+    reasons = _reasons(free, eye_any, torso_any, root_any, big, theta, has)
     base_vals = np.array([getattr(TransitionParams(), f) for f in TIMING_FIELDS])
     free[:, N_TIMING:] = has
     raw0 = np.concatenate([np.tile(_raw_from_values(base_vals), (u, 1)), np.zeros((u, m))], 1)
@@ -354,7 +485,8 @@ def fit_timing(share_result, recordings: pd.DataFrame | None = None, *,
         out = {k: np.asarray(v) for k, v in solve(jnp.asarray(raw0), data).items()}
         resid = _timing_pred(out, data_np, theta, free, opts) - data_np[5]
         resid = np.where(w_obs, resid, np.nan)
-        with np.errstate(all="ignore"):
+        with np.errstate(all="ignore"), warnings.catch_warnings():
+            warnings.simplefilter("ignore", RuntimeWarning)  # a channel with no sample
             mad = 1.4826 * np.nanmedian(np.abs(resid), axis=(1, 2))
         sig = np.where(np.isfinite(mad), np.maximum(mad, 0.05), 1.0)
         inv_sigma = 1.0 / sig
@@ -379,6 +511,10 @@ def fit_timing(share_result, recordings: pd.DataFrame | None = None, *,
     values = out["values"]
     std_v = std[:, :N_TIMING]
     ident = free[:, :N_TIMING] & np.isfinite(std_v) & (std_v <= _IDENT_REL_STD * np.abs(values))
+    for i, k in zip(*np.nonzero(free[:, :N_TIMING] & ~ident)):
+        reasons[i, k] = (f"the data do not pin it: standard error {std_v[i, k]:.3g} is above "
+                         f"half the fitted {values[i, k]:.3g}" if np.isfinite(std_v[i, k])
+                         else "the data do not pin it: no curvature at the optimum")
     values = np.where(ident, values, base_vals)
     std_v = np.where(ident, std_v, np.nan)
     lo = np.maximum(values - 1.96 * std_v, 0.0)
@@ -405,10 +541,13 @@ def fit_timing(share_result, recordings: pd.DataFrame | None = None, *,
                                  measured=np.where(w_obs[i, j], data_np[5][i, j], np.nan)[keep],
                                  model=pred[i, j][keep], target=(float(data_np[1][i, j]),
                                                                  float(data_np[2][i, j])))
+    goodness = _goodness(resid, data_np[0], np.where(has, data_np[4] + out["shift"], np.nan),
+                         w_obs)
     return TimingResult(ids=ids, values=values, std=std_v, ci_low=lo, ci_high=hi,
                         identified=ident, t0_s=t0, t0_std=t0_std,
-                        onset_s=np.where(has, data_np[4] + out["shift"], np.nan), rms_deg=rms, n_trials=n_used,
-                        converged=np.asarray(out["converged"], bool), example=example)
+                        onset_s=np.where(has, data_np[4] + out["shift"], np.nan), rms_deg=rms,
+                        n_trials=n_used, converged=np.asarray(out["converged"], bool),
+                        example=example, reasons=reasons, goodness=goodness)
 
 
 def _trimmed_mean(x, cut=0.1):

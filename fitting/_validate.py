@@ -1,11 +1,13 @@
 """Validation against the paper: one row per unit and fitted parameter.
 
-Verdicts: ``consistent`` (the paper's value lies in the fitted 95% interval),
+Verdicts: ``consistent`` (the reference value lies in the fitted 95% interval),
 ``differs`` (it does not), ``not identified`` (this unit's data do not constrain the
 parameter; ``note`` says why), ``fit failed``. ``model_fit`` is the unit's
-goodness-of-fit verdict (``adequate``/``inadequate``/``failed``). Timing parameters, when fitted,
-are compared with the literature defaults of
-:class:`gazeshare.model.TransitionParams` (the paper gives no numbers).
+goodness-of-fit verdict (``adequate``/``inadequate``/``failed``): the share model's for the
+share parameters, the transition model's for the timing ones. ``reference`` is the value
+compared with and ``reference_source`` says what it is: ``paper`` for the share parameters,
+``literature default`` for the timing ones (the defaults of
+:class:`gazeshare.model.TransitionParams`; the paper gives no timing numbers).
 """
 
 from __future__ import annotations
@@ -16,8 +18,9 @@ import pandas as pd
 from ._share_fit import PARAM_LABELS
 from ._solver import PAPER_THETA
 
-VALIDATION_COLUMNS = ("unit", "group", "parameter", "paper", "fitted", "ci95_low", "ci95_high",
-                      "std", "identified", "verdict", "n_trials", "model_fit", "note")
+VALIDATION_COLUMNS = ("unit", "group", "parameter", "reference", "reference_source", "fitted",
+                      "ci95_low", "ci95_high", "std", "identified", "verdict", "n_trials",
+                      "model_fit", "note")
 
 
 def _verdict(ident, ref, lo, hi):
@@ -49,7 +52,8 @@ def validate_against_paper(result) -> pd.DataFrame:
             if out_of_range is not None and out_of_range[i, k]:
                 note.append("outside the human range")
             rows.append({
-                "unit": unit, "group": group, "parameter": name, "paper": float(PAPER_THETA[k]),
+                "unit": unit, "group": group, "parameter": name,
+                "reference": float(PAPER_THETA[k]), "reference_source": "paper",
                 "fitted": float(result.theta[i, k]), "ci95_low": lo, "ci95_high": hi,
                 "std": float(result.std[i, k]), "identified": ident,
                 "verdict": ("fit failed" if unit_failed
@@ -58,6 +62,5 @@ def validate_against_paper(result) -> pd.DataFrame:
                 "note": "; ".join(note)})
         timing = getattr(result, "timing", None)
         if timing is not None and unit in timing.ids:
-            rows.extend(dict(r, model_fit=model_fit, note="")
-                        for r in timing.validation_rows(unit, group))
+            rows.extend(timing.validation_rows(unit, group))
     return pd.DataFrame(rows, columns=list(VALIDATION_COLUMNS))

@@ -41,11 +41,14 @@ def test_calibrate_per_subject(cohort_csv, tmp_path, capsys):
         assert pf.provenance["inputs"][0]["sha256"]
         assert pf.provenance["extra"]["unit"] == unit
     v = pd.read_csv(out / "validation.csv")
-    assert list(v.columns[:10]) == ["unit", "group", "parameter", "paper", "fitted", "ci95_low",
-                                    "ci95_high", "std", "identified", "verdict"]
+    assert list(v.columns[:11]) == ["unit", "group", "parameter", "reference",
+                                    "reference_source", "fitted", "ci95_low", "ci95_high", "std",
+                                    "identified", "verdict"]
     assert len(v) == 3 * 8 and set(v["verdict"]) <= {"consistent", "differs", "not identified"}
+    assert set(v["reference_source"]) == {"paper"}
     report = (out / "report.md").read_text()
-    assert "## Validation table" in report and "figures/share_yaw.png" in report
+    assert "## Summary" in report and "figures/share_yaw.png" in report
+    assert "Timing not fitted: the input has no time courses" in report
     assert (out / "figures" / "share_yaw.png").stat().st_size > 1000
     assert not _leftovers(tmp_path)
     # a second run replaces a previous calibration entirely
@@ -239,7 +242,14 @@ def test_real_recordings_calibrate_end_to_end(real_calibration):
         # every file says whether the paper's model describes its data
         gof = pf.provenance["goodness_of_fit"]
         assert gof["verdict"] in ("adequate", "inadequate")
-        assert set(rows["model_fit"]) == {gof["verdict"]}
+        share = rows[rows["reference_source"] == "paper"]
+        assert set(share["model_fit"]) == {gof["verdict"]}
+        # timing is fitted by default from the recordings, with its own verdict
+        timing = rows[rows["reference_source"] == "literature default"]
+        assert len(timing) and set(timing["model_fit"]) <= {"adequate", "inadequate",
+                                                           "not checked"}
+        assert pf.provenance["extra"]["timing_goodness_of_fit"]["verdict"] == \
+            timing["model_fit"].iloc[0]
         # a parameter that is not identified says why
         for p in rows.index:
             if not rows.loc[p, "identified"]:
@@ -362,3 +372,49 @@ def test_file_values_reproduce_the_file_residuals(cohort_csv, tmp_path):
                 {"b1_deg": 15, "b2_deg": 30, "b3_deg": 50, "b4_deg": 130, "c1_deg": 10,
                  "c2_deg": 20, "alpha": 1, "beta": 1}[p]) or "group" in extra[
                      "not_identified"][p]
+
+
+def test_synth_folder_truth_beside_fits(tmp_path, capsys):
+    """A gazeshare synth folder carries its truth: calibrate writes truth.csv (names as in
+    validation.csv and truth/cohort.csv), fits the timing from the folder's recordings by
+    default, and --no-timing skips it."""
+    folder = tmp_path / "cohort"
+    assert main(["synth", "-o", str(folder), "--subjects", "3", "--trials", "48", "--rate",
+                 "60", "--format", "csv", "--no-lab-formats", "--yaw-range=-150,150",
+                 "--quiet"]) == 0
+    out = tmp_path / "cal"
+    assert main(["calibrate", str(folder), "-o", str(out), "--no-figures"]) == 0
+    said = capsys.readouterr().out
+    assert "against the truth:" in said and "timing against literature defaults" in said
+    truth = pd.read_csv(out / "truth.csv")
+    v = pd.read_csv(out / "validation.csv")
+    names = set(pd.read_csv(folder / "truth" / "cohort.csv").columns)
+    assert list(truth.columns) == ["unit", "group", "parameter", "truth", "fitted", "error",
+                                   "ci95_low", "ci95_high", "identified", "covered"]
+    assert {"b1_deg", "alpha", "head_latency_s", "root_latency_s", "t0_s"} <= \
+        set(truth["parameter"]) <= set(v["parameter"]) & names
+    row = truth.iloc[0]
+    assert row["error"] == pytest.approx(row["fitted"] - row["truth"])
+    shares = truth[truth["parameter"].isin(["b1_deg", "b2_deg", "alpha", "beta"])]
+    assert shares["covered"].dropna().mean() >= 0.75
+    # the root turns beyond b4: its timing is fitted, or the note says why not
+    root = v[v["parameter"] == "root_latency_s"]
+    assert (root["identified"] | root["note"].fillna("").str.len().gt(0)).all()
+    assert set(v.loc[v["reference_source"] != "paper", "reference_source"]) == {
+        "literature default"}
+    report = (out / "report.md").read_text()
+    assert "## Truth" in report and "literature default" in report
+    assert main(["calibrate", str(folder), "-o", str(out), "--no-figures", "--no-timing",
+                 "--quiet"]) == 0
+    manifest = json.loads((out / "calibration.json").read_text())
+    assert manifest["timing"] is False and manifest["timing_not_fitted"] == "skipped (--no-timing)"
+
+
+def test_missing_joint_column_warns_once(cohort_csv, tmp_path, capsys):
+    bad = tmp_path / "no_head_yaw.csv"
+    pd.read_csv(cohort_csv).drop(columns=["head_yaw_deg"]).to_csv(bad, index=False)
+    out = tmp_path / "o"
+    assert main(["calibrate", str(bad), "-o", str(out), "--no-figures", "--quiet"]) == 0
+    err = [ln for ln in capsys.readouterr().err.splitlines() if "warning" in ln]
+    assert len(err) == 1 and "head_yaw_deg" in err[0]
+    assert "head (pitch only)" in (out / "report.md").read_text()

@@ -777,16 +777,19 @@ def test_validate_prints_table(capsys):
     assert "valid gazeshare.params (schema_version 1)" in out
     lines = out.splitlines()
     header = next(line for line in lines if line.startswith("field"))
-    assert header.split() == ["field", "file", "paper/default", "95%", "CI", "note"]
+    assert header.split() == ["field", "file", "reference", "95%", "CI", "note"]
     b4 = next(line for line in lines if line.startswith("share.yaw_breakpoints_deg[3]"))
     assert "not identified" in b4
     alpha = next(line for line in lines if line.startswith("share.alpha "))
     assert alpha.split()[1:4] == ["0.93", "1", "[0.89,"]
     # the verdict follows the interval, not mere inequality
-    assert alpha.rstrip().endswith("differs from paper (outside 95% CI)")  # [0.89, 0.97] vs 1
+    assert alpha.rstrip().endswith("differs from the paper (outside 95% CI)")  # [0.89, 0.97]
     b1 = next(line for line in lines if line.startswith("share.yaw_breakpoints_deg[0]"))
     assert b1.rstrip().endswith("paper inside 95% CI")  # [15, 18.6] holds 15
     assert "solver optimistix.LevenbergMarquardt (23 iterations, converged)" in out
+    # timing references are literature defaults, said as such (the paper gives none)
+    lat = next(line for line in lines if line.startswith("transition.head_latency_s"))
+    assert "literature default" in lat and "paper" not in lat
 
 
 def test_validate_json_output(capsys):

@@ -32,7 +32,8 @@ def drawn(fitted, tmp_path_factory):
 
 
 def _data_artists(ax):
-    return [ln for ln in ax.get_lines() if ln.get_marker() == "." and len(ln.get_xdata())]
+    return [ln for ln in ax.get_lines() if ln.get_marker() in (".", "o")
+            and len(ln.get_xdata())]
 
 
 def _labels(fig):
@@ -93,7 +94,7 @@ def test_report_says_what_to_expect(fitted, tmp_path):
 
     v = validate_against_paper(fitted)
     text = _report.report_markdown(fitted, v, [])
-    assert "What to expect: 'differs' compares each unit with the paper's values" in text
+    assert "What to expect: *Differs* compares a unit with the paper's values" in text
     folder = tmp_path / "cohort"
     folder.mkdir()
     (folder / "manifest.json").write_text('{"format": "gazeshare.synthetic_cohort"}')
@@ -102,8 +103,8 @@ def test_report_says_what_to_expect(fitted, tmp_path):
         text = _report.report_markdown(fitted, v, [])
     finally:
         fitted.inputs = []
-    assert "these subjects are synthetic (written by gazeshare synth in" in text
-    assert "drawn from its group's distribution" in text
+    assert "These subjects are synthetic (written by gazeshare synth in" in text
+    assert "drawn around the paper's values" in text
 
 
 def test_figure_worker_draws_the_same_files(fitted, tmp_path):
@@ -164,3 +165,57 @@ def test_share_panel_of_zeros_is_flat_not_float_residue():
     assert hi - lo > 1e-3, (lo, hi)
     for ln in ax.get_lines():
         assert np.all(np.asarray(ln.get_ydata()) == 0.0)
+
+
+def _texts(fig):
+    from matplotlib.text import Text
+
+    return [t for t in fig.findobj(Text) if t.get_visible() and t.get_text().strip()]
+
+
+def test_figures_publish_at_print_size(drawn):
+    """Drawn at their print size (9 in wide), every text at 9 pt or more; the parameter
+    figures as 2 x 4 small multiples with one group order; legends outside every panel."""
+    for name in drawn["names"]:
+        fig = drawn[name]
+        assert fig.get_size_inches()[0] == pytest.approx(_draw.WIDTH_IN), name
+        small = [(t.get_text(), t.get_fontsize()) for t in _texts(fig) if t.get_fontsize() < 9]
+        assert not small, (name, small[:3])
+        fig.canvas.draw()
+        boxes = [ax.get_window_extent() for ax in fig.axes if ax.axison]
+        for leg in fig.legends:
+            lb = leg.get_window_extent()
+            assert not any(lb.overlaps(b) for b in boxes), name
+    orders = []
+    for name in ("breakpoints.png", "groups.png"):
+        axes = [ax for ax in drawn[name].axes if ax.axison]
+        assert {ax.get_subplotspec().get_gridspec().get_geometry() for ax in axes} == {(2, 4)}
+        orders.append([t.get_text() for t in axes[0].get_xticklabels()])
+    assert orders[0] == orders[1] and len(orders[0]) > 1
+
+
+def test_report_reads(fitted):
+    """A summary of at most 10 lines opens the report; no sentence runs over 35 words."""
+    import re
+
+    from gazeshare.fitting import validate_against_paper
+
+    text = _report.report_markdown(fitted, validate_against_paper(fitted), [],
+                                   group_stats=fitted.group_stats)
+    lines = text.splitlines()
+    start = lines.index("## Summary")
+    end = next(i for i in range(start + 1, len(lines)) if lines[i].startswith("## "))
+    summary = [ln for ln in lines[start + 1:end] if ln.strip()]
+    assert 3 <= len(summary) <= 10
+    assert "Timing not fitted: the input has no time courses" in text
+    long = []
+    for line in lines:
+        if line.startswith(("|", "![")):
+            continue
+        for sentence in re.split(r"(?<=[.!?])\s+(?=[A-Z*`(])", line.lstrip("-# ")):
+            if len(sentence.split()) > 35:
+                long.append(sentence)
+    assert not long, long[:2]
+    # one row per parameter, with the paper's value, median, range and counts
+    table = lines[lines.index("## Parameters") + 3]
+    assert table.startswith("| parameter | paper | median fit | range over units |")

@@ -115,8 +115,8 @@ def test_bad_seed_is_refused(bad):
 def test_population_is_in_range_and_has_structure():
     c = sample_cohort(11, 600, 1, endpoints_only=True)
     s = c.summary
-    yaw = s[["yaw_b1_deg", "yaw_b2_deg", "yaw_b3_deg", "yaw_b4_deg"]].to_numpy()
-    pitch = s[["pitch_c1_deg", "pitch_c2_deg"]].to_numpy()
+    yaw = s[["b1_deg", "b2_deg", "b3_deg", "b4_deg"]].to_numpy()
+    pitch = s[["c1_deg", "c2_deg"]].to_numpy()
     assert np.all(np.diff(yaw, axis=1) > 0) and np.all(yaw > 0) and np.all(yaw <= 180)
     assert np.all(np.diff(pitch, axis=1) > 0) and np.all(pitch > 0) and np.all(pitch < 90)
     for w in ("alpha", "beta"):
@@ -124,9 +124,9 @@ def test_population_is_in_range_and_has_structure():
         assert 0.85 <= s[w].median() <= 0.98
     movers, non = s[s.head_mover], s[~s.head_mover]
     assert 0.3 < len(movers) / len(s) < 0.7
-    assert movers.yaw_b1_deg.mean() < non.yaw_b1_deg.mean() - 2.0  # Fuller 1992
+    assert movers.b1_deg.mean() < non.b1_deg.mean() - 2.0  # Fuller 1992
     assert movers.alpha.mean() < non.alpha.mean()
-    assert s.yaw_b1_deg.std() > 2.0  # eye-only range varies by subject (Stahl 1999)
+    assert s.b1_deg.std() > 2.0  # eye-only range varies by subject (Stahl 1999)
     by_group = s.groupby("group").mean(numeric_only=True)
     assert set(by_group.index) == {"child", "adult", "older"}
     assert by_group.loc["older", "head_latency_s"] > by_group.loc["adult", "head_latency_s"]
@@ -162,7 +162,7 @@ def test_truth_files_load_back_equal(written, noisy):
         assert loaded.provenance["extra"]["subject"] == sid
     summary = pd.read_csv(out / "truth" / "cohort.csv")
     assert list(summary.subject) == list(noisy.truth)
-    np.testing.assert_allclose(summary.yaw_b1_deg,
+    np.testing.assert_allclose(summary.b1_deg,
                                [p.share.yaw_breakpoints_deg[0] for p in noisy.truth.values()])
     np.testing.assert_allclose(summary.t0_s, [p.transition.t0_s for p in noisy.truth.values()])
 
