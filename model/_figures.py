@@ -66,7 +66,7 @@ def share_curves_figure(path, params=None, *, compare_paper=False, title=None):
     ``compare_paper`` overlays the paper's curves (dashed) under ``params``.
     """
     plt = pyplot()
-    fig, (ax_yaw, ax_pitch) = plt.subplots(1, 2, figsize=(11, 4.2), constrained_layout=True)
+    fig, (ax_yaw, ax_pitch) = plt.subplots(1, 2, figsize=(11, 5.0), constrained_layout=True)
     if compare_paper and params is not None:
         plot_share_curves(ax_yaw, None, axis="yaw", label_suffix=" (paper)", linestyle="--")
         plot_share_curves(ax_pitch, None, axis="pitch", label_suffix=" (paper)", linestyle="--")
@@ -78,8 +78,10 @@ def share_curves_figure(path, params=None, *, compare_paper=False, title=None):
         + ("" if params is None else f" (alpha={float(p.alpha):.2f}, beta={float(p.beta):.2f})")
     )
     ax_pitch.set_title("fig. 6: vertical components")
-    ax_yaw.legend(fontsize=8)
-    ax_pitch.legend(fontsize=8)
+    # one legend for both panels, below them: inside, it covered the curves
+    fig.legend(*ax_yaw.get_legend_handles_labels(), loc="outside lower center",
+               ncol=5, fontsize=9,
+               frameon=False)
     if title:
         fig.suptitle(title)
     return save_png(fig, path)
@@ -88,11 +90,18 @@ def share_curves_figure(path, params=None, *, compare_paper=False, title=None):
 def share_axis_figure(path, params=None, *, axis="yaw", compare_paper=False):
     """One axis alone: fig. 5 (``axis="yaw"``) or fig. 6 (``axis="pitch"``) as a PNG."""
     plt = pyplot()
-    fig, ax = plt.subplots(figsize=(6, 4.2), constrained_layout=True)
+    fig, ax = plt.subplots(figsize=(7.5, 4.2), constrained_layout=True)
     if compare_paper and params is not None:
         plot_share_curves(ax, None, axis=axis, label_suffix=" (paper)", linestyle="--")
     plot_share_curves(ax, params, axis=axis)
     number = 5 if axis == "yaw" else 6
     ax.set_title(f"fig. {number}: {'horizontal' if axis == 'yaw' else 'vertical'} components")
-    ax.legend(fontsize=8)
+    _legend_outside(ax)
     return save_png(fig, path)
+
+
+def _legend_outside(ax):
+    """The legend right of the panel, where it covers no curve (constrained layout makes
+    room for it)."""
+    ax.legend(fontsize=9, loc="upper left", bbox_to_anchor=(1.02, 1.0), borderaxespad=0.0,
+              frameon=False)

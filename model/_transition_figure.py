@@ -38,17 +38,18 @@ def plot_transition(ax, params=None, *, yaw_deg=90.0, pitch_deg=0.0, onset_s=0.1
     e_max = float(np.asarray(tp.eye_max_deg))
     ax.axhline(e_max, color=_COLOURS["eye"], linewidth=0.7, linestyle="--")
     ax.annotate("E_max", (0.01 * seconds, e_max), ha="left", va="bottom", color=_COLOURS["eye"],
-                fontsize=8)
+                fontsize=9)
     for part, name in (("head", "H_Th"), ("torso", "B_Ta")):
         final = float(getattr(pose, f"{part}_yaw_deg")[-1])
         ax.axhline(final, color=_COLOURS[part], linewidth=0.7, linestyle="--")
         ax.annotate(name, (0.01 * seconds, final), ha="left", va="bottom", color=_COLOURS[part],
-                    fontsize=8)
+                    fontsize=9)
     for part, c in (("eye", 0), ("head", 2), ("torso", 4)):
         start = float(np.asarray(seg.start_s)[c])
         ax.axvline(start, color=_COLOURS[part], linewidth=0.6, alpha=0.5, zorder=0,
                    label="movement start (thin, joint colour)" if part == "eye" else None)
-    ax.set_xlabel("time (s)")
+    if velocity_ax is None:  # below, the velocity panel shares and labels the time axis
+        ax.set_xlabel("time (s)")
     ax.set_ylabel("yaw (deg)")
     ax.set_xlim(0.0, seconds)
     ax.grid(alpha=0.3)
@@ -64,11 +65,12 @@ def transition_figure(path, params=None, *, yaw_deg=90.0, pitch_deg=0.0):
     """Write fig. 7 (a ``yaw_deg`` shift: angles, and velocities below) as a PNG; returns path."""
     plt = pyplot()
     fig, (ax, ax_v) = plt.subplots(
-        2, 1, figsize=(7.5, 6.5), sharex=True, constrained_layout=True,
+        2, 1, figsize=(9.0, 6.5), sharex=True, constrained_layout=True,
         gridspec_kw={"height_ratios": [2.2, 1.0]},
     )
     plot_transition(ax, params, yaw_deg=yaw_deg, pitch_deg=pitch_deg, velocity_ax=ax_v)
     ax.set_title(f"fig. 7: eye, head and torso during a {yaw_deg:g} deg attention shift")
-    ax.legend(fontsize=8, loc="center right")
-    ax_v.legend(fontsize=8, loc="upper right")
+    for a in (ax, ax_v):  # right of the panels, where they cover no curve
+        a.legend(fontsize=9, loc="upper left", bbox_to_anchor=(1.02, 1.0), borderaxespad=0.0,
+                 frameon=False)
     return save_png(fig, path)

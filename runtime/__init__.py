@@ -52,4 +52,5 @@ from ._scene import (
     parse_scene as parse_scene,
 )
 from ._session import SessionSummary as SessionSummary, run_session as run_session
+from ._timeline import CUE_NAMES as CUE_NAMES
 from ._timeline import timeline_figure as timeline_figure

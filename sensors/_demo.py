@@ -41,6 +41,7 @@ from pathlib import Path
 import numpy as np
 
 from gazeshare._io import atomic_write_text
+from gazeshare.runtime import CUE_NAMES
 
 from . import _shop
 from ._base import CueQueue, Faults, SessionClock
@@ -103,9 +104,10 @@ class _Tap:
 
 def run_once(out_dir, media: dict, scene, params, *, reactive: bool, seed: int, speed: float,
              rate_hz: float, lead_s: float = 0.5, name: str = "run",
-             extra_sinks=()) -> RunResult:
+             extra_sinks=(), utterances=None) -> RunResult:
     """One live session over the recorded media; writes trace.csv, motion.bvh, cues.jsonl,
-    timeline.png under ``out_dir`` (``extra_sinks``: more session sinks, e.g. a browser view)."""
+    timeline.png under ``out_dir`` (``extra_sinks``: more session sinks, e.g. a browser view;
+    ``utterances``: the user's lines as session-time spans, drawn in the timeline)."""
     import time
 
     from gazeshare.runtime import (BvhSink, Controller, CueParser, TimelineRecorder, TraceSink,
@@ -151,13 +153,10 @@ def run_once(out_dir, media: dict, scene, params, *, reactive: bool, seed: int, 
     res.events = list(ctl.events)
     res.trace = _trace_arrays(out_dir / "trace.csv")
     label = "reactive attention" if reactive else "recognition only (no reactive attention)"
-    fig_events = list(ctl.events)
-    if not reactive:  # the controller ignored the level; draw the user's speech as detected
-        fig_events += [(t, "user_speech_start", "") for t in res.onsets]
-        fig_events += [(t, "user_speech_end", "") for t in res.offsets]
-        fig_events.sort(key=lambda e: e[0])
-    timeline_figure(out_dir / "timeline.png", recorder, fig_events,
-                    title=f"{scene.name}: {label} (seed {seed})")
+    # the user's lines from the recording itself, the same in both runs (the controller's
+    # speech state ends with its hangover, and the recognition-only run has none)
+    timeline_figure(out_dir / "timeline.png", recorder, list(ctl.events),
+                    title=f"{scene.name}: {label} (seed {seed})", utterances=utterances)
     return res
 
 
@@ -264,10 +263,10 @@ def latency_rows(runs: list, lines: list, lead_s: float) -> list:
 
 
 # fig. 12: (paper label, name, the controller's cue event, the trace's target_kind it causes)
-REFLEXES = (("A-1", "speech onset", "speech_onset", "user"),
-            ("A-2", "sudden motion", "motion", "motion"),
-            ("A-3", "joint attention", "joint_attention", "joint"),
-            ("A-4", "mutual-gaze aversion", "mutual_gaze", "aversion"))
+REFLEXES = tuple((paper, CUE_NAMES[cue], cue, kind) for paper, cue, kind in (
+    ("A-1", "speech_onset", "user"), ("A-2", "motion", "motion"),
+    ("A-3", "joint_attention", "joint"), ("A-4", "mutual_gaze", "aversion")))
+"""Named as the timelines name their cues (one set of words)."""
 
 
 def reflex_rows(trace: dict, events: list) -> list:
@@ -400,14 +399,21 @@ def run_demo(out_dir, *, speed: float = 2.0, seed: int = 0, rate_hz: float = 60.
         say(f"running the scene: {name.replace('_', ' ')}")
         runs.append(run_once(out / name, media, scene, params, reactive=reactive, seed=seed,
                              speed=speed, rate_hz=rate_hz, lead_s=lead_s, name=name,
-                             extra_sinks=(view.sink(i),) if view is not None else ()))
+                             extra_sinks=(view.sink(i),) if view is not None else (),
+                             utterances=[(lead_s + u["onset_s"], lead_s + u["offset_s"])
+                                         for u in lines]))
     rows = latency_rows(runs, lines, lead_s)
     reflexes = {r.name: reflex_rows(r.trace, r.events) for r in runs}
     write_latency_table(out, rows, speed=speed, seed=seed, how=lines[0]["how"],
                         reflexes=reflexes)
     summary = {"format": "gazeshare.demo_summary", "schema_version": 1,
                "speed": speed, "seed": seed, "rate_hz": rate_hz, "lead_s": lead_s,
-               "utterances": lines, "video_truth": truth,
+               # session seconds, as latency.md and the traces (the media's own in media_*)
+               "utterances": [dict(u, onset_s=round(lead_s + u["onset_s"], 4),
+                                   offset_s=round(lead_s + u["offset_s"], 4),
+                                   media_onset_s=u["onset_s"], media_offset_s=u["offset_s"])
+                              for u in lines],
+               "video_truth": truth,
                "runs": {r.name: {"wall_s": round(r.wall_s, 3), "late_ticks": r.late_ticks,
                                  "faults": r.faults, "stats": r.stats, "asr": r.asr,
                                  "detected_onsets": r.onsets, "reflexes": reflexes[r.name],

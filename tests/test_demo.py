@@ -205,3 +205,20 @@ def test_demo_force_replaces_the_whole_folder(tmp_path, capsys):
     assert "gz-tmp" not in text and f"camera {out}/media/user.avi" in text
     # beside it only the overwrite rule's record: no temporary folder left
     assert sorted(p.name for p in tmp_path.iterdir()) == [".gazeshare-written.json", "demo"]
+
+
+def test_onsets_agree_between_files(demo):
+    """summary.json gives the utterances on the session clock, as latency.md and the traces
+    do (the media's own times beside them), and the reflexes carry latency.md's words."""
+    out, summary, _ = demo
+    with open(out / "latency.csv", newline="") as fh:
+        rows = list(csv.DictReader(fh))
+    onsets = {r["utterance"]: float(r["onset_s"]) for r in rows}
+    for u in summary["utterances"]:
+        assert u["onset_s"] == pytest.approx(onsets[u["text"]])
+        assert u["onset_s"] == pytest.approx(summary["lead_s"] + u["media_onset_s"])
+    from gazeshare.runtime import CUE_NAMES
+
+    md = (out / "latency.md").read_text()
+    for r in summary["runs"]["reactive"]["reflexes"]:
+        assert r["reflex"] == CUE_NAMES[r["cue"]] and r["reflex"] in md

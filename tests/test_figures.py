@@ -41,3 +41,28 @@ def test_plotted_curves_are_the_model():
     plt.close(fig)
     with pytest.raises(ValueError, match="axis"):
         plot_share_curves(None, axis="roll")
+
+
+def test_legends_cover_no_curve_and_fig7_labels_time_once(tmp_path, monkeypatch):
+    """With --compare-paper ten legend entries sit beside the panel, not on the curves; fig. 7
+    names its time axis once, under the velocity panel."""
+    from gazeshare.model import _figures, _transition_figure
+
+    figs = []
+    monkeypatch.setattr(_figures, "save_png", lambda fig, path: figs.append(fig) or path)
+    monkeypatch.setattr(_transition_figure, "save_png", lambda fig, path: figs.append(fig) or path)
+    from gazeshare.model import ShareParams, Params
+
+    params = Params(share=ShareParams(alpha=0.9, beta=0.9))
+    _figures.share_axis_figure(tmp_path / "a.png", params, compare_paper=True)
+    _figures.share_curves_figure(tmp_path / "b.png", params, compare_paper=True)
+    _transition_figure.transition_figure(tmp_path / "c.png")
+    for fig in figs:
+        fig.canvas.draw()
+        panels = [ax.get_window_extent() for ax in fig.axes]
+        legends = [ax.get_legend() for ax in fig.axes if ax.get_legend()] + list(fig.legends)
+        assert legends
+        for leg in legends:
+            assert not any(leg.get_window_extent().overlaps(p) for p in panels)
+    top, bottom = figs[2].axes
+    assert top.get_xlabel() == "" and bottom.get_xlabel() == "time (s)"

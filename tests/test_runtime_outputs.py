@@ -222,6 +222,31 @@ def test_timeline_figure(tmp_path):
     assert Path(out).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
 
 
+def test_timeline_legends_every_colour(tmp_path, monkeypatch):
+    """Each panel has a legend beside it (the conversation states' colours included), the
+    cues carry fig. 12's words, and given utterances are the user's bars."""
+    import matplotlib.pyplot as plt
+
+    from gazeshare.runtime import CUE_NAMES
+    from gazeshare.runtime import _timeline
+
+    rec = TimelineRecorder()
+    ctl, _ = session([rec], seconds=6.0, seed=0)
+    figs = []
+    monkeypatch.setattr(plt, "close", lambda fig: figs.append(fig))
+    _timeline.timeline_figure(tmp_path / "tl.png", rec, ctl.events, utterances=[(1.0, 2.5)])
+    fig = figs[0]
+    legends = [ax.get_legend() for ax in fig.axes]
+    assert all(legends)
+    texts = {t.get_text() for leg in legends for t in leg.get_texts()}
+    assert {"listening", "speaking", "idle", "character speaks"} <= texts
+    assert set(CUE_NAMES.values()) <= texts
+    bars = fig.axes[0].collections[0].get_paths()
+    assert len(bars) == 1 and np.allclose(bars[0].get_extents().x0, 1.0)
+    for t in fig.findobj(lambda a: hasattr(a, "get_fontsize") and hasattr(a, "get_text")):
+        assert not t.get_text().strip() or t.get_fontsize() >= 9
+
+
 def test_vmc_stream_received_by_the_vmcp_package():
     """vmcp's own receiver (osc4py3 backend): an OSC/VMC stack written by others."""
     pytest.importorskip("osc4py3")
