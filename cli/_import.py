@@ -196,7 +196,7 @@ def run(args) -> int:
     if len(end) == 0:
         raise InputError(
             f"{', '.join(map(str, args.files))}: no gaze shifts found ("
-            + "; ".join(_found(s) for s in info["sources"])
+            + "; ".join(_found(s, end) for s in info["sources"])
             + "); lower --onset-speed/--offset-speed/--min-amplitude, or --no-segment "
             "for the continuous table"
         )
@@ -205,7 +205,7 @@ def run(args) -> int:
     if not args.quiet:
         for s in info["sources"]:
             print(
-                f"{s['path']}: {s['format']}, {s['duration_s']:.1f} s, {_found(s)}, "
+                f"{s['path']}: {s['format']}, {s['duration_s']:.1f} s, {_found(s, end)}, "
                 f"head {'on torso' if s['head_reference'] == 'torso' else 'in world'}, "
                 f"{_clock(s)}",
                 file=sys.stderr,
@@ -235,10 +235,26 @@ def _two_clocks(s) -> bool:
     return not str(s["alignment"]["residual_method"]).startswith("single clock")
 
 
-def _found(s) -> str:
-    """'N shifts (M ok; thresholds ... used)' of one source of the sidecar."""
+def _usable(s, end):
+    """How many of a source's shifts ``gazeshare calibrate`` fits by default: those without
+    an excluding quality flag (fitting's EXCLUDE_FLAGS; the other flags only describe)."""
+    from gazeshare.fitting import EXCLUDE_FLAGS
+
+    if end is None or not len(end) or "quality" not in end.columns:
+        return None
+    rows = end[end["subject"].astype(str) == str(s.get("subject"))]
+    flags = rows["quality"].fillna("").astype(str).str.split(";")
+    return int(flags.map(lambda f: not set(f) & set(EXCLUDE_FLAGS)).sum())
+
+
+def _found(s, end=None) -> str:
+    """'N shifts (U usable by calibrate, M without a flag; thresholds ... used)' of one
+    source of the sidecar."""
     u = s.get("segmentation_used") or {}
-    out = f"{s['n_trials']} shifts ({s['n_ok']} ok"
+    usable = _usable(s, end)
+    out = (f"{s['n_trials']} shifts ("
+           + (f"{usable} usable by calibrate, " if usable is not None else "")
+           + f"{s['n_ok']} without a quality flag")
     if u:
         def num(key, spec):  # None where the data gave no value (e.g. no finite samples)
             v = u.get(key)
@@ -259,7 +275,13 @@ def _clock(s) -> str:
     a = s["alignment"]
     if not _two_clocks(s):
         return "one clock (no clock offset to estimate)"
+    # a clocks.json beside the recording gives the offset: the VOR check only confirms it
+    known = next((n for n in s.get("notes") or () if "(clocks.json)" in str(n)), None)
     lag = a["residual_lag_s"]
+    if known is not None:
+        head = "clock offset from clocks.json"
+        return head + (f", residual {lag * 1000:+.0f} ms (VOR)" if lag is not None else
+                       " (the VOR check found too little to confirm it)")
     if lag is None:
         return "clock offset unknown (" + str(a["residual_method"]).removeprefix("unknown: ") + ")"
     return f"residual clock offset {lag * 1000:+.0f} ms (VOR)"

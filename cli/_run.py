@@ -29,6 +29,17 @@ def _host_port(text):
         raise argparse.ArgumentTypeError(str(exc)) from None
 
 
+def _paced(args, view) -> bool:
+    """Whether a replay runs at wall-clock speed: always with the browser view (it shows
+    the session as it happens), by default when the pose goes to a VMC receiver (3 s of
+    motion sent in 0.06 s is not an animation), otherwise only with --realtime."""
+    if view is not None:
+        return True
+    if args.realtime is None:
+        return args.vmc is not None
+    return bool(args.realtime)
+
+
 def view_address(text):
     """``--view [HOST:PORT]``: loopback unless another host is named; port 0 picks a free one."""
     from gazeshare.view import parse_address
@@ -79,7 +90,9 @@ def configure(p: argparse.ArgumentParser) -> None:
     p.add_argument("--trace", metavar="OUT.csv", help="write the per-tick trace CSV")
     p.add_argument("--bvh", metavar="OUT.bvh", help="write a BVH recording of the motion")
     p.add_argument("--vmc", metavar="HOST:PORT", nargs="?", const="127.0.0.1:39539",
-                   type=_host_port, help="send the pose over VMC/OSC (default 127.0.0.1:39539)")
+                   type=_host_port, help="send the pose over VMC/OSC (default "
+                   "127.0.0.1:39539; a --cues replay then runs in real time, as a receiver "
+                   "expects; --no-realtime sends it as fast as it is computed)")
     p.add_argument("--view", metavar="HOST:PORT", nargs="?", const="127.0.0.1:8080",
                    type=view_address, help="show the session in the browser as it runs "
                    "(default 127.0.0.1:8080; a --cues replay then runs in real time)")
@@ -91,7 +104,9 @@ def configure(p: argparse.ArgumentParser) -> None:
     p.add_argument("--rate", type=_positive(float), default=60.0, metavar="HZ",
                    help="tick rate (default 60)")
     p.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
-    p.add_argument("--realtime", action="store_true", help="replay at wall-clock speed")
+    p.add_argument("--realtime", action=argparse.BooleanOptionalAction, default=None,
+                   help="replay at wall-clock speed (default: with --vmc or --view; --view "
+                   "always does)")
     p.add_argument("--no-reactive", action="store_true",
                    help="no reflexive attention (paper's video 1): only recognised words count")
     p.add_argument("--no-dialogue", action="store_true",
@@ -258,7 +273,7 @@ def run(args) -> int:
             seconds = 10.0
         try:
             summary = run_session(ctl, cues, parser=parser, live=live, seconds=seconds,
-                                  realtime=args.realtime or view is not None, sinks=sinks)
+                                  realtime=_paced(args, view), sinks=sinks)
             if cues is not None and parser.bad_total and not any(parser.counts.values()):
                 # a file of nothing but bad lines is not a cue log: refused, nothing written
                 pending.clear()

@@ -47,9 +47,11 @@ def build_parser(verbs=None) -> argparse.ArgumentParser:
 
     parser.add_argument("--version", action="version", version=f"gazeshare {__version__}")
     sub = parser.add_subparsers(dest="verb", metavar="VERB", parser_class=_Parser)
+    parser.verb_parsers = {}
     for verb in verbs or VERBS:
         help_text = VERBS[verb][1]
         p = sub.add_parser(verb, help=help_text, description=help_text)
+        parser.verb_parsers[verb] = p
         if verbs:
             _load(verb).configure(p)
         else:  # the top-level help imports no verb module
@@ -123,7 +125,10 @@ def main(argv=None) -> int:
         parser.parse_args(argv)  # prints help/version or a usage error (exit 2)
         return 2
     module = _load(verb)
-    args = build_parser([verb]).parse_args(argv)
+    parser = build_parser([verb])
+    args, extra = parser.parse_known_args(argv)
+    if extra:  # said by the verb's parser, so the line points at the verb's own --help
+        parser.verb_parsers[verb].error(f"unrecognized arguments: {' '.join(extra)}")
     _route_library_logs(verb)
     from gazeshare._optional import MissingDependency
     from gazeshare.errors import InputError

@@ -70,6 +70,8 @@ def detect_format(path) -> tuple[str, str]:
             _unknown(p, "a binary file of no known kind")
         raise InputError(f"{one_line(p)}: line 1: not UTF-8 text (byte "
                          f"0x{line1[exc.start]:02x} at offset {exc.start})") from None
+    if first.lstrip().startswith(("{", "[")):
+        _json_file(p, head)
     for sep, name in ((";", "semicolons"), ("\t", "tabs")):
         if first.count(sep) >= 2 and first.count(sep) > first.count(","):
             _unknown(p, f"a text file whose fields are separated by {name} (header "
@@ -100,6 +102,25 @@ SUPPORTED = ("BVH (.bvh), Pupil Neon/Invisible (gaze.csv + imu.csv), Pupil Core 
 def _shown(names, n=8) -> str:
     names = [str(x) for x in names]
     return ", ".join(names[:n]) + (f" ... ({len(names)} columns)" if len(names) > n else "")
+
+
+def _json_file(p, head):
+    """A JSON file where a recording or table is expected: named for what it is (a
+    parameter file, a scene, a column map, a clocks.json), never read as a CSV."""
+    import re
+
+    m = re.search(rb'"format"\s*:\s*"([^"]{1,60})"', head)
+    kind = m.group(1).decode("utf-8", "replace") if m else ""
+    what = {"gazeshare.params": "a gazeshare parameter file (gazeshare.params), an output of "
+                                "'gazeshare calibrate', not a measurement; it goes to "
+                                "'gazeshare run --params' or 'gazeshare validate'",
+            "gazeshare.calibration": "a calibration manifest (calibration.json), not a "
+                                     "measurement"}.get(kind)
+    if what is None:
+        what = (f"a JSON file ({kind})" if kind else "a JSON file") + (
+            ", not a recording or measurement table (a column map goes to 'gazeshare import "
+            "FILE --columns MAP.json')")
+    raise InputError(f"{one_line(p)}: {what}")
 
 
 def _unknown(p, what):

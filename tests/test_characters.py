@@ -60,7 +60,7 @@ def outputs(tmp_path_factory):
     try:
         rc = main(["run", "--cues", str(LOG), "--characters", str(N), "--seconds", "6",
                    "--trace", str(out / "trace.csv"), "--bvh", str(out / "motion.bvh"),
-                   "--vmc", f"127.0.0.1:{port}", "--seed", "2"])
+                   "--vmc", f"127.0.0.1:{port}", "--seed", "2", "--no-realtime"])
         assert rc == 0
         import time
         time.sleep(0.3)

@@ -19,6 +19,18 @@ def test_unknown_verb_is_a_usage_error(capsys):
     assert exc.value.code == 2
 
 
+@pytest.mark.parametrize("verb", ["calibrate", "run", "synth", "import"])
+def test_a_typo_in_a_flag_points_at_the_verbs_own_help(verb, capsys):
+    with pytest.raises(SystemExit) as exc:
+        main([verb, "--no-such-flag"])
+    assert exc.value.code == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith(f"gazeshare {verb}: error: ")
+    assert err[0].endswith(f"(see 'gazeshare {verb} --help')")
+    if verb in ("calibrate", "run"):  # no required argument comes first
+        assert "unrecognized arguments: --no-such-flag" in err[0]
+
+
 def test_help_lists_every_verb(capsys):
     with pytest.raises(SystemExit) as exc:
         main(["--help"])

@@ -197,3 +197,18 @@ def test_cli_format_choices_match_the_readers():
     from gazeshare.importers import FORMATS
 
     assert _import.FORMATS == ("auto", *FORMATS)
+
+
+def test_import_says_usable_and_reads_clocks_json(synthetic_lab, tmp_path, capsys):
+    """The counts say what calibrate will fit ('usable': no excluding flag), and a recording
+    that ships a clocks.json says its offset comes from there, not 'unknown'."""
+    from gazeshare.fitting import EXCLUDE_FLAGS
+
+    out = tmp_path / "lab.csv"
+    assert main(["import", str(synthetic_lab / "lab" / "s0000"), "-o", str(out)]) == 0
+    err = capsys.readouterr().err
+    end = pd.read_csv(tmp_path / "lab.endpoints.csv")
+    usable = int(end["quality"].str.split(";").map(lambda f: not set(f) & set(EXCLUDE_FLAGS))
+                 .sum())
+    assert f"{len(end)} shifts ({usable} usable by calibrate, " in err
+    assert "clock offset from clocks.json" in err and "clock offset unknown" not in err

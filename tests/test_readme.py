@@ -14,7 +14,7 @@ def test_readme_python_example_runs(tmp_path, monkeypatch):
     exec(compile(block, "README.md", "exec"), namespace)
     a = namespace["a"]
     assert (float(a.eye_yaw_deg), float(a.head_yaw_deg), float(a.torso_yaw_deg)) == (0.0, 40.0, 0.0)
-    assert (tmp_path / "actor.json").exists()
+    assert (tmp_path / "out" / "actor.json").exists()  # under the gitignored out/
     assert namespace["result"] is not None
 
 
@@ -25,3 +25,13 @@ def test_readme_opens_with_install_and_test_commands():
     assert "pip install -e '.[test]'" in block[1] and "pytest" in block[1]
     ci = (README.parent / ".ci" / "run").read_text()
     assert block[1] in ci
+
+
+def test_readme_examples_write_under_one_ignored_folder():
+    """Every output the README's commands name lies under out/, which .gitignore lists."""
+    text = README.read_text(encoding="utf-8")
+    ignored = (README.parent / ".gitignore").read_text().split()
+    assert "out/" in ignored
+    outs = re.findall(r"(?:-o|--out|--trace|--bvh|--timeline) (\S+)", text)
+    outs = [o.strip("`") for o in outs if not o.startswith(("DIR", "TABLE", "OUT", "[", "..."))]
+    assert outs and all(o.startswith("out/") for o in outs), outs

@@ -175,3 +175,25 @@ def test_a_cue_log_without_one_valid_cue_is_refused(tmp_path, capsys):
     out = capsys.readouterr()
     assert rc == 0 and trace.exists()
     assert out.err.count("warning:") == 1 and ":1: skipped bad cue (malformed_json)" in out.err
+
+
+def test_vmc_paces_a_replay_by_default(tmp_path):
+    """A VMC receiver gets the motion in real time (1 s of session in about 1 s), as --view
+    does; --no-realtime sends it as fast as it is computed."""
+    pytest.importorskip("pythonosc")
+    import socket
+    import time
+
+    sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    sock.bind(("127.0.0.1", 0))
+    port = sock.getsockname()[1]
+    try:
+        walls = {}
+        for extra in ([], ["--no-realtime"]):
+            t0 = time.monotonic()
+            assert main(["run", "--cues", str(LOG), "--seconds", "1", "--vmc",
+                         f"127.0.0.1:{port}", *extra]) == 0
+            walls[bool(extra)] = time.monotonic() - t0
+    finally:
+        sock.close()
+    assert walls[False] >= 0.9 and walls[True] < walls[False]
