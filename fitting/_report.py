@@ -271,21 +271,13 @@ def _quality_lines(q) -> list:
 def synthetic_source(result):
     """Where a synthetic input came from (the embedded default cohort, or a folder written
     by ``gazeshare synth``, known by its manifest), or None for measured data."""
-    import json
+    from ._truth import synth_folder
 
     info = result.info
     if info is not None and info.source.startswith("default cohort (synthetic"):
         return "the embedded default cohort"
-    for f in result.inputs:
-        for folder in (Path(f).parent, Path(f).parent.parent):
-            man = folder / "manifest.json"
-            try:
-                if json.loads(man.read_text(encoding="utf-8")).get("format") == \
-                        "gazeshare.synthetic_cohort":
-                    return f"written by gazeshare synth in {folder}"
-            except (OSError, ValueError, AttributeError):
-                continue
-    return None
+    folder = synth_folder(result.inputs)
+    return None if folder is None else f"written by gazeshare synth in {folder}"
 
 
 def expectation(result) -> str:
@@ -413,6 +405,9 @@ def summary_lines(result, validation, truth=None) -> list:
         c = truth["covered"].dropna()
         out.append(f"- Against the truth: {int(c.sum())} of {len(c)} 95% intervals cover it "
                    f"({c.mean():.0%}); per parameter below, per unit in `truth.csv`.")
+    elif getattr(result, "truth", None) is not None:
+        out.append(f"- The input knows each subject's truth, but a {result.level} fit has no "
+                   "per-subject values to compare with it (fit --by subject).")
     k, total, why = _not_identified(validation)
     if k:
         out.append(f"- Not identified: {k} of {total} {word}-parameter pairs. Commonest "

@@ -157,10 +157,11 @@ def _calibration_section(name, folder, refusal, sub="calibration"):
         notes = sorted({str(x) for x in v.get("note", pd.Series(dtype=str)).dropna() if str(x)})
         out.append(f"- Model fit (validation.csv): {', '.join(fits) or 'n/a'}"
                    + (f" ({'; '.join(notes)})" if notes else "") + ".")
-    out += ["", "| parameter | paper | fitted [95% interval] | verdict | literature |",
+    out += ["", "| parameter | reference | fitted [95% interval] | verdict | literature |",
             "|---|---|---|---|---|"]
+    ref = "reference" if "reference" in v.columns else "paper"  # folders written before
     for _, row in v.iterrows():
-        out.append(f"| {row['parameter']} | {row['paper']:g} | {_cell(row)} | "
+        out.append(f"| {row['parameter']} | {row[ref]:g} | {_cell(row)} | "
                    f"{row.get('verdict', '')} | {PUBLISHED.get(row['parameter'], '')} |")
     return out + [""]
 
