@@ -174,10 +174,9 @@ def _run(args, worker) -> int:
         if result.timing is not None:
             print(f"timing against literature defaults (the paper gives none): "
                   f"{counts(v[v['reference_source'] != 'paper'])}")
-        elif getattr(result, "timing_note", ""):
-            print(f"timing not fitted: {result.timing_note}")
-        truth = getattr(result, "truth", None)
-        if truth is not None and result.level == "subject":
+        elif result.info is not None and result.info.timing_note:
+            print(f"timing not fitted: {result.info.timing_note}")
+        if result.level == "subject":
             from gazeshare.fitting._truth import truth_table
 
             t = truth_table(result, v)

@@ -301,9 +301,9 @@ def calibrate(data=None, *, by: str = "subject", pooling: str | None = None,
     ``timing``: None (the default) fits it whenever the input has time courses (a
     recording table, raw lab files, a ``gazeshare synth`` folder with recordings, the
     default cohort); True requires them (an endpoint table is refused); False skips it.
-    ``result.timing_note`` says why timing was not fitted ("" when it was). Where the
-    input carries its truth (the default cohort, a ``gazeshare synth`` folder),
-    ``result.truth`` holds it (:func:`gazeshare.fitting._truth.input_truth`).
+    ``result.info.timing_note`` says why timing was not fitted ("" when it was). Where
+    the input carries its truth (the default cohort, a ``gazeshare synth`` folder),
+    :func:`gazeshare.fitting._truth.input_truth` finds it.
 
     Raw lab files: the shares are fitted to the importer's endpoint table and the
     timing to its recording table, both without the trials carrying any of
@@ -351,18 +351,15 @@ def calibrate(data=None, *, by: str = "subject", pooling: str | None = None,
     skipped = timing is False
     if timing is None:
         timing = courses
-    timing_note = ("" if timing else "skipped (--no-timing)" if skipped
-                   else "the input has no time courses (an endpoint table)")
+    info = dataclasses.replace(info, timing_note=(
+        "" if timing else "skipped (--no-timing)" if skipped
+        else "the input has no time courses (an endpoint table)"))
     result = fit_share(table, by=by, pooling=pooling, info=info, options=options,
                        bootstrap=bootstrap, seed=seed)
     if on_share_fit is not None:
         on_share_fit(result)
     result.group_stats = _group_stats(result, table, info, options, bootstrap, seed)
     result.inputs = inputs
-    result.timing_note = timing_note
-    from ._truth import input_truth
-
-    result.truth = input_truth(result, cohort if data is None else None)
     if timing_rec is not None:
         result.recordings = timing_rec
     step("shares")

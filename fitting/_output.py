@@ -257,7 +257,7 @@ def _write_all(result, tmp: Path, *, figures, progress, worker=None):
                 "inadequate_units": inadequate_units(result),
                 "files": files,
                 "timing": result.timing is not None,
-                "timing_not_fitted": getattr(result, "timing_note", ""),
+                "timing_not_fitted": getattr(result.info, "timing_note", ""),
                 "truth": truth is not None, "bootstrap": int(result.bootstrap),
                 "provenance": make_provenance(result.inputs)}
     info = result.info

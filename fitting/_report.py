@@ -271,10 +271,9 @@ def _quality_lines(q) -> list:
 def synthetic_source(result):
     """Where a synthetic input came from (the embedded default cohort, or a folder written
     by ``gazeshare synth``, known by its manifest), or None for measured data."""
-    from ._truth import synth_folder
+    from ._truth import is_default_cohort, synth_folder
 
-    info = result.info
-    if info is not None and info.source.startswith("default cohort (synthetic"):
+    if is_default_cohort(result.info):
         return "the embedded default cohort"
     folder = synth_folder(result.inputs)
     return None if folder is None else f"written by gazeshare synth in {folder}"
@@ -380,6 +379,8 @@ def _direction_lines(rows, reference_word) -> list:
 
 def summary_lines(result, validation, truth=None) -> list:
     """The report's opening summary (at most 10 lines)."""
+    from ._truth import input_truth
+
     n = len(result.ids)
     word = _unit_word(result)
     info = result.info
@@ -394,7 +395,7 @@ def summary_lines(result, validation, truth=None) -> list:
         out.append(f"- Timing fitted for {len(result.timing.ids)} {word}s; the transition model "
                    f"is adequate for {tv.count('adequate')} of them.")
     else:
-        note = getattr(result, "timing_note", "") or "not requested"
+        note = getattr(result.info, "timing_note", "") or "not requested"
         out.append(f"- Timing not fitted: {note}.")
     g = [x.get("verdict") for x in (result.goodness or [])]
     failed = int(np.sum(result.failed)) if result.failed is not None else 0
@@ -405,7 +406,7 @@ def summary_lines(result, validation, truth=None) -> list:
         c = truth["covered"].dropna()
         out.append(f"- Against the truth: {int(c.sum())} of {len(c)} 95% intervals cover it "
                    f"({c.mean():.0%}); per parameter below, per unit in `truth.csv`.")
-    elif getattr(result, "truth", None) is not None:
+    elif result.level != "subject" and input_truth(result) is not None:
         out.append(f"- The input knows each subject's truth, but a {result.level} fit has no "
                    "per-subject values to compare with it (fit --by subject).")
     k, total, why = _not_identified(validation)

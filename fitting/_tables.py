@@ -67,6 +67,7 @@ class TableInfo:
     timing_table: str = ""  # which table feeds the timing fit, "" when none
     quality: dict = field(default_factory=dict)  # importer quality flags, see quality_filter
     starts: dict = field(default_factory=dict)  # the start-position rule, see _starts.py
+    timing_note: str = ""  # why the timing was not fitted ("" when it was, or not asked)
 
 
 MAX_ABS_ANGLE_DEG = 720.0

@@ -10,6 +10,7 @@ fit has no per-subject truth to compare with, so it gets none.
 
 from __future__ import annotations
 
+import functools
 import json
 from pathlib import Path
 
@@ -37,12 +38,27 @@ def synth_folder(inputs):
     return None
 
 
-def input_truth(result, cohort=None):
+DEFAULT_SOURCE = "default cohort (synthetic"
+"""How the embedded default cohort's table names its source (``TableInfo.source``)."""
+
+
+def is_default_cohort(info) -> bool:
+    return info is not None and info.source.startswith(DEFAULT_SOURCE)
+
+
+@functools.lru_cache(maxsize=1)
+def _default_cohort_truth():
+    from ._api import default_cohort
+
+    return default_cohort().summary  # deterministic: the cohort calibrate fitted
+
+
+def input_truth(result):
     """The input's truth, one row per subject (``subject`` and the parameter names), or
-    None: from ``cohort`` (a :class:`gazeshare.data_synthetic.Cohort`), else from the
+    None: the embedded default cohort's own (drawn again, deterministically), else the
     ``truth/cohort.csv`` of the ``gazeshare synth`` folder the inputs lie in."""
-    if cohort is not None:
-        df = cohort.summary
+    if is_default_cohort(result.info):
+        df = _default_cohort_truth().copy()
     else:
         folder = synth_folder(getattr(result, "inputs", ()) or ())
         path = folder / "truth" / "cohort.csv" if folder is not None else None
@@ -61,8 +77,10 @@ def input_truth(result, cohort=None):
 def truth_table(result, validation) -> pd.DataFrame | None:
     """Truth against fit per subject and parameter (columns :data:`TRUTH_COLUMNS`), from the
     validation table's fits and intervals; None without truth or for a group or pooled fit."""
-    truth = getattr(result, "truth", None)
-    if truth is None or result.level != "subject":
+    if result.level != "subject":
+        return None
+    truth = input_truth(result)
+    if truth is None:
         return None
     long = truth.melt(id_vars=["subject"], var_name="parameter", value_name="truth")
     long = long[long["parameter"].isin(set(validation["parameter"]))]
