@@ -21,8 +21,9 @@ _LAZY = {
     "DEFAULT_COHORT": "._api",
     "fit_share": "._share_fit",
     "FitResult": "._share_fit",
-    "PARAM_LABELS": "._share_fit",
-    "build_units": "._share_fit",
+    "PARAM_LABELS": "._layout",
+    "PARAMETERS": "._layout",
+    "build_units": "._units",
     "fit_timing": "._timing",
     "TimingResult": "._timing",
     "TimingOptions": "._timing",
@@ -41,10 +42,10 @@ _LAZY = {
     "EXCLUDE_FLAGS": "._tables",
     "SolverOptions": "._solver",
     "CHANNELS": "._solver",
-    "PAPER_THETA": "._solver",
+    "PAPER_THETA": "._layout",
     "DEFAULT_STARTS": "._solver",
     "solve_units": "._solver",
-    "solve_devices": "._batched",
+    "solve_devices": "._compile",
 }
 
 __all__ = sorted(_LAZY)

@@ -5,7 +5,7 @@ cohort. Units are padded to a common trial count with zero weights, so every
 unit of a fit (and every start of every unit) goes through ONE compiled
 ``vmap`` of the whole pipeline (grid, annealed stages, noise re-estimation,
 covariance); nothing loops over subjects in Python except over fixed-size
-chunks of units (``_share_fit.CHUNK_UNITS``), which reuse one compile.
+chunks of units (``_batch_solver.CHUNK_UNITS``), which reuse one compile.
 
 One program for every solve of a study: the stages of a solve (the annealing
 temperatures, the polish, the exact polish) are one Levenberg-Marquardt body traced
@@ -84,34 +84,29 @@ from __future__ import annotations
 
 import functools
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
-from gazeshare.model import ShareParams
+from gazeshare.model import CHANNELS  # noqa: F401  (re-exported: gazeshare.fitting.CHANNELS)
+from gazeshare.model import N_CHANNELS, ShareParams, exact_split, stack_channels
 
-PARAM_NAMES = ("b1", "b2", "b3", "b4", "c1", "c2", "alpha", "beta")
-N_PARAMS = len(PARAM_NAMES)
-CHANNELS = ("eye_yaw_deg", "head_yaw_deg", "torso_yaw_deg",
-            "eye_pitch_deg", "head_pitch_deg", "torso_pitch_deg", "root_yaw_deg")
-N_CHANNELS = len(CHANNELS)
+from . import _layout as L
+from ._layout import CHAINS, N_PARAMS, PAPER_THETA  # noqa: F401  (CHAINS, PAPER_THETA: re-exported)
 
 _B_MIN = 0.5
 _MIN_GAP = 1.0
-CHAINS = ((0, 1, 2, 3), (4, 5))
-"""The ordered breakpoint chains: yaw b1 < b2 < b3 < b4, pitch c1 < c2 (parameter indices)."""
-_YAW_LIMIT, _PITCH_LIMIT = 180.0, 90.0
 _BP_SCALE = 10.0
 # Weights are fitted on (-0.05, 1.05) and clipped to [0, 1] when reported: the
 # paper's alpha = beta = 1 is then an interior point with a finite raw value
 # and an honest standard error, instead of a logit drifting to infinity.
-_W_LOW, _W_HIGH = -0.05, 1.05
+_W_LOW, _W_HIGH = L.WEIGHT.fit_range
+_W = L.WEIGHTS
 _SIGMA_FLOOR_DEG = 0.05
 GAP_TOL = 0.01
 _MAX_STEP = 3.0
-
-PAPER_THETA = np.array([15.0, 30.0, 50.0, 130.0, 10.0, 20.0, 1.0, 1.0])
 
 # Starting points (natural units) spread over the plausible human range:
 # the paper, narrow and wide eye ranges, early and late torso recruitment,
@@ -145,6 +140,33 @@ def start_grid(n: int = 16, seed: int = 20240607) -> np.ndarray:
 
 
 DEFAULT_STARTS = start_grid(16)
+
+
+class SolveData(NamedTuple):
+    """What a solve reads of each unit: arrays with a leading unit axis U (one unit's
+    slice inside the vmapped solve). Masked samples carry weight 0 and measured value 0."""
+
+    yaw: object  # (U, N) target yaw, deg
+    pitch: object  # (U, N) target pitch, deg
+    importance: object  # (U, N) importance scale of alpha
+    obs: object  # (U, N, C) measured channels (CHANNELS), 0 where masked
+    weight: object  # (U, N, C) 1 where measured, 0 where masked or padding
+    inv_sigma: object  # (U, C) 1 / noise sigma per channel
+    prior_mean: object  # (U, P) partial pooling's prior mean (natural units)
+    prior_isd: object  # (U, P) 1 / its width (0: no prior)
+    fold: object  # (U,) 1 where the torso is folded into the head, else 0
+
+
+def _register_serialization():
+    """Let ``jax.export`` serialise :class:`SolveData` (the solver cache, ``_compile``)."""
+    from jax import export
+
+    register = getattr(export, "register_namedtuple_serialization", None)
+    if register is not None:  # older JAX: the cache falls back to tracing
+        register(SolveData, serialized_name="gazeshare.fitting.SolveData")
+
+
+_register_serialization()
 
 
 @dataclass(frozen=True)
@@ -239,12 +261,21 @@ def theta_from_raw(raw, free=None, fixed=None):
     every parameter is free.
     """
     sig, sp = jax.nn.sigmoid, jax.nn.softplus
-    b = _chain_values(jnp, raw, free, fixed, (0, 1, 2, 3), sig, sp, _YAW_LIMIT)
-    c = _chain_values(jnp, raw, free, fixed, (4, 5), sig, sp, _PITCH_LIMIT)
-    w = _W_LOW + (_W_HIGH - _W_LOW) * jax.nn.sigmoid(raw[..., 6:8])
+    vals = [None] * N_PARAMS
+    for domain, idx in L.CHAIN_DOMAINS:
+        for k, v in zip(idx, _chain_values(jnp, raw, free, fixed, idx, sig, sp, domain.limit)):
+            vals[k] = v
+    w = _W_LOW + (_W_HIGH - _W_LOW) * jax.nn.sigmoid(raw[..., _W])
     if free is not None:
-        w = jnp.where(free[..., 6:8], w, fixed[..., 6:8])
-    return jnp.stack([*b, *c, w[..., 0], w[..., 1]], axis=-1)
+        w = jnp.where(free[..., _W], w, fixed[..., _W])
+    _put_weights(vals, w)
+    return jnp.stack(vals, axis=-1)
+
+
+def _put_weights(vals, w):
+    """Write the weights ``w`` (..., weights) into the per-parameter list ``vals``."""
+    for j, k in enumerate(np.flatnonzero(L.IS_WEIGHT)):
+        vals[k] = w[..., j]
 
 
 def _logit(u):
@@ -274,10 +305,12 @@ def feasible(theta, free, fixed):
     """``theta`` (8,) moved into the solver's domain (JAX): held values exact, weights
     within their bounds, breakpoints ordered with their minimum gaps."""
     t = jnp.where(free, theta, fixed)
-    b = [v for v, *_ in _domain_chain(jnp, t, free, fixed, (0, 1, 2, 3), _YAW_LIMIT)]
-    c = [v for v, *_ in _domain_chain(jnp, t, free, fixed, (4, 5), _PITCH_LIMIT)]
-    w = jnp.clip(t[..., 6:8], _W_LOW + 1e-4, _W_HIGH - 1e-4)
-    return jnp.stack([*b, *c, w[..., 0], w[..., 1]], axis=-1)
+    vals = [None] * N_PARAMS
+    for domain, idx in L.CHAIN_DOMAINS:
+        for k, (v, *_) in zip(idx, _domain_chain(jnp, t, free, fixed, idx, domain.limit)):
+            vals[k] = v
+    _put_weights(vals, jnp.clip(t[..., _W], _W_LOW + 1e-4, _W_HIGH - 1e-4))
+    return jnp.stack(vals, axis=-1)
 
 
 def raw_from_theta(theta, free=None, fixed=None):
@@ -291,33 +324,30 @@ def raw_from_theta(theta, free=None, fixed=None):
         fixed = np.broadcast_to(np.asarray(fixed, dtype=float), t.shape)
         t = np.where(free, t, fixed)
     raw = np.zeros_like(t)
-    for idx, limit in (((0, 1, 2, 3), _YAW_LIMIT), ((4, 5), _PITCH_LIMIT)):
+    for domain, idx in L.CHAIN_DOMAINS:
         for k, (v, lo, width, bounded) in zip(idx, _domain_chain(np, t, free, fixed, idx,
-                                                                 limit)):
+                                                                 domain.limit)):
             r = np.where(bounded, _logit((v - lo) / width),
                          _softplus_inv((v - lo) / _BP_SCALE))
             raw[..., k] = r if free is None else np.where(free[..., k], r, 0.0)
-    w = (np.clip(t[..., 6:8], _W_LOW + 1e-4, _W_HIGH - 1e-4) - _W_LOW) / (_W_HIGH - _W_LOW)
-    raw[..., 6:8] = np.log(w) - np.log1p(-w)
+    w = (np.clip(t[..., _W], _W_LOW + 1e-4, _W_HIGH - 1e-4) - _W_LOW) / (_W_HIGH - _W_LOW)
+    raw[..., _W] = np.log(w) - np.log1p(-w)
     if free is not None:
-        raw[..., 6:8] = np.where(free[..., 6:8], raw[..., 6:8], 0.0)
+        raw[..., _W] = np.where(free[..., _W], raw[..., _W], 0.0)
     return raw
 
 
 def share_params_from_theta(theta) -> ShareParams:
-    return ShareParams(
-        yaw_breakpoints_deg=tuple(theta[..., i] for i in range(4)),
-        pitch_breakpoints_deg=(theta[..., 4], theta[..., 5]),
-        alpha=theta[..., 6],
-        beta=theta[..., 7],
-    )
+    """:class:`gazeshare.model.ShareParams` of natural ``theta`` (..., P), by the layout."""
+    return L.share_params(theta)
 
 
 # ---------------------------------------------------------------------------
 # Model and residuals.
 
 def predict(theta, yaw_deg, pitch_deg, importance, temperature_deg, fold_torso=0.0):
-    """Model channels (..., 7) in :data:`CHANNELS` order for natural ``theta`` (8,).
+    """Model channels (..., 7) in :data:`CHANNELS` order for natural ``theta`` (P,): the
+    smooth model at ``temperature_deg``.
 
     ``fold_torso`` (0 or 1, traced: no recompile) adds the torso to the head, for
     tables without torso columns whose head is head-in-pelvis.
@@ -326,35 +356,15 @@ def predict(theta, yaw_deg, pitch_deg, importance, temperature_deg, fold_torso=0
 
     a = smooth_share_angles(yaw_deg, pitch_deg, share_params_from_theta(theta),
                             importance=importance, temperature_deg=temperature_deg)
-    head_x, head_y = a.head_yaw_deg, a.head_pitch_deg
-    head_x = head_x + fold_torso * a.torso_yaw_deg
-    head_y = head_y + fold_torso * a.torso_pitch_deg
-    return jnp.stack([a.eye_yaw_deg, head_x, a.torso_yaw_deg, a.eye_pitch_deg, head_y,
-                      a.torso_pitch_deg, a.root_yaw_deg], axis=-1)
+    return stack_channels(jnp, a, fold_torso)
 
 
 def predict_exact(theta, yaw_deg, pitch_deg, importance, fold_torso=0.0):
-    """The exact piecewise model (eq. 3-8) in JAX, channels (..., 7) like :func:`predict`.
-
-    The temperature-0 limit of :func:`predict` (clip, abs and max instead of their
-    smooth twins): several times cheaper, used to rank the grid of starts.
-    """
-    b1, b2, b3, b4, c1, c2, alpha, beta = (theta[..., k] for k in range(N_PARAMS))
-    alpha = alpha * importance
-    root = jnp.sign(yaw_deg) * jnp.maximum(jnp.abs(yaw_deg) - b4, 0.0)
-    rest = yaw_deg - root
-    ax = jnp.abs(rest)
-    ay = jnp.abs(pitch_deg)
-    eye_r = alpha * (1.0 - jnp.clip((ax - b1) / (b2 - b1), 0.0, 1.0))
-    head_r = beta * (1.0 - eye_r - 0.5 * jnp.clip((ax - b3) / (b4 - b3), 0.0, 1.0))
-    eye_pr = alpha * (1.0 - jnp.clip((ay - c1) / (c2 - c1), 0.0, 1.0))
-    head_pr = beta * (1.0 - eye_pr)
-    eye_x, head_x = eye_r * rest, head_r * rest
-    eye_y, head_y = eye_pr * pitch_deg, head_pr * pitch_deg
-    torso_x, torso_y = rest - eye_x - head_x, pitch_deg - eye_y - head_y
-    head_x = head_x + fold_torso * torso_x
-    head_y = head_y + fold_torso * torso_y
-    return jnp.stack([eye_x, head_x, torso_x, eye_y, head_y, torso_y, root], axis=-1)
+    """The exact piecewise model (eq. 3-8, :func:`gazeshare.model.exact_split` on
+    jax.numpy), channels (..., 7) like :func:`predict`: its temperature-0 limit, several
+    times cheaper, used to rank the grid of starts and for the reported fit."""
+    split = exact_split(jnp, yaw_deg, pitch_deg, share_params_from_theta(theta), importance)
+    return stack_channels(jnp, split, fold_torso)
 
 
 def _robust(r, loss, k):
@@ -386,7 +396,7 @@ def _model(theta, data, temperature, exact):
     """Model channels (N, 7): the exact piecewise model when ``exact``, else the smooth one
     at ``temperature``. ``exact`` a Python bool (one model traced) or a traced bool (both
     traced, one run: a ``lax.cond``, a real branch under ``vmap`` while it is unbatched)."""
-    yaw, pitch, imp, fold = data[0], data[1], data[2], data[8]
+    yaw, pitch, imp, fold = data.yaw, data.pitch, data.importance, data.fold
     if isinstance(exact, (bool, np.bool_)):
         return (predict_exact(theta, yaw, pitch, imp, fold) if exact
                 else predict(theta, yaw, pitch, imp, temperature, fold))
@@ -396,20 +406,19 @@ def _model(theta, data, temperature, exact):
 
 def _whitened(theta, data, temperature, opts: SolverOptions, exact=False):
     """Whitened, offset-projected residuals (N, 7) before the robust loss (0 where masked)."""
-    yaw, pitch, imp, obs, w, inv_sigma, mu, prior_isd, fold = data
+    w = data.weight
     pred = _model(theta, data, temperature, exact)
-    d = (pred - obs) * w
+    d = (pred - data.obs) * w
     if opts.fit_offsets:
         count = jnp.maximum(jnp.sum(w, axis=0), 1.0)
         d = (d - jnp.sum(d, axis=0) / count) * w
-    return d * inv_sigma
+    return d * data.inv_sigma
 
 
 def _unit_residuals(theta, data, temperature, opts: SolverOptions, exact=False):
-    w, mu, prior_isd = data[4], data[6], data[7]
     r = _whitened(theta, data, temperature, opts, exact)
-    r = _robust(r, opts.loss, opts.loss_scale) * w
-    return jnp.concatenate([r.reshape(-1), (theta - mu) * prior_isd])
+    r = _robust(r, opts.loss, opts.loss_scale) * data.weight
+    return jnp.concatenate([r.reshape(-1), (theta - data.prior_mean) * data.prior_isd])
 
 
 def _raw_residuals(y, args, opts):
@@ -499,10 +508,9 @@ def _masked_median(x, ok, iters=24):
 
 def _channel_sigma(theta, data, temperature, old_inv_sigma, exact=False):
     """Robust noise sigma per channel (1.4826 MAD of the offset-free residuals)."""
-    obs, w = data[3], data[4]
     pred = _model(theta, data, temperature, exact)
-    ok = w > 0
-    d = pred - obs
+    ok = data.weight > 0
+    d = pred - data.obs
     d = d - _masked_median(d, ok)
     mad = 1.4826 * _masked_median(jnp.abs(d), ok)
     enough = jnp.sum(ok, axis=0) >= 10
@@ -511,8 +519,8 @@ def _channel_sigma(theta, data, temperature, old_inv_sigma, exact=False):
     return 1.0 / sigma
 
 
-def _with_inv_sigma(data, inv_sigma):
-    return data[:5] + (inv_sigma,) + data[6:]
+def _with_inv_sigma(data: SolveData, inv_sigma) -> SolveData:
+    return data._replace(inv_sigma=inv_sigma)
 
 
 MIN_STAGES = 4
@@ -563,7 +571,7 @@ def program(opts: SolverOptions) -> Program:
 
 def schedule(opts: SolverOptions, grid: bool = True) -> dict:
     """The run-time settings of a solve (numpy arrays, each with a leading axis of 1, so
-    the unit-axis sharding of :mod:`._batched` never splits them).
+    the unit-axis sharding of :mod:`._compile` never splits them).
 
     ``temp``, ``exact``, ``cap``, ``tol``, ``sigma``, ``active`` (1, S): per stage its
     temperature, model, step cap, gap tolerance, whether the noise sigmas are
@@ -624,7 +632,7 @@ def _solve_unit(starts_raw, data, free, fixed, sched, opts: Program):
         return jax.lax.cond(st["active"], run, lambda c: c, carry), None
 
     stages = {k: sched[k] for k in ("temp", "exact", "cap", "tol", "sigma", "active")}
-    init = (starts_raw[best], data[5], jnp.asarray(0), jnp.asarray(True))
+    init = (starts_raw[best], data.inv_sigma, jnp.asarray(0), jnp.asarray(True))
     (raw, inv_sigma, steps, ok), _ = jax.lax.scan(body, init, stages)
     exact = opts.exact_final
     data = _with_inv_sigma(data, inv_sigma)
@@ -632,18 +640,18 @@ def _solve_unit(starts_raw, data, free, fixed, sched, opts: Program):
     theta = theta_from_raw(raw, free, fixed)
     res = _unit_residuals(theta, data, t_final, opts, exact)
     jac = jax.jacfwd(lambda th: _unit_residuals(th, data, t_final, opts, exact))(theta)
-    n_data = data[0].shape[0] * N_CHANNELS
+    n_data = data.yaw.shape[0] * N_CHANNELS
     rss_data = jnp.sum(res[:n_data] ** 2)
     # Huber's M-estimator covariance (Huber 1981, sec. 7.6) needs the Jacobian of the
     # whitened residuals before the loss, sum psi^2 and the mean psi' over valid samples.
-    wmask = data[4].reshape(-1)
+    wmask = data.weight.reshape(-1)
     jac_w = jax.jacfwd(lambda th: _whitened(th, data, t_final, opts, exact).reshape(-1))(theta)
     jac_w = jac_w * wmask[:, None]
     r_w = _whitened(theta, data, t_final, opts, exact).reshape(-1)
     psi, dpsi = _psi(r_w, opts.loss, opts.loss_scale)
     psi2 = jnp.sum((psi * wmask) ** 2)
     dpsi_mean = jnp.sum(dpsi * wmask) / jnp.maximum(jnp.sum(wmask), 1.0)
-    prior_isd = data[7]
+    prior_isd = data.prior_isd
     # Converged: the Gauss-Newton step still on offer would lower the loss by less
     # than GAP_TOL (whitened units): the estimate is within ~0.1 standard error of
     # the optimum, whatever the solver's own step-size criterion said.
@@ -723,11 +731,8 @@ def unpack(packed) -> dict:
 def solve_units(starts_raw, data, free, fixed, opts: SolverOptions):
     """Fit every unit in one compiled call.
 
-    ``starts_raw`` (U, K, 8) starts of every unit; ``data`` a tuple of arrays with a
-    leading unit axis U: yaw (U, N), pitch (U, N), importance scale (U, N),
-    measured channels (U, N, 7) with NaN already replaced, weights (U, N, 7),
-    1/sigma (U, 7), prior mean mu (U, 8), prior 1/tau (U, 8), torso folded into
-    the head (U,) 0/1; ``free`` (U, 8)
+    ``starts_raw`` (U, K, 8) starts of every unit; ``data`` a :class:`SolveData`;
+    ``free`` (U, 8)
     bool; ``fixed`` (U, 8) natural values of the parameters that are held (they stay
     exactly there: see :func:`theta_from_raw`).
     Returns a dict of arrays with the leading axis U. Options that differ only in
