@@ -34,7 +34,8 @@ LOG = DATA / "weapon_shop_cues.jsonl"
 SPEC_COLUMNS = ("t, conversation_state, attention_state, target_kind, target_x_m, target_y_m, "
                 "target_z_m, attention_yaw_deg, attention_pitch_deg, eye_yaw_deg, eye_pitch_deg, "
                 "head_yaw_deg, head_pitch_deg, torso_yaw_deg, torso_pitch_deg, root_yaw_deg, R, "
-                "L_s").split(", ")
+                "L_s, eye_left_yaw_deg, eye_left_pitch_deg, eye_right_yaw_deg, "
+                "eye_right_pitch_deg, lid_closed").split(", ")
 
 
 def session(sinks, *, seconds=None, seed=0, n=1):
@@ -114,12 +115,17 @@ def test_bvh_recording_parses_with_the_motion(tmp_path):
     header, rows = read_trace(trace)
     col = {name: i for i, name in enumerate(header)}
     head_yaw = np.array([float(r[col["head_yaw_deg"]]) for r in rows])
-    eye_pitch = np.array([float(r[col["eye_pitch_deg"]]) for r in rows])
     root = np.array([float(r[col["root_yaw_deg"]]) for r in rows])
     offs = {name: 3 + 3 * k for k, name in enumerate(joints)}  # Yrot Xrot Zrot after Hips pos
     np.testing.assert_allclose(values[:, offs["Head"]] + values[:, offs["Neck"]], head_yaw,
                                atol=2e-4)
-    np.testing.assert_allclose(-values[:, offs["LeftEye"] + 1], eye_pitch, atol=1e-4)
+    # each eye its own rotation: the trace's per-eye angles (vergence makes them differ)
+    for joint, side in (("LeftEye", "left"), ("RightEye", "right")):
+        yaw = np.array([float(r[col[f"eye_{side}_yaw_deg"]]) for r in rows])
+        pitch = np.array([float(r[col[f"eye_{side}_pitch_deg"]]) for r in rows])
+        np.testing.assert_allclose(values[:, offs[joint]], yaw, atol=1e-4)
+        np.testing.assert_allclose(-values[:, offs[joint] + 1], pitch, atol=1e-4)
+    assert np.abs(values[:, offs["LeftEye"]] - values[:, offs["RightEye"]]).max() > 1.0
     np.testing.assert_allclose(values[:, offs["Hips"]], root, atol=1e-4)
     assert np.abs(values[:, offs["Head"]]).max() > 5.0
 
@@ -149,7 +155,9 @@ def test_layering_distribution_and_quaternions():
     np.testing.assert_allclose(layer_on_base(base, pose), quat_from_yaw_pitch(yp[:, 0], yp[:, 1]))
 
 
-def test_vmc_stream_decoded_by_independent_receivers():
+def receive_vmc(ctl, ticks, *, scene, every_tick=None):
+    """Tick ``ctl`` ``ticks`` times into a VmcSink and return the messages a python-osc
+    receiver on loopback decoded, in arrival order: [(address, args)]."""
     from pythonosc.dispatcher import Dispatcher
     # a receiver handles datagrams in arrival order, as a VMC client does (the threading
     # server runs one thread per datagram, so its handlers could append out of order)
@@ -169,27 +177,32 @@ def test_vmc_stream_decoded_by_independent_receivers():
     thread = threading.Thread(target=server.serve_forever, daemon=True)
     thread.start()
     try:
-        scene = default_scene()
-        ctl = Controller(scene=scene, seed=3)
         sink = VmcSink("127.0.0.1", port, scene=scene)
-        poses = []
-        for _ in range(40):
+        for _ in range(ticks):
             ctl.tick()
             sink.write(ctl)
-            poses.append(ctl.pose[0].copy())
+            if every_tick is not None:
+                every_tick(ctl)
             time.sleep(0.002)
         sink.close()
         deadline = time.monotonic() + 3.0
         while time.monotonic() < deadline:
             with lock:
-                if sum(a == "/VMC/Ext/T" for a, _ in got) >= 40:
+                if sum(a == "/VMC/Ext/T" for a, _ in got) >= ticks:
                     break
             time.sleep(0.02)
     finally:
         server.shutdown()
         server.server_close()
     with lock:
-        msgs = list(got)
+        return list(got)
+
+
+def test_vmc_stream_decoded_by_independent_receivers():
+    scene = default_scene()
+    ctl = Controller(scene=scene, seed=3)
+    poses = []
+    msgs = receive_vmc(ctl, 40, scene=scene, every_tick=lambda c: poses.append(c.pose[0].copy()))
     times = [args[0] for a, args in msgs if a == "/VMC/Ext/T"]
     assert len(times) == 40 and times == sorted(times)
     bones = [args for a, args in msgs if a == "/VMC/Ext/Bone/Pos"]
@@ -286,3 +299,34 @@ def test_vmc_stream_received_by_the_vmcp_package():
     times = [e.delta for e in got if isinstance(e, RelativeTimeEvent)]
     assert times == sorted(times) and times[-1] == pytest.approx(19 / 60, abs=1e-6)
     assert all(e.model_state.value == 1 for e in got if isinstance(e, StateEvent))
+
+
+def test_vmc_receiver_sees_blink_values_and_distinct_eye_bones():
+    import dataclasses
+
+    from gazeshare.model import BlinkRates, paper_params
+
+    p = paper_params()
+    p = p.replace(eyes=dataclasses.replace(p.eyes, blink_rate_per_min=BlinkRates(*(120.0,) * 5)))
+    scene = default_scene()
+    ctl = Controller(p, scene, seed=2)
+    ticks = 90
+    sent = []
+    msgs = receive_vmc(ctl, ticks, scene=scene,
+                       every_tick=lambda c: sent.append(float(c.lid_closed[0])))
+    blend = [args for a, args in msgs if a == "/VMC/Ext/Blend/Val"]
+    apply = [a for a, _ in msgs if a == "/VMC/Ext/Blend/Apply"]
+    assert len(blend) == len(apply) == ticks
+    assert all(b[0] == "Blink" for b in blend)
+    np.testing.assert_allclose([b[1] for b in blend], sent, atol=1e-6)  # float32
+    assert max(b[1] for b in blend) > 0.9  # a blink was seen
+    # each tick's Blend/Val comes before its Apply
+    order = [a for a, _ in msgs if a in ("/VMC/Ext/Blend/Val", "/VMC/Ext/Blend/Apply")]
+    assert order == ["/VMC/Ext/Blend/Val", "/VMC/Ext/Blend/Apply"] * ticks
+    eyes = {}
+    for a, args in msgs:
+        if a == "/VMC/Ext/Bone/Pos" and args[0] in ("LeftEye", "RightEye"):
+            eyes.setdefault(args[0], []).append(args[4:8])
+    left, right = np.array(eyes["LeftEye"]), np.array(eyes["RightEye"])
+    assert len(left) == len(right) == ticks
+    assert np.abs(left - right).max() > 1e-3  # vergence: the two eyes rotate differently
