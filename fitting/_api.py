@@ -138,7 +138,8 @@ def _table_in_folder(folder: Path, recordings: bool):
 
 def load_measurements(paths, *, format: str = "auto", recordings: bool = False,
                       exclude_flags=EXCLUDE_FLAGS, all_starts: bool = True,
-                      max_start_deg: float = MAX_START_DEG, **importer_options):
+                      max_start_deg: float = MAX_START_DEG, timing_courses: bool = False,
+                      **importer_options):
     """Read tables and/or raw lab recordings; return ``(table, info, inputs, timing_table)``.
 
     ``table`` (checked, see :func:`check_table`) feeds the share fit; ``timing_table``
@@ -160,11 +161,17 @@ def load_measurements(paths, *, format: str = "auto", recordings: bool = False,
     trials are keyed by (subject, block, trial). A table or block left without trials by
     these rules is counted in ``info.empty`` and the others are fitted. A folder with ``endpoints``/``recordings`` tables (``gazeshare synth``
     output) stands for its endpoint table, or its recordings when ``recordings``
-    is true.
+    is true; with ``timing_courses``, the recording table of a folder whose endpoint
+    table is fitted becomes the timing table (the same trials).
     """
     if isinstance(paths, (str, Path)):
         paths = [paths]
     paths = [Path(p) for p in paths]
+    # a folder fitted from its endpoint table keeps its recordings for the timing fit
+    folder_recordings = [r for p in paths if p.is_dir()
+                         for r in [_table_in_folder(p, True)]
+                         if r is not None and r.stem == "recordings"
+                         and _table_in_folder(p, recordings) != r]
     paths = [(_table_in_folder(p, recordings) or p) if p.is_dir() else p for p in paths]
     if not paths:
         raise InputError("no input files given")
@@ -279,6 +286,8 @@ def load_measurements(paths, *, format: str = "auto", recordings: bool = False,
             timing_rec = None
     elif info.kind == "recordings":
         timing_table = "the recording table"
+    elif folder_recordings and timing_courses:
+        timing_rec, timing_table = _folder_timing_table(folder_recordings, table)
     info = dataclasses.replace(info, share_table=share_table, timing_table=timing_table,
                                quality=quality, starts=merge_starts(start_summaries),
                                empty=tuple(empty))
@@ -324,6 +333,22 @@ def _emptied(before, after, label, reason):
             n = int(g[["subject", "trial"]].drop_duplicates().shape[0])
             out.append({"source": label, "block": b, "trials": n, "reason": reason})
     return out
+
+
+def _folder_timing_table(paths, table):
+    """The recording tables of ``gazeshare synth`` folders, restricted to the trials of the
+    share ``table``, checked: ``(timing table or None, what the report calls it)``."""
+    frames = [read_table(p) for p in paths]
+    rec = frames[0] if len(frames) == 1 else pd.concat(frames, ignore_index=True)
+    keep = table[["subject", "trial"]].drop_duplicates().astype({"subject": str})
+    rec = rec.assign(subject=rec["subject"].astype(str)).merge(keep, on=["subject", "trial"],
+                                                               how="inner")
+    if not len(rec):
+        return None, ""
+    label = ", ".join(str(p) for p in paths)
+    rec, _ = check_table(rec, label, csv=paths[0].suffix.lower() == ".csv")
+    n = rec.groupby(["subject", "trial"]).ngroups
+    return rec, f"{label} (the folder's recording table, {n} of the share fit's trials)"
 
 
 def _starts_or_fail(df, label, all_starts, max_start_deg, fail=True):
@@ -377,10 +402,16 @@ def calibrate(data=None, *, by: str = "subject", pooling: str | None = None,
               max_start_deg: float = MAX_START_DEG, on_share_fit=None,
               share_model: str = "auto"):
     """The whole job: load ``data`` (paths, a DataFrame, or ``None`` for the default
-    cohort), fit the shares at level ``by``, fit timing (default: only for the
-    default cohort; ``timing=True`` needs recordings: a recording table or raw lab
-    files), return the :class:`Calibration` (the :class:`FitResult` and what the
-    calibration adds: timing, group statistics, inputs).
+    cohort), fit the shares at level ``by``, fit timing, return the :class:`Calibration`
+    (the :class:`FitResult` and what the calibration adds: timing, group statistics,
+    inputs).
+
+    ``timing``: None (the default) fits it whenever the input has time courses (a
+    recording table, raw lab files, a ``gazeshare synth`` folder with recordings, the
+    default cohort); True requires them (an endpoint table is refused); False skips it.
+    ``result.info.timing_note`` says why timing was not fitted ("" when it was). Where
+    the input carries its truth (the default cohort, a ``gazeshare synth`` folder),
+    :func:`gazeshare.fitting._truth.input_truth` finds it.
 
     Raw lab files: the shares are fitted to the importer's endpoint table and the
     timing to its recording table, both without the trials carrying any of
@@ -421,11 +452,19 @@ def calibrate(data=None, *, by: str = "subject", pooling: str | None = None,
     else:
         table, info, inputs, timing_rec = load_measurements(
             data, format=format, recordings=bool(timing), exclude_flags=exclude_flags,
-            all_starts=all_starts, max_start_deg=max_start_deg)
+            all_starts=all_starts, max_start_deg=max_start_deg,
+            timing_courses=timing is not False)
     step("loaded")
-    if timing and info.kind != "recordings" and timing_rec is None:
+    courses = info.kind == "recordings" or timing_rec is not None
+    if timing and not courses:
         raise InputError(f"{info.source}: --timing needs recordings (a table with time_s, or "
                          "raw lab files); this is an endpoint table")
+    skipped = timing is False
+    if timing is None:
+        timing = courses
+    info = dataclasses.replace(info, timing_note=(
+        "" if timing else "skipped (--no-timing)" if skipped
+        else "the input has no time courses (an endpoint table)"))
     result, unpooled = fit_share(table, by=by, pooling=pooling, info=info, options=options,
                                  bootstrap=bootstrap, seed=seed, also_unpooled=True)
     from ._eye_range_fit import select_units

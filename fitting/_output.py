@@ -7,6 +7,7 @@ Layout of the output folder ``DIR``::
     DIR/validation.csv           parameter, paper value, fit, 95% interval, verdict
     DIR/estimates.csv            every unit and parameter with std and identified flag
     DIR/groups.csv               population mean, between-subject SD per group; differences
+    DIR/truth.csv                truth, fit, error, covered, per subject (synthetic inputs)
     DIR/report.md, DIR/figures/*.png
     DIR/calibration.json         manifest, written last
 
@@ -114,6 +115,8 @@ def _provenance(result, unit, i):
                                  zip((c.removesuffix("_deg") for c in CHANNELS),
                                      result.sigma_deg[i])},
              "timing_fitted": bool(result.timing is not None and unit in result.timing.ids)}
+    if extra["timing_fitted"]:
+        extra["timing_goodness_of_fit"] = result.timing.verdict(result.timing.ids.index(unit))
     sel = selected(result, i)
     rms = float(np.nan_to_num(result.rms_deg[i]))
     if sel is None:
@@ -246,6 +249,12 @@ def _write_all(result, tmp: Path, *, figures, progress, worker=None):
     atomic_write_text(tmp / "validation.csv", validation.to_csv(index=False))
     atomic_write_text(tmp / "estimates.csv", result.table().to_csv(index=False))
     files += ["validation.csv", "estimates.csv"]
+    from ._truth import truth_table
+
+    truth = truth_table(result, validation)
+    if truth is not None:
+        atomic_write_text(tmp / "truth.csv", truth.to_csv(index=False))
+        files.append("truth.csv")
     stats = getattr(result, "group_stats", None)
     gt = stats.figure_table() if stats is not None else None
     if stats is not None:
@@ -265,7 +274,8 @@ def _write_all(result, tmp: Path, *, figures, progress, worker=None):
     from ._report import report_markdown
 
     atomic_write_text(tmp / "report.md", report_markdown(result, validation, fig_names,
-                                                         group_stats=stats, files=files))
+                                                         group_stats=stats, files=files,
+                                                         truth=truth))
     files.append("report.md")
     manifest = {"format": "gazeshare.calibration", "schema_version": 1, "level": result.level,
                 "pooling": result.pooling, "units": [str(u) for u in result.ids],
@@ -276,7 +286,9 @@ def _write_all(result, tmp: Path, *, figures, progress, worker=None):
                                  for u, s in zip(result.ids, getattr(result, "selection", None)
                                                  or [None] * len(result.ids))},
                 "files": files,
-                "timing": result.timing is not None, "bootstrap": int(result.bootstrap),
+                "timing": result.timing is not None,
+                "timing_not_fitted": getattr(result.info, "timing_note", ""),
+                "truth": truth is not None, "bootstrap": int(result.bootstrap),
                 "provenance": make_provenance(result.inputs)}
     info = result.info
     if info is not None:

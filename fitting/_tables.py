@@ -66,6 +66,7 @@ class TableInfo:
     quality: dict = field(default_factory=dict)  # importer quality flags, see quality_filter
     starts: dict = field(default_factory=dict)  # the start-position rule, see _starts.py
     empty: tuple = field(default_factory=tuple)  # tables/blocks with no trial left, see _api
+    timing_note: str = ""  # why the timing was not fitted ("" when it was, or not asked)
 
 
 MAX_ABS_ANGLE_DEG = 720.0
