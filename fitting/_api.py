@@ -261,29 +261,10 @@ def load_measurements(paths, *, format: str = "auto", recordings: bool = False,
             n_trials=int(table.groupby(["subject", "trial"]).ngroups),
             dropped_rows=sum(i.dropped_rows for _, i in checked))
     quality = _merge_summaries(summaries)
-    if info.kind == "recordings":
-        share_table = ("settled poses re-derived from the recording table (last 0.3 s of each "
-                       "trial, see docs/calibration.md)")
-    elif raw:
-        share_table = ("the importer's endpoint table (settled poses from the gaze-shift "
-                       "segmentation, docs/importers.md)"
-                       + (" and the given endpoint tables" if len(frames) > 1 else ""))
-    else:
-        share_table = "the endpoint table"
+    share_table = _share_source(info.kind, bool(raw), len(frames) > 1)
     timing_table = ""
     if timing_rec is not None and len(timing_rec):
-        keep = table[["subject", "trial"]].drop_duplicates()
-        keep = keep.assign(subject=keep["subject"].astype(str))
-        r = timing_rec.assign(subject=timing_rec["subject"].astype(str))
-        r = r.merge(keep, on=["subject", "trial"], how="inner")
-        if len(r):
-            timing_rec, _ = check_table(r, f"{raw_source} (importer's recording table)",
-                                        csv=False)
-            timing_table = (f"the importer's recording table, the same "
-                            f"{timing_rec.groupby(['subject', 'trial']).ngroups} trials as the "
-                            "share fit (time_s from each detected shift onset)")
-        else:
-            timing_rec = None
+        timing_rec, timing_table = _importer_timing_table(timing_rec, table, raw_source)
     elif info.kind == "recordings":
         timing_table = "the recording table"
     elif folder_recordings and timing_courses:
@@ -298,6 +279,33 @@ def load_measurements(paths, *, format: str = "auto", recordings: bool = False,
                 inputs.extend(str(c) for c in sorted(p.iterdir())
                               if c.is_file() and c.suffix.lower() == ".csv")
     return table, info, inputs, timing_rec
+
+
+def _share_source(kind: str, raw: bool, several: bool) -> str:
+    """What the report calls the share fit's table."""
+    if kind == "recordings":
+        return ("settled poses re-derived from the recording table (last 0.3 s of each "
+                "trial, see docs/calibration.md)")
+    if raw:
+        return ("the importer's endpoint table (settled poses from the gaze-shift "
+                "segmentation, docs/importers.md)"
+                + (" and the given endpoint tables" if several else ""))
+    return "the endpoint table"
+
+
+def _importer_timing_table(rec, table, raw_source):
+    """The importer's recording table restricted to the share ``table``'s trials, checked:
+    ``(timing table or None, what the report calls it)``."""
+    keep = table[["subject", "trial"]].drop_duplicates()
+    keep = keep.assign(subject=keep["subject"].astype(str))
+    r = rec.assign(subject=rec["subject"].astype(str))
+    r = r.merge(keep, on=["subject", "trial"], how="inner")
+    if not len(r):
+        return None, ""
+    rec, _ = check_table(r, f"{raw_source} (importer's recording table)", csv=False)
+    return rec, (f"the importer's recording table, the same "
+                 f"{rec.groupby(['subject', 'trial']).ngroups} trials as the "
+                 "share fit (time_s from each detected shift onset)")
 
 
 def _with_blocks(frames):
