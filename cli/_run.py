@@ -129,6 +129,8 @@ def _flush_first(cues, pending, say):
 
 def _no_valid_cue(parser) -> str:
     """One line for a cue log without a single valid cue: the count and the first problem."""
+    if not parser.bad_total:
+        return f"{parser.source}: no cue in it (an empty log); nothing was written"
     where, kind, what = parser.first_bad or ("", "", "see above")
     line = f", the first on line {where.lstrip(':')}" if where.lstrip(":").isdigit() else ""
     return (f"{parser.source}: no valid cue in it ({parser.bad_total} bad line(s){line}: "
@@ -246,8 +248,13 @@ def run(args) -> int:
                 raise InputError(f"--vmc {host}:{port}: {n} characters need the ports "
                                  f"{port}-{port + n - 1}, beyond 65535")
             for i in range(n):  # one VMC stream (one avatar) per port
-                sinks.append(VmcSink(host, port + i, scene=scene,
-                                     eye_height_m=scene.character_eye_height_m, character=i))
+                try:
+                    sinks.append(VmcSink(host, port + i, scene=scene,
+                                         eye_height_m=scene.character_eye_height_m,
+                                         character=i))
+                except OSError as exc:  # an unknown host, no route: name the flag
+                    raise InputError(f"--vmc {host}:{port + i}: cannot send there "
+                                     f"({one_line(exc.strerror or exc)})") from None
         if args.timeline:
             recorder = TimelineRecorder()
             sinks.append(recorder)
@@ -259,8 +266,9 @@ def run(args) -> int:
         try:
             summary = run_session(ctl, cues, parser=parser, live=live, seconds=seconds,
                                   realtime=args.realtime or view is not None, sinks=sinks)
-            if cues is not None and parser.bad_total and not any(parser.counts.values()):
-                # a file of nothing but bad lines is not a cue log: refused, nothing written
+            if cues is not None and not any(parser.counts.values()):
+                # a file of nothing but bad lines (or of nothing) is not a cue log: refused,
+                # nothing written
                 pending.clear()
                 raise InputError(_no_valid_cue(parser))
             while pending:  # a log with valid cues: its early warnings, in order

@@ -11,7 +11,9 @@ once through a callback. Kinds: ``malformed_json`` (also a line nested too deepl
 too long, a duplicate key, a line longer than :data:`MAX_LINE_BYTES` or not UTF-8),
 ``not_an_object``, ``missing_field``, ``bad_value``, ``unknown_type``, ``time_backwards`` and
 ``time_jump``: a cue more than :data:`MAX_CUE_GAP_S` after the previous good cue (or after
-t = 0 for the first), which would otherwise make a replay run for ages.
+t = 0 for the first), or later than :data:`MAX_SESSION_S` (the bound of the session as a
+whole), which would otherwise make a replay run for ages. A ``duration_s`` is at most
+:data:`MAX_DURATION_S`.
 """
 
 from __future__ import annotations
@@ -22,6 +24,8 @@ from typing import NamedTuple
 from gazeshare.errors import InputError
 from gazeshare._io import NonFinite, describe, one_line, parse_json
 
+from ._scene import MAX_DURATION_S
+
 USER_FACE, USER_GAZE, MOTION, SPEECH_LEVEL, CHARACTER_SPEECH, ASR = range(6)
 CUE_TYPES = ("user_face", "user_gaze", "motion", "speech_level", "character_speech", "asr")
 _CODE = {name: i for i, name in enumerate(CUE_TYPES)}
@@ -29,6 +33,9 @@ BAD_CUE_KINDS = ("malformed_json", "not_an_object", "missing_field", "bad_value"
                  "unknown_type", "time_backwards", "time_jump")
 MAX_CUE_GAP_S = 3600.0
 """Largest step between consecutive cues (seconds); a later cue is a ``time_jump`` bad cue."""
+MAX_SESSION_S = 3600.0
+"""Latest cue time (seconds from the session's start) a replay accepts: the session as a whole
+is bounded, not only each step; a later cue is a ``time_jump`` bad cue."""
 MAX_LINE_BYTES = 1 << 16
 """Longest cue line read; a longer one is a ``malformed_json`` bad cue (real ones: ~100 B)."""
 MAX_CUE_DEPTH = 8
@@ -135,8 +142,9 @@ def cue_from_dict(obj, scene) -> Cue:
             raise BadCue("bad_value", f"'state' must be 'start' or 'end', got {describe(text)}")
         if "duration_s" in obj:
             value = obj["duration_s"]
-            if not _finite(value) or value <= 0:
-                raise BadCue("bad_value", f"'duration_s' must be > 0, got {describe(value)}")
+            if not _finite(value) or not 0 < value <= MAX_DURATION_S:
+                raise BadCue("bad_value", f"'duration_s' must be > 0 and <= "
+                             f"{MAX_DURATION_S:g} s, got {describe(value)}")
     elif code == ASR:
         text = obj.get("text")
         if text is None:
@@ -182,6 +190,10 @@ class CueParser:
                          f"t={cue.t:g} s is before the previous cue's t={self.last_t:g} s", where)
             return None
         ref = self.last_t if self.last_t > -math.inf else 0.0
+        if cue.t > MAX_SESSION_S:
+            self._reject("time_jump", f"t={cue.t:g} s is later than {MAX_SESSION_S:g} s, the "
+                         "longest session a replay runs", where)
+            return None
         if cue.t > ref + MAX_CUE_GAP_S:
             self._reject("time_jump", f"t={cue.t:g} s is more than {MAX_CUE_GAP_S:g} s after "
                          f"{'the previous cue' if self.last_t > -math.inf else 'the start'} "

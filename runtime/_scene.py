@@ -21,9 +21,6 @@ from importlib import resources
 
 from gazeshare.model import IMPORTANCE_SCALE
 from gazeshare._io import (
-    ANY,
-    NON_NEGATIVE,
-    POSITIVE,
     Checker,
     Range,
     describe,
@@ -232,6 +229,16 @@ def _ray_sphere(origin, d, centre, radius):
 
 # -- loading --------------------------------------------------------------------------------
 
+# Bounds of every scene number: no physical size or time of a scene is below a micro-unit
+# (a subnormal window size divides to infinity) or beyond a million.
+_ANY = Range(-1e6, 1e6)
+_POSITIVE = Range(1e-6, 1e6)
+_NON_NEGATIVE = Range(0.0, 1e6)
+_PIXELS = Range(1.0, 1e5)
+MAX_DURATION_S = 600.0
+"""The longest duration, delay or hold a scene (or a cue) may give, seconds."""
+
+
 class _Reader(Checker):
     """The shared field checks, with messages ``<file>: field 'a.b': <what is wrong>``."""
 
@@ -248,12 +255,14 @@ class _Reader(Checker):
         return value
 
     def num(self, value, path, *, positive=False, nonneg=False, lo=None, hi=None):
-        rule = (POSITIVE if positive else NON_NEGATIVE if nonneg
-                else Range(lo, hi) if lo is not None or hi is not None else ANY)
+        rule = (_POSITIVE if positive else _NON_NEGATIVE if nonneg
+                else Range(lo, hi) if lo is not None or hi is not None else _ANY)
+        if rule is not _ANY and path.endswith("_s"):  # a duration, delay or hold
+            rule = Range(rule.low, MAX_DURATION_S, rule.low_open)
         return self.number(value, path, rule)
 
-    def vec(self, value, path, n, *, positive=False):
-        return self.numbers(value, path, n, POSITIVE if positive else ANY)
+    def vec(self, value, path, n, *, positive=False, rule=None):
+        return self.numbers(value, path, n, rule or (_POSITIVE if positive else _ANY))
 
     def text(self, value, path):
         return self.string(value, path, nonempty=True)
@@ -309,7 +318,7 @@ def parse_scene(doc, source="<scene>") -> Scene:
         if "user_offset_m" in s:
             sk["user_offset_m"] = r.num(s["user_offset_m"], "screen.user_offset_m")
         if "window_px" in s:
-            sk["window_px"] = r.vec(s["window_px"], "screen.window_px", 2, positive=True)
+            sk["window_px"] = r.vec(s["window_px"], "screen.window_px", 2, rule=_PIXELS)
         kw["screen"] = ScreenGeometry(**sk)
         if kw["screen"].height_m > kw["screen"].top_height_m:
             r.fail("screen.height_m", "the screen cannot be taller than its top edge's height "
@@ -320,7 +329,7 @@ def parse_scene(doc, source="<scene>") -> Scene:
         if "position_m" in w:
             wk["position_m"] = r.vec(w["position_m"], "webcam.position_m", 3)
         if "image_px" in w:
-            wk["image_px"] = r.vec(w["image_px"], "webcam.image_px", 2, positive=True)
+            wk["image_px"] = r.vec(w["image_px"], "webcam.image_px", 2, rule=_PIXELS)
         if "hfov_deg" in w:
             wk["hfov_deg"] = r.num(w["hfov_deg"], "webcam.hfov_deg", lo=1.0, hi=179.0)
         if "mirrored" in w:

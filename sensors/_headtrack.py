@@ -111,6 +111,7 @@ class _HeadSensor(Worker):
         self.pitch_sign = float(pitch_sign)
         self.poses = 0
         self.malformed = 0
+        self.absurd = 0  # finite poses no head can take (dropped, counted, reported once)
         self._last_emit_t = -math.inf
         self._last_pose_t = None
 
@@ -123,8 +124,15 @@ class _HeadSensor(Worker):
             return
         yaw = self.yaw_sign * yaw_deg
         pitch = self.pitch_sign * pitch_deg
+        if not (abs(yaw) <= 180.0 and abs(pitch) <= 90.0):  # also NaN
+            self.absurd += 1
+            self.faults.report(f"{self.name}:absurd",
+                               f"{self.name}: dropping poses no head can take (first: yaw "
+                               f"{yaw:.4g}, pitch {pitch:.4g} deg; yaw must be within +-180, "
+                               "pitch +-90); they are counted, not used")
+            return
         x, y = self.mapper(yaw, pitch)
-        if math.isnan(x):
+        if math.isnan(x):  # looking away from the screen: no gaze point, a real pose
             return
         self._last_emit_t = t
         self.emit({"t": t, "type": "user_gaze", "screen_px": [round(x, 2), round(y, 2)],
@@ -136,48 +144,68 @@ class _HeadSensor(Worker):
             self.faults.report(f"{self.name}:silence",
                                f"{self.name}: no head pose for {self.silence_s:g} s; "
                                "running on the other inputs")
+        elif self.absurd and self.clock.now() - self._last_emit_t > self.silence_s \
+                and self.poses > 0:
+            self.faults.report(f"{self.name}:unusable",
+                               f"{self.name}: no usable head pose for {self.silence_s:g} s "
+                               f"({self.absurd} dropped as absurd so far); running on the "
+                               "other inputs")
 
 
 HEAD_TRACK_MAX_BYTES = 256 << 20
 """Head-track CSV files larger than this are refused before they are read."""
 
 
+HEAD_TRACK_MAX_GAP_S = 60.0
+"""Longest gap between two rows of a head-track CSV (a replay waits through it)."""
+
+
 def read_head_track(path):
     """``(times, yaw_deg, pitch_deg)`` of a head track CSV (InputError on a bad file).
 
     Read by the shared opener (a FIFO or a device is refused at once; UTF-8, a BOM
-    dropped); every value must be a finite number, ``time_s`` non-decreasing and no more
-    than ``MAX_CUE_GAP_S`` after the previous row (or after 0 for the first), so a replay
-    never waits for ages; a bad row is one line naming its line number, exit 1.
+    dropped) and the shared reading discipline: each column named once, every value an
+    ASCII decimal finite number (yaw and pitch within +-360 deg), ``time_s``
+    non-decreasing, no more than :data:`HEAD_TRACK_MAX_GAP_S` after the previous row (or
+    after 0 for the first) and no later than the session bound ``MAX_SESSION_S``, so a
+    replay never waits for ages; a bad row is one line naming its line number, exit 1.
     """
     from gazeshare.errors import InputError
-    from gazeshare._io import one_line, read_input_text
-    from gazeshare.runtime._cues import MAX_CUE_GAP_S
+    from gazeshare._io import Range, one_line, parse_number, read_input_text, unique_names
+    from gazeshare.runtime._cues import MAX_SESSION_S
 
     source = one_line(str(path))
     text = read_input_text(path, what="a head-track CSV", max_bytes=HEAD_TRACK_MAX_BYTES)
     times, yaw, pitch = [], [], []
+    angle = Range(-360.0, 360.0)
     try:
-        reader = csv.DictReader(io.StringIO(text, newline=""), strict=True)
+        reader = csv.reader(io.StringIO(text, newline=""), strict=True)
+        header = next(reader, None)
+        if header is None:
+            raise InputError(f"{source}: file is empty")
+        unique_names(header, f"{source}: line 1")
+        cols = []
         for key in ("time_s", "yaw_deg", "pitch_deg"):
-            if reader.fieldnames is None or key not in reader.fieldnames:
+            if key not in header:
                 raise InputError(f"{source}: missing column {key!r}")
+            cols.append(header.index(key))
         prev = 0.0
         for row in reader:
             line_no = reader.line_num
-            try:
-                t, y, p = (float(row["time_s"]), float(row["yaw_deg"]), float(row["pitch_deg"]))
-            except (TypeError, ValueError):
-                raise InputError(f"{source}: line {line_no}: time_s/yaw_deg/pitch_deg must be "
-                                 "numbers") from None
-            if not (math.isfinite(t) and math.isfinite(y) and math.isfinite(p)):
-                raise InputError(f"{source}: line {line_no}: time_s/yaw_deg/pitch_deg must be "
-                                 "finite numbers")
+            if not row:
+                continue
+            if len(row) != len(header):
+                raise InputError(f"{source}: line {line_no}: row has {len(row)} fields, the "
+                                 f"header {len(header)}")
+            where = f"{source}: line {line_no}"
+            t = parse_number(row[cols[0]], f"{where}: time_s", Range(0.0, MAX_SESSION_S))
+            y = parse_number(row[cols[1]], f"{where}: yaw_deg", angle)
+            p = parse_number(row[cols[2]], f"{where}: pitch_deg", angle)
             if times and t < times[-1]:
-                raise InputError(f"{source}: line {line_no}: time_s goes backwards")
-            if t > prev + MAX_CUE_GAP_S:
-                raise InputError(f"{source}: line {line_no}: time_s jumps {t - prev:g} s "
-                                 f"(more than {MAX_CUE_GAP_S:g} s) ahead")
+                raise InputError(f"{where}: time_s goes backwards")
+            if t > prev + HEAD_TRACK_MAX_GAP_S:
+                raise InputError(f"{where}: time_s jumps {t - prev:g} s (more than "
+                                 f"{HEAD_TRACK_MAX_GAP_S:g} s) ahead")
             prev = t
             times.append(t)
             yaw.append(y)

@@ -145,7 +145,8 @@ class LiveSource:
         out = {"cues": self.polled, "dropped": self.queue.dropped, "restamped": self.restamped}
         for w in self.workers:
             entry = {}
-            for key in ("poses", "malformed", "frames", "missed", "blocks", "overflows"):
+            for key in ("poses", "malformed", "absurd", "frames", "missed", "blocks",
+                        "overflows"):
                 if hasattr(w, key):
                     entry[key] = getattr(w, key)
             if hasattr(w, "results"):
@@ -210,16 +211,44 @@ def _options(query: str, flag: str, allowed: dict) -> dict:
                              f"(allowed: {', '.join(sorted(allowed))})")
         try:
             out[allowed[key][0]] = allowed[key][1](values[-1])
-        except ValueError:
-            raise InputError(f"{flag}: option {key}={values[-1]!r} is not valid") from None
+        except ValueError as exc:
+            from gazeshare._io import quote
+
+            why = f" ({exc})" if str(exc).startswith("must") else ""
+            raise InputError(f"{flag}: option {key}={quote(values[-1])} is not valid"
+                             f"{why}") from None
     return out
 
 
 def _sign(text):
-    v = float(text)
-    if v not in (1.0, -1.0):
+    if text not in ("1", "-1", "+1", "1.0", "-1.0"):
         raise ValueError(text)
-    return v
+    return float(text)
+
+
+def _number(low, high, low_open=False):
+    """An option's number: ASCII decimal, finite, in the documented range."""
+    from gazeshare._io import Range, parse_number
+
+    rule = Range(low, high, low_open)
+
+    def parse(text):
+        try:
+            return parse_number(text, "option", rule)
+        except InputError as exc:
+            raise ValueError(f"must be {rule.describe()}") from exc
+    return parse
+
+
+def _integer(low, high):
+    from gazeshare._io import parse_integer
+
+    def parse(text):
+        try:
+            return parse_integer(text, "option", low, high)
+        except InputError as exc:
+            raise ValueError(f"must be an integer in [{low}, {high}]") from exc
+    return parse
 
 
 def _model(text):
@@ -229,8 +258,8 @@ def _model(text):
 
 
 _HEAD_OPTIONS = {"yaw_sign": ("yaw_sign", _sign), "pitch_sign": ("pitch_sign", _sign),
-                 "model": ("model", _model), "rate": ("max_rate_hz", float),
-                 "silence_s": ("silence_s", float)}
+                 "model": ("model", _model), "rate": ("max_rate_hz", _number(0.0, 1000.0, True)),
+                 "silence_s": ("silence_s", _number(0.1, 600.0))}
 
 
 def parse_head_tracker(spec: str):
@@ -259,7 +288,7 @@ def parse_head_tracker(spec: str):
             raise InputError(f"{flag}: bad port") from None
         return "opentrack", dict(kw, host=host, port=port)
     if url.scheme == "lsl":
-        allowed = dict(_HEAD_OPTIONS, type=("stream_type", str), resolve_s=("resolve_s", float))
+        allowed = dict(_HEAD_OPTIONS, type=("stream_type", str), resolve_s=("resolve_s", _number(0.0, 600.0, True)))
         kw = _options(url.query, flag, allowed)
         name = urllib.parse.unquote(url.netloc + url.path).strip("/") or None
         if name is None and "stream_type" not in kw:
@@ -271,7 +300,7 @@ def parse_head_tracker(spec: str):
             kw["name"] = name
         return "lsl", kw
     if url.scheme == "hatire":
-        allowed = dict(_HEAD_OPTIONS, baud=("baudrate", int))
+        allowed = dict(_HEAD_OPTIONS, baud=("baudrate", _integer(50, 4_000_000)))
         kw = _options(url.query, flag, allowed)
         port = urllib.parse.unquote(url.netloc + url.path)
         if not port:
@@ -326,6 +355,8 @@ def open_live_source(head_tracker=None, camera=None, mic=None, scene=None, recor
             mic_kind, mic_arg = "device", int(text)
         elif text == "default":
             mic_kind, mic_arg = "device", None
+        elif os.path.isdir(text):
+            raise InputError(f"--mic {text}: is a folder, not a sound file or a device name")
         elif Path(text).suffix.lower() in _AUDIO_SUFFIXES or Path(text).is_file():
             if not Path(text).is_file():
                 raise InputError(f"--mic {text}: no such sound file")

@@ -1,6 +1,8 @@
 """Reading and writing files safely, for every layer of gazeshare.
 
 ``_strict``: the strict reader (bounded inputs, strict JSON numbers, one-line messages).
+``_discipline``: the gates every value read passes (strict numbers, unique names, dtypes,
+declared sizes, bounded quotes, third-party warnings folded into the error line).
 ``_atomic``: atomic writes (temp file or folder, then rename or exchange).
 """
 from ._strict import (
@@ -29,6 +31,17 @@ from ._strict import (
     POSITIVE as POSITIVE,
     NON_NEGATIVE as NON_NEGATIVE,
     Checker as Checker,
+)
+from ._discipline import (
+    QUOTE_CHARS as QUOTE_CHARS,
+    clip as clip,
+    quote as quote,
+    parse_number as parse_number,
+    parse_integer as parse_integer,
+    unique_names as unique_names,
+    numeric_values as numeric_values,
+    check_declared as check_declared,
+    folded_warnings as folded_warnings,
 )
 from ._atomic import (
     UMASK as UMASK,
