@@ -189,7 +189,9 @@ def run(args) -> int:
         record_files(written)
         if not args.quiet:
             for s in info["sources"]:
-                print(f"{s['path']}: {s['format']}, {s['duration_s']:.1f} s, continuous "
+                span = ("one row per trial" if s["duration_s"] is None
+                        else f"{s['duration_s']:.1f} s")
+                print(f"{s['path']}: {s['format']}, {span}, continuous "
                       f"({', '.join(s['channels'])})", file=sys.stderr)
             print("wrote " + ", ".join(str(p) for p in written), file=sys.stderr)
         return 0
@@ -204,8 +206,10 @@ def run(args) -> int:
     record_files(written)
     if not args.quiet:
         for s in info["sources"]:
+            span = ("one row per trial" if s["duration_s"] is None
+                    else f"{s['duration_s']:.1f} s")  # an endpoint column map: no time
             print(
-                f"{s['path']}: {s['format']}, {s['duration_s']:.1f} s, {_found(s)}, "
+                f"{s['path']}: {s['format']}, {span}, {_found(s)}, "
                 f"head {'on torso' if s['head_reference'] == 'torso' else 'in world'}, "
                 f"{_clock(s)}",
                 file=sys.stderr,
@@ -219,7 +223,7 @@ def run(args) -> int:
                     "not a clock error",
                     file=sys.stderr,
                 )
-            lag = s["alignment"]["residual_lag_s"]
+            lag = (s["alignment"] or {}).get("residual_lag_s")
             if _two_clocks(s) and lag is not None and abs(lag) > 0.01 and args.offset_s is None:
                 print(
                     f"  the head clock looks {abs(lag) * 1000:.0f} ms "
@@ -232,6 +236,8 @@ def run(args) -> int:
 
 
 def _two_clocks(s) -> bool:
+    if not s["alignment"]:  # an endpoint table read through a column map: no clock at all
+        return False
     return not str(s["alignment"]["residual_method"]).startswith("single clock")
 
 
@@ -257,6 +263,8 @@ def _found(s) -> str:
 
 def _clock(s) -> str:
     a = s["alignment"]
+    if not a:
+        return "no clock (one row per trial)"
     if not _two_clocks(s):
         return "one clock (no clock offset to estimate)"
     lag = a["residual_lag_s"]

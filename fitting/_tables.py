@@ -84,9 +84,19 @@ def read_table(path) -> pd.DataFrame:
         raise InputError(f"{path}: no such file")
     # a FIFO, a device, a folder or a symlink loop: one line at once, nothing read
     check_input(path, what="a measurement table (CSV or Parquet)", max_bytes=TABLE_MAX_BYTES)
+    from gazeshare._io import one_line, unique_names
+
     try:
         if path.suffix.lower() in (".parquet", ".pq"):
+            import pyarrow.parquet as pq
+
+            unique_names(pq.read_schema(path).names, one_line(path))
             return pd.read_parquet(path)
+        import csv
+
+        with open(path, encoding="utf-8-sig", errors="replace", newline="") as fh:
+            unique_names(next(csv.reader([fh.readline(1 << 20)]), []),
+                         f"{one_line(path)}: line 1")
         df = pd.read_csv(path, low_memory=False)
         _check_last_row(path, len(df.columns))
         return df
@@ -177,6 +187,10 @@ def check_table(df: pd.DataFrame, source: str = "table", *, csv: bool = True):
     for c in ("target_yaw_deg", "target_pitch_deg", "time_s", "age_years",
               *CHANNELS):
         if c in cols:
+            if df[c].dtype.kind in "bc":  # a Parquet boolean or complex column
+                raise InputError(f"{source}: column {c}: holds "
+                                 f"{'booleans' if df[c].dtype.kind == 'b' else 'complex values'}"
+                                 ", expected numbers")
             vals = pd.to_numeric(df[c], errors="coerce")
             bad = vals.isna() & df[c].notna() & (df[c].astype(str).str.strip() != "")
             if bad.any():

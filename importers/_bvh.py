@@ -33,11 +33,21 @@ from pathlib import Path
 import numpy as np
 
 from gazeshare.errors import InputError
-from gazeshare._io import decode_utf8, one_line, read_input_bytes
+from gazeshare._io import (
+    check_declared,
+    decode_utf8,
+    one_line,
+    parse_integer,
+    parse_number,
+    quote,
+    read_input_bytes,
+)
 
 from ._common import ANGLE_COLUMNS, AUX_COLUMNS, RECORDING_MAX_BYTES, Recording, Stream, clean_subject
 from ._rotation import direction_yaw_pitch_deg, euler_intrinsic, unwrap_deg
 
+# what no plain decimal number holds (np.fromstring would read inf, nan and hex)
+_NOT_DECIMAL = re.compile(r"[^0-9eE+\-. \t\r\n\f\v]")
 _ROT = {"xrotation": "X", "yrotation": "Y", "zrotation": "Z"}
 _POS = {"xposition", "yposition", "zposition"}
 
@@ -123,13 +133,11 @@ def read_bvh_motion(path, *, check_units=True) -> BvhMotion:
         raise InputError(
             f"{path}: line {header_lines + 1}: expected 'Frames: N' and 'Frame Time: T'"
         )
-    try:
-        n_frames = int(frames_m.group(1))
-        frame_time = float(frames_m.group(2))
-    except ValueError:
-        raise InputError(
-            f"{path}: line {header_lines + 1}: bad 'Frames'/'Frame Time' values"
-        ) from None
+    src = one_line(path)
+    n_frames = parse_integer(frames_m.group(1), f"{src}: line {header_lines + 1}: Frames",
+                             0, what="a frame count")
+    frame_time = parse_number(frames_m.group(2), f"{src}: line {header_lines + 2}: Frame Time",
+                              what="a frame time in seconds")
     if math.isfinite(frame_time) and frame_time > 0 and not (
             MIN_FRAME_TIME_S <= frame_time <= MAX_FRAME_TIME_S):
         raise InputError(
@@ -141,6 +149,18 @@ def read_bvh_motion(path, *, check_units=True) -> BvhMotion:
         )
     data = body[frames_m.end() :]
     first_data_line = header_lines + 3
+    # each value takes two bytes at least ("0 "): a count the file cannot hold is refused
+    # before anything is allocated for it
+    check_declared(n_frames * n_channels, 2, len(data) + 1, f"{src}: line {header_lines + 1}",
+                   "motion values ('Frames' x channels)")
+    odd = _NOT_DECIMAL.search(data)
+    if odd is not None:  # inf, nan, hex: strtod would read them as numbers
+        k = data.count("\n", 0, odd.start())
+        token = data[data.rfind("\n", 0, odd.start()) + 1:].split("\n", 1)[0].split()
+        bad = next((t for t in token if _NOT_DECIMAL.search(t)), odd.group())
+        raise InputError(f"{src}: line {first_data_line + k}: {quote(bad)} is not a number "
+                         "(motion values are plain decimal numbers; a lost sample is not "
+                         "written as inf or nan)")
     try:
         with warnings.catch_warnings():
             # np.fromstring warns (error here) when it stops early at a non-number
@@ -263,9 +283,9 @@ def _parse_hierarchy(text, path):
             i += 1
         elif up == "OFFSET":
             try:
-                vals = tuple(float(toks[i + k][1]) for k in (1, 2, 3))
-            except (ValueError, IndexError):
-                err(i, "OFFSET needs three numbers")
+                vals = tuple(parse_number(toks[i + k][1], "OFFSET") for k in (1, 2, 3))
+            except (InputError, IndexError):
+                err(i, "OFFSET needs three finite decimal numbers")
             if in_end:
                 end_offset = vals
             else:
@@ -273,9 +293,9 @@ def _parse_hierarchy(text, path):
             i += 4
         elif up == "CHANNELS":
             try:
-                n = int(toks[i + 1][1])
+                n = parse_integer(toks[i + 1][1], "CHANNELS", 0, 6)
                 chans = tuple(toks[i + 2 + k][1].lower() for k in range(n))
-            except (ValueError, IndexError):
+            except (InputError, IndexError):
                 err(i, "CHANNELS needs a count and that many names")
             joint = current(i, "CHANNELS")
             for c in chans:

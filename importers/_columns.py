@@ -32,9 +32,10 @@ import numpy as np
 import pandas as pd
 
 from gazeshare.errors import InputError
-from gazeshare._io import Checker, read_json
+from gazeshare._io import Checker, check_declared, numeric_values, quote, read_json
 
-from ._common import ANGLE_COLUMNS, Recording, Stream, canon, clean_subject
+from ._common import ANGLE_COLUMNS, RECORDING_MAX_BYTES, Recording, Stream, canon, \
+    clean_subject
 from ._rotation import unwrap_deg, wrap_deg
 
 TABLE_KEYS = ("subject", "trial", "time_s", "target_yaw_deg", "target_pitch_deg",
@@ -132,7 +133,7 @@ def parse_column_map(doc, source: str) -> ColumnMap:
         axes = chk.array(d["axes"], "eye_direction.axes", n=3)
         roles = []
         for i, a in enumerate(axes):
-            if a not in _DIRS:
+            if not isinstance(a, str) or a not in _DIRS:
                 chk.fail(f"eye_direction.axes[{i}]",
                          f"must be one of {', '.join(_DIRS)}, got {a!r}")
             roles.append(_DIRS[a])
@@ -319,9 +320,15 @@ def _mat_walk(obj, parts, src, table):
 def _trials(obj, src, table):
     """A variable as a list of 1-D float arrays: one (a plain vector) or one per trial
     (a struct or cell array of vectors)."""
+    if hasattr(obj, "tocoo"):  # scipy.sparse: not a recording's vector
+        raise InputError(f"{table.path}: map key {src.key!r}: {src.column!r} is a sparse "
+                         "matrix, expected a dense vector")
     if isinstance(obj, (list, tuple)) or (isinstance(obj, np.ndarray) and obj.dtype == object):
         out = []
         for k, o in enumerate(obj):
+            if hasattr(o, "tocoo"):
+                raise InputError(f"{table.path}: map key {src.key!r}: entry {k + 1} of "
+                                 f"{src.column!r} is a sparse matrix, expected a vector")
             a = np.asarray(o)
             if a.dtype == object or a.ndim > 1 and min(a.shape) > 1:
                 raise InputError(f"{table.path}: map key {src.key!r}: entry {k + 1} of "
@@ -368,10 +375,37 @@ class _H5(_Table):
 
     def _read(self, ds, src):
         h5py = self.h5py
-        if ds.dtype == h5py.ref_dtype or ds.dtype.kind == "O":
+        if h5py.check_string_dtype(ds.dtype) is not None or h5py.check_vlen_dtype(ds.dtype):
+            raise InputError(f"{self.path}: map key {src.key!r}: {src.column!r} holds text or "
+                             "variable-length data, expected numbers")
+        if ds.dtype == h5py.ref_dtype:
+            self._declared(ds, src, None)
             refs = np.ravel(ds[()])
-            return [self._vector(self.f[r], src, k) for k, r in enumerate(refs)]
+            out = []
+            for k, r in enumerate(refs):
+                try:
+                    node = self.f[r]
+                except (ValueError, KeyError, TypeError, OSError):
+                    raise InputError(f"{self.path}: map key {src.key!r}: entry {k + 1} of "
+                                     f"{src.column!r} is a null or broken reference") from None
+                out.append(self._vector(node, src, k))
+            return out
+        if ds.dtype.kind not in "iuf":
+            numeric_values(np.zeros(0, ds.dtype), f"{self.path}: map key {src.key!r}: "
+                           f"{src.column!r}")
         return [self._vector(ds, src, None)]
+
+    def _declared(self, ds, src, k):
+        """A dataset's declared size against what it stores (deflate packs at most ~1,000:1),
+        before a buffer of that size is allocated."""
+        where = (f"{self.path}: map key {src.key!r}: {src.column!r}"
+                 f"{'' if k is None else f' entry {k + 1}'}")
+        n = int(np.prod(ds.shape, dtype=np.float64)) if ds.shape else 1
+        stored = ds.id.get_storage_size()
+        if ds.dtype.itemsize * n > max(RECORDING_MAX_BYTES // 4, 1):
+            check_declared(n, ds.dtype.itemsize, 0, where, "samples")
+        if stored * 1100 + 65536 < ds.dtype.itemsize * n:
+            check_declared(n, ds.dtype.itemsize / 1100, stored, where, "samples")
 
     def _vector(self, ds, src, k):
         if not isinstance(ds, self.h5py.Dataset):
@@ -380,6 +414,10 @@ class _H5(_Table):
         if len(ds.shape) > 1 and sorted(ds.shape)[-2] > 1:
             raise InputError(f"{self.path}: map key {src.key!r}: {src.column!r} is a "
                              f"{'x'.join(map(str, ds.shape))} array, expected a vector")
+        if ds.dtype.kind not in "iuf":
+            numeric_values(np.zeros(0, ds.dtype), f"{self.path}: map key {src.key!r}: "
+                           f"{src.column!r}{'' if k is None else f' entry {k + 1}'}")
+        self._declared(ds, src, k)
         out = np.empty(int(np.prod(ds.shape)), dtype=np.float64)
         if out.size:
             ds.read_direct(out.reshape(ds.shape))
@@ -412,11 +450,12 @@ def _open(path, cmap):
 
 def _numbers(values, src: Source, table) -> np.ndarray:
     raw = values
-    if raw.dtype.kind in "iuf":
-        return raw
-    if raw.dtype.kind == "b":
-        return raw.astype(float)
+    where = f"{table.path}: map key {src.key!r}: column {src.column!r}"
+    if raw.dtype.kind in "iufcb":  # the dtype gate: no complex, no booleans; no infinities
+        return raw if raw.dtype.kind in "iu" else numeric_values(raw, where)
     num = pd.to_numeric(pd.Series(raw), errors="coerce").to_numpy(dtype=float)
+    if np.isinf(num).any():
+        numeric_values(num, where)
     text = pd.Series(raw).astype(str).str.strip()
     bad = np.isnan(num) & ~text.isin(["", "nan", "NaN", "None", "<NA>"]).to_numpy()
     if bad.any():
@@ -424,8 +463,25 @@ def _numbers(values, src: Source, table) -> np.ndarray:
         where = (f"line {i + table.first_line}: " if table.kind == "csv"
                  else f"sample {i + 1}: ")
         raise InputError(f"{table.path}: {where}map key {src.key!r}: column {src.column!r}: "
-                         f"{str(raw[i])[:30]!r} is not a number")
+                         f"{quote(raw[i])} is not a number")
     return num
+
+
+MAX_RECORDING_S = 86400.0
+"""The longest span a mapped time column may have (seconds): a longer one is a unit error."""
+
+
+def _check_time_unit(path, t, src: Source, k):
+    """The time column's span against the unit the map declares (seconds after scale)."""
+    span = float(t[-1] - t[0])
+    if span <= MAX_RECORDING_S:
+        return
+    hint = next((f": {name} without \"scale\": {scale:g}?" for name, scale, f in
+                 (("nanoseconds", 1e-9, 1e9), ("microseconds", 1e-6, 1e6),
+                  ("milliseconds", 1e-3, 1e3)) if span / f <= MAX_RECORDING_S), "")
+    raise InputError(f"{path}: map key 'time_s': trial {k + 1}: time spans {span:.3g} s "
+                     f"(more than {MAX_RECORDING_S:g} s, a day){hint} (time_s must be seconds "
+                     "after the map's scale and offset)")
 
 
 def _degrees(x, src: Source):
@@ -573,6 +629,8 @@ def read_mapped(path, cmap: ColumnMap | str | Path, *, subject=None):
     for k in range(n_tr):
         t_src = cmap.columns["time_s"]
         t_raw = (get_trials(t_src)[k] if len(get_trials(t_src)) > 1 else get_trials(t_src)[0])
+        if len(t_raw) < 2:
+            raise InputError(f"{path}: map key 'time_s': trial {k + 1}: fewer than 2 samples")
         if t_raw.dtype.kind in "iu":  # integer clocks (ns, .NET ticks): from the first
             t = (t_raw - t_raw[0]).astype(float) * t_src.scale + t_src.offset  # sample, exact
         else:
@@ -607,6 +665,7 @@ def read_mapped(path, cmap: ColumnMap | str | Path, *, subject=None):
         if len(t) < 2 or not np.isfinite(t).all():
             raise InputError(f"{path}: map key 'time_s': trial {k + 1}: "
                              + ("fewer than 2 samples" if len(t) < 2 else "a time is missing"))
+        _check_time_unit(path, t, t_src, k)
         order = np.argsort(t, kind="stable") if (np.diff(t) < 0).any() else None
         if order is not None:
             d = np.diff(t)

@@ -13,7 +13,7 @@ import numpy as np
 import pandas as pd
 
 from gazeshare.errors import InputError
-from gazeshare._io import decode_utf8, one_line, read_input_bytes
+from gazeshare._io import decode_utf8, one_line, quote, read_input_bytes, unique_names
 
 RECORDING_MAX_BYTES = 4 << 30
 """Recordings larger than this are refused before they are read."""
@@ -113,8 +113,8 @@ def find_column(columns, *aliases, required=True, path="", what=None):
 def read_csv_checked(path, *, min_columns=2, comment=None, dtype=None) -> pd.DataFrame:
     """Read a comma-separated file with one-line errors for the usual breakage.
 
-    Empty file, header-only file, a different delimiter (``;`` or tab), and a last
-    line cut short (a truncated copy) are reported with the file and line.
+    Empty file, header-only file, a different delimiter (``;`` or tab), a column named
+    twice, and a last line cut short (a truncated copy) are reported with the file and line.
     """
     path = Path(path)
     raw = read_input_bytes(path, what="a CSV file", max_bytes=RECORDING_MAX_BYTES)
@@ -129,7 +129,10 @@ def read_csv_checked(path, *, min_columns=2, comment=None, dtype=None) -> pd.Dat
         for sep, name in ((";", "semicolons"), ("\t", "tabs"), ("|", "bars")):
             if first.count(sep) + 1 >= min_columns:
                 raise InputError(f"{path}: line 1: fields are separated by {name}, expected commas")
-        raise InputError(f"{path}: line 1: expected a comma-separated header, got {first[:60]!r}")
+        raise InputError(f"{path}: line 1: expected a comma-separated header, got {quote(first)}")
+    import csv
+
+    unique_names(next(csv.reader([first])), f"{one_line(path)}: line 1")
     try:
         df = pd.read_csv(io.BytesIO(body), encoding="utf-8", comment=comment, dtype=dtype,
                          low_memory=False)
@@ -151,16 +154,23 @@ def read_csv_checked(path, *, min_columns=2, comment=None, dtype=None) -> pd.Dat
 
 
 def numeric_column(df, column, path, *, allow_empty=True) -> np.ndarray:
-    """A column as float, naming the first row that is not a number."""
-    values = pd.to_numeric(df[column], errors="coerce").to_numpy(dtype=float)
+    """A column as float, naming the first row that is not a number (an empty cell or
+    ``nan`` is a lost sample; ``inf`` and anything but a plain decimal number are refused)."""
     raw = df[column]
+    if raw.dtype.kind == "b":
+        raise InputError(f"{path}: column {column!r} holds true/false, expected numbers")
+    values = pd.to_numeric(raw, errors="coerce").to_numpy(dtype=float)
+    if np.isinf(values).any():
+        i = int(np.argmax(np.isinf(values)))
+        raise InputError(f"{path}: line {i + 2}: column {column!r}: {quote(raw.iloc[i])} is "
+                         "not a finite number")
     bad = np.isnan(values) & raw.notna().to_numpy()
     if raw.dtype == object:
         bad &= raw.astype(str).str.strip().ne("").to_numpy()
     if bad.any():
         i = int(np.argmax(bad))
         raise InputError(
-            f"{path}: line {i + 2}: column {column!r}: {str(raw.iloc[i])[:40]!r} is not a number"
+            f"{path}: line {i + 2}: column {column!r}: {quote(raw.iloc[i])} is not a number"
         )
     if not allow_empty and not np.isfinite(values).any():
         raise InputError(f"{path}: column {column!r} has no values (empty stream)")

@@ -98,8 +98,11 @@ SUPPORTED = ("BVH (.bvh), Pupil Neon/Invisible (gaze.csv + imu.csv), Pupil Core 
 
 
 def _shown(names, n=8) -> str:
-    names = [str(x) for x in names]
-    return ", ".join(names[:n]) + (f" ... ({len(names)} columns)" if len(names) > n else "")
+    from gazeshare._io import clip
+
+    names = [clip(x, 24) for x in names]
+    more = f" ... ({len(names)} columns)" if len(names) > n else ""
+    return clip(", ".join(names[:n]), 80) + more
 
 
 def _unknown(p, what):
