@@ -112,9 +112,88 @@ def _route_library_logs(verb) -> None:
         log.propagate = False
 
 
+class _Interrupt:
+    """Ctrl-C (SIGINT) as one KeyboardInterrupt that always reaches :func:`main`.
+
+    Python raises a signal's exception in whatever code runs at that instant: inside a
+    garbage-collection callback (JAX's) or a ``__del__`` it is printed as "Exception
+    ignored" and swallowed, and the command would go on and exit 0. There the handler
+    raises nothing and delivers the signal again a moment later, outside the callback.
+    Once raised, further Ctrl-Cs are ignored, so that the clean-up of temporaries the
+    interrupt starts is not itself cut short.
+    """
+
+    def __init__(self):
+        self.raised = False
+
+    def __call__(self, signum, frame):
+        if self.raised:
+            return
+        if _in_callback(frame):
+            import threading
+
+            timer = threading.Timer(0.05, _send_sigint)
+            timer.daemon = True
+            timer.start()
+            return
+        self.raised = True
+        raise KeyboardInterrupt
+
+
+def _send_sigint():
+    import os
+    import signal
+
+    os.kill(os.getpid(), signal.SIGINT)
+
+
+def _in_callback(frame) -> bool:
+    """Whether ``frame`` runs inside code whose exceptions Python swallows."""
+    import gc
+
+    names = {"__del__", *(getattr(cb, "__name__", "") for cb in gc.callbacks)}
+    while frame is not None:
+        if frame.f_code.co_name in names:
+            return True
+        frame = frame.f_back
+    return False
+
+
 def main(argv=None) -> int:
-    argv = list(sys.argv[1:] if argv is None else argv)
-    verb = next((a for a in argv if not a.startswith("-")), None)
+    """Run one command line; returns the exit code (0, 1 bad input, 2 usage, 130 Ctrl-C)."""
+    import signal
+    import threading
+
+    real = argv is None  # the installed command, not a caller in Python (tests, benchmarks)
+    interrupt = _Interrupt()
+    old = None
+    if threading.current_thread() is threading.main_thread():
+        old = signal.signal(signal.SIGINT, interrupt)
+    verb = None
+    try:
+        argv = list(sys.argv[1:] if argv is None else argv)
+        verb = next((a for a in argv if not a.startswith("-")), None)
+        rc = _main(argv, verb)
+    except KeyboardInterrupt:
+        interrupt.raised = True
+        name = f"gazeshare {verb}" if verb in VERBS else "gazeshare"
+        print(f"{name}: interrupted", file=sys.stderr, flush=True)
+        rc = 130
+    finally:
+        if old is not None:
+            signal.signal(signal.SIGINT, old)
+    if real and rc == 130:
+        # the clean-up ran while the interrupt unwound; leave now, without the interpreter's
+        # teardown racing native threads (XLA's) that may still be running
+        import os
+
+        sys.stdout.flush()
+        sys.stderr.flush()
+        os._exit(130)
+    return rc
+
+
+def _main(argv, verb) -> int:
     if verb not in VERBS:
         parser = build_parser()
         if verb is None and not any(a in ("-h", "--help", "--version") for a in argv):
@@ -144,9 +223,6 @@ def main(argv=None) -> int:
     except OSError as exc:  # any file or socket problem: one line naming the file
         print(f"gazeshare {verb}: error: {os_error_line(exc)}", file=sys.stderr)
         return 1
-    except KeyboardInterrupt:
-        print(f"gazeshare {verb}: interrupted", file=sys.stderr)
-        return 130
 
 
 if __name__ == "__main__":

@@ -135,8 +135,11 @@ def test_cue_log_drops_after_seconds_are_counted(tmp_path, capsys):
 # -- head track and sound files ----------------------------------------------------------
 
 @pytest.mark.parametrize("body, needle", [
-    (b"time_s,yaw_deg,pitch_deg\n0,1,2\nnan,1,2\n", "line 3: time_s/yaw_deg/pitch_deg must be finite"),
-    (b"time_s,yaw_deg,pitch_deg\n0,1,2\n1e300,1,2\n", "line 3: time_s jumps"),
+    (b"time_s,yaw_deg,pitch_deg\n0,1,2\nnan,1,2\n", "line 3: time_s: 'nan' is not a number"),
+    (b"time_s,yaw_deg,pitch_deg\n0,1,2\n1e300,1,2\n", "line 3: time_s: must be in [0, 3600]"),
+    (b"time_s,yaw_deg,pitch_deg\n0,1,2\n61,1,2\n", "line 3: time_s jumps 61 s"),
+    (b"time_s,yaw_deg,pitch_deg\n0,1,2\n1,1_0,2\n", "line 3: yaw_deg: '1_0' is not a number"),
+    (b"time_s,yaw_deg,yaw_deg\n0,1,2\n", "column 'yaw_deg' appears more than once"),
     (b"time_s,yaw_deg,pitch_deg\n0,1,\xff\n", "not UTF-8"),
     (b"time_s,yaw_deg,pitch_deg\n", "no poses"),
     (b"time_s,yaw_deg,pitch_deg\n0,1,\"2\n", "not a valid CSV row"),

@@ -199,7 +199,7 @@ STATE_SETUPS = {
                  [{"t": 0.0, "type": "character_speech", "state": "start"}]),
     "speaking_end": ({"speaking_start_s": 0.0, "speaking_end_s": 1e12},
                      [{"t": 0.0, "type": "character_speech", "state": "start",
-                       "duration_s": 1e11}]),
+                       "duration_s": 500.0}]),
     "listening": ({"speech_offset_hold_s": 1e9, "speech_onset_threshold_dbfs": 20.0},
                   [{"t": 0.0, "type": "speech_level", "dbfs": -20.0}]),
 }
