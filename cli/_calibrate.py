@@ -83,7 +83,7 @@ def configure(parser: argparse.ArgumentParser) -> None:
 def run(args) -> int:
     from ._overwrite import check_folder
 
-    check_folder(args.out, force=args.force)
+    check_folder(args.out, force=args.force, inputs={"input": list(args.data)})
     worker = None
     if not args.no_figures:
         # before JAX is imported: a second process imports matplotlib and draws the

@@ -161,7 +161,9 @@ def run(args) -> int:
 
     from ._overwrite import check_files, record_files
 
-    check_files(table_paths(args.out).values(), force=args.force)
+    check_files(table_paths(args.out).values(), force=args.force,
+                inputs={"input": list(args.files), "--skeleton": args.skeleton,
+                        "--columns": args.columns, "--onsets": args.onsets})
     reader = {}
     if args.eye_stream:
         reader["eye_stream"] = args.eye_stream

@@ -14,6 +14,17 @@ writing, a verb checks its outputs:
 The writers themselves replace atomically (a temporary beside the target, then a rename),
 so the rule only decides *whether* to replace. :func:`check_files` / :func:`check_folder`
 run before any work; :func:`record_files` / :func:`record_folder` after a successful write.
+Just before each temporary is renamed into place, the record learns its contents too
+(``also``), so that a run killed between that rename and the final record still leaves
+outputs the record vouches for: the next run replaces the old or the new ones without
+``--force``.
+
+Before any work, :func:`check_paths` refuses outputs that cannot be written safely: an empty
+path, a symbolic link (an output is replaced by a rename, which would replace the link, not
+what it points to), two outputs naming one file, and an output that is, holds or lies inside
+an input. While a verb writes, the folders of its outputs are locked
+(``.gazeshare-lock``, an advisory ``flock`` released when the process ends, even killed): a
+second writer into one folder is refused with one line naming the holder.
 """
 
 from __future__ import annotations
@@ -24,6 +35,8 @@ import os
 from pathlib import Path
 
 RECORD = ".gazeshare-written.json"
+LOCK = ".gazeshare-lock"
+VERB = "?"  # the verb running (set by the command line), named in a lock's holder line
 FORMAT = "gazeshare.written"
 SCHEMA_VERSION = 1
 _CHUNK = 1 << 20
@@ -68,14 +81,18 @@ def _write_record(folder: Path, files: dict) -> None:
 
 def _ours(path: Path, record: dict, name: str) -> bool:
     entry = record.get(name)
-    if entry is None:
+    if not isinstance(entry, dict):
         return False
+    also = entry.get("also") if isinstance(entry.get("also"), list) else []
+    known = [e for e in (entry, *also) if isinstance(e, dict)]
     try:
-        if os.stat(path).st_size != entry.get("size"):
+        size = os.stat(path).st_size
+        if not any(e.get("size") == size for e in known):
             return False
-        return _digest(path)["sha256"] == entry.get("sha256")
+        digest = _digest(path)["sha256"]
     except OSError:
         return False
+    return any(e.get("size") == size and e.get("sha256") == digest for e in known)
 
 
 def _is_temp(name: str) -> bool:
@@ -84,13 +101,15 @@ def _is_temp(name: str) -> bool:
     return is_temp_name(name)
 
 
-def check_files(paths, *, force: bool) -> None:
+def check_files(paths, *, force: bool, inputs: dict | None = None) -> None:
     """Refuse (InputError) to replace an existing file gazeshare did not write, unless
     ``force``; a folder where a file is expected is always refused."""
     from gazeshare.errors import InputError
 
+    check_paths({"output": list(paths)}, inputs)
+    paths = [Path(p) for p in paths]
     records = {}
-    for path in map(Path, paths):
+    for path in paths:
         if not os.path.lexists(path):
             continue
         if path.is_dir():
@@ -103,6 +122,8 @@ def check_files(paths, *, force: bool) -> None:
         if not _ours(path, records[folder], path.name):
             raise InputError(f"{path}: exists and was not written by gazeshare (or was "
                              "changed since); give --force to replace it")
+    lock_folders(paths, VERB)
+    expect(paths, "file")
 
 
 def _folder_files(folder: Path) -> list:
@@ -110,7 +131,7 @@ def _folder_files(folder: Path) -> list:
     for root, dirs, files in os.walk(folder):
         dirs[:] = [d for d in dirs if not _is_temp(d)]
         out += [Path(root, name).relative_to(folder).as_posix() for name in files
-                if not _is_temp(name)]
+                if not _is_temp(name) and name != LOCK]
     return sorted(out)
 
 
@@ -118,12 +139,15 @@ def _key(folder: Path) -> str:
     return folder.name + "/"
 
 
-def check_folder(path, *, force: bool) -> None:
+def check_folder(path, *, force: bool, inputs: dict | None = None) -> None:
     """Refuse (InputError) to replace an output folder holding files gazeshare did not
     write there (or changed since), unless ``force``."""
     from gazeshare.errors import InputError
 
+    check_paths({"-o": path}, inputs)
     folder = Path(path)
+    lock_folders([folder], VERB)
+    expect([folder], "folder")
     if not os.path.lexists(folder):
         return
     if not folder.is_dir():
@@ -133,7 +157,9 @@ def check_folder(path, *, force: bool) -> None:
     where = Path(os.path.abspath(folder))  # "." and "a/.." name their folder too
     entry = _read_record(where.parent).get(_key(where), {})
     record = entry.get("files") if isinstance(entry.get("files"), dict) else {}
-    foreign = [rel for rel in _folder_files(folder) if not _ours(folder / rel, record, rel)]
+    also = entry.get("also") if isinstance(entry.get("also"), dict) else {}
+    foreign = [rel for rel in _folder_files(folder)
+               if not _ours(folder / rel, record, rel) and not _ours(folder / rel, also, rel)]
     if foreign:
         more = f" and {len(foreign) - 1} more" if len(foreign) > 1 else ""
         raise InputError(f"{folder}: holds files gazeshare did not write (or that were changed "
@@ -141,10 +167,10 @@ def check_folder(path, *, force: bool) -> None:
                          "choose another")
 
 
-def _update_record(parent: Path, changes: dict) -> None:
-    # entries whose file or folder is gone are dropped
-    record = {k: v for k, v in _read_record(parent).items()
-              if ((parent / k).is_dir() if k.endswith("/") else (parent / k).is_file())}
+def _update_record(parent: Path, changes: dict, keep=()) -> None:
+    # entries whose file or folder is gone are dropped (but those about to be renamed in)
+    record = {k: v for k, v in _read_record(parent).items() if k in keep or
+              ((parent / k).is_dir() if k.endswith("/") else (parent / k).is_file())}
     record.update(changes)
     _write_record(parent, record)
 
@@ -164,3 +190,157 @@ def record_folder(path) -> None:
     folder = Path(os.path.abspath(path))
     files = {rel: _digest(folder / rel) for rel in _folder_files(folder)}
     _update_record(folder.parent, {_key(folder): {"files": files}})
+
+
+# ---------------------------------------------------------------------------------------
+# Before any work: paths that cannot be written safely, and the lock of each output folder.
+
+
+def _real(path) -> str:
+    return os.path.realpath(os.path.abspath(path))
+
+
+def _inside(inner: str, outer: str) -> bool:
+    return inner == outer or inner.startswith(outer.rstrip(os.sep) + os.sep)
+
+
+def check_paths(outputs: dict, inputs: dict = None) -> None:
+    """Refuse (InputError), before any work, outputs that cannot be written safely.
+
+    ``outputs``/``inputs`` map what names them (``--trace``, ``-o``, ``input``) to a path
+    (or a list of paths); an input that does not exist is left to its reader.
+    """
+    from gazeshare.errors import InputError
+    from gazeshare._io import one_line
+
+    outs = [(flag, p) for flag, v in outputs.items() if v is not None
+            for p in (v if isinstance(v, (list, tuple)) else [v])]
+    ins = [(flag, p) for flag, v in (inputs or {}).items() if v is not None
+           for p in (v if isinstance(v, (list, tuple)) else [v])]
+    seen = {}
+    for flag, path in outs:
+        text = os.fspath(path)
+        if not text.strip():
+            raise InputError(f"{flag}: an empty path; give a file or folder name")
+        if os.path.islink(text):
+            raise InputError(f"{one_line(text)}: is a symbolic link; an output is replaced by "
+                             "a rename, which would replace the link and not what it points "
+                             f"to: give {one_line(os.path.realpath(text))} itself ({flag})")
+        real = _real(text)
+        if real in seen:
+            same = (f"{seen[real][0]} and {flag} name" if seen[real][0] != flag
+                    else f"two {flag} paths name")
+            raise InputError(f"{one_line(text)}: {same} the same file (one output would "
+                             "overwrite the other); give each its own")
+        seen[real] = (flag, text)
+    for flag, path in ins:
+        text = os.fspath(path)
+        if not text or not os.path.exists(text):
+            continue
+        rin = _real(text)
+        for real, (oflag, otext) in seen.items():
+            if _inside(rin, real):
+                raise InputError(f"{one_line(otext)}: {oflag} is (or holds) the input "
+                                 f"{one_line(text)}; writing it would replace what is read: "
+                                 "choose another output")
+            if os.path.isdir(rin) and _inside(real, rin):
+                raise InputError(f"{one_line(otext)}: {oflag} lies inside the input folder "
+                                 f"{one_line(text)} (a later read of it would take the output "
+                                 "for an input): choose another output")
+
+
+_LOCKS: dict = {}
+
+
+def lock_folders(paths, verb: str) -> None:
+    """Take the write lock of the folder of each output (file or folder) for this process;
+    refuse (InputError) when another gazeshare holds one, naming it. Released at exit."""
+    import fcntl
+    import socket
+    import time
+
+    from gazeshare.errors import InputError
+    from gazeshare._io import one_line
+
+    for path in paths:
+        folder = Path(_real(path)).parent
+        if str(folder) in _LOCKS:
+            continue
+        folder.mkdir(parents=True, exist_ok=True)
+        lock = folder / LOCK
+        fd = os.open(lock, os.O_RDWR | os.O_CREAT | getattr(os, "O_CLOEXEC", 0), 0o666)
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except OSError:
+            try:
+                holder = os.pread(fd, 400, 0).decode("utf-8", "replace").strip()
+            except OSError:
+                holder = ""
+            os.close(fd)
+            raise InputError(f"{one_line(folder)}: another gazeshare is writing here "
+                             f"({one_line(holder) or 'holder unknown'}); wait for it to "
+                             "finish, or write elsewhere") from None
+        os.ftruncate(fd, 0)
+        os.pwrite(fd, (f"gazeshare {verb}, pid {os.getpid()} on {socket.gethostname()}, "
+                       f"since {time.strftime('%H:%M:%S')}\n").encode(), 0)
+        _LOCKS[str(folder)] = (fd, lock)
+        if len(_LOCKS) == 1:
+            import atexit
+
+            atexit.register(release_locks)
+
+
+def release_locks() -> None:
+    """Drop this process's locks (the lock files go; a killed process's lock frees itself)
+    and forget the outputs it expected."""
+    import fcntl
+
+    _EXPECTED.clear()
+    for folder, (fd, lock) in list(_LOCKS.items()):
+        try:
+            os.unlink(lock)
+        except OSError:
+            pass
+        try:
+            fcntl.flock(fd, fcntl.LOCK_UN)
+            os.close(fd)
+        except OSError:
+            pass
+        _LOCKS.pop(folder, None)
+
+
+# ---------------------------------------------------------------------------------------
+# The record learns each output just before it is renamed into place.
+
+_EXPECTED: dict = {}  # real path of an output -> "file" or "folder"
+
+
+def expect(paths, kind: str = "file") -> None:
+    """Outputs this verb will write (files, or output folders written as a whole)."""
+    from gazeshare._io import BEFORE_RENAME
+
+    for p in paths:
+        _EXPECTED[_real(p)] = kind
+    if _before_rename not in BEFORE_RENAME:
+        BEFORE_RENAME.append(_before_rename)
+
+
+def _before_rename(target: Path, tmp: Path) -> None:
+    kind = _EXPECTED.get(_real(target))
+    if kind is None:
+        return
+    parent = Path(_real(target)).parent
+    record = _read_record(parent)
+    if kind == "file":
+        entry = dict(record.get(target.name) or {})
+        new = _digest(tmp)
+        entry["also"] = [new]
+        entry.setdefault("size", new["size"])
+        entry.setdefault("sha256", new["sha256"])
+        _update_record(parent, {target.name: entry}, keep=(target.name,))
+    else:
+        key = target.name + "/"
+        entry = dict(record.get(key) or {})
+        entry.setdefault("files", {})
+        entry["also"] = {rel: _digest(tmp / rel) for rel in _folder_files(tmp)}
+        _update_record(parent, {key: entry}, keep=(key,))

@@ -137,6 +137,15 @@ def _no_valid_cue(parser) -> str:
             f"{kind}: {what}); nothing was written")
 
 
+def _input_files(args) -> dict:
+    """The files a run reads (an output may not be one of them)."""
+    live = [v[7:] if v.startswith("file://") else v
+            for v in (args.head_tracker, args.camera, args.mic) if v is not None]
+    live = [v.split("?", 1)[0] for v in live if "://" not in v]
+    return {"--params": args.params, "--scene": args.scene, "--cues": args.cues,
+            "live input": live}
+
+
 def _output_files(args) -> list:
     from gazeshare.runtime import character_paths
 
@@ -174,7 +183,7 @@ def run(args) -> int:
         check_input(args.cues, what="a cue log")
     from ._overwrite import check_files, record_files
 
-    check_files(_output_files(args), force=args.force)  # before anything runs or opens
+    check_files(_output_files(args), force=args.force, inputs=_input_files(args))  # before anything runs
     if args.params:
         from gazeshare.model import load_params
 

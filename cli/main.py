@@ -208,6 +208,9 @@ def _main(argv, verb) -> int:
     from gazeshare.errors import InputError
     from gazeshare._io import one_line, os_error_line
 
+    from . import _overwrite
+
+    _overwrite.VERB = verb
     try:
         return int(module.run(args) or 0)
     except (InputError, MissingDependency) as exc:
@@ -223,6 +226,8 @@ def _main(argv, verb) -> int:
     except OSError as exc:  # any file or socket problem: one line naming the file
         print(f"gazeshare {verb}: error: {os_error_line(exc)}", file=sys.stderr)
         return 1
+    finally:
+        _overwrite.release_locks()
 
 
 if __name__ == "__main__":

@@ -46,6 +46,7 @@ from ._discipline import (
 from ._atomic import (
     UMASK as UMASK,
     RUN_STARTED as RUN_STARTED,
+    BEFORE_RENAME as BEFORE_RENAME,
     OLD_MARK as OLD_MARK,
     is_temp_name as is_temp_name,
     sweep_stale as sweep_stale,

@@ -40,9 +40,19 @@ _LEGACY = re.compile(r"^\..+\.(partial-[a-z0-9_]{8}|old-[a-z0-9_]{8}|partial|"
 
 _SWEPT: set = set()
 
+BEFORE_RENAME: list = []
+"""Callables ``(target, tmp)`` run when a complete temporary is about to replace ``target``
+(file or folder): the command line's ownership record learns the new contents first, so that
+a kill between the rename and the record's update still leaves outputs it vouches for."""
+
 
 def _step(name: str) -> None:
     """A point between two steps of an output write (the fault-injection tests stop here)."""
+
+
+def _before_rename(target, tmp) -> None:
+    for hook in list(BEFORE_RENAME):
+        hook(Path(target), Path(tmp))
 
 
 def is_temp_name(name: str) -> bool:
@@ -149,6 +159,8 @@ def atomic_path(path, *, suffix=None):
         with open(tmp, "rb+") as fh:
             os.fsync(fh.fileno())
         _step("file written")
+        _before_rename(path, tmp)
+        _step("record updated")
         os.replace(tmp, path)
         fsync_dir(path.parent)
     except BaseException:
@@ -221,6 +233,8 @@ def swap_in_dir(tmp, target, *, durable: bool = True) -> None:
     if durable:
         _fsync_tree(tmp)
     _step("new folder complete")
+    _before_rename(target, tmp)
+    _step("record updated")
     if not os.path.lexists(target):
         os.rename(tmp, target)
         _step("new folder in place")
