@@ -159,6 +159,8 @@ def run(args) -> int:
         raise InputError(f"{args.out}: output must end in .csv or .parquet")
     from gazeshare.importers._read import table_paths
 
+    from gazeshare._io import output_set
+
     from ._overwrite import check_files, record_files
 
     check_files(table_paths(args.out).values(), force=args.force,
@@ -187,7 +189,8 @@ def run(args) -> int:
         **reader,
     )
     if args.no_segment:
-        written = write_tables(rec, end, info, args.out)
+        with output_set():  # the files replace the old ones as one set
+            written = write_tables(rec, end, info, args.out)
         record_files(written)
         if not args.quiet:
             for s in info["sources"]:
@@ -204,7 +207,8 @@ def run(args) -> int:
             + "); lower --onset-speed/--offset-speed/--min-amplitude, or --no-segment "
             "for the continuous table"
         )
-    written = write_tables(rec, end, info, args.out, endpoints_only=args.endpoints)
+    with output_set():  # the table, endpoints and sidecar replace the old ones as one set
+        written = write_tables(rec, end, info, args.out, endpoints_only=args.endpoints)
     record_files(written)
     if not args.quiet:
         for s in info["sources"]:

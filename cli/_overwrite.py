@@ -76,7 +76,7 @@ def _write_record(folder: Path, files: dict) -> None:
     doc = {"format": FORMAT, "schema_version": SCHEMA_VERSION,
            "note": "files gazeshare wrote here, to replace them without --force",
            "files": dict(sorted(files.items()))}
-    atomic_write_text(folder / RECORD, json.dumps(doc, indent=1) + "\n")
+    atomic_write_text(folder / RECORD, json.dumps(doc, indent=1) + "\n", alone=True)
 
 
 def _ours(path: Path, record: dict, name: str) -> bool:
@@ -108,6 +108,8 @@ def check_files(paths, *, force: bool, inputs: dict | None = None) -> None:
 
     check_paths({"output": list(paths)}, inputs)
     paths = [Path(p) for p in paths]
+    lock_folders(paths, VERB)
+    _finish_killed_sets(paths)
     records = {}
     for path in paths:
         if not os.path.lexists(path):
@@ -122,7 +124,6 @@ def check_files(paths, *, force: bool, inputs: dict | None = None) -> None:
         if not _ours(path, records[folder], path.name):
             raise InputError(f"{path}: exists and was not written by gazeshare (or was "
                              "changed since); give --force to replace it")
-    lock_folders(paths, VERB)
     expect(paths, "file")
 
 
@@ -147,6 +148,7 @@ def check_folder(path, *, force: bool, inputs: dict | None = None) -> None:
     check_paths({"-o": path}, inputs)
     folder = Path(path)
     lock_folders([folder], VERB)
+    _finish_killed_sets([folder])
     expect([folder], "folder")
     if not os.path.lexists(folder):
         return
@@ -247,6 +249,15 @@ def check_paths(outputs: dict, inputs: dict = None) -> None:
                 raise InputError(f"{one_line(otext)}: {oflag} lies inside the input folder "
                                  f"{one_line(text)} (a later read of it would take the output "
                                  "for an input): choose another output")
+
+
+def _finish_killed_sets(paths) -> None:
+    """A killed run's committed output set is finished (under the lock) before the
+    outputs are judged, so they are the old set or the new one, never a mix."""
+    from gazeshare._io import RUN_STARTED, roll_forward
+
+    for folder in {Path(_real(p)).parent for p in paths}:
+        roll_forward(folder, RUN_STARTED)
 
 
 _LOCKS: dict = {}

@@ -296,8 +296,11 @@ def run(args) -> int:
             live.close()
             for fault in getattr(live, "faults", ()) or ():
                 warn(str(fault))
-        for sink in sinks:
-            sink.close(ok)
+        from gazeshare._io import output_set
+
+        with output_set():  # the trace and the BVH files replace the old ones as one set
+            for sink in sinks:
+                sink.close(ok)
         if view is not None:
             view.close()
     if recorder is not None:

@@ -380,10 +380,10 @@ def _move_into(tmp: Path, out: Path, written: list) -> None:
     into place; an existing one (``overwrite``: the CLI's rule allowed it, or --force) is
     replaced as a whole in one atomic exchange, so nothing of what was there before stays
     (a file of an earlier cohort, or with --force one gazeshare did not write)."""
-    from gazeshare._io import swap_in_dir
+    from gazeshare._io import replace_into, swap_in_dir
 
     del written  # every file is in tmp
     if not out.exists() or (out.is_dir() and not any(out.iterdir())):
-        os.replace(tmp, out)  # the whole folder appears at once
+        replace_into(tmp, out)  # the whole folder appears at once (the record told first)
         return
     swap_in_dir(tmp, out, durable=False)  # the caller has synced the files

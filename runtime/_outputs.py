@@ -16,7 +16,7 @@ from pathlib import Path
 
 import numpy as np
 
-from gazeshare._io import new_temp_file
+from gazeshare._io import new_temp_file, replace_into
 from gazeshare.model._bvh_write import BvhJoint, BvhSkeleton, motion_header
 
 from ._controller import ATTENTION_STATES, CONVERSATION_STATES, TARGET_KINDS
@@ -63,7 +63,7 @@ class _Spool:
         self.fh.flush()
         os.fsync(self.fh.fileno())
         self.fh.close()
-        os.replace(self.tmp, self.path)
+        replace_into(self.tmp, self.path)  # inside an output set: with the others
 
     def discard(self):
         with contextlib.suppress(Exception):
@@ -172,8 +172,9 @@ class BvhSink:
         if not ok:
             self._spool.discard()
             return
-        self._spool.commit()
-        frames_path = self._spool.path
+        self._spool.flush()
+        self._spool.fh.close()
+        frames_path = self._spool.tmp  # the frames stay a temporary: never a stray file
         head = motion_header(self.skeleton, self.frames, self.frame_time_s)
         out = _Spool(self.path)
         try:

@@ -32,6 +32,10 @@ RUN_STARTED = time.time()
 """When this run started (this module's import): older temporaries are from earlier runs."""
 
 OLD_MARK = TEMP_MARK + "-old"
+JOURNAL = ".gazeshare-commit" + TEMP_MARK
+"""A folder's list of the renames of an :func:`output_set` in progress (its commit point)."""
+
+_DEFERRED: list = []  # the renames of the open output_set, innermost last
 """The previous output folder while :func:`swap_in_dir` falls back to two renames."""
 
 # names older gazeshare versions gave their temporaries (removed the same way)
@@ -75,7 +79,7 @@ def sweep_stale(folder, *, now: float | None = None) -> list:
     _SWEPT.add(key)
     cutoff = RUN_STARTED if now is None else now
     uid = os.getuid() if hasattr(os, "getuid") else None
-    removed = []
+    removed = roll_forward(folder, cutoff)
     try:
         entries = list(os.scandir(folder))
     except OSError:
@@ -105,6 +109,38 @@ def sweep_stale(folder, *, now: float | None = None) -> list:
                 os.unlink(path)
             removed.append(path)
     return removed
+
+
+def roll_forward(folder, cutoff: float | None = None) -> list:
+    """Finish the output set a killed run had committed in ``folder`` (its journal written,
+    some renames not done): the rest of its renames, then the journal goes. Returns the
+    temporaries renamed into place."""
+    import json
+
+    folder = Path(folder)
+    journal = folder / JOURNAL
+    try:
+        st = os.stat(journal)
+        if cutoff is not None and st.st_mtime >= cutoff:
+            return []  # this run's own commit, in progress
+        with open(journal, encoding="utf-8") as fh:
+            pairs = json.load(fh)["renames"]
+    except (OSError, ValueError, KeyError, TypeError):
+        return []
+    done = []
+    for tmp_name, target_name in pairs:
+        if not isinstance(tmp_name, str) or not isinstance(target_name, str) or \
+                "/" in tmp_name + target_name or TEMP_MARK not in tmp_name:
+            continue  # not a journal we wrote
+        tmp = folder / tmp_name
+        if os.path.lexists(tmp):
+            with contextlib.suppress(OSError):
+                os.replace(tmp, folder / target_name)
+                done.append(tmp)
+    fsync_dir(folder)
+    with contextlib.suppress(OSError):
+        os.unlink(journal)
+    return done
 
 
 def _target_of(temp: str) -> str:
@@ -145,11 +181,12 @@ def new_temp_dir(path) -> Path:
 
 
 @contextlib.contextmanager
-def atomic_path(path, *, suffix=None):
+def atomic_path(path, *, suffix=None, alone: bool = False):
     """Yield a temporary path in the target's folder; on success it replaces ``path``.
 
     For libraries that want a filename (``DataFrame.to_parquet``, ``savefig``).
     The temp name ends with the target's suffix so format detection still works.
+    Inside an :func:`output_set` the rename waits for the set, unless ``alone``.
     """
     path = Path(path)
     fd, tmp = new_temp_file(path, suffix if suffix is not None else path.suffix)
@@ -159,25 +196,104 @@ def atomic_path(path, *, suffix=None):
         with open(tmp, "rb+") as fh:
             os.fsync(fh.fileno())
         _step("file written")
-        _before_rename(path, tmp)
-        _step("record updated")
-        os.replace(tmp, path)
-        fsync_dir(path.parent)
+        replace_into(tmp, path, alone=alone)
     except BaseException:
         with contextlib.suppress(FileNotFoundError):
             os.unlink(tmp)
         raise
 
 
-def atomic_write_bytes(path, data: bytes) -> None:
+def replace_into(tmp, path, *, alone: bool = False) -> None:
+    """Rename the complete, synced temporary ``tmp`` onto ``path`` (or, inside an
+    :func:`output_set` and not ``alone``, at the end of the set, with the others)."""
+    tmp, path = Path(tmp), Path(path)
+    if _DEFERRED and not alone:
+        _DEFERRED[-1].append((tmp, path))
+        return
+    _before_rename(path, tmp)
+    _step("record updated")
+    os.replace(tmp, path)
+    _step("file in place")
+    fsync_dir(path.parent)
+
+
+@contextlib.contextmanager
+def output_set():
+    """Files written inside are renamed into place together, as one set, at the end.
+
+    A kill at any instant leaves the old set or the new one: the renames are listed in
+    the folder's journal (:data:`JOURNAL`) first, and a later run that finds a journal
+    finishes them (:func:`roll_forward`, from :func:`sweep_stale`) before it writes there;
+    before the journal, the new files are only temporaries, swept as usual. On failure
+    inside, no rename happens and the temporaries go.
+    """
+    pairs = []
+    _DEFERRED.append(pairs)
+    try:
+        yield pairs
+    except BaseException:
+        _DEFERRED.remove(pairs)
+        for tmp, _ in pairs:
+            with contextlib.suppress(OSError):
+                os.unlink(tmp)
+        raise
+    _DEFERRED.remove(pairs)
+    commit_set(pairs)
+
+
+def commit_set(pairs) -> None:
+    """Rename ``(tmp, target)`` pairs as one set (see :func:`output_set`)."""
+    import json
+
+    pairs = [(Path(t), Path(p)) for t, p in pairs]
+    if not pairs:
+        return
+    for tmp, path in pairs:
+        _before_rename(path, tmp)
+    _step("record updated")
+    folders = {}
+    for tmp, path in pairs:
+        if tmp.parent != path.parent:
+            raise ValueError(f"{tmp} is not beside {path}")
+        folders.setdefault(path.parent, []).append([tmp.name, path.name])
+    for folder, names in folders.items():
+        atomic_write_text(folder / JOURNAL, json.dumps({"renames": names}) + "\n",
+                          alone=True, name=JOURNAL)
+    _step("journal written")
+    for tmp, path in pairs:
+        os.replace(tmp, path)
+        _step("file in place")
+    for folder in folders:
+        fsync_dir(folder)
+        with contextlib.suppress(FileNotFoundError):
+            os.unlink(folder / JOURNAL)
+        _step("journal removed")
+
+
+def atomic_write_bytes(path, data: bytes, *, alone: bool = False, name=None) -> None:
     """Write ``data`` to ``path`` atomically."""
-    with atomic_path(path) as tmp, open(tmp, "wb") as fh:
+    if name is not None:  # a temporary's own name (the journal): written without sweeping
+        fd, tmp = tempfile.mkstemp(prefix=".gazeshare-commit.", suffix=TEMP_MARK,
+                                   dir=Path(path).parent)
+        try:
+            with os.fdopen(fd, "wb") as fh:
+                fh.write(data)
+                fh.flush()
+                os.fsync(fh.fileno())
+            os.replace(tmp, path)
+        except BaseException:
+            with contextlib.suppress(FileNotFoundError):
+                os.unlink(tmp)
+            raise
+        return
+    with atomic_path(path, alone=alone) as tmp, open(tmp, "wb") as fh:
         fh.write(data)
 
 
-def atomic_write_text(path, text: str, encoding="utf-8") -> None:
+def atomic_write_text(path, text: str, encoding="utf-8", *, alone: bool = False,
+                      name=None) -> None:
     """Write ``text`` to ``path`` atomically (UTF-8, ``\\n`` line ends)."""
-    atomic_write_bytes(path, text.encode(encoding))
+    atomic_write_bytes(path, text.encode(encoding), alone=alone, name=name)
 
 
 def fsync_dir(folder: Path) -> None:
