@@ -73,7 +73,7 @@ class _OneLine(logging.Formatter):
         self.verb = verb
 
     def format(self, record):
-        from gazeshare._io import one_line
+        from gazeshare._io import clip
 
         if record.name == "py.warnings":  # "file:line: Category: message\n  source"
             text = str(record.args[0]) if record.args else record.getMessage()
@@ -81,7 +81,41 @@ class _OneLine(logging.Formatter):
             text, name = (parts[-1], "python")
         else:
             text, name = record.getMessage().strip(), record.name.split(".", 1)[0]
-        return f"gazeshare {self.verb}: warning: {name}: {one_line(text)}"
+        return f"gazeshare {self.verb}: warning: {name}: {clip(text, 200)}"
+
+    def said(self, record) -> str:
+        """``<library> said: <message>`` for folding into an error line."""
+        from gazeshare._io import clip
+
+        line = self.format(record).split(": warning: ", 1)[-1]
+        name, _, text = line.partition(": ")
+        return f"{name} said: {clip(text, 120)}"
+
+
+class _Held(logging.Handler):
+    """Library warnings held until the command ends: printed (one line each) when it
+    succeeds, the first folded into the error line when the input is refused."""
+
+    def __init__(self, formatter):
+        super().__init__(logging.WARNING)
+        self.setFormatter(formatter)
+        self.records = []
+
+    def emit(self, record):
+        self.records.append(record)
+
+    def flush_out(self):
+        for record in self.records:
+            print(self.format(record), file=sys.stderr)
+        self.records.clear()
+
+    def fold(self, message: str) -> str:
+        if not self.records:
+            return message
+        first = self.formatter.said(self.records[0])
+        more = f" and {len(self.records) - 1} more" if len(self.records) > 1 else ""
+        self.records.clear()
+        return f"{message} ({first}{more})"
 
 
 class _Once(logging.Filter):
@@ -97,12 +131,16 @@ class _Once(logging.Filter):
         return True
 
 
-def _route_library_logs(verb) -> None:
+def _route_library_logs(verb, *, hold: bool = True):
     """Library logs (pyxdf, pylsl ...) and Python warnings (numpy's on damaged data) go
-    through our logging: WARNING and above, one line each, each text once."""
-    handler = logging.StreamHandler(sys.stderr)
-    handler.setFormatter(_OneLine(verb))
-    handler.setLevel(logging.WARNING)
+    through our logging: WARNING and above, one line each, each text once. Held until the
+    command ends (``hold``; see :class:`_Held`), else printed as they come."""
+    if hold:
+        handler = _Held(_OneLine(verb))
+    else:
+        handler = logging.StreamHandler(sys.stderr)
+        handler.setFormatter(_OneLine(verb))
+        handler.setLevel(logging.WARNING)
     handler.addFilter(_Once())
     logging.captureWarnings(True)
     for name in (*LIBRARY_LOGGERS, "py.warnings"):
@@ -110,6 +148,7 @@ def _route_library_logs(verb) -> None:
         log.handlers[:] = [handler]
         log.setLevel(logging.WARNING)
         log.propagate = False
+    return handler
 
 
 class _Interrupt:
@@ -203,7 +242,9 @@ def _main(argv, verb) -> int:
         return 2
     module = _load(verb)
     args = build_parser([verb]).parse_args(argv)
-    _route_library_logs(verb)
+    # a live run's library warnings are news while it runs; the others wait for the end
+    held = _route_library_logs(verb, hold=verb not in ("run", "demo", "view"))
+    fold = held.fold if isinstance(held, _Held) else (lambda message: message)
     from gazeshare._optional import MissingDependency
     from gazeshare.errors import InputError
     from gazeshare._io import one_line, os_error_line
@@ -212,9 +253,12 @@ def _main(argv, verb) -> int:
 
     _overwrite.VERB = verb
     try:
-        return int(module.run(args) or 0)
+        rc = int(module.run(args) or 0)
+        if isinstance(held, _Held):
+            held.flush_out()
+        return rc
     except (InputError, MissingDependency) as exc:
-        print(f"gazeshare {verb}: error: {one_line(exc)}", file=sys.stderr)
+        print(f"gazeshare {verb}: error: {fold(one_line(exc))}", file=sys.stderr)
         return 1
     except BrokenPipeError:
         # the reader of our stdout went away (`gazeshare validate p.json | head`): not an error
@@ -224,9 +268,11 @@ def _main(argv, verb) -> int:
         os.dup2(devnull, sys.stdout.fileno())
         return 0
     except OSError as exc:  # any file or socket problem: one line naming the file
-        print(f"gazeshare {verb}: error: {os_error_line(exc)}", file=sys.stderr)
+        print(f"gazeshare {verb}: error: {fold(os_error_line(exc))}", file=sys.stderr)
         return 1
     finally:
+        if isinstance(held, _Held):
+            held.records.clear()
         _overwrite.release_locks()
 
 

@@ -23,7 +23,7 @@ from pathlib import Path
 import numpy as np
 
 from gazeshare.errors import InputError
-from gazeshare._io import open_input
+from gazeshare._io import check_declared, folded_warnings, open_input, quote, unique_names
 
 from ._common import RECORDING_MAX_BYTES, Recording, Stream, check_degrees, clean_subject
 
@@ -87,6 +87,75 @@ def _pick(streams, selector, role, path, required):
     return None
 
 
+_FORMAT_BYTES = {"int8": 1, "int16": 2, "int32": 4, "int64": 8, "float32": 4,
+                 "double64": 8, "string": None}  # a string value has its own length
+
+
+def _varlen(data, i, source, what):
+    """An XDF variable-length integer at ``i``: (value, next offset)."""
+    if i >= len(data):
+        raise InputError(f"{source}: ends inside {what} at byte {i}: the file is cut short")
+    width = data[i]
+    if width not in (1, 4, 8):
+        raise InputError(f"{source}: byte {i}: {what} has a length field of {width} bytes "
+                         "(XDF allows 1, 4 or 8): the file is damaged")
+    if i + 1 + width > len(data):
+        raise InputError(f"{source}: ends inside {what} at byte {i}: the file is cut short")
+    return int.from_bytes(data[i + 1:i + 1 + width], "little"), i + 1 + width
+
+
+def _samples_fit(content, at, count, row_bytes, where):
+    """A numeric samples chunk holds exactly its ``count`` samples (flag byte, optional
+    timestamp, the channels): fewer declared would make pyxdf read data as a chunk header."""
+    for _ in range(count):
+        if at >= len(content) or content[at] not in (0, 8):
+            break
+        at += 1 + content[at] + row_bytes
+    if at != len(content):
+        raise InputError(f"{where}: the samples chunk holds {len(content)} bytes, not what "
+                         f"its {count} samples take: the file is damaged")
+
+
+def scan_xdf(data: bytes, source: str) -> None:
+    """Check an XDF file's structure before pyxdf allocates anything: every chunk's declared
+    length fits the bytes after it (a file cut mid-chunk is refused, not read as a shorter
+    recording), each stream header's channel labels are as many as its channels and named
+    once, and each samples chunk declares no more samples than its bytes can hold."""
+    import re
+
+    channels = {}
+    i = 4
+    while i < len(data):
+        length, body = _varlen(data, i, source, "a chunk length")
+        if length < 2 or body + length > len(data):
+            raise InputError(f"{source}: byte {i}: a chunk declares {length} bytes but "
+                             f"{len(data) - body} follow: the file is cut short or damaged")
+        tag = int.from_bytes(data[body:body + 2], "little")
+        content = data[body + 2:body + length]
+        if tag == 2 and len(content) >= 4:  # a stream header
+            sid = int.from_bytes(content[:4], "little")
+            xml = content[4:].decode("utf-8", "replace")
+            m = re.search(r"<channel_count>\s*(\d{1,9})\s*</channel_count>", xml)
+            fmt = re.search(r"<channel_format>\s*(\w+)\s*</channel_format>", xml)
+            n = int(m.group(1)) if m else 0
+            labels = re.findall(r"<label>(.*?)</label>", xml)
+            if labels and len(labels) != n:
+                raise InputError(f"{source}: stream {sid}: the header declares {n} channels "
+                                 f"but names {len(labels)}")
+            unique_names(labels, f"{source}: stream {sid}", "channel")
+            channels[sid] = (n, _FORMAT_BYTES.get(fmt.group(1) if fmt else "string"))
+        elif tag == 3 and len(content) >= 4:  # samples
+            sid = int.from_bytes(content[:4], "little")
+            count, at = _varlen(content, 4, f"{source}: byte {body + 6}", "a sample count")
+            n, item = channels.get(sid, (0, None))
+            where = f"{source}: byte {body}: stream {sid}"
+            # each sample: a timestamp flag byte and its channels at least
+            check_declared(count, 1 + n * (item or 1), len(content), where, "samples")
+            if item is not None:
+                _samples_fit(content, at, count, n * item, where)
+        i = body + length
+
+
 def read_xdf(
     path,
     *,
@@ -107,15 +176,23 @@ def read_xdf(
 
     path = Path(path)
     with open_input(path, what="an XDF file", max_bytes=RECORDING_MAX_BYTES) as fh:
-        magic = fh.read(4)  # pyxdf reads the file itself: do not load it twice
-    if magic != b"XDF:":
+        data = fh.read()
+    if data[:4] != b"XDF:":
         raise InputError(f"{path}: not an XDF file (no 'XDF:' magic at byte 0)")
-    try:
-        streams, _ = pyxdf.load_xdf(str(path))
-    except Exception as exc:  # pyxdf raises many kinds on damaged files
-        raise InputError(
-            f"{path}: cannot read as XDF ({type(exc).__name__}: {str(exc)[:80]})"
-        ) from None
+    scan_xdf(data, str(path))
+    del data
+    with folded_warnings():  # pyxdf's own warnings join our line if the file is refused
+        try:
+            streams, _ = pyxdf.load_xdf(str(path))
+        except Exception as exc:  # pyxdf raises many kinds on damaged files
+            raise InputError(f"{path}: cannot read as XDF ({type(exc).__name__}: "
+                             f"{quote(exc)})") from None
+        return _recording(streams, path, eye_stream, head_stream, body_stream, channel_map,
+                          subject, check_units)
+
+
+def _recording(streams, path, eye_stream, head_stream, body_stream, channel_map, subject,
+               check_units):
     if not streams:
         raise InputError(f"{path}: no streams in the file (empty recording)")
     channel_map = dict(channel_map or {})
@@ -136,6 +213,11 @@ def read_xdf(
         data = np.asarray(s["time_series"])
         if ts.size == 0 or data.size == 0:
             raise InputError(f"{path}: stream {name!r} has no samples (empty stream)")
+        if ts.size > 1 and not np.ptp(ts) > 0:
+            raise InputError(f"{path}: stream {name!r}: all {ts.size} timestamps are equal "
+                             f"({ts[0]!r}): no clock to place the samples on")
+        if not np.isfinite(ts).all():
+            raise InputError(f"{path}: stream {name!r}: a timestamp is not finite")
         if data.dtype.kind not in "fiu":
             raise InputError(
                 f"{path}: stream {name!r} holds {data.dtype} samples, expected numbers"

@@ -53,21 +53,27 @@ def _xdf_chunk(tag, content):
     return struct.pack("<BI", 4, len(body)) + body
 
 
-def _xdf_bytes(seconds=4.0) -> bytes:
-    """A small eye + head XDF recording (the format's chunks, byte by byte)."""
+def _xdf_bytes(seconds=4.0, *, extra_labels=0, equal_times=False, count_offset=0,
+               rate_scale=1.0) -> bytes:
+    """A small eye + head XDF recording (the format's chunks, byte by byte); the keywords
+    make it wrong in one structural way (more channel labels than channels, every timestamp
+    equal, a samples chunk declaring more or fewer samples than it holds, a nominal rate
+    off by a factor)."""
     out = [b"XDF:", _xdf_chunk(1, b'<?xml version="1.0"?><info><version>1.0</version></info>')]
     streams = []
     for sid, (name, typ, labels, rate) in enumerate(
             (("eye", "Gaze", ("yaw", "pitch"), 100), ("head", "HeadPose", ("yaw", "pitch"), 60)),
             1):
         chans = "".join(f"<channel><label>{lb}</label><unit>degrees</unit></channel>"
-                        for lb in labels)
+                        for lb in labels + tuple(f"x{k}" for k in range(extra_labels)))
         xml = (f'<?xml version="1.0"?><info><name>{name}</name><type>{typ}</type>'
-               f"<channel_count>{len(labels)}</channel_count><nominal_srate>{rate}"
+               f"<channel_count>{len(labels)}</channel_count><nominal_srate>{rate * rate_scale:g}"
                "</nominal_srate><channel_format>double64</channel_format>"
                f"<source_id>{name}-1</source_id><desc><channels>{chans}</channels></desc></info>")
         out.append(_xdf_chunk(2, struct.pack("<I", sid) + xml.encode()))
         t = np.arange(0, seconds, 1 / rate)
+        if equal_times:
+            t = np.full_like(t, 1.0)
         x = np.stack([20 * np.sin(t * (1 + sid)), 5 * np.cos(t)], axis=1)
         streams.append((sid, t, x))
     for sid, t, x in streams:
@@ -75,8 +81,8 @@ def _xdf_bytes(seconds=4.0) -> bytes:
             hi = min(lo + 100, len(t))
             rows = b"".join(b"\x08" + struct.pack("<d", t[i]) + x[i].astype("<f8").tobytes()
                             for i in range(lo, hi))
-            out.append(_xdf_chunk(3, struct.pack("<I", sid) + struct.pack("<BI", 4, hi - lo)
-                                  + rows))
+            out.append(_xdf_chunk(3, struct.pack("<I", sid) + struct.pack(
+                "<BI", 4, max(0, hi - lo + count_offset)) + rows))
         out.append(_xdf_chunk(4, struct.pack("<Idd", sid, t[0], 0.0)))
     return b"".join(out)
 
@@ -181,7 +187,7 @@ _ARGV = {
     "bvh": lambda p, w: ["import", str(p), "-o", str(w / "out.csv"), "--quiet"],
     "neon-csv": lambda p, w: ["import", str(p.parent), "-o", str(w / "out.csv"), "--quiet"],
     "salient360": lambda p, w: ["import", str(p), "-o", str(w / "out.csv"), "--quiet"],
-    "xdf": lambda p, w: ["import", str(p), "-o", str(w / "out.csv"), "--quiet"],
+    "xdf": lambda p, w: ["import", str(p), "-o", str(w / "out.csv"), "--quiet", "--no-segment"],
     "table": lambda p, w: ["calibrate", str(p), "-o", str(w / "calib"), "--no-figures",
                            "--quiet", "--by", "pooled"],
 }
@@ -208,6 +214,16 @@ FORMATS = {
 _NUMBER = re.compile(rb"-?\d+\.?\d*(?:[eE][-+]?\d+)?")
 _ODD_NUMBERS = (b"nan", b"NaN", b"inf", b"-inf", b"Infinity", b"1e300", b"-1e300", b"1e-300",
                 b"0", b"-0", b"9" * 5000, b"", b"x", b"true", b"null", b'"7"', b"1e999")
+# boundary numbers and syntax only some parsers take (Python's float reads 1_0 and
+# Arabic-Indic digits, strtod reads hex)
+_BOUNDARY = (b"5e-324", b"-5e-324", b"2.2250738585072014e-308", b"1.7976931348623157e308",
+             b"1.8e308", b"-0.0", b"1e-400", b"9007199254740993", b"1_0", b"0x10",
+             "\u0661\u0662".encode(), "\uff11\uff12".encode(), b"+.5", b"1e", b".", b"--1",
+             b"1e+", b"0e0", b"4294967296", b"-2147483649", b"1" * 401)
+# text that breaks naive handling: a lone surrogate escape, bidi and zero-width marks, NUL,
+# line and paragraph separators, combining marks, a long line
+_UNICODE = ("\\ud800", "\u202e", "\u200b", "\x00", "\u2028", "\u2029", "e\u0301",
+            "\U0001f600", "\ufeff", "\x85", "a" * 70000)
 
 
 def _cut(rng, d, f):
@@ -259,6 +275,107 @@ def _number(rng, d, f):
     a, b = rng.choice(spans)
     new = rng.choice(_ODD_NUMBERS)
     return d[:a] + new + d[b:], False, f"number -> {new[:12].decode(errors='replace')}"
+
+
+def _boundary(rng, d, f):
+    spans = [m.span() for m in _NUMBER.finditer(d[:200_000])]
+    if not spans:
+        return _flip(rng, d, f)
+    a, b = rng.choice(spans)
+    new = rng.choice(_BOUNDARY)
+    return d[:a] + new + d[b:], False, f"boundary number -> {new[:12].decode(errors='replace')}"
+
+
+def _type_confusion(rng, d, f):
+    """A number of a text format replaced by a value of another type, structure-aware:
+    a CSV cell gets a bool, a JSON list, a quoted field with a comma, a date."""
+    spans = [m.span() for m in _NUMBER.finditer(d[:200_000])]
+    if not spans:
+        return _flip(rng, d, f)
+    a, b = rng.choice(spans)
+    new = rng.choice((b"True", b"false", b"[1, 2]", b'"1,5"', b'"3"', b"2026-12-24",
+                      b"1+2j", b"(1,2)", b"None", b"{}", b"0b101", b"1/2"))
+    return d[:a] + new + d[b:], False, f"type confusion -> {new.decode()}"
+
+
+def _unicode(rng, d, f):
+    text = d.decode("utf-8", errors="surrogateescape")
+    i = rng.randrange(len(text) + 1)
+    piece = rng.choice(_UNICODE)
+    out = (text[:i] + piece + text[i:]).encode("utf-8", errors="surrogateescape")
+    return out, False, f"unicode {piece[:8]!r}"
+
+
+def _duplicate_name(rng, d, f):
+    """A header (CSV) names one column twice: refused by every CSV reader."""
+    nl = d.find(b"\n")
+    head = d[:nl if nl >= 0 else len(d)]
+    cells = head.split(b",")
+    if f.json or f.name == "bvh" or len(cells) < 2:
+        return _flip(rng, d, f)
+    i, j = rng.sample(range(len(cells)), 2)
+    cells[j] = cells[i]
+    return b",".join(cells) + d[len(head):], f.policy == "refuse" and f.name != "cues", \
+        "duplicate column name"
+
+
+def _declared_size(rng, d, f):
+    """A declared size against the bytes there: BVH 'Frames', XDF chunk lengths and sample
+    counts made larger (or smaller) than what follows."""
+    if f.name == "bvh":
+        m = re.search(rb"Frames:\s*(\d+)", d)
+        if m:
+            n = int(m.group(1))
+            new = str(rng.choice((n + 1, n - 1, n * 1000, 4 * 10 ** 9, 10 ** 30, 0))).encode()
+            return d[:m.start(1)] + new + d[m.end(1):], True, f"Frames {n} -> {new[:12].decode()}"
+    if f.name == "xdf":
+        chunks = list(_xdf_chunks(d))
+        if chunks:
+            start, size, lenbytes = rng.choice(chunks)
+            new = rng.choice((size + 1, size * 7, 2 ** 31, max(0, size - 3)))
+            packed = struct.pack("<I", new & 0xFFFFFFFF) if lenbytes == 4 else bytes([new & 255])
+            return (d[:start + 1] + packed + d[start + 1 + lenbytes:], False,
+                    f"XDF chunk length {size} -> {new}")
+    return _number(rng, d, f)
+
+
+def _xdf_structure(rng, d, f):
+    """XDF made wrong in its structure (labels, timestamps, declared counts, rates)."""
+    if f.name != "xdf":
+        return _type_confusion(rng, d, f)
+    kind = rng.choice(("labels", "equal", "count+", "count-", "rate"))
+    kw = {"labels": {"extra_labels": rng.choice((1, 3, 50))}, "equal": {"equal_times": True},
+          "count+": {"count_offset": rng.choice((1, 1000, 2 ** 31))},
+          "count-": {"count_offset": -rng.choice((1, 50))},
+          "rate": {"rate_scale": rng.choice((0.0, 1e-300, 1e300, -1.0))}}[kind]
+    return _xdf_bytes(**kw), False, f"XDF {kind} {kw}"
+
+
+def _xdf_chunks(d):
+    """(offset, length, width of the length field) of each XDF chunk."""
+    i = 4
+    while i < len(d):
+        nb = d[i]
+        if nb == 1:
+            size = d[i + 1] if i + 1 < len(d) else 0
+        elif nb == 4 and i + 5 <= len(d):
+            size = struct.unpack("<I", d[i + 1:i + 5])[0]
+        else:
+            return
+        yield i, size, nb
+        i += 1 + nb + size
+
+
+def _truncate_at_boundary(rng, d, f):
+    """Cut exactly at a structural boundary: an XDF chunk's start or end, a line end."""
+    if f.name == "xdf":
+        ends = [a for a, _, _ in _xdf_chunks(d)]
+        if ends:
+            return d[:rng.choice(ends) + rng.choice((0, 1, 3, 5))], True, "XDF cut at a chunk"
+    nl = [m.end() for m in re.finditer(rb"\n", d)]
+    if len(nl) > 2:
+        return d[:rng.choice(nl[:-1])], False, "cut at a line end"
+    return _cut(rng, d, f)
 
 
 def _bom(rng, d, f):
@@ -329,8 +446,12 @@ def _json_mutate(rng, d, f):
 
 
 BYTE_MUTATIONS = (_cut, _cut_mid_row, _flip, _insert, _delete, _duplicate, _non_utf8, _number,
-                  _number, _number, _bom, _utf16, _empty, _header_only)
-SPECIAL = ("fifo", "dev-zero", "symlink-loop", "folder", "missing", "newline-name")
+                  _number, _number, _bom, _utf16, _empty, _header_only, _boundary, _boundary,
+                  _type_confusion, _type_confusion, _unicode, _unicode, _duplicate_name,
+                  _declared_size, _declared_size, _truncate_at_boundary, _xdf_structure,
+                  _xdf_structure)
+SPECIAL = ("fifo", "dev-zero", "symlink-loop", "folder", "missing", "newline-name",
+           "output-is-input", "output-symlink")
 
 
 @dataclass
@@ -340,6 +461,8 @@ class Variant:
     must_refuse: bool
     argv: list
     target: Path  # the file the message must name
+    keep: Path | None = None  # an input that must be unchanged afterwards
+    keep_bytes: bytes | None = None
 
 
 def make_variant(fmt: Format, work: Path, rng: random.Random, *, special: str | None = None,
@@ -352,6 +475,8 @@ def make_variant(fmt: Format, work: Path, rng: random.Random, *, special: str | 
         p.parent.mkdir(parents=True, exist_ok=True)
         p.write_bytes(data)
     target = work / first
+    if special in ("output-is-input", "output-symlink"):
+        return _path_collision(fmt, work, target, special)
     if special is not None:
         target.unlink()
         if special == "fifo":
@@ -384,6 +509,28 @@ def make_variant(fmt: Format, work: Path, rng: random.Random, *, special: str | 
     return Variant(fmt.name, label, must, fmt.argv(target, work), target)
 
 
+_OUTPUT_FLAGS = ("-o", "--trace")
+
+
+def _path_collision(fmt, work, target, special):
+    """A valid input, but the command's output is that input (or the folder holding it), or
+    a symlink: refused before any work, the input unchanged."""
+    argv = fmt.argv(target, work)
+    i = next(k for k, a in enumerate(argv) if a in _OUTPUT_FLAGS) + 1
+    if special == "output-is-input":
+        argv[i] = str(target.parent) if argv[0] == "calibrate" else str(target)
+        named = target
+    else:
+        link = Path(argv[i])
+        link.parent.mkdir(parents=True, exist_ok=True)
+        elsewhere = work / "elsewhere"
+        elsewhere.mkdir(exist_ok=True)
+        link.symlink_to(elsewhere / link.name)
+        named = link
+    return Variant(fmt.name, special, True, argv, named, keep=target,
+                   keep_bytes=target.read_bytes() if target.is_file() else None)
+
+
 def classify(variant: Variant, rc, err: str, out: str, timed_out: bool) -> str:
     """``clean`` / ``skipped`` (counted) / ``accepted`` / ``traceback`` / ``hang`` /
     ``garbage`` (a must-refuse variant accepted) / ``messy`` (exit 1 but not one line naming
@@ -392,6 +539,9 @@ def classify(variant: Variant, rc, err: str, out: str, timed_out: bool) -> str:
         return "hang"
     if rc is None or "Traceback (most recent call last)" in err or rc not in (0, 1, 2):
         return "traceback"
+    if variant.keep is not None and variant.keep_bytes is not None and (
+            not variant.keep.is_file() or variant.keep.read_bytes() != variant.keep_bytes):
+        return "garbage"  # an input eaten by an output
     if rc == 0:
         if variant.must_refuse:
             return "garbage"

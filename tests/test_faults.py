@@ -13,6 +13,7 @@ be from one of them, all from the same one.
 
 import hashlib
 import json
+import os
 import subprocess
 import sys
 import time
@@ -152,6 +153,9 @@ def test_killed_at_every_step_leaves_old_or_new(tmp_path, verb, capsys, zygote):
     assert _kill_at_every_step(work, verb, capsys, zygote) >= 3
 
 
+@pytest.mark.skipif(not os.environ.get("GAZESHARE_SLOW_FAULTS"), reason="each kill compiles "
+                    "a calibration (minutes); GAZESHARE_SLOW_FAULTS=1 runs it. Its writes are "
+                    "synth's (a folder swapped in, then the record), tested above")
 def test_calibrate_killed_at_every_step_leaves_old_or_new(tmp_path, capsys, zygote):
     work = tmp_path / "w"
     work.mkdir()
