@@ -43,9 +43,14 @@ _CHUNK = 1 << 20
 
 
 def add_force(parser, what: str = "outputs") -> None:
+    folders = "folder" in what
+    removes = ("the whole folder is replaced: every file in it is removed, also files "
+               "gazeshare did not write" if folders else
+               "their contents are lost, also of files gazeshare did not write")
     parser.add_argument("--force", action="store_true",
-                        help=f"replace existing {what} that gazeshare did not write (or that "
-                        "were changed since); without it they are refused")
+                        help=f"replace existing {what} even if gazeshare did not write them "
+                        f"(or they were changed since): {removes}; without it they are "
+                        "refused")
 
 
 def _digest(path: Path) -> dict:
@@ -132,7 +137,7 @@ def _folder_files(folder: Path) -> list:
     for root, dirs, files in os.walk(folder):
         dirs[:] = [d for d in dirs if not _is_temp(d)]
         out += [Path(root, name).relative_to(folder).as_posix() for name in files
-                if not _is_temp(name) and name != LOCK]
+                if not _is_temp(name) and name not in (LOCK, RECORD)]
     return sorted(out)
 
 
@@ -163,10 +168,13 @@ def check_folder(path, *, force: bool, inputs: dict | None = None) -> None:
     foreign = [rel for rel in _folder_files(folder)
                if not _ours(folder / rel, record, rel) and not _ours(folder / rel, also, rel)]
     if foreign:
-        more = f" and {len(foreign) - 1} more" if len(foreign) > 1 else ""
+        from gazeshare._io import clip
+
+        shown = ", ".join(clip(f, 60) for f in foreign[:3])
+        more = f" and {len(foreign) - 3} more" if len(foreign) > 3 else ""
         raise InputError(f"{folder}: holds files gazeshare did not write (or that were changed "
-                         f"since): {foreign[0]}{more}; give --force to replace the folder, or "
-                         "choose another")
+                         f"since): {shown}{more}; --force would replace the folder and delete "
+                         "them: choose another folder, or give --force")
 
 
 def _update_record(parent: Path, changes: dict, keep=()) -> None:

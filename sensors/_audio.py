@@ -299,6 +299,10 @@ class WavReplay(_AudioFrontEnd):
                            f"{self.name}: end of file after {len(x) / SAMPLE_RATE_HZ:.2f} s")
 
 
+NO_DATA_S = 2.0
+"""A live device that delivers nothing for this long is reported (once, one line)."""
+
+
 def _sounddevice():
     from gazeshare._optional import require
 
@@ -344,10 +348,16 @@ class MicSensor(_AudioFrontEnd):
 
     def _run(self):
         self._stream.start()
+        last = self.clock.now()
         while not self.stop_event.is_set():
             try:
                 t, block = self._blocks.get(timeout=0.1)
+                last = t
             except queue.Empty:
+                if self.clock.now() - last > NO_DATA_S:
+                    self.faults.report(f"{self.name}:silent",
+                                       f"{self.name}: no audio for {NO_DATA_S:g} s; "
+                                       "running on the other inputs")
                 if not self._stream.active:
                     self.faults.report(f"{self.name}:stopped",
                                        f"{self.name}: audio stream stopped; "

@@ -60,9 +60,21 @@ def hue_deg(rgb) -> np.ndarray:
 
 
 def _cv2():
+    import os
+
     from gazeshare._optional import require
 
-    return require("cv2", "camera (OpenCV)")
+    # OpenCV and its FFmpeg back end print their own lines on stderr (a missing device,
+    # a damaged file): silenced, gazeshare says what went wrong in its one line
+    os.environ.setdefault("OPENCV_LOG_LEVEL", "OFF")
+    os.environ.setdefault("OPENCV_FFMPEG_LOGLEVEL", "-8")
+    os.environ.setdefault("OPENCV_VIDEOIO_DEBUG", "0")
+    cv2 = require("cv2", "camera (OpenCV)")
+    try:
+        cv2.utils.logging.setLogLevel(cv2.utils.logging.LOG_LEVEL_SILENT)
+    except AttributeError:  # an OpenCV without the logging utilities
+        pass
+    return cv2
 
 
 class MotionDetector:
@@ -193,9 +205,16 @@ class CameraSensor(Worker):
         self.emitted_until_s = -math.inf if self.is_file else None
 
     def _run(self):
+        from ._audio import NO_DATA_S
+
         start = self.clock.now() if self.start_s is None else self.start_s
         misses = 0
+        last = self.clock.now()
         while not self.stop_event.is_set():
+            if not self.is_file and self.clock.now() - last > NO_DATA_S:
+                self.faults.report(f"{self.name}:silent",
+                                   f"{self.name}: no frame for {NO_DATA_S:g} s; running on "
+                                   "the other inputs")
             if self.is_file:
                 t = start + self.frames / self.fps
                 self.emitted_until_s = t
@@ -217,6 +236,7 @@ class CameraSensor(Worker):
                 self.stop_event.wait(0.05)
                 continue
             misses = 0
+            last = self.clock.now()
             if not self.is_file:
                 t = self.clock.now()
             self.frames += 1

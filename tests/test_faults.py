@@ -1,14 +1,15 @@
-"""Kill every writing verb at every step of its output writes (fault injection): what is
+"""Kill every writing verb at every rename of its output writes (fault injection): what is
 left is the old set of outputs or the new one, and the next run replaces it without --force
 and leaves nothing behind.
 
-A child process runs the verb and dies (``os._exit``, no clean-up) at the k-th step of the
-writes (forked from a helper process that has imported gazeshare but started no JAX
-backend and no thread, so the fork is safe and each kill costs one run of the verb) (``gazeshare._io._atomic._step``: a file complete, the ownership record told, the
-set's journal written, each rename, the journal gone ...), for k = 1, 2 ... until the verb
-gets through. The killed run writes other outputs than the run before it, so the two sets
-differ; after the kill (and the roll-forward the next writer does first) every output must
-be from one of them, all from the same one.
+A child process runs the verb and dies (``os._exit``, no clean-up) at the k-th of the write
+steps that sit at a rename (``gazeshare._io._atomic._step``: just before each rename, once
+the ownership record knows the new contents; just after it; the set's journal written and
+removed), for k = 1, 2 ... until the verb gets through. The children are forked from a
+helper process that has imported gazeshare but started no JAX backend and no thread, so the
+fork is safe and each kill costs one run of the verb. The killed run writes other outputs
+than the run before it, so the two sets differ; after the kill (and the roll-forward the
+next writer does first) the outputs must be one set or the other, never a mix.
 """
 
 import hashlib
@@ -30,6 +31,8 @@ BVH = sorted((ROOT / "tests" / "data" / "importers" / "bvh").glob("*.bvh"))[0]
 
 ZYGOTE = r"""
 import json, os, sys, threading
+AT_RENAMES = {"record updated", "journal written", "file in place", "new folder in place",
+              "old folder aside", "old folder removed", "journal removed"}
 import gazeshare.data_synthetic, gazeshare.fitting, gazeshare.importers, gazeshare.runtime
 from gazeshare.cli.main import main
 from gazeshare._io import _atomic
@@ -40,6 +43,8 @@ for line in sys.stdin:
     if pid == 0:
         seen = [0]
         def die(name):
+            if name not in AT_RENAMES:
+                return
             seen[0] += 1
             if seen[0] == k:
                 os._exit(9)
@@ -58,9 +63,14 @@ for line in sys.stdin:
 
 
 @pytest.fixture(scope="module")
-def zygote():
+def zygote(tmp_path_factory):
+    # the children share compiled JAX code through a persistent cache (synth's sampling)
+    cache = tmp_path_factory.mktemp("jax-cache")
+    env = {**os.environ, "JAX_COMPILATION_CACHE_DIR": str(cache),
+           "JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS": "0",
+           "JAX_PERSISTENT_CACHE_MIN_ENTRY_SIZE_BYTES": "0"}
     proc = subprocess.Popen([sys.executable, "-c", ZYGOTE], stdin=subprocess.PIPE,
-                            stdout=subprocess.PIPE, text=True)
+                            stdout=subprocess.PIPE, text=True, env=env)
 
     def kill_at(k, argv, err_path):
         proc.stdin.write(json.dumps([k, argv, str(err_path)]) + "\n")

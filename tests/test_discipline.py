@@ -1,0 +1,191 @@
+"""The one reading discipline (gazeshare._io): strict numbers, unique names, dtype gates,
+declared sizes, bounded quotes, folded library warnings; and the bounds on time, the output
+rules (collisions, inputs, symlinks, the lock) and live-input checks that use it."""
+
+import json
+import logging
+import os
+import warnings
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from gazeshare.cli.main import main
+from gazeshare.errors import MAX_MESSAGE_CHARS, InputError
+from gazeshare._io import (
+    Range,
+    check_declared,
+    folded_warnings,
+    numeric_values,
+    parse_integer,
+    parse_number,
+    quote,
+    unique_names,
+)
+
+HERE = Path(__file__).parent
+CUES = HERE / "data" / "runtime" / "weapon_shop_cues.jsonl"
+SCENE = HERE.parent / "runtime" / "weapon_shop_scene.json"
+
+
+@pytest.mark.parametrize("text", ["1_0", "\u0661\u0662", "\uff11", "0x10", "inf", "nan",
+                                  "Infinity", "1e400", "", " ", "1e", ".", "--1", "1,5",
+                                  "9" * 5000])
+def test_only_ascii_decimal_finite_numbers(text):
+    with pytest.raises(InputError) as exc:
+        parse_number(text, "f.csv: line 2")
+    assert str(exc.value).startswith("f.csv: line 2: ") and len(str(exc.value)) < 300
+
+
+@pytest.mark.parametrize("text, value", [("3.5", 3.5), (" -2e3 ", -2000.0), ("+.5", 0.5),
+                                         ("5.", 5.0), ("0", 0.0), ("5e-324", 5e-324)])
+def test_plain_numbers_read(text, value):
+    assert parse_number(text, "x") == value
+
+
+def test_ranges_and_integers():
+    with pytest.raises(InputError, match=r"must be in \[0, 10\], got '11'"):
+        parse_number("11", "x", Range(0.0, 10.0))
+    assert parse_integer("42", "x", 0, 100) == 42
+    for bad in ("4.0", "1e3", "0x1", "-1"):
+        with pytest.raises(InputError):
+            parse_integer(bad, "x", 0, 100)
+
+
+def test_unique_names_and_quotes():
+    unique_names(["a", "b"], "f")
+    with pytest.raises(InputError, match="'a' appears more than once"):
+        unique_names(["a", "b", "a"], "f")
+    q = quote("x" * 5000)
+    assert len(q) < 120 and "5000 characters" in q
+    assert "\n" not in quote("a\nb") and quote("\ud800") == "'\\\\ud800'"
+    assert len(str(InputError("y" * 10 ** 6))) <= MAX_MESSAGE_CHARS
+
+
+def test_dtype_gate():
+    import scipy.sparse
+
+    assert numeric_values(np.arange(3), "v").dtype == np.float64
+    for bad, what in ((np.ones(3, complex), "complex"), (np.ones(3, bool), "booleans"),
+                      (np.array(["a"]), "text"), (scipy.sparse.eye(3), "sparse"),
+                      (np.array([1.0, np.inf]), "finite")):
+        with pytest.raises(InputError, match=what):
+            numeric_values(bad, "v")
+    assert np.isnan(numeric_values(np.array([np.nan]), "v")).all()  # a lost sample
+
+
+def test_declared_size_before_allocation():
+    check_declared(10, 8, 80, "f", "samples")
+    with pytest.raises(InputError, match="declares 4000000000 samples"):
+        check_declared(4_000_000_000, 8, 12_000, "f", "samples")
+
+
+def test_library_warnings_fold_into_the_refusal():
+    log = logging.getLogger("pyxdf")
+    with pytest.raises(InputError, match=r"f: bad \(pyxdf said: chunk corrupt\)"):
+        with folded_warnings():
+            log.warning("chunk corrupt")
+            raise InputError("f: bad")
+    with warnings.catch_warnings(record=True) as seen:
+        warnings.simplefilter("always")
+        with folded_warnings():
+            warnings.warn("kept")
+    assert [str(w.message) for w in seen] == ["kept"]
+
+
+# -- through the command line -------------------------------------------------------------
+
+def _err(capsys):
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1, err
+    return err[0]
+
+
+def test_time_bounds_for_the_whole_session(tmp_path, capsys):
+    scene = json.loads(SCENE.read_text())
+    scene["dialogue"]["reply_delay_s"] = 1e308
+    (tmp_path / "s.json").write_text(json.dumps(scene))
+    assert main(["run", "--scene", str(tmp_path / "s.json"), "--seconds", "1"]) == 1
+    assert "reply_delay_s': must be in [0, 600]" in _err(capsys)
+    scene["dialogue"]["reply_delay_s"] = 0.4
+    scene["screen"]["window_px"] = [5e-324, 1080]
+    (tmp_path / "s.json").write_text(json.dumps(scene))
+    assert main(["run", "--scene", str(tmp_path / "s.json"), "--seconds", "1"]) == 1
+    assert "window_px[0]': must be in [1, 100000]" in _err(capsys)
+    # cues just under the step bound: the session as a whole ends by 3600 s
+    log = "".join(json.dumps({"t": 3599.0 * i, "type": "speech_level", "dbfs": -20}) + "\n"
+                  for i in range(6))
+    (tmp_path / "c.jsonl").write_text(log)
+    assert main(["run", "--cues", str(tmp_path / "c.jsonl")]) == 0
+    out = capsys.readouterr().out
+    assert "time_jump 4" in out
+    (tmp_path / "e.jsonl").write_text("")
+    assert main(["run", "--cues", str(tmp_path / "e.jsonl"), "--trace",
+                 str(tmp_path / "t.csv")]) == 1
+    assert "no cue in it (an empty log)" in _err(capsys) and not (tmp_path / "t.csv").exists()
+
+
+def test_outputs_cannot_collide_eat_inputs_or_be_links(tmp_path, capsys):
+    x = tmp_path / "x.out"
+    assert main(["run", "--cues", str(CUES), "--seconds", "1", "--trace", str(x),
+                 "--bvh", str(x)]) == 1
+    assert "name the same file" in _err(capsys)
+    assert main(["run", "--cues", str(CUES), "--seconds", "1", "--trace", str(CUES)]) == 1
+    assert "is (or holds) the input" in _err(capsys)
+    coh = tmp_path / "coh"
+    assert main(["synth", "-o", str(coh), "--subjects", "1", "--trials", "3", "--quiet",
+                 "--format", "csv"]) == 0
+    capsys.readouterr()
+    before = (coh / "endpoints.csv").read_bytes()
+    assert main(["calibrate", str(coh / "endpoints.csv"), "-o", str(coh), "--quiet"]) == 1
+    assert "is (or holds) the input" in _err(capsys)
+    assert (coh / "endpoints.csv").read_bytes() == before
+    (tmp_path / "link").symlink_to(tmp_path / "elsewhere")
+    assert main(["synth", "-o", str(tmp_path / "link"), "--subjects", "1", "--trials",
+                 "3", "--quiet"]) == 1
+    assert "is a symbolic link" in _err(capsys) and not (tmp_path / "elsewhere").exists()
+    assert main(["synth", "-o", "", "--subjects", "1", "--trials", "3"]) == 1
+    assert "an empty path" in _err(capsys)
+
+
+def test_a_second_writer_is_refused_naming_the_holder(tmp_path, capsys):
+    import fcntl
+
+    (tmp_path / ".gazeshare-lock").write_text("gazeshare calibrate, pid 1 on host\n")
+    fd = os.open(tmp_path / ".gazeshare-lock", os.O_RDWR)
+    fcntl.flock(fd, fcntl.LOCK_EX)  # another open file: flock refuses this process too
+    try:
+        assert main(["run", "--cues", str(CUES), "--seconds", "1", "--trace",
+                     str(tmp_path / "t.csv")]) == 1
+        assert "another gazeshare is writing here (gazeshare calibrate, pid 1" in _err(capsys)
+    finally:
+        os.close(fd)
+    assert main(["run", "--cues", str(CUES), "--seconds", "1", "--trace",
+                 str(tmp_path / "t.csv")]) == 0
+    assert not (tmp_path / ".gazeshare-lock").exists()
+
+
+@pytest.mark.parametrize("spec, needle", [
+    ("opentrack://127.0.0.1:4242?rate=0", "option rate='0' is not valid (must be in (0, 1000])"),
+    ("opentrack://127.0.0.1:4242?silence_s=-1", "silence_s='-1' is not valid"),
+    ("opentrack://127.0.0.1:4242?yaw_sign=1_0", "yaw_sign='1_0' is not valid"),
+    ("hatire:///dev/null?baud=1e9", "baud='1e9' is not valid"),
+])
+def test_live_query_options_range_checked(spec, needle, capsys):
+    assert main(["run", "--head-tracker", spec, "--seconds", "0.1"]) == 1
+    line = _err(capsys)
+    assert "--head-tracker" in line and needle in line
+
+
+def test_absurd_poses_are_counted(tmp_path):
+    from gazeshare.sensors._base import CueQueue, Faults, SessionClock
+    from gazeshare.sensors._headtrack import _HeadSensor
+
+    faults = Faults()
+    s = _HeadSensor(SessionClock(), CueQueue(), faults)
+    s.on_pose(0.0, 1e6, 0.0)
+    s.on_pose(0.1, 0.0, 400.0)
+    s.on_pose(0.2, 5.0, 0.0)
+    assert s.absurd == 2 and s.poses == 3
+    assert any("no head can take" in str(f) for f in faults)
