@@ -371,7 +371,11 @@ def _truncate_at_boundary(rng, d, f):
     if f.name == "xdf":
         ends = [a for a, _, _ in _xdf_chunks(d)]
         if ends:
-            return d[:rng.choice(ends) + rng.choice((0, 1, 3, 5))], True, "XDF cut at a chunk"
+            # inside a chunk: refused; exactly between two chunks the file is a shorter
+            # recording (without stream footers nothing says more was to come)
+            extra = rng.choice((0, 1, 3, 5))
+            return (d[:rng.choice(ends) + extra], extra > 0,
+                    f"XDF cut {'inside' if extra else 'between'} chunks")
     nl = [m.end() for m in re.finditer(rb"\n", d)]
     if len(nl) > 2:
         return d[:rng.choice(nl[:-1])], False, "cut at a line end"
