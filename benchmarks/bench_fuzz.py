@@ -4,11 +4,17 @@ garbage accepted?
 Every format gazeshare reads (parameter file, scene, cue log, head-track CSV, sound file,
 skeleton map, clocks.json, BVH, Neon/Invisible CSV, Salient360 CSV, XDF, measurement table)
 gets variants made from real files (``tests/fuzz_inputs.py``: byte, text and JSON
-mutations and special files). Each variant runs ``gazeshare.cli.main.main(argv)`` in a
+mutations; boundary numbers (subnormals, 1.8e308, ``1_0``, Arabic-Indic and full-width digits,
+hex); structure-aware type confusion (a bool, a list, a quoted comma where a number is);
+unicode edge cases (a lone surrogate escape, bidi and zero-width marks, NUL, U+2028, a
+64 KB line); duplicate column names; declared sizes against the bytes (BVH ``Frames``, XDF
+chunk lengths and sample counts); truncation at chunk boundaries; XDF structure faults
+(labels beyond channels, equal timestamps, absurd rates); special files; and outputs that
+are the input or a symlink, with the input checked unchanged). Each variant runs ``gazeshare.cli.main.main(argv)`` in a
 worker process (its stdout and stderr captured at the file-descriptor level, so a library
 printing on its own is seen), with a time limit per command and a memory limit per worker.
 
-    python benchmarks/bench_fuzz.py [--variants 1000] [--seed 0] [--only FORMAT ...]
+    python benchmarks/bench_fuzz.py [--variants 3000] [--seed 0] [--only FORMAT ...]
 
 Prints one row per format: clean refusals (exit 1, one line naming the file), skipped and
 counted (cue logs), accepted (a mutation that left a valid file, exit 0), tracebacks,
@@ -117,7 +123,7 @@ COLUMNS = ("clean", "skipped", "accepted", "traceback", "messy", "hang", "memory
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("--variants", type=int, default=1000)
+    ap.add_argument("--variants", type=int, default=3000)
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--only", nargs="*", choices=sorted(fz.FORMATS))
     ap.add_argument("--show", type=int, default=10, help="list the first N failures")

@@ -2,7 +2,9 @@
 (or, for cue logs, skip and count), never a traceback, never a hang, bounded memory.
 
 Structure-aware inputs come from hypothesis; byte-level ones are mutations of real files
-(``tests/fuzz_inputs.py``, also used by ``benchmarks/bench_fuzz.py``, which runs 1,000+).
+(``tests/fuzz_inputs.py``, also used by ``benchmarks/bench_fuzz.py``, which runs 3,000+):
+boundary numbers, type confusion, unicode edge cases, duplicate column names, declared
+sizes against the bytes, truncation at chunk boundaries, outputs that are inputs or links.
 """
 
 import json
@@ -138,7 +140,7 @@ def test_mutated_real_files_through_the_cli(name, seeds, tmp_path, capsys):
     rng = random.Random(f"{name}-12")
     fmt = fz.FORMATS[name]
     outcomes = []
-    for i in range(10):
+    for i in range(len(fz.SPECIAL) + 8):  # every special file, then 8 random mutations
         work = tmp_path / str(i)
         work.mkdir()
         special = fz.SPECIAL[i] if i < len(fz.SPECIAL) and i != 1 else None  # dev-zero: below
