@@ -8,7 +8,7 @@ written: a cue log is run through the controller in memory.
 from __future__ import annotations
 
 import csv
-import json
+import io
 import math
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -16,6 +16,7 @@ from pathlib import Path
 import numpy as np
 
 from gazeshare.errors import InputError
+from gazeshare._io import parse_number
 
 from ._stage import Frame
 
@@ -86,6 +87,8 @@ class Recording:
 # -- trace CSV ------------------------------------------------------------------------------
 
 MAX_CHARACTERS_SHOWN = 4
+VIEW_MAX_BYTES = 1 << 30
+"""Trace and BVH files larger than this are refused before they are read."""
 
 
 def read_trace(path, character=0) -> Recording:
@@ -103,11 +106,12 @@ def read_trace_characters(path) -> list:
     column has one)."""
     from gazeshare.runtime import TRACE_COLUMNS
 
+    from gazeshare._io import read_input_text
+
     path = Path(path)
-    try:
-        fh = open(path, encoding="utf-8", newline="")
-    except IsADirectoryError:
-        raise InputError(f"{path}: is a folder, not a trace CSV") from None
+    # the strict opener: a FIFO or a device is refused at once, never waited on
+    fh = io.StringIO(read_input_text(path, what="a trace CSV", max_bytes=VIEW_MAX_BYTES),
+                     newline="")
     by_char = {}  # character -> (numbers, states, line numbers)
     with fh:
         try:
@@ -140,16 +144,8 @@ def read_trace_characters(path) -> list:
                 nums, strs, lines = by_char.setdefault(who, ([], [], []))
                 vals = []
                 for name in num_cols:
-                    text = row[col[name]]
-                    try:
-                        v = float(text)
-                    except ValueError:
-                        raise InputError(f"{path}: line {lineno}: column '{name}': not a "
-                                         f"number: {text!r}") from None
-                    if not math.isfinite(v):
-                        raise InputError(f"{path}: line {lineno}: column '{name}': not a "
-                                         f"finite number: {text!r}")
-                    vals.append(v)
+                    vals.append(parse_number(row[col[name]],
+                                             f"{path}: line {lineno}: column '{name}'"))
                 if nums and vals[0] < nums[-1][0]:
                     raise InputError(f"{path}: line {lineno}: column 't': time goes back "
                                      f"({vals[0]:g} after {nums[-1][0]:g})")
@@ -162,6 +158,10 @@ def read_trace_characters(path) -> list:
             raise InputError(f"{path}: not a CSV file ({exc})") from None
     if not by_char:
         raise InputError(f"{path}: no rows: a trace has one row per tick")
+    for who, (nums, _, _) in by_char.items():
+        if len(nums) < 2:  # one tick is a pose, not a replay
+            raise InputError(f"{path}: character {who} has {len(nums)} row; a replay needs "
+                             "two ticks at least")
     out = []
     for who in sorted(by_char):
         nums, strs, lines = by_char[who]
@@ -223,11 +223,10 @@ def read_bvh(path) -> Recording:
     """A BVH recording written by ``gazeshare run --bvh`` / ``demo`` (its skeleton: Hips >
     Spine > Chest > Neck > Head > LeftEye, RightEye; yaw = Yrotation, pitch = -Xrotation);
     the seven angles are the sums of each split pair. Other skeletons are refused."""
+    from gazeshare._io import read_input_text
+
     path = Path(path)
-    try:
-        lines = path.read_text(encoding="utf-8").splitlines()
-    except UnicodeDecodeError as exc:
-        raise InputError(f"{path}: not UTF-8 text ({exc.reason})") from None
+    lines = read_input_text(path, what="a BVH recording", max_bytes=VIEW_MAX_BYTES).splitlines()
     channels, joints = [], []
     i = 0
     if not lines or lines[0].strip() != "HIERARCHY":
@@ -261,15 +260,12 @@ def read_bvh(path) -> Recording:
         raise InputError(f"{path}: line {i + 3}: Frame Time must be positive, got {dt:g}")
     rows = []
     for k, line in enumerate(lines[i + 3:i + 3 + frames]):
-        try:
-            vals = [float(v) for v in line.split()]
-        except ValueError:
-            raise InputError(f"{path}: line {i + 4 + k}: not numbers") from None
-        if len(vals) != len(channels) or not all(math.isfinite(v) for v in vals):
+        vals = [parse_number(v, f"{path}: line {i + 4 + k}") for v in line.split()]
+        if len(vals) != len(channels):
             raise InputError(f"{path}: line {i + 4 + k}: {len(vals)} values, the hierarchy has "
                              f"{len(channels)} channels")
         rows.append(vals)
-    if len(rows) != frames or not rows:
+    if len(rows) != frames or len(rows) < 2:
         raise InputError(f"{path}: {len(rows)} frames, the header says {frames}")
     m = np.asarray(rows)
     at = {jc: k for k, jc in enumerate(channels)}
@@ -350,8 +346,10 @@ def read_folder(path) -> list:
     events = {}
     summary = path / "summary.json"
     if summary.is_file():
+        from gazeshare._io import read_json
+
         try:
-            doc = json.loads(summary.read_text(encoding="utf-8"))
+            doc = read_json(summary, what="a demo summary")
             for name, _ in runs:
                 events[name] = [(float(e[0]), str(e[1]), str(e[2]))
                                 for e in doc["runs"][name]["events"]]

@@ -297,6 +297,24 @@ def _walk(doc, max_depth):
     return None
 
 
+# a high surrogate escape (and its low pair, if any), or a low one on its own; an even run
+# of backslashes before it is escaped backslashes, not the escape's own
+_SURROGATE = re.compile(r"(?<!\\)((?:\\\\)*)\\u([dD][89abAB][0-9a-fA-F]{2})"
+                        r"(\\u[dD][c-fC-F][0-9a-fA-F]{2})?"
+                        r"|(?<!\\)((?:\\\\)*)\\u([dD][c-fC-F][0-9a-fA-F]{2})")
+
+
+def _refuse_lone_surrogates(text: str, source: str) -> None:
+    """A ``\\ud800`` escape without its pair is no character: refused, not decoded into a
+    string nothing can print or write."""
+    for m in _SURROGATE.finditer(text):
+        lone = m.group(2) if m.group(2) and not m.group(3) else m.group(5)
+        if lone:
+            line = text.count("\n", 0, m.start()) + 1
+            raise InputError(f"{source}: invalid JSON at line {line}: a lone surrogate escape "
+                             f"\\u{lone} (half of a character pair, not a character)")
+
+
 def parse_json(text: str, source: str, *, max_depth: int = MAX_DEPTH, duplicates: bool = False):
     """Decode JSON ``text``; one :class:`InputError` line for anything our formats refuse.
 
@@ -305,6 +323,8 @@ def parse_json(text: str, source: str, *, max_depth: int = MAX_DEPTH, duplicates
     refused; so is a duplicate key, naming it, unless ``duplicates=True`` (the caller checks
     them per field, as the parameter-file loader does).
     """
+    if "\\u" in text:
+        _refuse_lone_surrogates(text, source)
     found = []  # per call (thread-safe): whether any object had a duplicate key
     try:
         doc = json.loads(text, object_pairs_hook=lambda pairs: _object_pairs(pairs, found),
