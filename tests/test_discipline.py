@@ -189,3 +189,12 @@ def test_absurd_poses_are_counted(tmp_path):
     s.on_pose(0.2, 5.0, 0.0)
     assert s.absurd == 2 and s.poses == 3
     assert any("no head can take" in str(f) for f in faults)
+
+
+def test_output_sets_with_relative_paths(tmp_path, monkeypatch, capsys):
+    monkeypatch.chdir(tmp_path)
+    assert main(["run", "--cues", str(CUES), "--seconds", "1", "--trace", "t.csv",
+                 "--bvh", "m.bvh"]) == 0
+    assert (tmp_path / "t.csv").is_file() and (tmp_path / "m.bvh").is_file()
+    assert sorted(p.name for p in tmp_path.iterdir()) == [".gazeshare-written.json",
+                                                           "m.bvh", "t.csv"]

@@ -245,7 +245,8 @@ def commit_set(pairs) -> None:
     """Rename ``(tmp, target)`` pairs as one set (see :func:`output_set`)."""
     import json
 
-    pairs = [(Path(t), Path(p)) for t, p in pairs]
+    # absolute (mkstemp names its files so): a relative output is beside its temporary too
+    pairs = [(Path(os.path.abspath(t)), Path(os.path.abspath(p))) for t, p in pairs]
     if not pairs:
         return
     for tmp, path in pairs:
