@@ -467,6 +467,16 @@ def _numbers(values, src: Source, table) -> np.ndarray:
     return num
 
 
+def _check_trial_ids(path, ids, k):
+    """Trial ids are integers (no NaN, no 0.5, no 1e300)."""
+    v = np.asarray(ids, dtype=float)
+    bad = ~np.isfinite(v) | (np.abs(v) >= 2.0 ** 53) | (v != np.round(v))
+    if bad.any():
+        i = int(np.argmax(bad))
+        raise InputError(f"{path}: map key 'trial': trial {k + 1}, sample {i + 1}: "
+                         f"{float(v[i])!r} is not a trial number (an integer)")
+
+
 MAX_RECORDING_S = 86400.0
 """The longest span a mapped time column may have (seconds): a longer one is a unit error."""
 
@@ -687,6 +697,9 @@ def read_mapped(path, cmap: ColumnMap | str | Path, *, subject=None):
     if notes_w:
         notes.append(f"angles in 0..360 wrapped to +-180: {', '.join(notes_w)}")
     out = []
+    for k, rec in enumerate(recs):
+        if "trial" in rec[3]:
+            _check_trial_ids(path, rec[3]["trial"], k)
     if n_tr == 1 and trial_col is not None:
         # a flat file with a trial column: one trial per run of equal ids
         t, angles, head_ref, extra = recs[0]
