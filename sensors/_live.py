@@ -285,7 +285,18 @@ def parse_head_tracker(spec: str):
             host = url.hostname or "127.0.0.1"
             port = 4242 if url.port is None else url.port  # 0: any free port
         except ValueError:
-            raise InputError(f"{flag}: bad port") from None
+            raise InputError(f"{flag}: bad port (give opentrack://HOST:PORT, a port in "
+                             "0-65535)") from None
+        if url.netloc.endswith(":") or (url.netloc and not url.hostname):
+            raise InputError(f"{flag}: a host or port is missing (give opentrack://HOST:PORT, "
+                             "e.g. opentrack://127.0.0.1:4242)")
+        import socket
+
+        try:
+            socket.getaddrinfo(host, port, socket.AF_INET, socket.SOCK_DGRAM)
+        except (socket.gaierror, UnicodeError) as exc:
+            raise InputError(f"{flag}: cannot use host {host!r} "
+                             f"({getattr(exc, 'strerror', None) or exc})") from None
         return "opentrack", dict(kw, host=host, port=port)
     if url.scheme == "lsl":
         allowed = dict(_HEAD_OPTIONS, type=("stream_type", str), resolve_s=("resolve_s", _number(0.0, 600.0, True)))

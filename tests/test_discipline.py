@@ -171,6 +171,8 @@ def test_a_second_writer_is_refused_naming_the_holder(tmp_path, capsys):
     ("opentrack://127.0.0.1:4242?silence_s=-1", "silence_s='-1' is not valid"),
     ("opentrack://127.0.0.1:4242?yaw_sign=1_0", "yaw_sign='1_0' is not valid"),
     ("hatire:///dev/null?baud=1e9", "baud='1e9' is not valid"),
+    ("opentrack://no.such.host.invalid:4242", "cannot use host 'no.such.host.invalid'"),
+    ("opentrack://127.0.0.1:", "a host or port is missing"),
 ])
 def test_live_query_options_range_checked(spec, needle, capsys):
     assert main(["run", "--head-tracker", spec, "--seconds", "0.1"]) == 1
