@@ -262,6 +262,10 @@ def run(args) -> int:
                                          eye_height_m=scene.character_eye_height_m,
                                          character=i))
                 except OSError as exc:  # an unknown host, no route: name the flag
+                    from gazeshare._optional import MissingDependency
+
+                    if isinstance(exc, MissingDependency):
+                        raise
                     raise InputError(f"--vmc {host}:{port + i}: cannot send there "
                                      f"({one_line(exc.strerror or exc)})") from None
         if args.timeline:
