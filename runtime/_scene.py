@@ -235,8 +235,9 @@ _ANY = Range(-1e6, 1e6)
 _POSITIVE = Range(1e-6, 1e6)
 _NON_NEGATIVE = Range(0.0, 1e6)
 _PIXELS = Range(1.0, 1e5)
-MAX_DURATION_S = 600.0
-"""The longest duration, delay or hold a scene (or a cue) may give, seconds."""
+MAX_DURATION_S = 3600.0
+"""The longest duration, delay or hold a scene (or a cue) may give, seconds: no longer than
+the longest replayed session (``MAX_SESSION_S``)."""
 
 
 class _Reader(Checker):

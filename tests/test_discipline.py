@@ -107,7 +107,7 @@ def test_time_bounds_for_the_whole_session(tmp_path, capsys):
     scene["dialogue"]["reply_delay_s"] = 1e308
     (tmp_path / "s.json").write_text(json.dumps(scene))
     assert main(["run", "--scene", str(tmp_path / "s.json"), "--seconds", "1"]) == 1
-    assert "reply_delay_s': must be in [0, 600]" in _err(capsys)
+    assert "reply_delay_s': must be in [0, 3600]" in _err(capsys)
     scene["dialogue"]["reply_delay_s"] = 0.4
     scene["screen"]["window_px"] = [5e-324, 1080]
     (tmp_path / "s.json").write_text(json.dumps(scene))

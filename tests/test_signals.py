@@ -28,7 +28,7 @@ def _argv(verb, work: Path):
         "run": ["run", "--cues", str(CUES), "--realtime", "--seconds", "20", "--trace",
                 str(work / "t.csv"), "--bvh", str(work / "m.bvh")],
         "import": ["import", str(BVH), "-o", str(work / "rec.csv"), "--quiet"],
-        "calibrate": ["calibrate", str(work / "coh" / "endpoints.csv"), "-o",
+        "calibrate": ["calibrate", str(work / "coh" / "recordings.csv"), "-o",
                       str(work / "cal"), "--no-figures", "--quiet", "--timing"],
     }[verb]
 
@@ -66,10 +66,12 @@ def test_sigint_at_several_instants_of_each_verb(work):
     for verb, delay, w, p, _ in procs:
         err = p.stderr.read()
         lines = [ln for ln in err.splitlines() if ln.strip()]
-        # -2: the signal came before the interpreter had started (the shell says 130 too)
+        # -2: the signal came before the interpreter had started, or after the command had
+        # ended (the shell says 130 too)
         assert p.returncode in (130, 0, -2), (verb, delay, p.returncode, err[-1500:])
+        assert "Traceback" not in err and "Exception ignored" not in err, (verb, err[-1500:])
         if p.returncode == -2:
-            assert lines == [], (verb, delay, err[-1500:])
+            assert not any(": error: " in ln for ln in lines), (verb, delay, err[-1500:])
         elif p.returncode == 130:
             assert lines == [f"gazeshare {verb}: interrupted"], (verb, delay, err[-1500:])
         else:  # it finished before the signal came: a normal run, nothing said
