@@ -212,7 +212,14 @@ def main(argv=None) -> int:
     try:
         argv = list(sys.argv[1:] if argv is None else argv)
         verb = next((a for a in argv if not a.startswith("-")), None)
-        rc = _main(argv, verb)
+        try:
+            rc = _main(argv, verb)
+        except Exception:
+            # an interrupt inside a C extension's import (numpy's) comes back as another
+            # error (ImportError): it is still the interrupt
+            if not interrupt.raised:
+                raise
+            raise KeyboardInterrupt from None
     except KeyboardInterrupt:
         interrupt.raised = True
         name = f"gazeshare {verb}" if verb in VERBS else "gazeshare"
