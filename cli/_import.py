@@ -159,9 +159,13 @@ def run(args) -> int:
         raise InputError(f"{args.out}: output must end in .csv or .parquet")
     from gazeshare.importers._read import table_paths
 
+    from gazeshare._io import output_set
+
     from ._overwrite import check_files, record_files
 
-    check_files(table_paths(args.out).values(), force=args.force)
+    check_files(table_paths(args.out).values(), force=args.force,
+                inputs={"input": list(args.files), "--skeleton": args.skeleton,
+                        "--columns": args.columns, "--onsets": args.onsets})
     reader = {}
     if args.eye_stream:
         reader["eye_stream"] = args.eye_stream
@@ -185,11 +189,14 @@ def run(args) -> int:
         **reader,
     )
     if args.no_segment:
-        written = write_tables(rec, end, info, args.out)
+        with output_set():  # the files replace the old ones as one set
+            written = write_tables(rec, end, info, args.out)
         record_files(written)
         if not args.quiet:
             for s in info["sources"]:
-                print(f"{s['path']}: {s['format']}, {s['duration_s']:.1f} s, continuous "
+                span = ("one row per trial" if s["duration_s"] is None
+                        else f"{s['duration_s']:.1f} s")
+                print(f"{s['path']}: {s['format']}, {span}, continuous "
                       f"({', '.join(s['channels'])})", file=sys.stderr)
             print("wrote " + ", ".join(str(p) for p in written), file=sys.stderr)
         return 0
@@ -200,12 +207,15 @@ def run(args) -> int:
             + "); lower --onset-speed/--offset-speed/--min-amplitude, or --no-segment "
             "for the continuous table"
         )
-    written = write_tables(rec, end, info, args.out, endpoints_only=args.endpoints)
+    with output_set():  # the table, endpoints and sidecar replace the old ones as one set
+        written = write_tables(rec, end, info, args.out, endpoints_only=args.endpoints)
     record_files(written)
     if not args.quiet:
         for s in info["sources"]:
+            span = ("one row per trial" if s["duration_s"] is None
+                    else f"{s['duration_s']:.1f} s")  # an endpoint column map: no time
             print(
-                f"{s['path']}: {s['format']}, {s['duration_s']:.1f} s, {_found(s, end)}, "
+                f"{s['path']}: {s['format']}, {span}, {_found(s, end)}, "
                 f"head {'on torso' if s['head_reference'] == 'torso' else 'in world'}, "
                 f"{_clock(s)}",
                 file=sys.stderr,
@@ -219,7 +229,7 @@ def run(args) -> int:
                     "not a clock error",
                     file=sys.stderr,
                 )
-            lag = s["alignment"]["residual_lag_s"]
+            lag = (s["alignment"] or {}).get("residual_lag_s")
             if _two_clocks(s) and lag is not None and abs(lag) > 0.01 and args.offset_s is None:
                 print(
                     f"  the head clock looks {abs(lag) * 1000:.0f} ms "
@@ -232,6 +242,8 @@ def run(args) -> int:
 
 
 def _two_clocks(s) -> bool:
+    if not s["alignment"]:  # an endpoint table read through a column map: no clock at all
+        return False
     return not str(s["alignment"]["residual_method"]).startswith("single clock")
 
 
@@ -273,6 +285,8 @@ def _found(s, end=None) -> str:
 
 def _clock(s) -> str:
     a = s["alignment"]
+    if not a:
+        return "no clock (one row per trial)"
     if not _two_clocks(s):
         return "one clock (no clock offset to estimate)"
     # a clocks.json beside the recording gives the offset: the VOR check only confirms it

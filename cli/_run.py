@@ -144,10 +144,21 @@ def _flush_first(cues, pending, say):
 
 def _no_valid_cue(parser) -> str:
     """One line for a cue log without a single valid cue: the count and the first problem."""
+    if not parser.bad_total:
+        return f"{parser.source}: no cue in it (an empty log); nothing was written"
     where, kind, what = parser.first_bad or ("", "", "see above")
     line = f", the first on line {where.lstrip(':')}" if where.lstrip(":").isdigit() else ""
     return (f"{parser.source}: no valid cue in it ({parser.bad_total} bad line(s){line}: "
             f"{kind}: {what}); nothing was written")
+
+
+def _input_files(args) -> dict:
+    """The files a run reads (an output may not be one of them)."""
+    live = [v[7:] if v.startswith("file://") else v
+            for v in (args.head_tracker, args.camera, args.mic) if v is not None]
+    live = [v.split("?", 1)[0] for v in live if "://" not in v]
+    return {"--params": args.params, "--scene": args.scene, "--cues": args.cues,
+            "live input": live}
 
 
 def _output_files(args) -> list:
@@ -187,7 +198,7 @@ def run(args) -> int:
         check_input(args.cues, what="a cue log")
     from ._overwrite import check_files, record_files
 
-    check_files(_output_files(args), force=args.force)  # before anything runs or opens
+    check_files(_output_files(args), force=args.force, inputs=_input_files(args))  # before anything runs
     if args.params:
         from gazeshare.model import load_params
 
@@ -261,8 +272,17 @@ def run(args) -> int:
                 raise InputError(f"--vmc {host}:{port}: {n} characters need the ports "
                                  f"{port}-{port + n - 1}, beyond 65535")
             for i in range(n):  # one VMC stream (one avatar) per port
-                sinks.append(VmcSink(host, port + i, scene=scene,
-                                     eye_height_m=scene.character_eye_height_m, character=i))
+                try:
+                    sinks.append(VmcSink(host, port + i, scene=scene,
+                                         eye_height_m=scene.character_eye_height_m,
+                                         character=i))
+                except OSError as exc:  # an unknown host, no route: name the flag
+                    from gazeshare._optional import MissingDependency
+
+                    if isinstance(exc, MissingDependency):
+                        raise
+                    raise InputError(f"--vmc {host}:{port + i}: cannot send there "
+                                     f"({one_line(exc.strerror or exc)})") from None
         if args.timeline:
             recorder = TimelineRecorder()
             sinks.append(recorder)
@@ -274,8 +294,9 @@ def run(args) -> int:
         try:
             summary = run_session(ctl, cues, parser=parser, live=live, seconds=seconds,
                                   realtime=_paced(args, view), sinks=sinks)
-            if cues is not None and parser.bad_total and not any(parser.counts.values()):
-                # a file of nothing but bad lines is not a cue log: refused, nothing written
+            if cues is not None and not any(parser.counts.values()):
+                # a file of nothing but bad lines (or of nothing) is not a cue log: refused,
+                # nothing written
                 pending.clear()
                 raise InputError(_no_valid_cue(parser))
             while pending:  # a log with valid cues: its early warnings, in order
@@ -294,8 +315,11 @@ def run(args) -> int:
             live.close()
             for fault in getattr(live, "faults", ()) or ():
                 warn(str(fault))
-        for sink in sinks:
-            sink.close(ok)
+        from gazeshare._io import output_set
+
+        with output_set():  # the trace and the BVH files replace the old ones as one set
+            for sink in sinks:
+                sink.close(ok)
         if view is not None:
             view.close()
     if recorder is not None:

@@ -75,7 +75,7 @@ class _OneLine(logging.Formatter):
         self.verb = verb
 
     def format(self, record):
-        from gazeshare._io import one_line
+        from gazeshare._io import clip
 
         if record.name == "py.warnings":  # "file:line: Category: message\n  source"
             text = str(record.args[0]) if record.args else record.getMessage()
@@ -83,7 +83,41 @@ class _OneLine(logging.Formatter):
             text, name = (parts[-1], "python")
         else:
             text, name = record.getMessage().strip(), record.name.split(".", 1)[0]
-        return f"gazeshare {self.verb}: warning: {name}: {one_line(text)}"
+        return f"gazeshare {self.verb}: warning: {name}: {clip(text, 200)}"
+
+    def said(self, record) -> str:
+        """``<library> said: <message>`` for folding into an error line."""
+        from gazeshare._io import clip
+
+        line = self.format(record).split(": warning: ", 1)[-1]
+        name, _, text = line.partition(": ")
+        return f"{name} said: {clip(text, 120)}"
+
+
+class _Held(logging.Handler):
+    """Library warnings held until the command ends: printed (one line each) when it
+    succeeds, the first folded into the error line when the input is refused."""
+
+    def __init__(self, formatter):
+        super().__init__(logging.WARNING)
+        self.setFormatter(formatter)
+        self.records = []
+
+    def emit(self, record):
+        self.records.append(record)
+
+    def flush_out(self):
+        for record in self.records:
+            print(self.format(record), file=sys.stderr)
+        self.records.clear()
+
+    def fold(self, message: str) -> str:
+        if not self.records:
+            return message
+        first = self.formatter.said(self.records[0])
+        more = f" and {len(self.records) - 1} more" if len(self.records) > 1 else ""
+        self.records.clear()
+        return f"{message} ({first}{more})"
 
 
 class _Once(logging.Filter):
@@ -99,12 +133,16 @@ class _Once(logging.Filter):
         return True
 
 
-def _route_library_logs(verb) -> None:
+def _route_library_logs(verb, *, hold: bool = True):
     """Library logs (pyxdf, pylsl ...) and Python warnings (numpy's on damaged data) go
-    through our logging: WARNING and above, one line each, each text once."""
-    handler = logging.StreamHandler(sys.stderr)
-    handler.setFormatter(_OneLine(verb))
-    handler.setLevel(logging.WARNING)
+    through our logging: WARNING and above, one line each, each text once. Held until the
+    command ends (``hold``; see :class:`_Held`), else printed as they come."""
+    if hold:
+        handler = _Held(_OneLine(verb))
+    else:
+        handler = logging.StreamHandler(sys.stderr)
+        handler.setFormatter(_OneLine(verb))
+        handler.setLevel(logging.WARNING)
     handler.addFilter(_Once())
     logging.captureWarnings(True)
     for name in (*LIBRARY_LOGGERS, "py.warnings"):
@@ -112,11 +150,98 @@ def _route_library_logs(verb) -> None:
         log.handlers[:] = [handler]
         log.setLevel(logging.WARNING)
         log.propagate = False
+    return handler
+
+
+class _Interrupt:
+    """Ctrl-C (SIGINT) as one KeyboardInterrupt that always reaches :func:`main`.
+
+    Python raises a signal's exception in whatever code runs at that instant: inside a
+    garbage-collection callback (JAX's) or a ``__del__`` it is printed as "Exception
+    ignored" and swallowed, and the command would go on and exit 0. There the handler
+    raises nothing and delivers the signal again a moment later, outside the callback.
+    Once raised, further Ctrl-Cs are ignored, so that the clean-up of temporaries the
+    interrupt starts is not itself cut short.
+    """
+
+    def __init__(self):
+        self.raised = False
+
+    def __call__(self, signum, frame):
+        if self.raised:
+            return
+        if _in_callback(frame):
+            import threading
+
+            timer = threading.Timer(0.05, _send_sigint)
+            timer.daemon = True
+            timer.start()
+            return
+        self.raised = True
+        raise KeyboardInterrupt
+
+
+def _send_sigint():
+    import os
+    import signal
+
+    os.kill(os.getpid(), signal.SIGINT)
+
+
+def _in_callback(frame) -> bool:
+    """Whether ``frame`` runs inside code whose exceptions Python swallows."""
+    import gc
+
+    names = {"__del__", *(getattr(cb, "__name__", "") for cb in gc.callbacks)}
+    while frame is not None:
+        if frame.f_code.co_name in names:
+            return True
+        frame = frame.f_back
+    return False
 
 
 def main(argv=None) -> int:
-    argv = list(sys.argv[1:] if argv is None else argv)
-    verb = next((a for a in argv if not a.startswith("-")), None)
+    """Run one command line; returns the exit code (0, 1 bad input, 2 usage, 130 Ctrl-C)."""
+    import signal
+    import threading
+
+    real = argv is None  # the installed command, not a caller in Python (tests, benchmarks)
+    interrupt = _Interrupt()
+    old = None
+    if threading.current_thread() is threading.main_thread():
+        old = signal.signal(signal.SIGINT, interrupt)
+    verb = None
+    try:
+        argv = list(sys.argv[1:] if argv is None else argv)
+        verb = next((a for a in argv if not a.startswith("-")), None)
+        try:
+            rc = _main(argv, verb)
+        except Exception:
+            # an interrupt inside a C extension's import (numpy's) comes back as another
+            # error (ImportError): it is still the interrupt
+            if not interrupt.raised:
+                raise
+            raise KeyboardInterrupt from None
+    except KeyboardInterrupt:
+        interrupt.raised = True
+        name = f"gazeshare {verb}" if verb in VERBS else "gazeshare"
+        print(f"{name}: interrupted", file=sys.stderr, flush=True)
+        rc = 130
+    finally:
+        if old is not None:
+            signal.signal(signal.SIGINT, old)
+    if real and rc == 130:
+        # the clean-up ran while the interrupt unwound; leave now, without the interpreter's
+        # teardown racing native threads (XLA's) that may still be running
+        import os
+
+        sys.stdout.flush()
+        sys.stderr.flush()
+        os._exit(130)
+    return rc
+
+
+def _main(argv, verb) -> int:
     if verb not in VERBS:
         parser = build_parser()
         if verb is None and not any(a in ("-h", "--help", "--version") for a in argv):
@@ -129,15 +254,23 @@ def main(argv=None) -> int:
     args, extra = parser.parse_known_args(argv)
     if extra:  # said by the verb's parser, so the line points at the verb's own --help
         parser.verb_parsers[verb].error(f"unrecognized arguments: {' '.join(extra)}")
-    _route_library_logs(verb)
+    # a live run's library warnings are news while it runs; the others wait for the end
+    held = _route_library_logs(verb, hold=verb not in ("run", "demo", "view"))
+    fold = held.fold if isinstance(held, _Held) else (lambda message: message)
     from gazeshare._optional import MissingDependency
     from gazeshare.errors import InputError
     from gazeshare._io import one_line, os_error_line
 
+    from . import _overwrite
+
+    _overwrite.VERB = verb
     try:
-        return int(module.run(args) or 0)
+        rc = int(module.run(args) or 0)
+        if isinstance(held, _Held):
+            held.flush_out()
+        return rc
     except (InputError, MissingDependency) as exc:
-        print(f"gazeshare {verb}: error: {one_line(exc)}", file=sys.stderr)
+        print(f"gazeshare {verb}: error: {fold(one_line(exc))}", file=sys.stderr)
         return 1
     except BrokenPipeError:
         # the reader of our stdout went away (`gazeshare validate p.json | head`): not an error
@@ -147,11 +280,12 @@ def main(argv=None) -> int:
         os.dup2(devnull, sys.stdout.fileno())
         return 0
     except OSError as exc:  # any file or socket problem: one line naming the file
-        print(f"gazeshare {verb}: error: {os_error_line(exc)}", file=sys.stderr)
+        print(f"gazeshare {verb}: error: {fold(os_error_line(exc))}", file=sys.stderr)
         return 1
-    except KeyboardInterrupt:
-        print(f"gazeshare {verb}: interrupted", file=sys.stderr)
-        return 130
+    finally:
+        if isinstance(held, _Held):
+            held.records.clear()
+        _overwrite.release_locks()
 
 
 if __name__ == "__main__":
