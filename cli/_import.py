@@ -159,9 +159,13 @@ def run(args) -> int:
         raise InputError(f"{args.out}: output must end in .csv or .parquet")
     from gazeshare.importers._read import table_paths
 
+    from gazeshare._io import output_set
+
     from ._overwrite import check_files, record_files
 
-    check_files(table_paths(args.out).values(), force=args.force)
+    check_files(table_paths(args.out).values(), force=args.force,
+                inputs={"input": list(args.files), "--skeleton": args.skeleton,
+                        "--columns": args.columns, "--onsets": args.onsets})
     reader = {}
     if args.eye_stream:
         reader["eye_stream"] = args.eye_stream
@@ -185,27 +189,33 @@ def run(args) -> int:
         **reader,
     )
     if args.no_segment:
-        written = write_tables(rec, end, info, args.out)
+        with output_set():  # the files replace the old ones as one set
+            written = write_tables(rec, end, info, args.out)
         record_files(written)
         if not args.quiet:
             for s in info["sources"]:
-                print(f"{s['path']}: {s['format']}, {s['duration_s']:.1f} s, continuous "
+                span = ("one row per trial" if s["duration_s"] is None
+                        else f"{s['duration_s']:.1f} s")
+                print(f"{s['path']}: {s['format']}, {span}, continuous "
                       f"({', '.join(s['channels'])})", file=sys.stderr)
             print("wrote " + ", ".join(str(p) for p in written), file=sys.stderr)
         return 0
     if len(end) == 0:
         raise InputError(
             f"{', '.join(map(str, args.files))}: no gaze shifts found ("
-            + "; ".join(_found(s) for s in info["sources"])
+            + "; ".join(_found(s, end) for s in info["sources"])
             + "); lower --onset-speed/--offset-speed/--min-amplitude, or --no-segment "
             "for the continuous table"
         )
-    written = write_tables(rec, end, info, args.out, endpoints_only=args.endpoints)
+    with output_set():  # the table, endpoints and sidecar replace the old ones as one set
+        written = write_tables(rec, end, info, args.out, endpoints_only=args.endpoints)
     record_files(written)
     if not args.quiet:
         for s in info["sources"]:
+            span = ("one row per trial" if s["duration_s"] is None
+                    else f"{s['duration_s']:.1f} s")  # an endpoint column map: no time
             print(
-                f"{s['path']}: {s['format']}, {s['duration_s']:.1f} s, {_found(s)}, "
+                f"{s['path']}: {s['format']}, {span}, {_found(s, end)}, "
                 f"head {'on torso' if s['head_reference'] == 'torso' else 'in world'}, "
                 f"{_clock(s)}",
                 file=sys.stderr,
@@ -219,7 +229,7 @@ def run(args) -> int:
                     "not a clock error",
                     file=sys.stderr,
                 )
-            lag = s["alignment"]["residual_lag_s"]
+            lag = (s["alignment"] or {}).get("residual_lag_s")
             if _two_clocks(s) and lag is not None and abs(lag) > 0.01 and args.offset_s is None:
                 print(
                     f"  the head clock looks {abs(lag) * 1000:.0f} ms "
@@ -232,13 +242,31 @@ def run(args) -> int:
 
 
 def _two_clocks(s) -> bool:
+    if not s["alignment"]:  # an endpoint table read through a column map: no clock at all
+        return False
     return not str(s["alignment"]["residual_method"]).startswith("single clock")
 
 
-def _found(s) -> str:
-    """'N shifts (M ok; thresholds ... used)' of one source of the sidecar."""
+def _usable(s, end):
+    """How many of a source's shifts ``gazeshare calibrate`` fits by default: those without
+    an excluding quality flag (fitting's EXCLUDE_FLAGS; the other flags only describe)."""
+    from gazeshare.fitting import EXCLUDE_FLAGS
+
+    if end is None or not len(end) or "quality" not in end.columns:
+        return None
+    rows = end[end["subject"].astype(str) == str(s.get("subject"))]
+    flags = rows["quality"].fillna("").astype(str).str.split(";")
+    return int(flags.map(lambda f: not set(f) & set(EXCLUDE_FLAGS)).sum())
+
+
+def _found(s, end=None) -> str:
+    """'N shifts (U usable by calibrate, M without a flag; thresholds ... used)' of one
+    source of the sidecar."""
     u = s.get("segmentation_used") or {}
-    out = f"{s['n_trials']} shifts ({s['n_ok']} ok"
+    usable = _usable(s, end)
+    out = (f"{s['n_trials']} shifts ("
+           + (f"{usable} usable by calibrate, " if usable is not None else "")
+           + f"{s['n_ok']} without a quality flag")
     if u:
         def num(key, spec):  # None where the data gave no value (e.g. no finite samples)
             v = u.get(key)
@@ -257,9 +285,17 @@ def _found(s) -> str:
 
 def _clock(s) -> str:
     a = s["alignment"]
+    if not a:
+        return "no clock (one row per trial)"
     if not _two_clocks(s):
         return "one clock (no clock offset to estimate)"
+    # a clocks.json beside the recording gives the offset: the VOR check only confirms it
+    known = next((n for n in s.get("notes") or () if "(clocks.json)" in str(n)), None)
     lag = a["residual_lag_s"]
+    if known is not None:
+        head = "clock offset from clocks.json"
+        return head + (f", residual {lag * 1000:+.0f} ms (VOR)" if lag is not None else
+                       " (the VOR check found too little to confirm it)")
     if lag is None:
         return "clock offset unknown (" + str(a["residual_method"]).removeprefix("unknown: ") + ")"
     return f"residual clock offset {lag * 1000:+.0f} ms (VOR)"

@@ -29,6 +29,17 @@ def _host_port(text):
         raise argparse.ArgumentTypeError(str(exc)) from None
 
 
+def _paced(args, view) -> bool:
+    """Whether a replay runs at wall-clock speed: always with the browser view (it shows
+    the session as it happens), by default when the pose goes to a VMC receiver (3 s of
+    motion sent in 0.06 s is not an animation), otherwise only with --realtime."""
+    if view is not None:
+        return True
+    if args.realtime is None:
+        return args.vmc is not None
+    return bool(args.realtime)
+
+
 def view_address(text):
     """``--view [HOST:PORT]``: loopback unless another host is named; port 0 picks a free one."""
     from gazeshare.view import parse_address
@@ -79,7 +90,9 @@ def configure(p: argparse.ArgumentParser) -> None:
     p.add_argument("--trace", metavar="OUT.csv", help="write the per-tick trace CSV")
     p.add_argument("--bvh", metavar="OUT.bvh", help="write a BVH recording of the motion")
     p.add_argument("--vmc", metavar="HOST:PORT", nargs="?", const="127.0.0.1:39539",
-                   type=_host_port, help="send the pose over VMC/OSC (default 127.0.0.1:39539)")
+                   type=_host_port, help="send the pose over VMC/OSC (default "
+                   "127.0.0.1:39539; a --cues replay then runs in real time, as a receiver "
+                   "expects; --no-realtime sends it as fast as it is computed)")
     p.add_argument("--view", metavar="HOST:PORT", nargs="?", const="127.0.0.1:8080",
                    type=view_address, help="show the session in the browser as it runs "
                    "(default 127.0.0.1:8080; a --cues replay then runs in real time)")
@@ -91,7 +104,9 @@ def configure(p: argparse.ArgumentParser) -> None:
     p.add_argument("--rate", type=_positive(float), default=60.0, metavar="HZ",
                    help="tick rate (default 60)")
     p.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
-    p.add_argument("--realtime", action="store_true", help="replay at wall-clock speed")
+    p.add_argument("--realtime", action=argparse.BooleanOptionalAction, default=None,
+                   help="replay at wall-clock speed (default: with --vmc or --view; --view "
+                   "always does)")
     p.add_argument("--no-reactive", action="store_true",
                    help="no reflexive attention (paper's video 1): only recognised words count")
     p.add_argument("--no-dialogue", action="store_true",
@@ -129,10 +144,21 @@ def _flush_first(cues, pending, say):
 
 def _no_valid_cue(parser) -> str:
     """One line for a cue log without a single valid cue: the count and the first problem."""
+    if not parser.bad_total:
+        return f"{parser.source}: no cue in it (an empty log); nothing was written"
     where, kind, what = parser.first_bad or ("", "", "see above")
     line = f", the first on line {where.lstrip(':')}" if where.lstrip(":").isdigit() else ""
     return (f"{parser.source}: no valid cue in it ({parser.bad_total} bad line(s){line}: "
             f"{kind}: {what}); nothing was written")
+
+
+def _input_files(args) -> dict:
+    """The files a run reads (an output may not be one of them)."""
+    live = [v[7:] if v.startswith("file://") else v
+            for v in (args.head_tracker, args.camera, args.mic) if v is not None]
+    live = [v.split("?", 1)[0] for v in live if "://" not in v]
+    return {"--params": args.params, "--scene": args.scene, "--cues": args.cues,
+            "live input": live}
 
 
 def _output_files(args) -> list:
@@ -172,7 +198,7 @@ def run(args) -> int:
         check_input(args.cues, what="a cue log")
     from ._overwrite import check_files, record_files
 
-    check_files(_output_files(args), force=args.force)  # before anything runs or opens
+    check_files(_output_files(args), force=args.force, inputs=_input_files(args))  # before anything runs
     if args.params:
         from gazeshare.model import load_params
 
@@ -246,8 +272,17 @@ def run(args) -> int:
                 raise InputError(f"--vmc {host}:{port}: {n} characters need the ports "
                                  f"{port}-{port + n - 1}, beyond 65535")
             for i in range(n):  # one VMC stream (one avatar) per port
-                sinks.append(VmcSink(host, port + i, scene=scene,
-                                     eye_height_m=scene.character_eye_height_m, character=i))
+                try:
+                    sinks.append(VmcSink(host, port + i, scene=scene,
+                                         eye_height_m=scene.character_eye_height_m,
+                                         character=i))
+                except OSError as exc:  # an unknown host, no route: name the flag
+                    from gazeshare._optional import MissingDependency
+
+                    if isinstance(exc, MissingDependency):
+                        raise
+                    raise InputError(f"--vmc {host}:{port + i}: cannot send there "
+                                     f"({one_line(exc.strerror or exc)})") from None
         if args.timeline:
             recorder = TimelineRecorder()
             sinks.append(recorder)
@@ -258,9 +293,10 @@ def run(args) -> int:
             seconds = 10.0
         try:
             summary = run_session(ctl, cues, parser=parser, live=live, seconds=seconds,
-                                  realtime=args.realtime or view is not None, sinks=sinks)
-            if cues is not None and parser.bad_total and not any(parser.counts.values()):
-                # a file of nothing but bad lines is not a cue log: refused, nothing written
+                                  realtime=_paced(args, view), sinks=sinks)
+            if cues is not None and not any(parser.counts.values()):
+                # a file of nothing but bad lines (or of nothing) is not a cue log: refused,
+                # nothing written
                 pending.clear()
                 raise InputError(_no_valid_cue(parser))
             while pending:  # a log with valid cues: its early warnings, in order
@@ -279,8 +315,11 @@ def run(args) -> int:
             live.close()
             for fault in getattr(live, "faults", ()) or ():
                 warn(str(fault))
-        for sink in sinks:
-            sink.close(ok)
+        from gazeshare._io import output_set
+
+        with output_set():  # the trace and the BVH files replace the old ones as one set
+            for sink in sinks:
+                sink.close(ok)
         if view is not None:
             view.close()
     if recorder is not None:

@@ -135,20 +135,18 @@ def report_lines(summary) -> list:
     by = ", ".join(f"{r.replace('_', ' ')} {n}" for r, n in
                    summary["left_out_by_reason"].items())
     if summary["all_starts"]:
-        line = (f"- Start position: all {summary['trials']} trials fitted, the start an "
-                f"input of the eye-range model; {summary['off_rest']} of them start away "
-                f"from rest (eye beyond {d:g} deg of centre, head beyond {d:g} deg of the "
-                "torso, or the body moving), where the paper's model, which has no start, "
-                "may not describe the split (Freedman & Sparks 1997); --rest-starts-only "
-                "fits only the others")
-        line = line.replace("{d:g}", f"{d:g}")
+        line = (f"- Start position: all {summary['trials']} trials fitted, the start an input "
+                f"of the eye-range model. {summary['off_rest']} of them start away from rest: "
+                f"eye beyond {d:g} deg of centre, head beyond {d:g} deg of the torso, or the "
+                "body moving. There the paper's model, which has no start, may not describe "
+                "the split (Freedman & Sparks 1997). --rest-starts-only fits only the others.")
     else:
-        line = (f"- Start position: only trials starting near rest are fitted (eye within "
-                f"{d:g} deg of centre, head within {d:g} deg of the torso, body not moving; "
-                f"Freedman & Sparks 1997: the initial eye position changes the eye/head "
-                f"split; --rest-starts-only); trials: {summary['trials']}, used: "
-                f"{summary['used']}, left out: {summary['left_out']} ({by}); --max-start-deg "
-                "sets the threshold")
+        line = (f"- Start position: only trials starting near rest are fitted: eye within "
+                f"{d:g} deg of centre, head within {d:g} deg of the torso, body not moving "
+                f"(--rest-starts-only). The initial eye position changes the eye/head split "
+                f"(Freedman & Sparks 1997). Trials: {summary['trials']}, used: "
+                f"{summary['used']}, left out: {summary['left_out']} ({by}). --max-start-deg "
+                "sets the threshold.")
     lines = [line]
     if summary["unknown_start"]:
         lines.append(f"- Trials with no recorded start (not checked): "
