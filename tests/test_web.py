@@ -188,6 +188,9 @@ def _param_variants():
             text.replace('"beta": 1.0', '"beta": ' + "1" * 120),
             text.replace('"beta": 1.0', '"beta": 1' + "0" * 400 + ".0"),
             text.replace('"beta": 1.0', '"beta": -Infinity')]
+    # escapes of half a character pair: refused alone, read as a pair or as escaped backslashes
+    out += [text.replace('"paper"', f'"{esc}"') for esc in
+            ("\\ud800", "\\udc00x", "\\ud83d\\ude00", "\\\\ud800", "\\\\\\ud800", "a\\uD83Dz")]
     for i in range(0, len(text), max(1, len(text) // 40)):
         out.append(text[:i])
         out.append(text[:i] + "}" + text[i:])

@@ -4,12 +4,15 @@
 
 import { pyG } from "./pyfmt.js";
 import { InputError, NonFinite, describe, isNum, numValue, oneLine, parseJson } from "./strict.js";
+import { MAX_DURATION_S } from "./scene.js";
 
 export const USER_FACE = 0, USER_GAZE = 1, MOTION = 2, SPEECH_LEVEL = 3, CHARACTER_SPEECH = 4, ASR = 5;
 export const CUE_TYPES = Object.freeze(["user_face", "user_gaze", "motion", "speech_level", "character_speech", "asr"]);
 export const BAD_CUE_KINDS = Object.freeze(["malformed_json", "not_an_object", "missing_field", "bad_value", "unknown_type",
   "time_backwards", "time_jump"]);
 export const MAX_CUE_GAP_S = 3600.0;
+/** Latest cue time (seconds from the session's start) a replay accepts. */
+export const MAX_SESSION_S = 3600.0;
 export const MAX_LINE_BYTES = 1 << 16;
 export const MAX_CUE_DEPTH = 8;
 
@@ -88,7 +91,8 @@ export function cueFromObject(raw, scene) {
     if (text !== "start" && text !== "end") throw new BadCue("bad_value", `'state' must be 'start' or 'end', got ${describe(text)}`);
     if (obj.has("duration_s")) {
       value = obj.get("duration_s");
-      if (!finite(value) || numValue(value) <= 0) throw new BadCue("bad_value", `'duration_s' must be > 0, got ${describe(value)}`);
+      if (!finite(value) || !(0 < numValue(value) && numValue(value) <= MAX_DURATION_S))
+        throw new BadCue("bad_value", `'duration_s' must be > 0 and <= ${pyG(MAX_DURATION_S)} s, got ${describe(value)}`);
     }
   } else if (code === ASR) {
     text = obj.get("text") ?? null;
@@ -135,6 +139,10 @@ export class CueParser {
       return null;
     }
     const ref = this.lastT > -Infinity ? this.lastT : 0.0;
+    if (cue.t > MAX_SESSION_S) {
+      this.reject("time_jump", `t=${pyG(cue.t)} s is later than ${pyG(MAX_SESSION_S)} s, the longest session a replay runs`, where);
+      return null;
+    }
     if (cue.t > ref + MAX_CUE_GAP_S) {
       this.reject("time_jump", `t=${pyG(cue.t)} s is more than ${pyG(MAX_CUE_GAP_S)} s after ${this.lastT > -Infinity ? "the previous cue" : "the start"} (t=${pyG(ref)} s)`, where);
       return null;

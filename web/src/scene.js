@@ -5,7 +5,7 @@
 
 import { IMPORTANCE_SCALE } from "./params.js";
 import { pyG } from "./pyfmt.js";
-import { ANY, Checker, NON_NEGATIVE, POSITIVE, Range, describe, isInt, join, keyText, oneLine, parseJson } from "./strict.js";
+import { Checker, Range, describe, isInt, join, keyText, oneLine, parseJson } from "./strict.js";
 import { WEAPON_SHOP_SCENE } from "./weapon_shop_scene.js";
 
 export const SCENE_FORMAT = "gazeshare.scene";
@@ -116,6 +116,15 @@ export class Scene {
   }
 }
 
+// Bounds of every scene number: no physical size or time of a scene is below a micro-unit
+// (a subnormal window size divides to infinity) or beyond a million.
+const SCENE_ANY = new Range({ low: -1e6, high: 1e6 });
+const SCENE_POSITIVE = new Range({ low: 1e-6, high: 1e6 });
+const SCENE_NON_NEGATIVE = new Range({ low: 0.0, high: 1e6 });
+const PIXELS = new Range({ low: 1.0, high: 1e5 });
+/** The longest duration, delay or hold a scene (or a cue) may give, seconds. */
+export const MAX_DURATION_S = 3600.0;
+
 class SceneReader extends Checker {
   constructor(source) {
     super(source, (path) => `field '${path}'`);
@@ -128,11 +137,13 @@ class SceneReader extends Checker {
     return value;
   }
   num(value, path, { positive = false, nonneg = false, lo = null, hi = null } = {}) {
-    const rule = positive ? POSITIVE : nonneg ? NON_NEGATIVE : lo !== null || hi !== null ? new Range({ low: lo, high: hi }) : ANY;
+    let rule = positive ? SCENE_POSITIVE : nonneg ? SCENE_NON_NEGATIVE : lo !== null || hi !== null ? new Range({ low: lo, high: hi }) : SCENE_ANY;
+    // a duration, delay or hold
+    if (rule !== SCENE_ANY && path.endsWith("_s")) rule = new Range({ low: rule.low, high: MAX_DURATION_S, lowOpen: rule.lowOpen });
     return this.number(value, path, rule);
   }
-  vec(value, path, n, { positive = false } = {}) {
-    return this.numbers(value, path, n, positive ? POSITIVE : ANY);
+  vec(value, path, n, { positive = false, rule = null } = {}) {
+    return this.numbers(value, path, n, rule ?? (positive ? SCENE_POSITIVE : SCENE_ANY));
   }
   text(value, path) {
     return this.string(value, path, null, null, { nonempty: true });
@@ -181,7 +192,7 @@ export function parseScene(doc, source = "<scene>") {
     for (const key of ["width_m", "height_m", "top_height_m", "user_distance_m", "user_eye_height_m"])
       if (s.has(key)) sk[key] = r.num(s.get(key), `screen.${key}`, { positive: true });
     if (s.has("user_offset_m")) sk.user_offset_m = r.num(s.get("user_offset_m"), "screen.user_offset_m");
-    if (s.has("window_px")) sk.window_px = r.vec(s.get("window_px"), "screen.window_px", 2, { positive: true });
+    if (s.has("window_px")) sk.window_px = r.vec(s.get("window_px"), "screen.window_px", 2, { rule: PIXELS });
     kw.screen = sk;
     if (sk.height_m > sk.top_height_m)
       r.fail("screen.height_m", "the screen cannot be taller than its top edge's height above the floor (screen.top_height_m)");
@@ -190,7 +201,7 @@ export function parseScene(doc, source = "<scene>") {
     const w = r.sobj(doc.get("webcam"), "webcam", Object.keys(WEBCAM_DEFAULTS));
     const wk = { ...WEBCAM_DEFAULTS };
     if (w.has("position_m")) wk.position_m = r.vec(w.get("position_m"), "webcam.position_m", 3);
-    if (w.has("image_px")) wk.image_px = r.vec(w.get("image_px"), "webcam.image_px", 2, { positive: true });
+    if (w.has("image_px")) wk.image_px = r.vec(w.get("image_px"), "webcam.image_px", 2, { rule: PIXELS });
     if (w.has("hfov_deg")) wk.hfov_deg = r.num(w.get("hfov_deg"), "webcam.hfov_deg", { lo: 1.0, hi: 179.0 });
     if (w.has("mirrored")) wk.mirrored = r.boolean(w.get("mirrored"), "webcam.mirrored");
     kw.webcam = wk;

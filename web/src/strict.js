@@ -302,12 +302,29 @@ function walk(doc, maxDepth) {
   return null;
 }
 
+// a high surrogate escape (and its low pair, if any), or a low one on its own; an even run
+// of backslashes before it is escaped backslashes, not the escape's own
+const SURROGATE = /(?<!\\)((?:\\\\)*)\\u([dD][89abAB][0-9a-fA-F]{2})(\\u[dD][c-fC-F][0-9a-fA-F]{2})?|(?<!\\)((?:\\\\)*)\\u([dD][c-fC-F][0-9a-fA-F]{2})/g;
+
+// A \ud800 escape without its pair is no character: refused, as the Python reader does.
+function refuseLoneSurrogates(text, source) {
+  for (const m of text.matchAll(SURROGATE)) {
+    const lone = m[2] && !m[3] ? m[2] : m[5];
+    if (lone) {
+      let line = 1;
+      for (let i = 0; i < m.index; i++) if (text.charCodeAt(i) === 10) line++;
+      throw new InputError(`${source}: invalid JSON at line ${line}: a lone surrogate escape \\u${lone} (half of a character pair, not a character)`);
+    }
+  }
+}
+
 /**
  * Decode JSON ``text`` as the Python runtime does: objects are Maps (``duplicates`` lists
  * repeated keys), integers JsonInt, floats numbers, NaN/Infinity NonFinite. Throws
  * InputError with Python's one line.
  */
 export function parseJson(text, source, { maxDepth = MAX_DEPTH, duplicates = false } = {}) {
+  if (text.includes("\\u")) refuseLoneSurrogates(text, source);
   let doc;
   try {
     doc = decode(text);
