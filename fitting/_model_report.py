@@ -26,13 +26,17 @@ def report_lines(result, figures=()) -> list:
     sels = getattr(result, "selection", None)
     if not sels:
         return []
-    from ._eye_range_fit import RULE
+    from ._eye_range_fit import HUBER_K, N_FOLDS, SELECT_Z
 
     out = ["", "## Share model: paper or eye-range, chosen on held-out trials",
-           "Every unit is fitted twice: with the paper's eq. 3-8 and with the eye-range model "
-           "(eq. 3-8 plus an eye-only range that moves with the eye's start, a head gain "
-           "beyond it and the eye's motor range; docs/share-model.md), by the same fitter. "
-           f"Rule: {RULE}. The parameter file holds the chosen model; its model check "
+           "Every unit is fitted twice, by the same fitter. One fit is the paper's eq. 3-8. "
+           "The other is the eye-range model (docs/share-model.md): eq. 3-8 plus an eye-only "
+           "range that moves with the eye's start, a head gain beyond it and the eye's motor "
+           f"range. Both are scored by {N_FOLDS}-fold cross-validation, with folds interleaved "
+           f"within blocks. The score is the Huber loss (k = {HUBER_K} sigma) of the whitened "
+           "held-out residuals. The eye-range model is chosen when its held-out loss is lower "
+           f"by more than {SELECT_Z:.3f} standard errors of the paired per-trial differences "
+           "(one-sided 5%). The parameter file holds the chosen model, and its model check "
            "judges that model.", "",
            "| unit | chosen | z | held-out scale paper (deg) | held-out scale eye-range "
            "(deg) | verdict on the chosen model |", "|---|---|---|---|---|---|"]
