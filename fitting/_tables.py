@@ -182,6 +182,17 @@ def _line(df, i, csv):
     return f"line {int(i) + 2}" if csv else f"row {int(i)}"
 
 
+@dataclass(frozen=True)
+class _Measured:
+    """Which joints and axes a table measures (the joint check's finding)."""
+
+    axes: dict  # joint -> measured axes
+    joints: tuple  # measured joints, in JOINTS order
+    fold: bool  # no torso column: the torso is folded into the head
+    has_root: bool
+    columns: tuple  # the measured angle columns, root yaw included where measured
+
+
 def check_table(df: pd.DataFrame, source: str = "table", *, csv: bool = True):
     """Validate a measurement table; return ``(clean_df, TableInfo)``.
 
@@ -192,6 +203,35 @@ def check_table(df: pd.DataFrame, source: str = "table", *, csv: bool = True):
     cols = [str(c) for c in df.columns]
     df = df.copy()
     df.columns = cols
+    _check_units(cols, source)
+    _check_required(cols, source)
+    kind = "recordings" if "time_s" in cols else "endpoints"
+    _numbers(df, cols, source, csv)
+    _check_angle_range(df, cols, source, csv)
+    nonfinite = _infinities_as_lost(df, cols)
+    measured = _measured_joints(df, cols, source)
+    _unmeasured_as_nan(df, cols, measured)
+    _check_not_radians(df, source)
+    _subjects(df, source, csv)
+    _trials(df, source, csv)
+    _importance(df, cols, source, csv)
+    _groups_and_blocks(df, cols)
+    if kind == "endpoints":
+        _check_no_repeated_trial(df, source, csv)
+    usable = _usable_rows(df, kind, measured, source)
+    clean = unique_trials(df.loc[usable].reset_index(drop=True))
+    info = TableInfo(
+        source=source, kind=kind, joints=measured.joints, axes=measured.axes,
+        has_root=measured.has_root, fold_torso=measured.fold, n_rows=len(clean),
+        n_subjects=len(pd.unique(df["subject"])),
+        n_trials=int(clean.groupby(["subject", "trial"]).ngroups),
+        dropped_rows=int((~usable).sum()), notes=_notes(nonfinite, measured))
+    return clean, info
+
+
+def _check_units(cols: list, source: str) -> None:
+    """Refuses a ``*_rad`` column, and an angle column whose unit suffix is not ``_deg``
+    (or missing) where the ``_deg`` column is absent."""
     for c in cols:
         if c.endswith("_rad"):
             raise InputError(f"{source}: column {c!r} is in radians; gazeshare tables use "
@@ -202,12 +242,19 @@ def check_table(df: pd.DataFrame, source: str = "table", *, csv: bool = True):
         if other and stem + "_deg" not in cols:
             raise InputError(f"{source}: column {other[0]!r} has no known unit; "
                              f"expected {stem}_deg (degrees)")
+
+
+def _check_required(cols: list, source: str) -> None:
+    """Refuses a table without one of the :data:`REQUIRED` columns (the first named)."""
     missing = [c for c in REQUIRED if c not in cols]
     if missing:
         raise InputError(f"{source}: missing column {missing[0]!r} (a measurement table "
                          f"needs {', '.join(REQUIRED)} and joint angle columns)")
-    kind = "recordings" if "time_s" in cols else "endpoints"
 
+
+def _numbers(df: pd.DataFrame, cols: list, source: str, csv: bool) -> None:
+    """Makes the target, time, age and channel columns float in place; refuses a boolean
+    or complex column and a cell that is not a number (blank cells become NaN)."""
     for c in ("target_yaw_deg", "target_pitch_deg", "time_s", "age_years",
               *CHANNELS):
         if c in cols:
@@ -222,6 +269,10 @@ def check_table(df: pd.DataFrame, source: str = "table", *, csv: bool = True):
                 raise InputError(f"{source}: {_line(df, i, csv)}: column {c}: "
                                  f"{str(df[c].iloc[i])[:30]!r} is not a number")
             df[c] = vals.astype(float)
+
+
+def _check_angle_range(df: pd.DataFrame, cols: list, source: str, csv: bool) -> None:
+    """Refuses a finite target or joint angle beyond :data:`MAX_ABS_ANGLE_DEG`."""
     # an angle beyond a full turn is not a measured angle (1e300 would poison the fit)
     for c in ("target_yaw_deg", "target_pitch_deg", *CHANNELS):
         if c in cols and c != "root_yaw_deg":  # the whole body may turn many times
@@ -231,6 +282,10 @@ def check_table(df: pd.DataFrame, source: str = "table", *, csv: bool = True):
                 i = int(np.flatnonzero(out)[0])
                 raise InputError(f"{source}: {_line(df, i, csv)}: column {c}: {v[i]:g} is not "
                                  f"an angle in degrees (|angle| <= {MAX_ABS_ANGLE_DEG:g})")
+
+
+def _infinities_as_lost(df: pd.DataFrame, cols: list) -> int:
+    """Sets +-inf in an angle or time column to NaN in place; returns how many there were."""
     # +-inf in an angle or time: not a measurement; kept as a lost sample (NaN), counted
     nonfinite = 0
     for c in ("target_yaw_deg", "target_pitch_deg", "time_s", *CHANNELS):
@@ -239,7 +294,12 @@ def check_table(df: pd.DataFrame, source: str = "table", *, csv: bool = True):
             if inf.any():
                 nonfinite += int(inf.sum())
                 df.loc[inf, c] = np.nan
+    return nonfinite
 
+
+def _measured_joints(df: pd.DataFrame, cols: list, source: str) -> _Measured:
+    """The joints and axes with at least one finite angle; refuses a set of joints the
+    calibration cannot use (eye + head, head + torso, or all three are needed)."""
     axes = {}
     for j in JOINTS:
         got = tuple(a for a in AXES if f"{j}_{a}_deg" in cols
@@ -251,22 +311,30 @@ def check_table(df: pd.DataFrame, source: str = "table", *, csv: bool = True):
         found = ", ".join(joints) if joints else "none"
         raise InputError(f"{source}: measured joints: {found}; calibration needs eye + head, "
                          "head + torso, or eye + head + torso angle columns")
-    fold = "torso" not in joints
     has_root = "root_yaw_deg" in cols and np.isfinite(df["root_yaw_deg"].to_numpy()).any()
+    columns = tuple(f"{j}_{a}_deg" for j in joints for a in axes[j]) + (
+        ("root_yaw_deg",) if has_root else ())
+    return _Measured(axes=axes, joints=joints, fold="torso" not in joints, has_root=has_root,
+                     columns=columns)
 
+
+def _unmeasured_as_nan(df: pd.DataFrame, cols: list, measured: _Measured) -> None:
+    """Adds every channel the table lacks, and blanks every channel that was not measured
+    (an axis of an unusable joint, a root yaw with no finite value), as NaN in place."""
     for c in CHANNELS:
         if c not in cols:
             df[c] = np.nan
-    measured = [f"{j}_{a}_deg" for j in joints for a in axes[j]] + (
-        ["root_yaw_deg"] if has_root else [])
     for j in JOINTS:  # a joint's axis that was not measured stays NaN (weight 0)
         for a in AXES:
-            if f"{j}_{a}_deg" not in measured:
+            if f"{j}_{a}_deg" not in measured.columns:
                 df[f"{j}_{a}_deg"] = np.nan
-    if not has_root:
+    if not measured.has_root:
         df["root_yaw_deg"] = np.nan
 
-    # Radians check: a real calibration spans tens of degrees.
+
+def _check_not_radians(df: pd.DataFrame, source: str) -> None:
+    """Refuses target angles (five finite values or more) that all lie within +-pi."""
+    # a real calibration spans tens of degrees
     tgt = df[["target_yaw_deg", "target_pitch_deg"]].to_numpy()
     fin = np.isfinite(tgt)
     if fin.sum() >= 5:
@@ -275,6 +343,10 @@ def check_table(df: pd.DataFrame, source: str = "table", *, csv: bool = True):
             raise InputError(f"{source}: target angles span only +-{span:.3g}: they look like "
                              "radians; gazeshare tables use degrees (docs/conventions.md)")
 
+
+def _subjects(df: pd.DataFrame, source: str, csv: bool) -> None:
+    """Makes ``subject`` text in place (a Parquet binary value decoded as UTF-8); refuses
+    an empty subject and bytes that are not UTF-8."""
     subj = df["subject"]
     raw_bytes = (subj.map(lambda v: isinstance(v, (bytes, bytearray))).to_numpy(dtype=bool)
                  if subj.dtype == object else np.zeros(len(subj), bool))
@@ -292,6 +364,11 @@ def check_table(df: pd.DataFrame, source: str = "table", *, csv: bool = True):
         i = int(np.flatnonzero(bad.to_numpy())[0])
         raise InputError(f"{source}: {_line(df, i, csv)}: column subject is empty")
     df["subject"] = subj.astype(str)
+
+
+def _trials(df: pd.DataFrame, source: str, csv: bool) -> None:
+    """Makes ``trial`` int64 in place; refuses a trial id that is not a finite integer
+    (below 2**53, where a float still holds every integer)."""
     tr = pd.to_numeric(df["trial"], errors="coerce")
     tr = tr.where(np.isfinite(tr.astype(float)) & (tr.abs() < 2.0 ** 53))  # inf: not a trial
     badt = tr.isna() | ~np.isclose(tr.fillna(0.5), np.round(tr.fillna(0.5)))
@@ -301,6 +378,10 @@ def check_table(df: pd.DataFrame, source: str = "table", *, csv: bool = True):
                          f"{str(df['trial'].iloc[i])[:30]!r} is not an integer")
     df["trial"] = tr.astype(np.int64)
 
+
+def _importance(df: pd.DataFrame, cols: list, source: str, csv: bool) -> None:
+    """Sets ``importance`` (blank or missing: low) and ``importance_scale`` in place;
+    refuses a name that is not low, medium or high."""
     if "importance" in cols:
         imp = df["importance"].astype(object).where(df["importance"].notna(), "low")
         imp = imp.astype(str).str.strip().replace("", "low")
@@ -314,6 +395,10 @@ def check_table(df: pd.DataFrame, source: str = "table", *, csv: bool = True):
         df["importance"] = "low"
     df["importance_scale"] = df["importance"].map(IMPORTANCE_SCALE).astype(float)
 
+
+def _groups_and_blocks(df: pd.DataFrame, cols: list) -> None:
+    """Sets ``group`` in place (the table's, stripped text; else the age band; else
+    ``"all"``), adds ``age_years`` as NaN where missing, and makes ``block`` stripped text."""
     if "group" in cols:
         g = df["group"].astype(object)
         df["group"] = g.where(g.notna(), "").astype(str).str.strip()
@@ -323,46 +408,52 @@ def check_table(df: pd.DataFrame, source: str = "table", *, csv: bool = True):
         df["group"] = "all"
     if "age_years" not in cols:
         df["age_years"] = np.nan
-
     if "block" in cols:
         b = df["block"].astype(object)
         df["block"] = b.where(b.notna(), "").astype(str).str.strip()
-    if kind == "endpoints":
-        dup = df.duplicated(trial_key(df))
-        if dup.any():
-            i = int(np.flatnonzero(dup.to_numpy())[0])
-            blk = f" of block {df['block'].iloc[i]!r}" if "block" in df.columns else ""
-            raise InputError(f"{source}: {_line(df, i, csv)}: trial {df['trial'].iloc[i]}"
-                             f"{blk} of subject {df['subject'].iloc[i]!r} appears twice")
 
-    usable = np.isfinite(tgt).all(axis=1) & np.isfinite(df[measured].to_numpy()).any(axis=1)
+
+def _check_no_repeated_trial(df: pd.DataFrame, source: str, csv: bool) -> None:
+    """Refuses an endpoint table in which a trial (of a subject and block) has two rows."""
+    dup = df.duplicated(trial_key(df))
+    if dup.any():
+        i = int(np.flatnonzero(dup.to_numpy())[0])
+        blk = f" of block {df['block'].iloc[i]!r}" if "block" in df.columns else ""
+        raise InputError(f"{source}: {_line(df, i, csv)}: trial {df['trial'].iloc[i]}"
+                         f"{blk} of subject {df['subject'].iloc[i]!r} appears twice")
+
+
+def _usable_rows(df: pd.DataFrame, kind: str, measured: _Measured, source: str) -> np.ndarray:
+    """The rows with finite targets, at least one finite measured angle and (in a
+    recording) a finite time; refuses a table, or a subject, with no such row."""
+    tgt = df[["target_yaw_deg", "target_pitch_deg"]].to_numpy()
+    usable = (np.isfinite(tgt).all(axis=1)
+              & np.isfinite(df[list(measured.columns)].to_numpy()).any(axis=1))
     if kind == "recordings":
         usable &= np.isfinite(df["time_s"].to_numpy())
     if not usable.any():
         raise InputError(f"{source}: no row has finite target angles and at least one "
                          "finite measured angle")
-    subjects = pd.unique(df["subject"])
     ok_subjects = set(pd.unique(df.loc[usable, "subject"]))
-    for s in subjects:
+    for s in pd.unique(df["subject"]):
         if s not in ok_subjects:
             raise InputError(f"{source}: subject {s!r} has no trial with finite target and "
                              "measured angles")
-    clean = unique_trials(df.loc[usable].reset_index(drop=True))
+    return usable
+
+
+def _notes(nonfinite: int, measured: _Measured) -> tuple:
+    """The report's notes on the table: infinite values dropped, joints not measured."""
     notes = []
     if nonfinite:
         notes.append(f"{nonfinite} infinite angle or time values treated as lost samples")
-    if fold:
+    if measured.fold:
         notes.append("no torso columns: the torso is folded into the head (the measured head "
                      "is head-in-world = head + torso); beta and b3, b4 cannot be separated")
-    if "eye" not in joints:
+    if "eye" not in measured.joints:
         notes.append("no eye columns (no eye tracker): the eye share is what head + torso "
                      "leave of the target")
-    info = TableInfo(
-        source=source, kind=kind, joints=joints, axes=axes, has_root=has_root, fold_torso=fold,
-        n_rows=len(clean), n_subjects=len(subjects),
-        n_trials=int(clean.groupby(["subject", "trial"]).ngroups),
-        dropped_rows=int((~usable).sum()), notes=tuple(notes))
-    return clean, info
+    return tuple(notes)
 
 
 QUALITY_FLAGS = ("lost_samples", "blink", "head_unsettled", "eye_off_centre", "moving_start",

@@ -40,11 +40,6 @@ def _statement_lines(fn):
     return len(lines)
 
 
-_LONG_ELSEWHERE = {"_tables.py:check_table"}
-"""Functions of fitting/ that other work is changing at the moment (the table reader's
-checks): counted, and named in the assertion once they are split."""
-
-
 def test_no_function_in_fitting_is_longer_than_100_statement_lines():
     import ast
     from pathlib import Path
@@ -56,7 +51,7 @@ def test_no_function_in_fitting_is_longer_than_100_statement_lines():
         for node in ast.walk(ast.parse(path.read_text())):
             if isinstance(node, (ast.FunctionDef, ast.AsyncFunctionDef)):
                 n = _statement_lines(node)
-                if n > 100 and f"{path.name}:{node.name}" not in _LONG_ELSEWHERE:
+                if n > 100:
                     long.append(f"{path.name}:{node.name} {n}")
     assert not long, long
 
