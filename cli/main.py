@@ -158,8 +158,10 @@ class _Interrupt:
 
     Python raises a signal's exception in whatever code runs at that instant: inside a
     garbage-collection callback (JAX's) or a ``__del__`` it is printed as "Exception
-    ignored" and swallowed, and the command would go on and exit 0. There the handler
-    raises nothing and delivers the signal again a moment later, outside the callback.
+    ignored" and swallowed, and the command would go on and exit 0; inside an import it can
+    leave a native extension (jaxlib) half initialised, and the process may then crash
+    (SIGSEGV) instead of saying "interrupted". In both places the handler raises nothing and
+    delivers the signal again a moment later, until it lands outside them.
     Once raised, further Ctrl-Cs are ignored, so that the clean-up of temporaries the
     interrupt starts is not itself cut short.
     """
@@ -170,7 +172,7 @@ class _Interrupt:
     def __call__(self, signum, frame):
         if self.raised:
             return
-        if _in_callback(frame):
+        if _in_callback(frame) or _in_import(frame):
             import threading
 
             timer = threading.Timer(0.05, _send_sigint)
@@ -186,6 +188,15 @@ def _send_sigint():
     import signal
 
     os.kill(os.getpid(), signal.SIGINT)
+
+
+def _in_import(frame) -> bool:
+    """Whether ``frame`` runs inside the import machinery (a module being loaded)."""
+    while frame is not None:
+        if frame.f_code.co_filename.startswith("<frozen importlib._bootstrap"):
+            return True
+        frame = frame.f_back
+    return False
 
 
 def _in_callback(frame) -> bool:
