@@ -3,7 +3,7 @@
 // (gazeshare/runtime/_cues.py).
 
 import { pyG } from "./pyfmt.js";
-import { InputError, NonFinite, describe, isNum, numValue, oneLine, parseJson } from "./strict.js";
+import { InputError, NonFinite, describe, firstBadUtf8, isNum, numValue, oneLine, parseJson } from "./strict.js";
 import { MAX_DURATION_S } from "./scene.js";
 
 export const USER_FACE = 0, USER_GAZE = 1, MOTION = 2, SPEECH_LEVEL = 3, CHARACTER_SPEECH = 4, ASR = 5;
@@ -163,7 +163,7 @@ export class CueParser {
       try {
         line = new TextDecoder("utf-8", { fatal: true, ignoreBOM: true }).decode(line);
       } catch {
-        const at = badByte(line);
+        const at = firstBadUtf8(line);
         this.reject("malformed_json", `not UTF-8 (byte 0x${line[at].toString(16).padStart(2, "0")} at column ${at + 1})`, where);
         return null;
       }
@@ -184,26 +184,6 @@ export class CueParser {
   get badTotal() {
     return Object.values(this.bad).reduce((a, b) => a + b, 0);
   }
-}
-
-function badByte(b) {
-  // the offset Python's decoder reports: the start of the first invalid sequence
-  for (let i = 0; i < b.length; ) {
-    const c = b[i];
-    const need = c < 0x80 ? 0 : c >= 0xc2 && c <= 0xdf ? 1 : c >= 0xe0 && c <= 0xef ? 2 : c >= 0xf0 && c <= 0xf4 ? 3 : -1;
-    if (need < 0) return i;
-    for (let k = 1; k <= need; k++) {
-      const d = b[i + k];
-      let lo = 0x80, hi = 0xbf;
-      if (k === 1 && c === 0xe0) lo = 0xa0;
-      if (k === 1 && c === 0xed) hi = 0x9f;
-      if (k === 1 && c === 0xf0) lo = 0x90;
-      if (k === 1 && c === 0xf4) hi = 0x8f;
-      if (d === undefined || d < lo || d > hi) return i;
-    }
-    i += need + 1;
-  }
-  return 0;
 }
 
 /**

@@ -359,7 +359,8 @@ export function decodeUtf8(bytes, source) {
   }
 }
 
-function firstBadUtf8(b) {
+/** The offset Python's UTF-8 decoder reports: the start of the first invalid sequence. */
+export function firstBadUtf8(b) {
   for (let i = 0; i < b.length; ) {
     const c = b[i];
     let need = c < 0x80 ? 0 : c >= 0xc2 && c <= 0xdf ? 1 : c >= 0xe0 && c <= 0xef ? 2 : c >= 0xf0 && c <= 0xf4 ? 3 : -1;
