@@ -22,6 +22,8 @@ import numpy as np
 
 from gazeshare.errors import InputError
 
+from ._layout import Z95
+
 WINDOW_S = 0.2
 BANDS_DEG = ((5.0, 15.0), (15.0, 30.0), (30.0, 60.0), (60.0, math.inf))
 """Gaze-shift amplitude bands of the gaze-evoked blink table, degrees."""
@@ -352,7 +354,7 @@ def write_blink_estimates(out_dir, estimates, *, states=None) -> list:
                                     **{s: est.rate_per_min for s in states})
         unc = dict(pf.uncertainty)
         lo, hi = est.rate_ci95
-        std = (hi - lo) / (2 * 1.959964)
+        std = (hi - lo) / (2 * Z95)
         for s in states:
             unc[f"eyes.blink_rate_per_min.{s}"] = {"std": std, "ci95_low": lo, "ci95_high": hi}
         curve = {}
@@ -363,7 +365,7 @@ def write_blink_estimates(out_dir, estimates, *, states=None) -> list:
             else:
                 v, clo, chi = est.curve[name]
                 curve[name] = v
-                unc[f"eyes.{name}"] = {"std": (chi - clo) / (2 * 1.959964), "ci95_low": clo,
+                unc[f"eyes.{name}"] = {"std": (chi - clo) / (2 * Z95), "ci95_low": clo,
                                        "ci95_high": chi}
         params = pf.params.replace(eyes=dataclasses.replace(eyes, blink_rate_per_min=rates,
                                                             **curve))

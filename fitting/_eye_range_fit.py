@@ -573,6 +573,14 @@ def eye_range_share(sel: Selection):
     return share_of([float(x) for x in reported(sel.eye_range.theta)])
 
 
+def eye_range_interval(sel: Selection, k: int) -> tuple:
+    """The 95% interval of parameter ``k`` of an identified eye-range fit, ``theta +- 1.96
+    std`` inside the parameter's reported range: what the file and the report both give."""
+    a, b = L.EYE_RANGE_PARAMETERS[k].domain.report_range
+    theta, h = float(sel.eye_range.theta[k]), L.Z95 * float(sel.eye_range.std[k])
+    return float(np.clip(theta - h, a, b)), float(np.clip(theta + h, a, b))
+
+
 def eye_range_uncertainty(sel: Selection) -> dict:
     """The ``uncertainty`` entries of an eye-range parameter file: Gauss-Newton standard
     errors, 95% intervals ``theta +- 1.96 std`` inside the reported ranges, identified
@@ -584,11 +592,10 @@ def eye_range_uncertainty(sel: Selection) -> dict:
         std, lo, hi = [], [], []
         for k in ks:
             if ident[k]:
-                a, b = L.EYE_RANGE_PARAMETERS[k].domain.report_range
-                s = float(fit.std[k])
-                std.append(s)
-                lo.append(float(np.clip(fit.theta[k] - L.Z95 * s, a, b)))
-                hi.append(float(np.clip(fit.theta[k] + L.Z95 * s, a, b)))
+                std.append(float(fit.std[k]))
+                low, high = eye_range_interval(sel, k)
+                lo.append(low)
+                hi.append(high)
             else:
                 std.append(None)
                 lo.append(None)

@@ -40,7 +40,7 @@ def report_lines(result, figures=()) -> list:
            "judges that model.", "",
            "| unit | chosen | z | held-out scale paper (deg) | held-out scale eye-range "
            "(deg) | verdict on the chosen model |", "|---|---|---|---|---|---|"]
-    from ._eye_range_fit import goodness
+    from ._eye_range_fit import eye_range_interval, goodness
 
     for i, (u, s) in enumerate(zip(result.ids, sels)):
         g = goodness(result, i) or {}
@@ -58,8 +58,8 @@ def report_lines(result, figures=()) -> list:
         for k in range(len(labels)):
             v = _fmt(float(f.theta[k]))
             if s.identified[k]:
-                h = L.Z95 * f.std[k]
-                v += f" [{_fmt(f.theta[k] - h)}, {_fmt(f.theta[k] + h)}]"
+                lo, hi = eye_range_interval(s, k)
+                v += f" [{_fmt(lo)}, {_fmt(hi)}]"
             else:
                 v += " (not identified)"
             cells.append(v)
