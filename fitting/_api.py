@@ -236,6 +236,8 @@ def load_measurements(paths, *, format: str = "auto", recordings: bool = False,
                              f"measures {', '.join(info.joints)}; calibrate them separately")
         checked.append((clean, inf))
         info = info or inf
+    if not checked and not empty:  # the tables hold no trial at all (a header only)
+        raise InputError(f"{frames[0][0]}: no trial rows in the table; nothing to calibrate")
     if not checked:
         reasons = "; ".join(f"{e['source']}" + (f" block {e['block']}" if e["block"] else "")
                             + f": {e['reason']}" for e in empty[:3])

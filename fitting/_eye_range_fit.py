@@ -118,8 +118,21 @@ class Selection:
                            "fitted_scale_deg": _overall(fit.residuals),
                            "free_parameters": [L.EYE_RANGE_LABELS[k] for k in
                                                np.flatnonzero(fit.free)]}
-        return {"selected": self.selected, "rule": RULE, "z": round(float(self.z), 3),
-                "heldout_trials": int(self.n_heldout), "candidates": cands}
+        return _json_ready({"selected": self.selected, "rule": RULE,
+                            "z": round(float(self.z), 3),
+                            "heldout_trials": int(self.n_heldout), "candidates": cands})
+
+
+def _json_ready(value):
+    """``value`` with every non-finite number as None: a unit with too few trials has no
+    held-out score, and a parameter file holds finite numbers or null, never NaN."""
+    if isinstance(value, dict):
+        return {k: _json_ready(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_json_ready(v) for v in value]
+    if isinstance(value, (float, np.floating)):
+        return float(value) if np.isfinite(value) else None
+    return value
 
 
 def unit_trials(endpoints: pd.DataFrame, by: str, ids, fold_torso: bool,

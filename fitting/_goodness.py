@@ -163,7 +163,10 @@ def judge(ids, units, pred, offsets, failed_units=None, starts=None,
             st = None if starts is None else toward(starts[i, :n_i][ok], angle[ok], c)
             s_flex = _flexible_scale(angle[ok], y[ok], kind, st)
             ratio = max(s_model, _FLOOR_DEG) / max(s_flex, _FLOOR_DEG)
-            excess = float(np.sqrt(max(s_model ** 2 - s_flex ** 2, 0.0)))
+            # sqrt(s_model^2 - s_flex^2) without squaring: scales near 1e300 (absurd but
+            # finite angles) would overflow
+            excess = (float(s_model * np.sqrt(1.0 - min(s_flex / s_model, 1.0) ** 2))
+                      if s_model > 0 else 0.0)
             limit = 1.0 + RATIO_MARGIN + RATIO_PER_ROOT_N / np.sqrt(n)
             bad = bool(ratio > limit and excess >= MIN_EXCESS_DEG)
             chans[name] = {"model_scale_deg": round(s_model, 4),
