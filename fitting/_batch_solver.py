@@ -74,6 +74,50 @@ class BatchSolver:
                                        np.asarray(start)[:, None, :],
                                        opts=profile_opts(self.opts), chunk_units=CHUNK_ROWS)
 
+    def _padded_units(self) -> int:
+        """The padded unit axis: multiples of 8 up to one chunk (few shapes, little
+        padding), then whole chunks."""
+        u = len(self.units.ids)
+        return max(self.units.pad_units or 1, -(-u // 8) * 8 if u > 1 else 1)
+
+    def _data_arrays(self, inv_sigma, mu, prior_isd) -> list:
+        """The fields of :class:`._solver.SolveData` of every unit (numpy, unpadded)."""
+        units = self.units
+        valid = units.valid
+        obs = np.where(valid, units.obs, 0.0)
+        fold = np.full(len(units.ids), float(units.fold))
+        return [units.yaw, units.pitch, units.importance, obs, valid.astype(float), inv_sigma,
+                mu, prior_isd, fold]
+
+    def warm_refit(self, free, fixed, inv_sigma, mu, prior_isd, start, *,
+                   steps=None) -> dict:
+        """Refit rows of every unit from warm starts (:func:`._refit.refit_program`: a few
+        Levenberg-Marquardt steps on the exact model, the given noise weights): ``free``,
+        ``fixed``, ``start`` (U, G, P) natural, G rows per unit; ``inv_sigma`` (U, C),
+        ``mu`` and ``prior_isd`` (U, P) per unit. ``steps``: the step bound (default
+        :data:`._refit.REFIT_STEPS`). Returns ``theta`` (U, G, P), ``loss`` and ``steps``
+        (U, G)."""
+        from . import _refit
+
+        u, g = np.shape(start)[:2]
+        steps = int(_refit.REFIT_STEPS if steps is None else steps)
+        fixed = np.asarray(fixed, dtype=float)
+        raw = S.raw_from_theta(start, free, fixed)
+        u_pad = self._padded_units()
+        chunk = min(u_pad, max(8, _refit.ROWS_PER_CALL // max(g, 1) // 8 * 8))
+        arrs = _pad_units(self._data_arrays(inv_sigma, mu, prior_isd) + [free, fixed, raw],
+                          -(-u_pad // chunk) * chunk)
+        arrs[4][u:] = 0.0  # padding units carry no data
+        prog = S.program(self.opts)
+        outs = []
+        for lo in range(0, arrs[0].shape[0], chunk):
+            sl = _compile.host_arrays([a[lo:lo + chunk] for a in arrs])
+            outs.append(_compile.call("refit_rows", _refit.refit_program,
+                                      (sl[11], S.SolveData(*sl[:9]), sl[9], sl[10]),
+                                      static={"opts": prog, "steps": steps}))
+        outs = _compile.fetch(outs)
+        return {k: np.concatenate([np.asarray(o[k]) for o in outs])[:u] for k in outs[0]}
+
     def solve(self, free, prior_theta, inv_sigma, mu, prior_isd, starts_theta=None, *,
               opts=None, chunk_units=None) -> dict:
         """One batched solve of every unit: ``free`` (U, P), the held values
@@ -85,12 +129,7 @@ class BatchSolver:
         opts = opts or self.opts
         starts_theta = self.starts if starts_theta is None else starts_theta
         u = len(units.ids)
-        # Unit axis: multiples of 8 up to one chunk (few shapes, little padding), then
-        # whole chunks.
-        u_pad = max(units.pad_units or 1, -(-u // 8) * 8 if u > 1 else 1)
-        valid = units.valid
-        w = valid.astype(float)
-        obs = np.where(valid, units.obs, 0.0)
+        u_pad = self._padded_units()
         fixed = np.asarray(prior_theta, dtype=float)
         starts = S.raw_from_theta(starts_theta, free[:, None, :], fixed[:, None, :])  # (U, K, 8)
         # One start (a warm start, a profile refit) is annealed as it is; several are ranked
@@ -99,10 +138,8 @@ class BatchSolver:
         sched = _compile.host_arrays(S.schedule(opts, grid=starts.shape[1] > 1))
         k_pad = S.start_count(starts.shape[1])
         starts = np.pad(starts, [(0, 0), (0, k_pad - starts.shape[1]), (0, 0)], mode="edge")
-        fold = np.full(u, float(units.fold))
-        arrs = [units.yaw, units.pitch, units.importance, obs, w, inv_sigma, mu, prior_isd, fold,
-                free, fixed, starts]
-        arrs = _pad_units(arrs, u_pad)
+        arrs = _pad_units(self._data_arrays(inv_sigma, mu, prior_isd) + [free, fixed, starts],
+                          u_pad)
         if u_pad > u:  # padding units carry no data
             arrs[4][u:] = 0.0
         # Large fits go in chunks of CHUNK_UNITS units (one compiled shape for any cohort

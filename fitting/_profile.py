@@ -25,6 +25,7 @@ piecewise model, so they cost a fraction of the fit itself.
 from __future__ import annotations
 
 import dataclasses
+from typing import NamedTuple
 
 import numpy as np
 
@@ -32,8 +33,6 @@ from . import _layout as L
 from . import _solver as S
 from ._layout import N_PARAMS, Z95
 
-GRID_SE = np.array([0.8, 1.6, 2.4, 3.5, 6.0])
-"""Grid of the profile, in Wald standard errors on each side of the estimate."""
 _DOMAIN = np.array([[S._B_MIN, p.domain.limit - 1.0] if p.domain.kind == "chain"
                     else [p.domain.fit_range[0] + 1e-3, p.domain.fit_range[1] - 1e-3]
                     for p in L.PARAMETERS])
@@ -93,7 +92,7 @@ def profile_intervals(solver, theta, std, free, shown, prior_theta, inv_sigma, m
     freedom).
     """
     crit = np.full(theta.shape, Z95) if crit is None else np.asarray(crit, dtype=float)
-    rows = (shown & np.isfinite(std) & (std > 0)).sum(axis=1) * 2 * len(GRID_SE) + 1
+    rows = (shown & np.isfinite(std) & (std > 0)).sum(axis=1) * 2 + 1
     parts = _in_blocks(rows, solver, out, lambda b, solver_b, out_b: _profile_block(
         solver_b, theta[b], std[b], free[b], shown[b], prior_theta[b],
         inv_sigma[b], mu[b], prior_isd[b], out_b, n_valid[b], n_off[b], crit[b]))
@@ -101,6 +100,10 @@ def profile_intervals(solver, theta, std, free, shown, prior_theta, inv_sigma, m
         return parts[0][1]
     return Profile(*(np.concatenate([getattr(p, f.name) for _, p in parts])
                      for f in dataclasses.fields(Profile)))
+
+
+_OUT_KEYS = ("loss", "psi2", "dpsi_mean", "jtj")
+"""What the profile and the posterior grids read of the final solve's outputs."""
 
 
 def _blocks(rows):
@@ -125,7 +128,7 @@ def _in_blocks(rows, solver, out, call):
     if len(blocks) == 1:
         return [(slice(None), call(slice(None), solver, out))]
     return [(idx, call(idx, solver.subset(idx),
-                       {k: np.asarray(out[k])[idx] for k in ("loss", "psi2", "dpsi_mean")}))
+                       {k: np.asarray(out[k])[idx] for k in _OUT_KEYS}))
             for idx in blocks]
 
 
@@ -138,35 +141,240 @@ def _profile_block(solver, theta, std, free, shown, prior_theta, inv_sigma, mu,
     hi_open = np.zeros(theta.shape, dtype=bool)
     better = np.zeros(u)
     better_theta = np.array(theta, dtype=float, copy=True)
-    cells = np.argwhere(shown & np.isfinite(std) & (std > 0))
-    if len(cells) == 0:
+    on = shown & np.isfinite(std) & (std > 0)
+    if not on.any():
         return Profile(lo, hi, lo_open, hi_open, better, better_theta)
-    steps = np.concatenate([-GRID_SE[::-1], GRID_SE])  # (G,)
-    g = len(steps)
-    ui = np.repeat(cells[:, 0], g)
-    ki = np.repeat(cells[:, 1], g)
-    vals = theta[ui, ki] + np.tile(steps, len(cells)) * std[ui, ki]
-    vals = np.clip(vals, _DOMAIN[ki, 0], _DOMAIN[ki, 1])
-    o, loss, ref, scale = _refit_grid(solver, free, prior_theta, theta, ui, ki, vals,
-                                      inv_sigma, mu, prior_isd, out, n_valid, n_off)
-    prof = loss[: len(ui)].reshape(len(cells), g)
-    ok = np.isfinite(prof)
-    lowest = np.where(ok, prof, np.inf).min(axis=1)
-    for c, (i, k) in enumerate(cells):
-        d = np.where(ok[c], prof[c] - ref[i], np.nan)
-        lr = 2.0 * np.maximum(d, 0.0) / scale[i]
-        root = np.sqrt(lr)
-        v = vals[c * g:(c + 1) * g]
-        half = g // 2
-        # lower side: from the estimate outward (grid points half-1 ... 0)
-        z = float(crit[i, k])
-        lo[i, k], lo_open[i, k] = _crossing(theta[i, k], v[:half][::-1], root[:half][::-1], z)
-        hi[i, k], hi_open[i, k] = _crossing(theta[i, k], v[half:], root[half:], z)
-        if lowest[c] - ref[i] < better[i]:
-            better[i] = lowest[c] - ref[i]
-            j = int(np.nanargmin(np.where(ok[c], prof[c], np.inf)))
-            better_theta[i] = np.asarray(o["theta"])[c * g + j]
+    theta = np.asarray(theta, dtype=float)
+    scale = _lr_scale(out, free, n_valid, n_off)
+    sides = _Sides.start(theta, std, on, crit)
+    ref = np.asarray(out["loss"], dtype=float)
+    for rnd in range(MAX_ROUNDS):
+        todo = sides.todo & on[..., None]
+        if not todo.any():
+            break
+        loss, ref_fit, th = _refit_sides(solver, todo, theta, free, prior_theta, inv_sigma,
+                                         mu, prior_isd, out, sides, with_ref=rnd == 0)
+        if ref_fit is not None:  # the reference: a free refit from the estimate, these weights
+            ref = np.fmin(ref, ref_fit)
+        root = np.sqrt(2.0 * np.maximum(loss - ref[:, None, None], 0.0) / scale[:, None, None])
+        sides.add(todo, loss, np.where(np.isfinite(loss), root, np.nan), th)
+    bound, open_ = sides.bounds()
+    lo[on] = (theta - bound[..., 0])[on]
+    hi[on] = (theta + bound[..., 1])[on]
+    lo_open[on], hi_open[on] = open_[..., 0][on], open_[..., 1][on]
+    # the lowest loss any profile fit found (a lower optimum than the estimate's)
+    low = np.where(np.isfinite(sides.loss), sides.loss, np.inf).reshape(u, -1)
+    j = np.argmin(low, axis=1)
+    gain = low[np.arange(u), j] - ref
+    hit = np.isfinite(gain) & (gain < 0)
+    better[hit] = gain[hit]
+    better_theta[hit] = sides.theta.reshape(u, -1, theta.shape[1])[hit, j[hit]]
     return Profile(lo, hi, lo_open, hi_open, better, better_theta)
+
+
+MAX_ROUNDS = 4
+"""Rounds of the search for each bound (one batched refit of every side still open)."""
+ROOT_TOL = 0.1
+"""A bound is settled once a profile fit's signed root lies within this of the critical
+value next to it (about 2.5% of the bound's distance from the estimate) ..."""
+BRACKET_SE = 1.0
+"""... or once it lies between two refits at most this many Wald standard errors apart
+(the signed root is read between them by linear interpolation, as between the points of a
+grid this far apart)."""
+STRIDE = 1.1
+"""A side short of the critical value goes at least this factor further out each round."""
+FAR_SE = 6.0
+"""The search goes no further than this many Wald standard errors (nor past the domain):
+a side whose statistic stays below the critical value there is open."""
+_SIGN = np.array([-1.0, 1.0])
+
+
+class _Reading(NamedTuple):
+    """What the points of each side (U, P, 2) say so far."""
+
+    crossed: np.ndarray  # the statistic reached the critical value at some point
+    at: np.ndarray  # where it first does, going outward (interpolated; else the last point)
+    near: np.ndarray  # |root - z| at the closest point beside that crossing
+    width: np.ndarray  # the distance between the two points around it
+    last_d: np.ndarray  # the furthest point: its distance and root
+    last_r: np.ndarray
+    slope: np.ndarray  # the root's slope between the two furthest points
+
+
+@dataclasses.dataclass
+class _Sides:
+    """The points evaluated on each side of each profiled cell, by distance from the
+    estimate: (U, P, 2, R) arrays (side 0 below, side 1 above; R rounds)."""
+
+    est: np.ndarray  # (U, P) the estimate
+    sd: np.ndarray  # (U, P, 1) its Wald standard error
+    z: np.ndarray  # (U, P, 1) the critical value
+    far: np.ndarray  # (U, P, 2) the furthest distance searched
+    next_d: np.ndarray  # (U, P, 2) the distance of the next refit
+    todo: np.ndarray  # (U, P, 2) bool: the side's bound is not settled
+    dist: np.ndarray  # (U, P, 2, R) distances evaluated (NaN: none)
+    root: np.ndarray  # (U, P, 2, R) the signed root there (NaN: failed)
+    loss: np.ndarray  # (U, P, 2, R)
+    theta: np.ndarray  # (U, P, 2, R, P) the profile fits' parameters
+
+    @classmethod
+    def start(cls, theta, std, on, crit):
+        """The first refit of each side at the Wald bound ``crit x std``."""
+        u, p = theta.shape
+        edge = np.stack([theta - _DOMAIN[:, 0], _DOMAIN[:, 1] - theta], axis=-1)
+        sd = np.where(on, std, 0.0)[..., None]
+        far = np.clip(np.minimum(FAR_SE * sd, edge), 0.0, None)
+        z = np.where(on, crit, Z95)[..., None]
+        shape = (u, p, 2, MAX_ROUNDS)
+        return cls(est=theta, sd=sd, z=z, far=far, next_d=np.minimum(z * sd, far),
+                   todo=np.broadcast_to(on[..., None], (u, p, 2)).copy(),
+                   dist=np.full(shape, np.nan), root=np.full(shape, np.nan),
+                   loss=np.full(shape, np.nan), theta=np.full(shape + (p,), np.nan))
+
+    def values(self):
+        """The parameter value of each side's next refit (U, P, 2)."""
+        return self.est[..., None] + _SIGN * self.next_d
+
+    def nearest(self):
+        """The evaluated point nearest each side's next refit: its parameters (U, P, 2, P),
+        the estimate where none is nearer."""
+        done = ~np.isnan(self.dist) & ~np.isnan(self.root)
+        gap = np.abs(np.where(done, self.dist, np.inf) - self.next_d[..., None])
+        j = np.argmin(gap, axis=-1)
+        take = np.take_along_axis(gap, j[..., None], -1)[..., 0] < self.next_d
+        th = np.take_along_axis(self.theta, j[..., None, None], 3)[:, :, :, 0]
+        return np.where(take[..., None], th, self.est[:, None, None, :])
+
+    def add(self, todo, loss, root, theta):
+        """Record the refits of the ``todo`` sides, and choose each one's next distance:
+        inside a crossing, the interpolated root; short of one, the secant through the two
+        furthest points (at least :data:`STRIDE` x further out), up to the far end."""
+        idx = np.nonzero(todo)
+        slot = idx + (np.argmax(np.isnan(self.dist), axis=-1)[idx],)  # the first free one
+        self.dist[slot] = self.next_d[idx]
+        self.loss[slot] = loss[idx]
+        self.root[slot] = root[idx]
+        self.theta[slot] = theta[idx]
+        rd = self.read()
+        z = self.z
+        with np.errstate(all="ignore"):
+            ext = np.where(rd.slope > 0, rd.last_d + (z - rd.last_r) / rd.slope, np.inf)
+        ext = np.minimum(np.maximum(ext, STRIDE * rd.last_d), self.far)
+        settled = np.where(rd.crossed, (rd.near < ROOT_TOL) | (rd.width <= BRACKET_SE * self.sd),
+                           (rd.last_d >= self.far * (1.0 - 1e-9)) | (rd.last_r >= z - ROOT_TOL))
+        self.todo &= ~settled
+        self.next_d = np.where(self.todo, np.where(rd.crossed, rd.at, ext), self.next_d)
+
+    def read(self) -> _Reading:
+        """The crossing of each side (first outward, against the running maximum of the
+        root, as the points are read from the estimate out) and its furthest points."""
+        n = self.dist.shape[:-1]
+        d = np.concatenate([np.zeros(n + (1,)), self.dist], axis=-1)  # the estimate: (0, 0)
+        r = np.concatenate([np.zeros(n + (1,)), self.root], axis=-1)
+        d = np.where(np.isnan(d) | np.isnan(r), np.inf, d)  # failed and unused points last
+        order = np.argsort(d, axis=-1, kind="stable")
+        d, r = np.take_along_axis(d, order, -1), np.take_along_axis(r, order, -1)
+        ok = np.isfinite(d)
+        rm = np.maximum.accumulate(np.where(ok, r, -np.inf), axis=-1)
+        z = np.broadcast_to(self.z, n)
+        hit = ok & (rm >= z[..., None])
+        pick = lambda a, i: np.take_along_axis(a, i[..., None], -1)[..., 0]  # noqa: E731
+        j = np.argmax(hit, axis=-1)
+        jm = np.maximum(j - 1, 0)
+        d1, r1, d0, r0 = pick(d, j), pick(r, j), pick(d, jm), pick(rm, jm)
+        m = np.maximum(ok.sum(axis=-1) - 1, 0)
+        mp = np.maximum(m - 1, 0)
+        with np.errstate(all="ignore"):
+            at = np.where(r1 - r0 > 1e-12, d0 + (z - r0) * (d1 - d0) / (r1 - r0), d1)
+            slope = (pick(r, m) - pick(r, mp)) / (pick(d, m) - pick(d, mp))
+        near = np.minimum(np.abs(r1 - z), np.where(j > 0, np.abs(r0 - z), np.inf))
+        return _Reading(crossed=hit.any(axis=-1), at=at, near=near, width=d1 - d0,
+                        last_d=pick(d, m), last_r=pick(r, m),
+                        slope=np.where(np.isfinite(slope), slope, np.nan))
+
+    def bounds(self):
+        """Each side's distance to its bound (U, P, 2) and whether it is open (the
+        statistic never reached the critical value up to the far end: the bound is the
+        furthest point explored). A side short of the critical value at a point before the
+        far end (within :data:`ROOT_TOL`, or out of rounds) is read on along the secant
+        through its two furthest points, up to the far end."""
+        rd = self.read()
+        with np.errstate(all="ignore"):
+            ext = rd.last_d + (self.z - rd.last_r) / rd.slope
+        short = ~rd.crossed & (rd.last_d < self.far * (1.0 - 1e-9)) & (rd.slope > 0)
+        short &= np.isfinite(ext) & (ext < self.far)
+        dist = np.where(rd.crossed, rd.at, np.where(short, ext, rd.last_d))
+        return dist, ~rd.crossed & ~short
+
+
+def _refit_sides(solver, todo, theta, free, prior_theta, inv_sigma, mu, prior_isd, out,
+                 sides, with_ref):
+    """One batched warm refit of the ``todo`` sides (U, P, 2) bool, each profile fit
+    started on the estimate's Gauss-Newton trace from the nearest point already refitted.
+    A unit's sides are rows of that unit, a power of two of them (padded with copies of
+    its first), one solve per such count; ``with_ref`` adds a last row per unit, free,
+    from the estimate. Returns the losses (U, P, 2), the reference rows' (U,) (None
+    without ``with_ref``) and the fits' parameters (U, P, 2, P); NaN where not refitted."""
+    u, p = theta.shape
+    ui, ki, si = np.nonzero(todo)
+    units, first, counts = np.unique(ui, return_index=True, return_counts=True)
+    rows_of = 1 << np.ceil(np.log2(counts)).astype(int)
+    loss = np.full((u, p, 2), np.nan)
+    th = np.full((u, p, 2, p), np.nan)
+    ref = np.full(u, np.nan) if with_ref else None
+    nxt = sides.values()[ui, ki, si]
+    base = sides.nearest()[ui, ki, si]
+    for g in np.unique(rows_of):
+        sel = rows_of == g
+        # every slot of a unit's rows: its own side, or (padding) a copy of its first one
+        slots = np.arange(g)[None, :]
+        fill = np.where(slots < counts[sel, None], first[sel, None] + slots, first[sel, None])
+        rows = fill.reshape(-1)
+        o = _warm_rows(solver, units[sel], g, ki[rows], nxt[rows], base[rows], theta, free,
+                       prior_theta, inv_sigma, mu, prior_isd, out, with_ref)
+        mine = fill[slots < counts[sel, None]]
+        n_mine = np.nonzero(slots < counts[sel, None])
+        loss[ui[mine], ki[mine], si[mine]] = o["loss"][n_mine]
+        th[ui[mine], ki[mine], si[mine]] = o["theta"][n_mine]
+        if with_ref:
+            ref[units[sel]] = o["loss"][:, -1]
+    return loss, ref, th
+
+
+def _warm_rows(solver, units, g, k, vals, base, theta, free, prior_theta, inv_sigma, mu,
+               prior_isd, out, with_ref):
+    """Refit ``g`` rows of each of the ``units`` (``k``, ``vals``, ``base``: (n g,), row
+    ``r`` of unit ``j`` at ``j g + r``): parameter ``k`` fixed at ``vals``, the others
+    from ``base`` moved along the estimate's trace; plus the free reference row."""
+    from ._refit import trace_start
+
+    n, p = len(units), theta.shape[1]
+    unit = np.repeat(units, g)
+    free_r = np.array(free[unit], dtype=bool, copy=True)
+    fixed_r = np.array(prior_theta[unit], dtype=float, copy=True)
+    start = trace_start(base, np.asarray(out["jtj"], dtype=float)[unit], free_r, k, vals)
+    r = np.arange(len(unit))
+    free_r[r, k] = False
+    fixed_r[r, k] = vals
+    start = np.where(free_r, start, fixed_r)
+    _order(start, free_r, fixed_r)
+    arrs = [a.reshape(n, g, p) for a in (start, free_r, fixed_r)]
+    if with_ref:
+        ref_rows = [theta[units], free[units], prior_theta[units]]
+        arrs = [np.concatenate([a, b[:, None]], axis=1) for a, b in zip(arrs, ref_rows)]
+    sub = solver if n == len(solver.units.ids) else solver.subset(units)
+    o = sub.warm_refit(arrs[1], arrs[2], inv_sigma[units], mu[units], prior_isd[units],
+                       arrs[0])
+    return {key: np.asarray(o[key], dtype=float) for key in ("loss", "theta")}
+
+
+def _lr_scale(out, free, n_valid, n_off):
+    """The robust scale ``s^2 mean(psi')`` per unit that turns a loss difference into a
+    likelihood ratio ``2 d / scale``."""
+    p = free.sum(axis=1)
+    dof = np.maximum(n_valid - p - n_off, 1)
+    m = np.maximum(np.asarray(out["dpsi_mean"], dtype=float), 1e-3)
+    return np.maximum(np.asarray(out["psi2"], dtype=float) / dof / m, 1e-12)
 
 
 def _refit_grid(solver, free, fixed, start, ui, ki, vals, inv_sigma, mu, prior_isd,
@@ -200,23 +408,6 @@ def _refit_grid(solver, free, fixed, start, ui, ki, vals, inv_sigma, mu, prior_i
     m = np.maximum(np.asarray(out["dpsi_mean"], dtype=float), 1e-3)
     scale = np.maximum(np.asarray(out["psi2"], dtype=float) / dof / m, 1e-12)  # s^2 mean(psi')
     return o, loss, ref, scale
-
-
-def _crossing(est, v, root, z=Z95):
-    """First point outward where the signed root reaches ``z`` (linear interpolation).
-
-    Returns (bound, open): open is True when the grid ends first (the bound is then
-    the last grid value, a conservative limit of what was explored)."""
-    prev_v, prev_r = est, 0.0
-    for vj, rj in zip(v, root):
-        if not np.isfinite(rj):
-            continue
-        if rj >= z:
-            if rj - prev_r <= 1e-12:
-                return float(vj), False
-            return float(prev_v + (z - prev_r) * (vj - prev_v) / (rj - prev_r)), False
-        prev_v, prev_r = vj, max(rj, prev_r)
-    return float(prev_v), True
 
 
 def _order(start, free, fixed):

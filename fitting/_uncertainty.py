@@ -210,12 +210,11 @@ def _profiled(solver: BatchSolver, design: Design, stage: Stage, out, w, redo, p
     """Profile-likelihood intervals of the rows ``redo`` (the others from ``prev``),
     widened by the sandwich and the held values as the Wald ones are. Returns
     ``(profile, lo, hi)``."""
-    from ._profile import profile_intervals
+    from ._profile import _OUT_KEYS, profile_intervals
 
     idx = np.nonzero(redo)[0]
     sub = solver if redo.all() else solver.subset(idx)
-    o_sub = out if redo.all() else {k: np.asarray(out[k])[idx]
-                                    for k in ("loss", "psi2", "dpsi_mean")}
+    o_sub = out if redo.all() else {k: np.asarray(out[k])[idx] for k in _OUT_KEYS}
     part = profile_intervals(sub, np.asarray(out["theta"], float)[idx], w["std_gn"][idx],
                              stage.free[idx], w["shown"][idx], stage.prior[idx],
                              (1.0 / w["fit_sigma"])[idx], stage.mu[idx], stage.isd[idx], o_sub,

@@ -1,0 +1,78 @@
+"""Warm-started refits on the exact model: the compiled program of the profile's fits.
+
+A profile fit starts a hair away from an optimum the fit has already found: one parameter
+is fixed a few standard errors from its estimate and every other free one (and the
+channel offsets) is refitted. The estimate's own Gauss-Newton information already says
+where the others go to first order (:func:`trace_start`: the conditional shift
+``-H_nn^-1 H_nk d``), so a few Levenberg-Marquardt steps on the exact piecewise model
+(:func:`._solver._stage`, the fit's own step) finish the job. :func:`refit_rows` runs
+them with no ranking of starts, no smooth stages and no noise re-estimation, a fixed
+step bound, every row of a unit on that unit's data (a ``vmap`` over the unit's rows
+inside a ``vmap`` over units: the trials are not copied per row), in large calls (every
+row runs the same bound, so a large call wastes nothing on rows that stop early, and
+the whole block is one transfer to the device and back).
+"""
+
+from __future__ import annotations
+
+import functools
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from . import _solver as S
+from ._layout import N_PARAMS
+
+REFIT_STEPS = 2
+"""Levenberg-Marquardt steps of a warm-started refit (at most; a row whose Gauss-Newton
+gap is already below the fit's stopping rule stops earlier)."""
+
+ROWS_PER_CALL = 1024
+"""Refit rows per compiled call (units x rows of each unit, at least one unit)."""
+
+
+def _refit_one(raw0, data, free, fixed, opts: S.Program, steps: int):
+    """One row: ``steps`` Levenberg-Marquardt steps on the exact model from ``raw0``."""
+    raw, n, _ = S._stage(raw0, data, 0.0, free, fixed, opts, steps, exact=True)
+    theta = S.theta_from_raw(raw, free, fixed)
+    r = S._unit_residuals(theta, data, 0.0, opts, exact=True)
+    return dict(theta=theta, loss=0.5 * jnp.sum(r * r), steps=n)
+
+
+@functools.partial(jax.jit, static_argnames=("opts", "steps"))
+def refit_program(start_raw, data, free, fixed, opts: S.Program, steps: int):
+    """Refit every row of every unit: ``start_raw``, ``free``, ``fixed`` (U, G, P) (G rows
+    per unit), ``data`` a :class:`._solver.SolveData` of the U units. Returns ``theta`` (U,
+    G, P), ``loss`` (U, G) (the robust loss with the pooling prior, at ``data``'s noise
+    weights) and ``steps`` (U, G)."""
+    def unit(s, d, f, x):
+        return jax.vmap(lambda s1, f1, x1: _refit_one(s1, d, f1, x1, opts, steps))(s, f, x)
+
+    return jax.vmap(unit)(start_raw, data, free, fixed)
+
+
+def trace_start(theta, hess, free, k, value):
+    """Where the other free parameters go when parameter ``k`` (R,) moves from ``theta``
+    (R, P) to ``value`` (R,), to first order: ``theta_n - H_nn^-1 H_nk (value - theta_k)``,
+    ``hess`` (R, P, P) the Gauss-Newton information at ``theta`` and ``n`` the free
+    parameters other than ``k``. Rows whose ``H_nn`` is singular (or whose shift is not
+    finite) keep their other parameters. Returns the start (R, P), ``k`` at ``value``."""
+    r = np.arange(len(k))
+    nu = np.array(free, dtype=bool, copy=True)
+    nu[r, k] = False
+    eye = np.eye(N_PARAMS, dtype=bool)
+    h = np.asarray(hess, dtype=float)
+    # the held and the profiled parameters' rows and columns become the identity
+    a = np.where(nu[:, :, None] & nu[:, None, :], h, np.where(eye[None], 1.0, 0.0))
+    b = np.where(nu, h[r, :, k], 0.0)
+    delta = np.asarray(value, dtype=float) - theta[r, k]
+    with np.errstate(all="ignore"):
+        try:
+            shift = -np.linalg.solve(a, b[..., None])[..., 0] * delta[:, None]
+        except np.linalg.LinAlgError:
+            shift = np.zeros_like(b)
+    shift = np.where(nu & np.isfinite(shift).all(axis=1, keepdims=True), shift, 0.0)
+    start = np.array(theta, dtype=float, copy=True) + shift
+    start[r, k] = value
+    return start
