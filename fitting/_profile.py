@@ -15,11 +15,18 @@ Statistic (Huber's M-estimator; Ronchetti 1982's drop in dispersion):
 robust loss (plus the partial-pooling prior) at the fit's final noise weights and
 ``s^2`` the same residual scale as the Wald covariance, so that LR equals the Wald
 ``z^2`` wherever the loss is quadratic. Each side's bound is where the signed root
-``sign(v - theta_hat) sqrt(LR)`` crosses +-1.96, interpolated between grid points.
+``sign(v - theta_hat) sqrt(LR)`` crosses +-1.96 (or the t quantile).
 
-All profile fits of all units go through one batched solve (the unit axis carries
-unit x parameter x grid point), warm-started from the estimate with the exact
-piecewise model, so they cost a fraction of the fit itself.
+The bound is searched for, not read off a fixed grid (:class:`_Sides`): the first profile
+fit sits at the Wald bound, and the signed root there says how far off it is; the next sits
+where the secant through the points so far reaches the critical value (inside a crossing,
+where the interpolation does), for at most :data:`MAX_ROUNDS` rounds, until a root lies
+within :data:`ROOT_TOL` of the critical value or two points :data:`BRACKET_SE` standard
+errors apart bracket it. Most sides take one or two profile fits, where a grid took five.
+Each round is one batched solve of every side still open, of every unit
+(:meth:`._batch_solver.BatchSolver.warm_refit`): a few Levenberg-Marquardt steps on the
+exact model (:mod:`._refit`) from where the estimate's Gauss-Newton information moves the
+other parameters to (:func:`._refit.trace_start`), from the nearest point refitted already.
 """
 
 from __future__ import annotations
