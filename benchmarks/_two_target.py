@@ -5,7 +5,7 @@ Each cell draws subjects from the eye-range population
 (:class:`gazeshare.data_synthetic.EyeRangePopulation`) and runs the two-target design on
 them (six blocks, A = 20 ... 150 deg, alternating shifts between +-A/2); each subject is
 fitted with the eye-range model as ``gazeshare calibrate`` fits it
-(:func:`gazeshare.fitting._eye_range_fit.fit_candidate` with the calibration's design and
+(:func:`gazeshare.fitting._eye_range_fit.fit_candidates` with the calibration's design and
 starts), and every identified parameter's 95% interval is checked against the truth.
 """
 
@@ -30,30 +30,37 @@ CELLS = {
 NAMES = L.EYE_RANGE_LABELS
 
 
-def cohort_units(cell, n_subjects, seed, model="eye_range"):
-    """(trials per unit, truth vectors) of one cell's cohort."""
+def cohort_table(cell, n_subjects, seed, model="eye_range"):
+    """(checked endpoint table, its info, truth vectors by subject) of one cell's cohort."""
     design = TwoTargetDesign(trials_per_block=cell["trials"], torso=cell["torso"])
     c = sample_two_target(seed, n_subjects, design, EyeRangePopulation(model=model))
     table, info = check_table(c.endpoints, "two-target cohort", csv=False)
-    units = E.unit_trials(table, "subject", list(c.truth), info.fold_torso, info.has_root)
-    return units, [truth_vector(c.truth[s]) for s in c.truth]
+    return table, info, {s: truth_vector(t) for s, t in c.truth.items()}
 
 
 def run_cell(cell, n_subjects, seed):
-    """Per subject: identified (12,), interval hit (12,), z = (est - truth) / SE (12,)."""
+    """Per subject: identified (12,), interval hit (12,), z = (est - truth) / SE (12,), from
+    the eye-range candidate of the calibration's model selection (every unit in one
+    batched fit)."""
     t0 = time.perf_counter()
-    units, truths = cohort_units(cell, n_subjects, seed)
+    table, info, truth = cohort_table(cell, n_subjects, seed)
+    ids = list(truth)
+    units = E.unit_trials(table, "subject", ids, info.fold_torso, info.has_root)
+    fits = E.fit_candidates(_units(table, ids, info), E.designs(units))["eye_range"]
     ident, hit, z = [], [], []
-    for tr, truth in zip(units, truths):
-        free, _, fixed, _ = E.design(tr)
-        fit = E.fit_candidate(tr, free, fixed, E._EYE_RANGE_STARTS)
-        ok = E.identified(fit, tr)
-        h = L.Z95 * fit.std
-        ident.append(ok)
-        hit.append(np.abs(fit.theta - truth) <= h)
-        z.append((fit.theta - truth) / fit.std)
+    for tr, fit, s in zip(units, fits, ids):
+        ident.append(E.identified(fit, tr))
+        hit.append(np.abs(fit.theta - truth[s]) <= L.Z95 * fit.std)
+        z.append((fit.theta - truth[s]) / fit.std)
     return {"ident": np.array(ident), "hit": np.array(hit), "z": np.array(z),
             "secs": time.perf_counter() - t0, "subjects": len(units)}
+
+
+def _units(table, ids, info):
+    from gazeshare.fitting._units import build_units
+
+    units = build_units(table, "subject", fold=info.fold_torso)
+    return units.subset([units.ids.index(s) for s in ids])
 
 
 def table_rows(name, res) -> tuple:

@@ -12,7 +12,7 @@ Run: ``nice python benchmarks/bench_eye_range.py [--people 5] [--trials 40] [--t
    comparison).
 2. *False selection*: ``--null`` subjects (``--null-torso`` with the torso) drawn from the
    paper's model, each compared as calibrate compares them
-   (:func:`gazeshare.fitting._eye_range_fit.select_model`): the share that chooses the
+   (:func:`gazeshare.fitting._eye_range_fit.select_all`): the share that chooses the
    eye-range model (target at most 0.05), with its binomial standard error.
 """
 
@@ -78,9 +78,9 @@ def null_rate(n, torso, args):
     from gazeshare.fitting import check_table
 
     table, info = check_table(c.endpoints, "null cohort", csv=False)
-    units = E.unit_trials(table, "subject", list(c.truth), info.fold_torso, info.has_root)
     t0 = time.perf_counter()
-    zs = [E.select_model(tr, seed=i).z for i, tr in enumerate(units)]
+    _, _, sels = E.select_all(table, "subject", list(c.truth), info.fold_torso, info.has_root)
+    zs = [s.z for s in sels]
     rate = float(np.mean(np.array(zs) > E.SELECT_Z))
     se = np.sqrt(rate * (1 - rate) / n) if n else float("nan")
     print(f"| paper truth, {args.trials}/block, {'torso' if torso else 'eye+head'} | {n} | "

@@ -22,7 +22,6 @@ from gazeshare.model import N_CHANNELS
 from . import _compile
 from . import _solver as S
 from ._exact import exact_channels
-from ._layout import N_PARAMS
 from ._units import UnitData
 
 CHUNK_UNITS = 32
@@ -64,15 +63,20 @@ class BatchSolver:
         warm[:, 0, :] = theta
         return warm
 
-    def refit(self, rows, free, fixed, inv_sigma, mu, prior_isd, start) -> dict:
+    def refit(self, rows, free, fixed, inv_sigma, mu, prior_isd, start, keep=None) -> dict:
         """Refit rows of units (``rows`` positions, repeats allowed), each from one
         ``start`` (R, P) with its own ``free``/``fixed``, on the profile's schedule
-        (:func:`._profile.profile_opts`: one temperature, the exact polish)."""
+        (:func:`._profile.profile_opts`: one temperature, the exact polish). ``keep``
+        (R, N) bool: the trials each row is fitted on (a cross-validation's training
+        part; default all)."""
         from ._profile import CHUNK_ROWS, profile_opts
 
-        return self.subset(rows).solve(free, fixed, inv_sigma, mu, prior_isd,
-                                       np.asarray(start)[:, None, :],
-                                       opts=profile_opts(self.opts), chunk_units=CHUNK_ROWS)
+        solver = self.subset(rows)
+        if keep is not None:
+            solver = dataclasses.replace(solver, units=solver.units.masked(keep))
+        return solver.solve(free, fixed, inv_sigma, mu, prior_isd,
+                            np.asarray(start)[:, None, :],
+                            opts=profile_opts(self.opts), chunk_units=CHUNK_ROWS)
 
     def solve(self, free, prior_theta, inv_sigma, mu, prior_isd, starts_theta=None, *,
               opts=None, chunk_units=None) -> dict:
@@ -101,7 +105,7 @@ class BatchSolver:
         starts = np.pad(starts, [(0, 0), (0, k_pad - starts.shape[1]), (0, 0)], mode="edge")
         fold = np.full(u, float(units.fold))
         arrs = [units.yaw, units.pitch, units.importance, obs, w, inv_sigma, mu, prior_isd, fold,
-                free, fixed, starts]
+                units.start_array, free, fixed, starts]
         arrs = _pad_units(arrs, u_pad)
         if u_pad > u:  # padding units carry no data
             arrs[4][u:] = 0.0
@@ -119,9 +123,9 @@ class BatchSolver:
                 sl[4][n_real:] = 0.0
             sl = _compile.host_arrays(sl)
             outs.append(_compile.call("solve_units", S.solve_scheduled,
-                                      (sl[11], S.SolveData(*sl[:9]), sl[9], sl[10], sched),
+                                      (sl[12], S.SolveData(*sl[:10]), sl[10], sl[11], sched),
                                       static={"opts": S.program(opts)}, per_device=chunk))
-        outs = [S.unpack(o) for o in _compile.fetch(outs)]
+        outs = [S.unpack(o, free.shape[1]) for o in _compile.fetch(outs)]
         return {k: np.concatenate([o[k] for o in outs])[:u] for k in outs[0]}
 
 
@@ -150,7 +154,7 @@ def covariance(out, free, n_valid, n_offsets=0):
     added to ``J^T J / s^2``.
     """
     u = free.shape[0]
-    std = np.full((u, N_PARAMS), np.nan)
+    std = np.full(free.shape, np.nan)
     n_off = np.broadcast_to(np.asarray(n_offsets), (u,))
     for i in range(u):
         f = free[i]

@@ -10,9 +10,14 @@ from gazeshare.model import share_angles, stack_channels
 from ._layout import share_params
 
 
-def exact_channels(theta, yaw, pitch, importance, fold=False):
+def exact_channels(theta, yaw, pitch, importance, fold=False, starts=None):
     """The exact piecewise model (numpy, :func:`gazeshare.model.share_angles`) for
-    per-unit parameters ``theta`` (U, P) at targets (U, N): channels (U, N, 7)."""
+    per-unit parameters ``theta`` (U, P) at targets (U, N): channels (U, N, 7). ``P``
+    names the model (eq. 3-8 or the eye-range model, whose ``starts`` (U, N, 3) are the
+    eye-in-head yaw, pitch and head-on-torso yaw at onset; default rest)."""
     th = np.asarray(theta, dtype=float)[:, None, :]
-    a = share_angles(yaw, pitch, share_params(th), importance=np.asarray(importance, dtype=float))
+    st = np.zeros(np.shape(yaw) + (3,)) if starts is None else np.asarray(starts, dtype=float)
+    a = share_angles(yaw, pitch, share_params(th), importance=np.asarray(importance, dtype=float),
+                     eye_start_yaw_deg=st[..., 0], eye_start_pitch_deg=st[..., 1],
+                     head_start_yaw_deg=st[..., 2])
     return stack_channels(np, a, float(bool(fold)))

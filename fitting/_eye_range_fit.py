@@ -8,27 +8,30 @@ paper's (eq. 3-8, the eye-range model held at its paper point), compared on held
    head-in-world carries the whole shift), the eye-start gain without recorded eye
    starts, the head-start gain without recorded head starts. The paper's candidate also
    holds the eye-range parameters at the paper's point.
-2. *One fit* (:func:`fit_candidate`): scipy's bounded trust-region least squares
-   (``least_squares``, Huber loss at 2.5 sigma) on the smooth JAX model (Jacobian by
-   ``jax.jacfwd``), annealed over :data:`TEMPERATURES_DEG`, the noise sigma of each
-   channel re-estimated (1.4826 MAD) after every stage; the residuals it reports are the
-   exact numpy model's. Gauss-Newton covariance of the whitened residuals for the
-   intervals.
-3. *Held-out comparison* (:func:`select_model`): :data:`N_FOLDS`-fold cross-validation,
-   folds interleaved within each block; both candidates refitted on each training part
-   (warm-started, sigmas fixed at the eye-range fit's) and scored on the held-out trials
-   by the Huber loss of their whitened residuals. The eye-range model is selected when
-   its held-out loss is lower by more than :data:`SELECT_Z` standard errors of the paired
-   per-trial differences (one-sided 5%): on data from the paper's model it is selected
-   in at most about 5% of units (measured in ``benchmarks/bench_eye_range.py``).
+2. *One fit* (:func:`fit_candidates`): every unit's two candidates in one batched solve
+   of the share fit's solver (:class:`gazeshare.fitting._batch_solver.BatchSolver` on the
+   twelve parameters: the 16 starts of :func:`candidate_starts` ranked on the exact model,
+   the best annealed over :data:`TEMPERATURES_DEG` with the noise sigma of each channel
+   re-estimated (1.4826 MAD) after every stage, then polished on the exact model; Huber
+   loss at :data:`HUBER_K` sigma; channel offsets profiled out). Gauss-Newton (Huber
+   M-estimator) covariance of the whitened residuals for the intervals.
+3. *Held-out comparison* (:func:`heldout_residuals`, :func:`select_all`):
+   :data:`N_FOLDS`-fold cross-validation, folds interleaved within each block; both
+   candidates refitted on each training part (warm-started from their full fit, sigmas
+   fixed at the eye-range fit's; every refit of every unit batched) and scored on the
+   held-out trials by the Huber loss of their whitened residuals (each channel's offset
+   the training part's). The eye-range model is selected when its held-out loss is lower
+   by more than :data:`SELECT_Z` standard errors of the paired per-trial differences
+   (one-sided 5%): on data from the paper's model it is selected in at most about 5% of
+   units (measured in ``benchmarks/bench_eye_range.py``).
 
-Numpy, scipy and JAX; the model is :mod:`gazeshare.model`'s (one function, exact and
+Numpy and the share fit's solver; the model is :mod:`gazeshare.model`'s (one function, exact and
 smooth).
 """
 
 from __future__ import annotations
 
-import functools
+import dataclasses
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -44,7 +47,6 @@ HUBER_K = 2.5
 TEMPERATURES_DEG = (1.0, 0.25, 0.05)
 MIN_SIDE = 3  # trials on each side of a breakpoint for it to count as identified
 _SIGMA_INIT = 2.0
-_SIGMA_FLOOR = 0.05
 _N = len(L.EYE_RANGE_PARAMETERS)
 _K = {p.label: k for k, p in enumerate(L.EYE_RANGE_PARAMETERS)}
 _EXTRA = np.array([_K[p.label] for p in L.EYE_RANGE_ROWS])
@@ -191,205 +193,6 @@ def predict_exact(theta, trials: Trials) -> np.ndarray:
     return _channels(a, float(trials.fold_torso), float(trials.fold_root), np)
 
 
-# Coordinates of the solver: b1, b2 - b1, then b3, b4 and c2 as fractions of the room
-# above the breakpoint below them, so any box-bounded point is an ordered chain.
-# The weights (alpha, beta, head_gain) are fitted a little beyond [0, 1] and clipped when
-# written, as the paper's fit does: a weight near 1 is then an interior point, with an
-# estimate that is not piled on the bound and an honest standard error.
-_Z_LOW = np.array([0.5, 1.0, 0.0, 0.0, 0.5, 0.0, *L.WEIGHT.fit_range[:1] * 2]
-                  + [p.domain.fit_range[0] for p in L.EYE_RANGE_ROWS])
-_Z_HIGH = np.array([60.0, 110.0, 1.0, 1.0, 45.0, 1.0, *L.WEIGHT.fit_range[1:] * 2]
-                   + [p.domain.fit_range[1] for p in L.EYE_RANGE_ROWS])
-
-
-def theta_from_z(z, free, fixed, xp=np):
-    """Natural parameters (12,) from solver coordinates ``z`` (12,): a held parameter is
-    its ``fixed`` value, except a held b3/b4 is kept one degree above the breakpoint below
-    it (it has no effect then, and the file needs an ordered chain)."""
-    w = xp.where
-    b1 = w(free[0], z[0], fixed[0])
-    b2 = w(free[1], b1 + z[1], xp.maximum(fixed[1], b1 + 1.0))
-    b3 = w(free[2], b2 + 1.0 + (178.0 - b2) * z[2], xp.maximum(fixed[2], b2 + 1.0))
-    b4 = w(free[3], b3 + 1.0 + (179.0 - b3) * z[3], xp.maximum(fixed[3], b3 + 1.0))
-    c1 = w(free[4], z[4], fixed[4])
-    c2 = w(free[5], c1 + 1.0 + (89.0 - c1) * z[5], xp.maximum(fixed[5], c1 + 1.0))
-    rest = [w(free[k], z[k], fixed[k]) for k in range(6, _N)]
-    return xp.stack([b1, b2, b3, b4, c1, c2, *rest])
-
-
-def z_from_theta(theta) -> np.ndarray:
-    t = np.asarray(theta, float)
-    z = t.copy()
-    z[1] = t[1] - t[0]
-    z[2] = (t[2] - t[1] - 1.0) / max(178.0 - t[1], 1e-6)
-    z[3] = (t[3] - t[2] - 1.0) / max(179.0 - t[2], 1e-6)
-    z[5] = (t[5] - t[4] - 1.0) / max(89.0 - t[4], 1e-6)
-    return np.clip(z, _Z_LOW, _Z_HIGH)
-
-
-_BUCKETS = (64, 128, 256, 512, 1024, 2048, 4096)
-
-
-def _bucket(n):
-    for b in _BUCKETS:
-        if n <= b:
-            return b
-    return int(np.ceil(n / 4096) * 4096)
-
-
-@functools.lru_cache(maxsize=None)
-def _compiled():
-    """The jitted whitened residuals and their Jacobian (one compile per padded size)."""
-    import jax
-    import jax.numpy as jnp
-
-    from gazeshare.model import smooth_share_angles
-
-    def resid(z, free, fixed, data, inv_sigma, t):
-        yaw, pitch, starts, imp, obs, wt, fold_torso, fold_root = data
-        theta = theta_from_z(z, free, fixed, jnp)
-        a = smooth_share_angles(yaw, pitch, share_of(theta), importance=imp,
-                                temperature_deg=t, eye_start_yaw_deg=starts[:, 0],
-                                eye_start_pitch_deg=starts[:, 1],
-                                head_start_yaw_deg=starts[:, 2])
-        pred = _channels(a, fold_torso, fold_root, jnp)
-        return ((pred - obs) * wt * inv_sigma).reshape(-1)
-
-    def natural(theta, data, inv_sigma, t):
-        return _natural_resid(theta, data, inv_sigma, t, resid)
-
-    return jax.jit(resid), jax.jit(jax.jacfwd(resid)), jax.jit(jax.jacfwd(natural))
-
-
-def _natural_resid(theta, data, inv_sigma, t, resid):
-    """Residuals as a function of the natural parameters (for the covariance): every
-    parameter enters as itself (``free`` all false, ``fixed`` = theta)."""
-    import jax.numpy as jnp
-
-    return resid(jnp.zeros(_N), jnp.zeros(_N, bool), theta, data, inv_sigma, t)
-
-
-def _data(trials: Trials, n: int):
-    m = len(trials)
-    pad = n - m
-
-    def p(x, value=0.0):
-        x = np.asarray(x, float)
-        return np.concatenate([x, np.full((pad,) + x.shape[1:], value)])
-
-    obs = p(trials.obs, np.nan)
-    wt = np.isfinite(obs).astype(float)
-    return (p(trials.yaw), p(trials.pitch), p(trials.starts), p(trials.importance, 1.0),
-            np.nan_to_num(obs), wt, float(trials.fold_torso), float(trials.fold_root))
-
-
-def _robust_sigma(resid, old):
-    out = old.copy()
-    for c in range(resid.shape[1]):
-        r = resid[:, c]
-        r = r[np.isfinite(r)]
-        if len(r) >= 10:
-            out[c] = max(1.4826 * np.median(np.abs(r - np.median(r))), _SIGMA_FLOOR)
-    return out
-
-
-def _float64():
-    """A context in which JAX computes in float64 (scipy's solver reads its residuals and
-    Jacobian to its own tolerances; float32 would stop it early), without changing the
-    process's default (the batched solver's programs are float32 unless x64 is on)."""
-    import jax
-
-    if hasattr(jax, "enable_x64"):
-        return jax.enable_x64(True)
-    from jax.experimental import enable_x64  # older JAX
-
-    return enable_x64()
-
-
-def fit_candidate(trials: Trials, free, fixed, starts, **kw) -> CandidateFit:
-    """Fit the free parameters (``free`` (12,) bool) from the best of ``starts`` (K, 12)
-    natural points; the others are held at ``fixed``. ``sigma`` (7,) fixed noise (None:
-    estimated after every stage); ``temperatures``, ``max_nfev`` (per stage), ``pad`` (the
-    least padded size: fold fits share their unit's compile)."""
-    with _float64():
-        return _fit_candidate(trials, free, fixed, starts, **kw)
-
-
-def _fit_candidate(trials: Trials, free, fixed, starts, *, sigma=None,
-                   temperatures=TEMPERATURES_DEG, max_nfev=80, pad=0) -> CandidateFit:
-    from scipy.optimize import least_squares
-
-    resid, jac, jac_nat = _compiled()
-    free = np.asarray(free, bool)
-    fixed = np.asarray(fixed, float)
-    n = _bucket(max(len(trials), pad))
-    data = _data(trials, n)
-    est = sigma is None
-    sig = np.full(7, _SIGMA_INIT) if est else np.asarray(sigma, float)
-    idx = np.flatnonzero(free)
-
-    def solve(z0, t, nfev):
-        full = np.array(z0, float)
-
-        def f(x):
-            full[idx] = x
-            return np.asarray(resid(full, free, fixed, data, 1.0 / sig, t), dtype=float)
-
-        def j(x):
-            full[idx] = x
-            return np.asarray(jac(full, free, fixed, data, 1.0 / sig, t), dtype=float)[:, idx]
-
-        if not len(idx):
-            return full, 0.0
-        r = least_squares(f, full[idx], jac=j, bounds=(_Z_LOW[idx], _Z_HIGH[idx]),
-                          method="trf", loss="huber", f_scale=HUBER_K, max_nfev=nfev,
-                          x_scale="jac")
-        full[idx] = r.x
-        return full, float(r.cost)
-
-    zs = [z_from_theta(np.where(free, s, fixed)) for s in np.atleast_2d(starts)]
-    if len(zs) > 1:  # the best start after a short solve at the hottest temperature
-        tried = [solve(z, temperatures[0], 15) for z in zs]
-        z = min(tried, key=lambda zc: zc[1])[0]
-    else:
-        z = zs[0]
-    cost = np.nan
-    for t in temperatures:
-        z, cost = solve(z, t, max_nfev)
-        if est:
-            theta = np.asarray(theta_from_z(z, free, fixed))
-            sig = _robust_sigma(predict_exact(theta, trials) - trials.obs, sig)
-    theta = np.asarray(theta_from_z(z, free, fixed))
-    res = predict_exact(theta, trials) - trials.obs
-    std = _std(theta, free, data, sig, temperatures[-1], jac_nat, res / sig)
-    return CandidateFit(theta, free, sig, std, res, cost)
-
-
-def _std(theta, free, data, sig, t, jac_nat, whitened):
-    """Gauss-Newton standard errors of the free parameters (Huber's M-estimator scale:
-    sum psi^2 / (n - p) over the mean psi' squared)."""
-    j = np.asarray(jac_nat(theta, data, 1.0 / sig, t))[:, free]
-    r = whitened[np.isfinite(whitened)]
-    std = np.full(_N, np.nan)
-    p = int(free.sum())
-    if not p or len(r) <= p:
-        return std
-    psi = np.clip(r, -HUBER_K, HUBER_K)
-    dpsi = np.mean(np.abs(r) <= HUBER_K)
-    scale = np.sum(psi ** 2) / (len(r) - p) / max(dpsi, 1e-3) ** 2
-    # a direction the data do not constrain (an eigenvalue of J'J near 0, e.g. a breakpoint
-    # with no trial near it, a weight on its bound) has no finite variance: a parameter
-    # that loads on it gets an infinite standard error (not identified), rather than the
-    # garbage an inverse of a near-singular matrix gives every parameter
-    h = j.T @ j
-    w, v = np.linalg.eigh(h)
-    flat = w <= 1e-8 * max(float(w.max()), 1e-300)
-    var = (v[:, ~flat] ** 2) @ (1.0 / w[~flat]) * scale
-    var[(v[:, flat] ** 2).sum(axis=1) > 1e-6] = np.inf
-    std[free] = np.sqrt(var)
-    return std
-
-
 # ---------------------------------------------------------------------------
 # Which parameters the data can inform.
 
@@ -419,6 +222,10 @@ def design(trials: Trials):
             hold(lab, "no torso channel: the head is head-in-world")
         hold("b4_deg", "no torso channel: the head is head-in-world", 180.0
              if trials.fold_root else None)
+        # b3 acts on the head/torso split only: held just under b4 in the solve, it
+        # leaves b2 the whole axis (a held breakpoint bounds the free ones below it); the
+        # file gets the paper's b3 where the chain allows (:func:`_file_chain`)
+        fixed[_K["b3_deg"]] = fixed[_K["b4_deg"]] - 1.0
     eye_start = trials.starts[:, 0]
     if np.std(eye_start) < 1.0:
         hold("eye_start_gain", "no eye start recorded (or every trial starts alike)")
@@ -429,18 +236,32 @@ def design(trials: Trials):
     return free, free_paper, fixed, why
 
 
-_EYE_RANGE_STARTS = np.array([
+_HAND_STARTS = np.array([
     [10.0, 35.0, 60.0, 150.0, 10.0, 20.0, 0.95, 0.95, 0.5, 0.7, 45.0, 0.2],
     [6.0, 25.0, 50.0, 130.0, 8.0, 18.0, 0.9, 0.9, 0.2, 0.8, 60.0, 0.0],
     [15.0, 60.0, 90.0, 165.0, 12.0, 25.0, 1.0, 0.9, 0.8, 0.6, 35.0, 0.4],
 ])
 
 
-def _paper_starts():
+def candidate_starts(model: str) -> np.ndarray:
+    """(16, 12) starting points of a candidate (the batched solver ranks them on the
+    exact model and anneals the best): the paper's candidate, the share fit's own grid at
+    the paper's point; the eye-range one, three hand-picked points (a narrow, a wide and
+    a late eye-only range) then that grid with its own four parameters spread over their
+    human range (a fixed stratified design)."""
     from ._solver import DEFAULT_STARTS
 
-    pts = np.tile(L.EYE_RANGE_PAPER_POINT, (len(DEFAULT_STARTS[:6]), 1))
-    pts[:, :8] = DEFAULT_STARTS[:6]
+    pts = np.tile(L.EYE_RANGE_PAPER_POINT, (len(DEFAULT_STARTS), 1))
+    pts[:, :L.N_PARAMS] = DEFAULT_STARTS
+    if model == "paper":
+        return pts
+    m = len(pts) - len(_HAND_STARTS)
+    rng = np.random.default_rng(20261224)
+    u = (np.argsort(rng.random((m, len(_EXTRA))), axis=0) + rng.random((m, len(_EXTRA)))) / m
+    lo = np.array([p.human_range[0] for p in L.EYE_RANGE_ROWS])
+    hi = np.array([p.human_range[1] for p in L.EYE_RANGE_ROWS])
+    pts[len(_HAND_STARTS):, _EXTRA] = lo + u * (hi - lo)
+    pts[:len(_HAND_STARTS)] = _HAND_STARTS
     return pts
 
 
@@ -489,40 +310,167 @@ def _overall(res) -> float:
     return round(float(np.sqrt(np.mean(np.square(s)))), 4) if s else float("nan")
 
 
-def select_model(trials: Trials, seed: int = 0) -> Selection:
-    """Fit both candidates to the unit's trials and choose between them on held-out
-    trials (see the module doc)."""
-    free_e, free_p, fixed, why = design(trials)
-    ext = fit_candidate(trials, free_e, fixed, _EYE_RANGE_STARTS)
-    pap = fit_candidate(trials, free_p, fixed, _paper_starts())
-    sigma = ext.sigma
-    fold = _folds(trials, seed)
-    held = {"paper": np.full(trials.obs.shape, np.nan),
-            "eye_range": np.full(trials.obs.shape, np.nan)}
-    for k in range(N_FOLDS):
-        train, test = fold != k, fold == k
-        if not test.any() or train.sum() < 8:
-            continue
-        tr, te = trials.take(train), trials.take(test)
-        for name, full, free in (("paper", pap, free_p), ("eye_range", ext, free_e)):
-            f = fit_candidate(tr, free, fixed, full.theta[None], sigma=sigma,
-                              temperatures=TEMPERATURES_DEG[-1:], max_nfev=25,
-                              pad=len(trials))
-            held[name][test] = predict_exact(f.theta, te) - te.obs
+CANDIDATES = ("paper", "eye_range")
+MAX_CV_ROWS = 4096
+"""Cross-validation refits per batched solve: a large cohort is taken in blocks of units,
+so memory stays that of a fit of this many units."""
+
+
+@dataclass(frozen=True)
+class Designs:
+    """Per unit and candidate, the free parameters, and the values held (docs: module 1)."""
+
+    free: dict  # candidate -> (U, 12) bool
+    fixed: np.ndarray  # (U, 12) natural values of the held parameters
+    reasons: list  # per unit, (12,) why each held parameter is held ("" where free)
+
+
+def designs(trials) -> Designs:
+    """:func:`design` of every unit."""
+    parts = [design(tr) for tr in trials]
+    return Designs({"eye_range": np.array([p[0] for p in parts]),
+                    "paper": np.array([p[1] for p in parts])},
+                   np.array([p[2] for p in parts]), [p[3] for p in parts])
+
+
+def _candidate_opts():
+    """The candidates' solver options: the share fit's annealed robust solve (Huber at
+    :data:`HUBER_K` sigma, the noise re-estimated after every stage, channel offsets),
+    over :data:`TEMPERATURES_DEG`."""
+    from ._solver import SolverOptions
+
+    return SolverOptions(temperatures_deg=TEMPERATURES_DEG, loss="huber", loss_scale=HUBER_K)
+
+
+def _offset_residuals(units, theta, keep):
+    """Exact-model residuals (R, N, 7) of ``theta`` (R, 12), NaN where not measured, each
+    channel's offset the mean residual over the trials ``keep`` (R, N) (the offset the
+    solver projects out, estimated where the row was fitted)."""
+    from ._exact import exact_channels
+
+    pred = exact_channels(theta, units.yaw, units.pitch, units.importance, units.fold,
+                          units.start_array)
+    resid = pred - units.obs
+    fit = np.isfinite(resid) & keep[..., None]
+    n = fit.sum(axis=1)
+    offset = -np.where(fit, resid, 0.0).sum(axis=1) / np.maximum(n, 1)
+    return resid + np.where(n > 0, offset, 0.0)[:, None, :]
+
+
+def fit_candidates(units, des: Designs) -> dict:
+    """Both candidates of every unit in one batched solve (the share fit's solver on the
+    eye-range model's twelve parameters; the paper's candidate holds the four at the
+    paper's point). Returns ``{candidate: [CandidateFit, ...]}``."""
+    from ._batch_solver import BatchSolver, covariance
+
+    u, opts = len(units.ids), _candidate_opts()
+    rows = np.concatenate([np.arange(u)] * len(CANDIDATES))
+    starts = np.concatenate([np.broadcast_to(candidate_starts(m), (u, 16, _N))
+                             for m in CANDIDATES])
+    free = np.concatenate([des.free[m] for m in CANDIDATES])
+    fixed = np.concatenate([des.fixed] * len(CANDIDATES))
+    solver = BatchSolver(units.subset(rows), opts, starts)
+    zeros = np.zeros(free.shape)
+    out = solver.solve(free, fixed, np.full((len(rows), 7), 1.0 / _SIGMA_INIT), zeros, zeros)
+    valid = solver.units.valid
+    std = covariance(out, free, valid.sum(axis=(1, 2)), valid.any(axis=1).sum(axis=1))
+    resid = _offset_residuals(solver.units, out["theta"], np.ones(valid.shape[:2], bool))
+    theta = _file_chain(out["theta"], free)
+    fits = [CandidateFit(theta[r], free[r], out["sigma"][r], std[r],
+                         resid[r, :int(solver.units.n_trials[r])], float(out["loss"][r]))
+            for r in range(len(rows))]
+    return {m: fits[j * u:(j + 1) * u] for j, m in enumerate(CANDIDATES)}
+
+
+def _file_chain(theta, free) -> np.ndarray:
+    """``theta`` (R, 12) with a b3 that only made room for b2 (held, no torso: it has no
+    effect) at the paper's value, or one degree above b2 where b2 lies beyond it."""
+    b2, b3, b4 = _K["b2_deg"], _K["b3_deg"], _K["b4_deg"]
+    out = np.array(theta, dtype=float, copy=True)
+    room = ~free[:, b3] & (out[:, b3] == out[:, b4] - 1.0)
+    out[room, b3] = np.minimum(np.maximum(L.PAPER_THETA[b3], out[room, b2] + 1.0),
+                               out[room, b4] - 1.0)
+    return out
+
+
+def _fold_array(trials, n) -> np.ndarray:
+    """(U, N) each trial's fold (:func:`_folds`, seeded by the unit's position), -1 on
+    padding."""
+    out = np.full((len(trials), n), -1)
+    for i, tr in enumerate(trials):
+        out[i, :len(tr)] = _folds(tr, seed=i)
+    return out
+
+
+def heldout_residuals(units, trials, des: Designs, fits: dict) -> dict:
+    """``{candidate: (U, N, 7)}`` each trial's residual when its fold was held out: both
+    candidates refitted on each training part (warm-started from their full fit, the
+    noise weights fixed at the eye-range fit's), in batched solves."""
+    from ._batch_solver import BatchSolver
+
+    u, n = len(trials), units.yaw.shape[1]
+    folds = _fold_array(trials, n)
+    held = {m: np.full(units.obs.shape, np.nan) for m in CANDIDATES}
+    sigma = np.array([f.sigma for f in fits["eye_range"]])
+    solver = BatchSolver.of(units, _candidate_opts(), candidate_starts("eye_range"))
+    cells = [(i, k, m) for i in range(u) for k in range(N_FOLDS) for m in CANDIDATES
+             if (folds[i] == k).any() and ((folds[i] >= 0) & (folds[i] != k)).sum() >= 8]
+    for lo in range(0, len(cells), MAX_CV_ROWS):
+        block = cells[lo:lo + MAX_CV_ROWS]
+        rows = np.array([c[0] for c in block], dtype=int)
+        fold = np.array([c[1] for c in block])[:, None]
+        keep = (folds[rows] >= 0) & (folds[rows] != fold)
+        free = np.array([des.free[m][i] for i, _, m in block])
+        start = np.array([fits[m][i].theta for i, _, m in block])
+        zeros = np.zeros(free.shape)
+        out = solver.refit(rows, free, des.fixed[rows], 1.0 / sigma[rows], zeros, zeros,
+                           start, keep=keep)
+        resid = _offset_residuals(units.subset(rows), out["theta"], keep)
+        for r, (i, k, m) in enumerate(block):
+            test = folds[i] == k
+            held[m][i, test] = resid[r, test]
+    return held
+
+
+def _selection(trials: Trials, fits, held, fixed_why, i) -> Selection:
+    """Unit ``i``'s choice from its held-out residuals (the module doc's rule 3)."""
+    n_tr = len(trials)
+    held = {m: held[m][i, :n_tr] for m in CANDIDATES}
+    sigma = fits["eye_range"][i].sigma
     ok = np.isfinite(held["paper"]).any(axis=1) & np.isfinite(held["eye_range"]).any(axis=1)
-    loss = {name: np.nansum(_huber(r / sigma), axis=1)[ok] for name, r in held.items()}
+    loss = {m: np.nansum(_huber(r / sigma), axis=1)[ok] for m, r in held.items()}
     d = loss["paper"] - loss["eye_range"]
     n = int(ok.sum())
     z = float(np.mean(d) / (np.std(d, ddof=1) / np.sqrt(n))) if n > 2 and np.std(d) > 0 \
         else 0.0
     summary = {}
-    for name, r in held.items():
+    for m, r in held.items():
         chans = {_CHANNELS[c].replace("_deg", ""): round(_scale(r[ok, c]), 4)
                  for c in range(7) if np.isfinite(r[ok, c]).sum()}
-        summary[name] = {"heldout_scale_deg": _overall(r[ok]), "channels": chans,
-                         "heldout_loss": round(float(np.sum(loss[name])), 3)}
-    selected = "eye_range" if z > SELECT_Z else "paper"
-    return Selection(selected, pap, ext, summary, z, n, identified(ext, trials), why)
+        summary[m] = {"heldout_scale_deg": _overall(r[ok]), "channels": chans,
+                      "heldout_loss": round(float(np.sum(loss[m])), 3)}
+    ext = fits["eye_range"][i]
+    return Selection("eye_range" if z > SELECT_Z else "paper", fits["paper"][i], ext, summary,
+                     z, n, identified(ext, trials), fixed_why)
+
+
+def select_all(table: pd.DataFrame, by: str, ids, fold_torso: bool, has_root: bool) -> tuple:
+    """Fit both candidates to every unit of a checked endpoint table (level ``by``, units
+    ``ids``) and choose between them on held-out trials (the module doc). Returns
+    ``(units, trials, selections)``: the :class:`._units.UnitData`, the :class:`Trials`
+    and the :class:`Selection` of each unit."""
+    from ._units import build_units
+
+    units = build_units(table, by, fold=fold_torso)
+    order = [units.ids.index(str(x)) if str(x) in units.ids else units.ids.index(x)
+             for x in ids]
+    units = units.subset(order)
+    trials = unit_trials(table, by, ids, fold_torso, has_root)
+    des = designs(trials)
+    fits = fit_candidates(units, des)
+    held = heldout_residuals(units, trials, des, fits)
+    sels = [_selection(tr, fits, held, des.reasons[i], i) for i, tr in enumerate(trials)]
+    return units, trials, sels
 
 
 # ---------------------------------------------------------------------------
@@ -547,14 +495,11 @@ def select_units(result, *, share_model: str = "auto") -> tuple:
     from ._starts import has_start_columns, unit_starts
 
     info = result.info
-    trials = unit_trials(result.endpoints, result.level, result.ids, result.fold_torso,
-                         bool(info.has_root) if info is not None else False)
-    sels = []
-    for i, tr in enumerate(trials):
-        sel = select_model(tr, seed=i)
-        if share_model == "eye_range":
-            sel.selected = "eye_range"
-        sels.append(sel)
+    units, trials, sels = select_all(result.endpoints, result.level, result.ids,
+                                     result.fold_torso,
+                                     bool(info.has_root) if info is not None else False)
+    if share_model == "eye_range":
+        sels = [dataclasses.replace(s, selected="eye_range") for s in sels]
     units = result.units
     pred = np.zeros(units.obs.shape)
     for i, (tr, sel) in enumerate(zip(trials, sels)):
@@ -625,10 +570,10 @@ def eye_range_uncertainty(sel: Selection) -> dict:
 def eye_range_extra(sel: Selection) -> dict:
     """What an eye-range parameter file's provenance says of its own fit."""
     fit = sel.eye_range
-    return {"share_fit": "eye-range model, scipy least_squares (trf, Huber 2.5 sigma) on the "
-                         "smooth model annealed over " + ", ".join(
-                             f"{t:g}" for t in TEMPERATURES_DEG) + " deg; residuals of the "
-                         "exact model; Gauss-Newton intervals",
+    return {"share_fit": "eye-range model, the share fit's batched robust Levenberg-Marquardt "
+                         f"(Huber {HUBER_K:g} sigma, channel offsets) on the smooth model "
+                         "annealed over " + ", ".join(f"{t:g}" for t in TEMPERATURES_DEG)
+                         + " deg, polished on the exact model; Gauss-Newton intervals",
             "held_at_paper_point": {L.EYE_RANGE_LABELS[k]: sel.reasons[k]
                                     for k in range(_N) if not fit.free[k]},
             "not_identified": {L.EYE_RANGE_LABELS[k]: sel.reasons[k] or (

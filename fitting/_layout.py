@@ -133,11 +133,12 @@ def partner(k: int) -> int:
     raise ValueError(f"{PARAMETERS[k].label} is not a breakpoint")
 
 
-def field_positions() -> dict:
+def field_positions(params=PARAMETERS) -> dict:
     """Parameter-file field -> the positions of ``theta`` it holds (an int for a field
-    that is one number, a slice or index array for a list), in file order."""
+    that is one number, a slice or index array for a list), in file order, for the
+    parameter vector ``params`` (:data:`PARAMETERS` or :data:`EYE_RANGE_PARAMETERS`)."""
     out = {}
-    for k, p in enumerate(PARAMETERS):
+    for k, p in enumerate(params):
         out.setdefault(p.path, []).append((p.element, k))
     return {path: (ks[0][1] if ks[0][0] is None else _as_index([k for _, k in sorted(ks)]))
             for path, ks in out.items()}
@@ -148,10 +149,12 @@ FIELD_POSITIONS = field_positions()
 
 def fields_of(theta, as_float=False) -> dict:
     """``theta`` (..., P) as ``{field name: value}`` for :class:`gazeshare.model.ShareParams`
-    (a tuple of the elements for a list field). ``as_float``: Python floats (one unit)."""
+    (a tuple of the elements for a list field). ``as_float``: Python floats (one unit).
+    ``P`` names the model: the paper's eight parameters or the eye-range model's twelve."""
     conv = float if as_float else (lambda x: x)
     out = {}
-    for path, pos in FIELD_POSITIONS.items():
+    positions = FIELD_POSITIONS if theta.shape[-1] == N_PARAMS else EYE_RANGE_FIELD_POSITIONS
+    for path, pos in positions.items():
         name = path.split(".", 1)[1]
         if isinstance(pos, int):
             out[name] = conv(theta[..., pos])
@@ -161,12 +164,28 @@ def fields_of(theta, as_float=False) -> dict:
     return out
 
 
+def model_of(n_params: int) -> str:
+    """The share model of a parameter vector of ``n_params``: ``"paper"`` (eq. 3-8, the
+    eight of :data:`PARAMETERS`) or ``"eye_range"`` (:data:`EYE_RANGE_PARAMETERS`)."""
+    if n_params == N_PARAMS:
+        return "paper"
+    if n_params == len(EYE_RANGE_PARAMETERS):
+        return "eye_range"
+    raise ValueError(f"no share model has {n_params} parameters")
+
+
+def parameters_of(n_params: int) -> tuple:
+    """The layout rows of a parameter vector of ``n_params`` (see :func:`model_of`)."""
+    return PARAMETERS if model_of(n_params) == "paper" else EYE_RANGE_PARAMETERS
+
+
 def share_params(theta, as_float=False):
     """:class:`gazeshare.model.ShareParams` of ``theta`` (..., P): arrays (numpy or JAX)
-    with the batch shape, or Python floats when ``as_float`` (one unit)."""
+    with the batch shape, or Python floats when ``as_float`` (one unit); the model named by
+    ``P`` (:func:`model_of`)."""
     from gazeshare.model import ShareParams
 
-    return ShareParams(**fields_of(theta, as_float))
+    return ShareParams(**fields_of(theta, as_float), model=model_of(theta.shape[-1]))
 
 
 def paper_theta() -> np.ndarray:
@@ -221,3 +240,9 @@ EYE_RANGE_PARAMETERS = PARAMETERS + EYE_RANGE_ROWS
 EYE_RANGE_LABELS = tuple(p.label for p in EYE_RANGE_PARAMETERS)
 EYE_RANGE_PAPER_POINT = np.concatenate([PAPER_THETA, [0.0, 1.0, 180.0, 0.0]])
 """(12,) the eye-range model at the paper's point: eq. 3-8 with the paper's values."""
+EYE_RANGE_FIELD_POSITIONS = field_positions(EYE_RANGE_PARAMETERS)
+IS_BOUNDED = np.array([p.domain.kind == "bounded" for p in EYE_RANGE_PARAMETERS])
+"""Of the eye-range vector: the parameters with a fixed fitted range (its own four)."""
+BOUNDED_RANGE = np.array([p.domain.fit_range for p in EYE_RANGE_PARAMETERS if
+                          p.domain.kind == "bounded"], dtype=float)
+"""(4, 2) the fitted range of each of them, in order."""

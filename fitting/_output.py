@@ -128,7 +128,8 @@ def _provenance(result, unit, i):
                           + ["eye-range model fitted to this unit alone (no pooling)"])
         r = sel.eye_range.residuals
         rms = float(np.sqrt(np.nanmean(r[np.isfinite(r)] ** 2)))
-        solver = {"name": "scipy.optimize.least_squares (trf), gazeshare eye-range fit",
+        solver = {"name": "gazeshare batched robust Levenberg-Marquardt (optimistix), "
+                          "eye-range fit",
                   "options": {"temperatures_deg": list(TEMPERATURES_DEG), "loss": "huber",
                               "loss_scale_sigma": HUBER_K}}
     prov = make_provenance(result.inputs, counts=counts, residual_rms_deg=rms, solver=solver,

@@ -155,6 +155,7 @@ class SolveData(NamedTuple):
     prior_mean: object  # (U, P) partial pooling's prior mean (natural units)
     prior_isd: object  # (U, P) 1 / its width (0: no prior)
     fold: object  # (U,) 1 where the torso is folded into the head, else 0
+    starts: object  # (U, N, 3) the start (eye-in-head yaw, pitch, head-on-torso yaw), deg
 
 
 def _register_serialization():
@@ -269,7 +270,14 @@ def theta_from_raw(raw, free=None, fixed=None):
     if free is not None:
         w = jnp.where(free[..., _W], w, fixed[..., _W])
     _put_weights(vals, w)
-    return jnp.stack(vals, axis=-1)
+    theta = jnp.stack(vals, axis=-1)
+    if raw.shape[-1] == N_PARAMS:
+        return theta
+    lo, hi = L.BOUNDED_RANGE[:, 0], L.BOUNDED_RANGE[:, 1]
+    b = lo + (hi - lo) * jax.nn.sigmoid(raw[..., N_PARAMS:])
+    if free is not None:
+        b = jnp.where(free[..., N_PARAMS:], b, fixed[..., N_PARAMS:])
+    return jnp.concatenate([theta, b], axis=-1)
 
 
 def _put_weights(vals, w):
@@ -310,7 +318,17 @@ def feasible(theta, free, fixed):
         for k, (v, *_) in zip(idx, _domain_chain(jnp, t, free, fixed, idx, domain.limit)):
             vals[k] = v
     _put_weights(vals, jnp.clip(t[..., _W], _W_LOW + 1e-4, _W_HIGH - 1e-4))
-    return jnp.stack(vals, axis=-1)
+    out = jnp.stack(vals, axis=-1)
+    if t.shape[-1] == N_PARAMS:
+        return out
+    return jnp.concatenate([out, _clip_bounded(jnp, t[..., N_PARAMS:])], axis=-1)
+
+
+def _clip_bounded(xp, b):
+    """The eye-range model's own parameters just inside their fitted ranges."""
+    lo, hi = L.BOUNDED_RANGE[:, 0], L.BOUNDED_RANGE[:, 1]
+    eps = 1e-4 * (hi - lo)
+    return xp.clip(b, lo + eps, hi - eps)
 
 
 def raw_from_theta(theta, free=None, fixed=None):
@@ -334,6 +352,11 @@ def raw_from_theta(theta, free=None, fixed=None):
     raw[..., _W] = np.log(w) - np.log1p(-w)
     if free is not None:
         raw[..., _W] = np.where(free[..., _W], raw[..., _W], 0.0)
+    if t.shape[-1] > N_PARAMS:
+        lo, hi = L.BOUNDED_RANGE[:, 0], L.BOUNDED_RANGE[:, 1]
+        u = (_clip_bounded(np, t[..., N_PARAMS:]) - lo) / (hi - lo)
+        b = np.log(u) - np.log1p(-u)
+        raw[..., N_PARAMS:] = b if free is None else np.where(free[..., N_PARAMS:], b, 0.0)
     return raw
 
 
@@ -345,25 +368,44 @@ def share_params_from_theta(theta) -> ShareParams:
 # ---------------------------------------------------------------------------
 # Model and residuals.
 
-def predict(theta, yaw_deg, pitch_deg, importance, temperature_deg, fold_torso=0.0):
+def predict(theta, yaw_deg, pitch_deg, importance, temperature_deg, fold_torso=0.0,
+            starts=None):
     """Model channels (..., 7) in :data:`CHANNELS` order for natural ``theta`` (P,): the
-    smooth model at ``temperature_deg``.
+    smooth model at ``temperature_deg``; ``P`` names the model (:func:`._layout.model_of`).
 
     ``fold_torso`` (0 or 1, traced: no recompile) adds the torso to the head, for
-    tables without torso columns whose head is head-in-pelvis.
+    tables without torso columns whose head is head-in-pelvis. ``starts`` (..., 3): the
+    eye-range model's start (eye-in-head yaw, pitch, head-on-torso yaw; default rest).
     """
     from gazeshare.model import smooth_share_angles
 
+    e0x, e0y, h0x = _start_parts(starts)
     a = smooth_share_angles(yaw_deg, pitch_deg, share_params_from_theta(theta),
-                            importance=importance, temperature_deg=temperature_deg)
+                            importance=importance, temperature_deg=temperature_deg,
+                            eye_start_yaw_deg=e0x, eye_start_pitch_deg=e0y,
+                            head_start_yaw_deg=h0x)
     return stack_channels(jnp, a, fold_torso)
 
 
-def predict_exact(theta, yaw_deg, pitch_deg, importance, fold_torso=0.0):
+def _start_parts(starts):
+    if starts is None:
+        return 0.0, 0.0, 0.0
+    return starts[..., 0], starts[..., 1], starts[..., 2]
+
+
+def predict_exact(theta, yaw_deg, pitch_deg, importance, fold_torso=0.0, starts=None):
     """The exact piecewise model (eq. 3-8, :func:`gazeshare.model.exact_split` on
-    jax.numpy), channels (..., 7) like :func:`predict`: its temperature-0 limit, several
-    times cheaper, used to rank the grid of starts and for the reported fit."""
-    split = exact_split(jnp, yaw_deg, pitch_deg, share_params_from_theta(theta), importance)
+    jax.numpy, or the eye-range model's exact split for a twelve-parameter ``theta``),
+    channels (..., 7) like :func:`predict`: its temperature-0 limit, several times
+    cheaper, used to rank the grid of starts and for the reported fit."""
+    share = share_params_from_theta(theta)
+    if share.model == "paper":
+        split = exact_split(jnp, yaw_deg, pitch_deg, share, importance)
+    else:
+        from gazeshare.model import eye_range_exact_ops, model_split
+
+        split = model_split(jnp, eye_range_exact_ops(jnp), yaw_deg, pitch_deg, share,
+                            importance, _start_parts(starts))
     return stack_channels(jnp, split, fold_torso)
 
 
@@ -397,11 +439,12 @@ def _model(theta, data, temperature, exact):
     at ``temperature``. ``exact`` a Python bool (one model traced) or a traced bool (both
     traced, one run: a ``lax.cond``, a real branch under ``vmap`` while it is unbatched)."""
     yaw, pitch, imp, fold = data.yaw, data.pitch, data.importance, data.fold
+    starts = None if theta.shape[-1] == N_PARAMS else data.starts
     if isinstance(exact, (bool, np.bool_)):
-        return (predict_exact(theta, yaw, pitch, imp, fold) if exact
-                else predict(theta, yaw, pitch, imp, temperature, fold))
-    return jax.lax.cond(exact, lambda: predict_exact(theta, yaw, pitch, imp, fold),
-                        lambda: predict(theta, yaw, pitch, imp, temperature, fold))
+        return (predict_exact(theta, yaw, pitch, imp, fold, starts) if exact
+                else predict(theta, yaw, pitch, imp, temperature, fold, starts))
+    return jax.lax.cond(exact, lambda: predict_exact(theta, yaw, pitch, imp, fold, starts),
+                        lambda: predict(theta, yaw, pitch, imp, temperature, fold, starts))
 
 
 def _whitened(theta, data, temperature, opts: SolverOptions, exact=False):
@@ -685,10 +728,13 @@ def _solve_unit(starts_raw, data, free, fixed, sched, opts: Program):
                 sigma=1.0 / inv_sigma)
 
 
-_FLOAT_OUT = (("raw", (N_PARAMS,)), ("theta", (N_PARAMS,)), ("jtj", (N_PARAMS, N_PARAMS)),
-              ("jtj_data", (N_PARAMS, N_PARAMS)), ("prior_info", (N_PARAMS,)), ("psi2", ()),
-              ("dpsi_mean", ()), ("rss_data", ()), ("rss", ()), ("loss", ()), ("gap", ()),
-              ("sigma", (N_CHANNELS,)))
+def _float_out(p: int) -> tuple:
+    """The float outputs of a unit's solve with ``p`` parameters, and their shapes."""
+    return (("raw", (p,)), ("theta", (p,)), ("jtj", (p, p)), ("jtj_data", (p, p)),
+            ("prior_info", (p,)), ("psi2", ()), ("dpsi_mean", ()), ("rss_data", ()),
+            ("rss", ()), ("loss", ()), ("gap", ()), ("sigma", (N_CHANNELS,)))
+
+
 _INT_OUT = (("steps", False), ("start", False), ("converged", True), ("solver_ok", True))
 """The outputs of a unit's solve, as :func:`solve_scheduled` packs them: floats in one
 (U, F) array, counts and flags in one (U, I) int32 array (two transfers to the host per
@@ -708,17 +754,19 @@ def solve_scheduled(starts_raw, data, free, fixed, sched, opts: Program):
     packed as ``{"f": (U, F), "i": (U, I)}`` (:func:`unpack` reads them)."""
     out = _solve_all(starts_raw, data, free, fixed, {k: v[0] for k, v in sched.items()}, opts)
     u = starts_raw.shape[0]
-    f = jnp.concatenate([out[k].reshape(u, -1) for k, _ in _FLOAT_OUT], axis=1)
+    f = jnp.concatenate([out[k].reshape(u, -1) for k, _ in _float_out(starts_raw.shape[-1])],
+                        axis=1)
     i = jnp.stack([out[k].astype(jnp.int32) for k, _ in _INT_OUT], axis=1)
     return {"f": f, "i": i}
 
 
-def unpack(packed) -> dict:
+def unpack(packed, n_params: int = N_PARAMS) -> dict:
     """The dict of :func:`solve_units` (numpy) from :func:`solve_scheduled`'s packed outputs
-    (numpy arrays, as fetched to the host): the same values, exactly."""
+    (numpy arrays, as fetched to the host) of ``n_params`` parameters: the same values,
+    exactly."""
     f, i = np.asarray(packed["f"]), np.asarray(packed["i"])
     u, out, at = f.shape[0], {}, 0
-    for k, shape in _FLOAT_OUT:
+    for k, shape in _float_out(n_params):
         n = int(np.prod(shape, dtype=int))
         out[k] = f[:, at:at + n].reshape((u,) + shape)
         at += n

@@ -17,6 +17,7 @@ from gazeshare.model import CHANNELS, N_CHANNELS, PITCH_CHANNELS, YAW_CHANNELS, 
 
 from . import _layout as L
 from ._layout import N_PARAMS
+from ._starts import START_COLUMNS
 
 _BUCKETS = (8, 16, 32, 48, 64, 96, 128, 160, 192, 224, 256, 320, 384, 448, 512, 640, 768, 1024,
             1536, 2048, 3072, 4096)
@@ -44,6 +45,15 @@ class UnitData:
     subjects: list  # subjects in each unit
     fold: bool = False  # no torso columns: head is head + torso
     pad_units: int = 0  # pad the unit axis to at least this (compile reuse)
+    starts: np.ndarray | None = None  # (U, N, 3) START_COLUMNS at onset, 0 where unrecorded
+
+    @property
+    def start_array(self) -> np.ndarray:
+        """(U, N, 3) each trial's start (eye-in-head yaw, pitch, head-on-torso yaw), deg:
+        0 (rest) where the table records none."""
+        if self.starts is None:
+            return np.zeros(self.yaw.shape + (len(START_COLUMNS),))
+        return self.starts
 
     def subset(self, idx) -> "UnitData":
         """The units ``idx`` (positions, repeats allowed), with the same padding."""
@@ -51,7 +61,14 @@ class UnitData:
         return dataclasses.replace(self, ids=pick(self.ids), yaw=self.yaw[idx],
                                    pitch=self.pitch[idx], importance=self.importance[idx],
                                    obs=self.obs[idx], n_trials=np.asarray(self.n_trials)[idx],
-                                   group=pick(self.group), subjects=pick(self.subjects))
+                                   group=pick(self.group), subjects=pick(self.subjects),
+                                   starts=None if self.starts is None else self.starts[idx])
+
+    def masked(self, keep) -> "UnitData":
+        """These units with only the trials ``keep`` (U, N) bool measured: the others
+        count as missing (a training part of a cross-validation)."""
+        obs = np.where(np.asarray(keep, dtype=bool)[..., None], self.obs, np.nan)
+        return dataclasses.replace(self, obs=obs)
 
     @property
     def valid(self):
@@ -120,6 +137,12 @@ def build_units(endpoints: pd.DataFrame, by: str, pad_trials: int | None = None,
     pitch[keys_s, pos] = df["target_pitch_deg"].to_numpy()[order]
     imp[keys_s, pos] = df["importance_scale"].to_numpy()[order]
     obs[keys_s, pos] = df[list(CHANNELS)].to_numpy(dtype=float)[order]
+    starts = None
+    if any(c in df.columns for c in START_COLUMNS):
+        starts = np.zeros((u_count, n, len(START_COLUMNS)))
+        cols = [pd.to_numeric(df[c], errors="coerce").to_numpy(dtype=float) if c in df.columns
+                else np.zeros(len(df)) for c in START_COLUMNS]
+        starts[keys_s, pos] = np.nan_to_num(np.stack(cols, axis=-1))[order]
     subj = df["subject"].astype(str).to_numpy()
     grp = df["group"].astype(str).to_numpy()
     subjects = [list(pd.unique(subj[keys == u])) for u in range(u_count)]
@@ -131,5 +154,5 @@ def build_units(endpoints: pd.DataFrame, by: str, pad_trials: int | None = None,
         group = [""]
     return UnitData(ids=ids, yaw=yaw, pitch=pitch, importance=imp, obs=obs,
                     n_trials=counts, group=group, subjects=subjects, fold=bool(fold),
-                    pad_units=int(pad_units or 0))
+                    pad_units=int(pad_units or 0), starts=starts)
 

@@ -35,10 +35,12 @@ from ._share import (
     exact_split as exact_split,
     ShareRatios as ShareRatios,
     importance_scale as importance_scale,
+    model_split as model_split,
     root_yaw_deg as root_yaw_deg,
     share_angles as share_angles,
     share_ratios as share_ratios,
 )
+from ._eye_range import exact_ops as eye_range_exact_ops
 from ._transition_np import (
     SegmentState as SegmentState,
     Trajectory as Trajectory,
