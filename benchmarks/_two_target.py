@@ -50,7 +50,7 @@ def run_cell(cell, n_subjects, seed):
     ident, hit, z = [], [], []
     for tr, fit, s in zip(units, fits, ids):
         ident.append(E.identified(fit, tr))
-        hit.append(np.abs(fit.theta - truth[s]) <= L.Z95 * fit.std)
+        hit.append((fit.lo <= truth[s]) & (truth[s] <= fit.hi))
         z.append((fit.theta - truth[s]) / fit.std)
     return {"ident": np.array(ident), "hit": np.array(hit), "z": np.array(z),
             "secs": time.perf_counter() - t0, "subjects": len(units)}

@@ -86,7 +86,10 @@ class Trials:
 @dataclass
 class CandidateFit:
     """A fitted candidate: natural parameters (12,), which were free, the noise, the
-    Gauss-Newton standard errors (NaN where held) and the exact model's residuals."""
+    Gauss-Newton standard errors (NaN where held), the exact model's residuals and, for
+    the eye-range candidate, the profile-likelihood 95% interval of each free parameter
+    (``lo``/``hi``, NaN where not profiled; ``open``: the statistic never reached the 95%
+    point on that side within the grid, so the data do not bound it there)."""
 
     theta: np.ndarray
     free: np.ndarray
@@ -94,6 +97,9 @@ class CandidateFit:
     std: np.ndarray
     residuals: np.ndarray  # (N, 7), NaN where not measured
     cost: float
+    lo: np.ndarray | None = None  # (12,)
+    hi: np.ndarray | None = None
+    open: np.ndarray | None = None  # (12,) bool: either side open
 
 
 @dataclass
@@ -266,10 +272,14 @@ def candidate_starts(model: str) -> np.ndarray:
 
 
 def identified(fit: CandidateFit, trials: Trials) -> np.ndarray:
-    """(12,) bool: free, a finite standard error below the layout's limit, trials on both
-    sides of a breakpoint, and an eye motor range the eye reached."""
+    """(12,) bool: free, a finite standard error below the layout's limit, a profile
+    interval closed on both sides and no wider than the limit's Wald interval, trials on
+    both sides of a breakpoint, and an eye motor range the eye reached."""
     limit = np.array([p.unidentified_std for p in L.EYE_RANGE_PARAMETERS])
     ok = fit.free & np.isfinite(fit.std) & (fit.std < limit)
+    if fit.lo is not None:
+        with np.errstate(invalid="ignore"):
+            ok &= ~fit.open & ((fit.hi - fit.lo) < 2 * L.Z95 * limit)
     ax, ay = np.abs(trials.yaw), np.abs(trials.pitch)
     for k in range(6):
         a = ax if k < 4 else ay
@@ -376,10 +386,39 @@ def fit_candidates(units, des: Designs) -> dict:
     std = covariance(out, free, valid.sum(axis=(1, 2)), valid.any(axis=1).sum(axis=1))
     resid = _offset_residuals(solver.units, out["theta"], np.ones(valid.shape[:2], bool))
     theta = _file_chain(out["theta"], free)
+    er = slice(u, 2 * u)  # the eye-range candidate's rows
+    prof = _profile(units, opts, starts[er], {k: v[er] for k, v in out.items()}, std[er],
+                    free[er], fixed[er], valid[er])
     fits = [CandidateFit(theta[r], free[r], out["sigma"][r], std[r],
-                         resid[r, :int(solver.units.n_trials[r])], float(out["loss"][r]))
+                         resid[r, :int(solver.units.n_trials[r])], float(out["loss"][r]),
+                         *((prof.lo[r - u], prof.hi[r - u], prof.lo_open[r - u] |
+                            prof.hi_open[r - u]) if r >= u else ()))
             for r in range(len(rows))]
     return {m: fits[j * u:(j + 1) * u] for j, m in enumerate(CANDIDATES)}
+
+
+def _profile(units, opts, starts, out, std, free, fixed, valid):
+    """Profile-likelihood intervals of the eye-range candidate's free parameters, as the
+    share fit computes its own (:mod:`._uncertainty`): each parameter fixed on a grid around
+    the estimate, the others refitted (:func:`._profile.profile_intervals`), each side
+    widened by the sandwich where a channel's noise is known only from the unit's own
+    residuals, with the t quantile of those noise estimates' degrees of freedom. The model
+    is far from quadratic where its parameters trade off (alpha, the head gain and b1 when
+    few shifts fall below the eye-only range), and Wald intervals there undercover."""
+    from ._batch_solver import BatchSolver
+    from ._profile import profile_intervals, sandwich_ratio
+    from ._uncertainty import critical_value
+
+    zeros = np.zeros(free.shape)
+    theta, inv_sigma = out["theta"], 1.0 / out["sigma"]
+    inflate, var_dof = sandwich_ratio(units, theta, free, inv_sigma, zeros, opts)
+    inflate = np.where(np.isfinite(inflate), np.maximum(inflate, 1.0), 1.0)
+    prof = profile_intervals(BatchSolver(units, opts, starts), theta, std, free, free, fixed,
+                             inv_sigma, zeros, zeros, out, valid.sum(axis=(1, 2)),
+                             valid.any(axis=1).sum(axis=1), critical_value(var_dof))
+    lo = theta - np.sqrt(inflate) * (theta - prof.lo)
+    hi = theta + np.sqrt(inflate) * (prof.hi - theta)
+    return dataclasses.replace(prof, lo=lo, hi=hi)
 
 
 def _file_chain(theta, free) -> np.ndarray:
@@ -531,18 +570,23 @@ def eye_range_share(sel: Selection):
     return share_of([float(x) for x in reported(sel.eye_range.theta)])
 
 
-def eye_range_interval(sel: Selection, k: int) -> tuple:
-    """The 95% interval of parameter ``k`` of an identified eye-range fit, ``theta +- 1.96
-    std`` inside the parameter's reported range: what the file and the report both give."""
+def interval(fit: CandidateFit, k: int) -> tuple:
+    """The 95% interval of parameter ``k`` of an eye-range fit: its profile-likelihood
+    interval, inside the parameter's reported range."""
     a, b = L.EYE_RANGE_PARAMETERS[k].domain.report_range
-    theta, h = float(sel.eye_range.theta[k]), L.Z95 * float(sel.eye_range.std[k])
-    return float(np.clip(theta - h, a, b)), float(np.clip(theta + h, a, b))
+    return float(np.clip(fit.lo[k], a, b)), float(np.clip(fit.hi[k], a, b))
+
+
+def eye_range_interval(sel: Selection, k: int) -> tuple:
+    """The 95% interval of parameter ``k`` of an identified eye-range fit (:func:`interval`):
+    what the file and the report both give."""
+    return interval(sel.eye_range, k)
 
 
 def eye_range_uncertainty(sel: Selection) -> dict:
     """The ``uncertainty`` entries of an eye-range parameter file: Gauss-Newton standard
-    errors, 95% intervals ``theta +- 1.96 std`` inside the reported ranges, identified
-    flags (a parameter the data cannot identify has no interval)."""
+    errors, profile-likelihood 95% intervals inside the reported ranges, identified flags
+    (a parameter the data cannot identify has no interval)."""
     fit, ident = sel.eye_range, sel.identified
     out = {}
     for path in dict.fromkeys(p.path for p in L.EYE_RANGE_PARAMETERS):
@@ -573,7 +617,7 @@ def eye_range_extra(sel: Selection) -> dict:
     return {"share_fit": "eye-range model, the share fit's batched robust Levenberg-Marquardt "
                          f"(Huber {HUBER_K:g} sigma, channel offsets) on the smooth model "
                          "annealed over " + ", ".join(f"{t:g}" for t in TEMPERATURES_DEG)
-                         + " deg, polished on the exact model; Gauss-Newton intervals",
+                         + " deg, polished on the exact model; profile-likelihood intervals",
             "held_at_paper_point": {L.EYE_RANGE_LABELS[k]: sel.reasons[k]
                                     for k in range(_N) if not fit.free[k]},
             "not_identified": {L.EYE_RANGE_LABELS[k]: sel.reasons[k] or (

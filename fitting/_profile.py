@@ -36,9 +36,10 @@ GRID_SE = np.array([0.8, 1.6, 2.4, 3.5, 6.0])
 """Grid of the profile, in Wald standard errors on each side of the estimate."""
 _DOMAIN = np.array([[S._B_MIN, p.domain.limit - 1.0] if p.domain.kind == "chain"
                     else [p.domain.fit_range[0] + 1e-3, p.domain.fit_range[1] - 1e-3]
-                    for p in L.PARAMETERS])
+                    for p in L.EYE_RANGE_PARAMETERS])
 """(P, 2) where a profile or posterior grid point may lie: a breakpoint 1 deg inside its
-axis, a weight just inside its fitted range."""
+axis, a weight (or the eye-range model's own parameters) just inside its fitted range.
+The paper's vector is the first eight rows."""
 
 
 @dataclasses.dataclass
@@ -257,7 +258,8 @@ def sandwich_ratio(units, theta, free, inv_sigma, prior_info, opts, fit_offsets=
     w = valid.astype(float)
 
     def whitened(t):
-        pred = exact_channels(t, units.yaw, units.pitch, units.importance, units.fold)
+        pred = exact_channels(t, units.yaw, units.pitch, units.importance, units.fold,
+                              units.start_array)
         r = np.where(valid, pred - obs, 0.0)
         if fit_offsets:
             n = np.maximum(w.sum(axis=1, keepdims=True), 1.0)
@@ -265,15 +267,16 @@ def sandwich_ratio(units, theta, free, inv_sigma, prior_info, opts, fit_offsets=
         return r * inv_sigma[:, None, :] * w
 
     r0 = whitened(th)
-    jac = np.zeros(r0.shape + (N_PARAMS,))
-    for k in range(N_PARAMS):
-        h = 1e-4 if L.IS_BREAKPOINT[k] else 1e-5
+    n_par = th.shape[1]
+    jac = np.zeros(r0.shape + (n_par,))
+    for k, par in enumerate(L.parameters_of(n_par)):
+        h = 1e-4 if par.domain.kind == "chain" else 1e-5
         tp, tm = th.copy(), th.copy()
         tp[:, k] += h
         tm[:, k] -= h
         jac[..., k] = (whitened(tp) - whitened(tm)) / (2 * h)
-    ratio = np.full((u, N_PARAMS), np.nan)
-    dofs = np.full((u, N_PARAMS), np.nan)
+    ratio = np.full((u, n_par), np.nan)
+    dofs = np.full((u, n_par), np.nan)
     n_ch = r0.shape[-1]
     k_h = opts.loss_scale
     for i in range(u):
@@ -282,7 +285,7 @@ def sandwich_ratio(units, theta, free, inv_sigma, prior_info, opts, fit_offsets=
             continue
         m = valid[i].reshape(-1)
         r = r0[i].reshape(-1)[m]
-        j = jac[i].reshape(-1, N_PARAMS)[m][:, f]
+        j = jac[i].reshape(-1, n_par)[m][:, f]
         if opts.loss == "huber":
             psi = np.clip(r, -k_h, k_h)
             dpsi = (np.abs(r) <= k_h).astype(float)
