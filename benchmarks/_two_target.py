@@ -46,7 +46,8 @@ def run_cell(cell, n_subjects, seed):
     table, info, truth = cohort_table(cell, n_subjects, seed)
     ids = list(truth)
     units = E.unit_trials(table, "subject", ids, info.fold_torso, info.has_root)
-    fits = E.fit_candidates(_units(table, ids, info), E.designs(units))["eye_range"]
+    des, ud = E.designs(units), _units(table, ids, info)
+    fits = E.with_profiles(ud, des, E.fit_candidates(ud, des)["eye_range"], range(len(ids)))
     ident, hit, z = [], [], []
     for tr, fit, s in zip(units, fits, ids):
         ident.append(E.identified(fit, tr))

@@ -283,7 +283,8 @@ def main():
         import _two_target as tt
 
         print("\n## Two-target design, eye-range model: coverage of the 95% intervals "
-              "(Gauss-Newton; identified parameters; target 0.92-0.98)")
+              "(profile likelihood, as calibrate writes them; identified parameters; "
+              "target 0.92-0.98)")
         print("| cell | " + " | ".join(tt.NAMES) + " | subjects | s |")
         print("|---|" + "---|" * (len(tt.NAMES) + 2))
         bias_rows = []

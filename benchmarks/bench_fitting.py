@@ -21,7 +21,13 @@ measured in this one run on the same data and printed as tables:
 4. timing: latencies from recordings;
 5. devices: 10,000 subjects x 200 trials on 1 and 2 JAX devices (host devices in
    subprocesses; ``--devices-only`` runs just this section), with the speed-up and
-   whether the fits are identical.
+   whether the fits are identical;
+6. end to end (``--end-to-end N``; ``--end-to-end-only`` runs just this section): N
+   subjects x 200 trials written to one CSV, ``gazeshare calibrate`` on it (defaults:
+   profile intervals, the model selection, report; ``--no-figures``) as whole processes,
+   a first run at this unit count and a repeat, beside the plain scipy script
+   (``benchmarks/scipy_share_fit.py``: pandas + ``least_squares`` per subject) and the
+   scipy loop of section 3 on the same CSV.
 
 Targets (issue 4): breakpoints <= 0.5 deg, alpha/beta <= 0.02, coverage
 90-98%, one subject <= 50 ms, 1,000 x 200 <= 5 s, compile <= 20 s, scipy
@@ -56,6 +62,9 @@ def _args():
     p.add_argument("--pairs", type=int, default=2, metavar="P",
                    help="alternating (loop, optimistix) timed pairs after the first calls "
                         "(default 2)")
+    p.add_argument("--end-to-end", type=int, default=0, metavar="N",
+                   help="section 6 with N subjects x 200 trials (default 0: skipped)")
+    p.add_argument("--end-to-end-only", action="store_true", help="only section 6")
     p.add_argument("--scale-child", type=int, default=0, metavar="N", help=argparse.SUPPRESS)
     p.add_argument("--scale-subjects", type=int, default=10000, metavar="S",
                    help="subjects of section 5 (default 10000)")
@@ -310,7 +319,56 @@ def speed_only():
           f"{', '.join(f'{x:.2f}' for x in os.getloadavg())}")
 
 
+def _wall(cmd):
+    import subprocess
+
+    t = time.perf_counter()
+    subprocess.run(cmd, check=True, capture_output=True)
+    return time.perf_counter() - t
+
+
+def end_to_end(n):
+    """6. ``gazeshare calibrate`` on an N x 200 CSV against the scipy baselines."""
+    import shutil
+    import tempfile
+
+    here = os.path.dirname(os.path.abspath(__file__))
+    tmp = tempfile.mkdtemp(prefix="gazeshare-e2e-")
+    try:
+        c, clean, _ = cohort_table(11, n, 200)
+        csv = os.path.join(tmp, "cohort.csv")
+        c.endpoints.to_csv(csv, index=False)
+        cli = [sys.executable, "-m", "gazeshare.cli.main"]
+        cal = lambda o: cli + ["calibrate", csv, "-o", os.path.join(tmp, o),  # noqa: E731
+                               "--no-figures", "--quiet", "--force"]
+        script = [sys.executable, os.path.join(here, "scipy_share_fit.py"), csv,
+                  os.path.join(tmp, "scipy.csv")]
+        t_first = _wall(cal("first"))
+        t_script = _wall(script)
+        t_repeat = _wall(cal("repeat"))
+        sigma = np.full(len(CHANNELS), 1.5)
+        t0 = time.perf_counter()
+        for _, df in clean.groupby("subject", sort=False):
+            scipy_fit(df, sigma)
+        t_loop = time.perf_counter() - t0
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
+    print(f"\n## 6. End to end, {n} subjects x 200 trials from one CSV (load "
+          f"{os.getloadavg()[0]:.1f})")
+    print("| case | wall s | ratio |")
+    print("|---|---|---|")
+    print(f"| calibrate, first run at this unit count | {t_first:.2f} | "
+          f"{t_first / t_repeat:.2f}x the repeat (target <= 1.3) |")
+    print(f"| calibrate, repeat | {t_repeat:.2f} | |")
+    print(f"| plain scipy script (scipy_share_fit.py, whole process) | {t_script:.2f} | "
+          f"{t_script / t_repeat:.2f}x calibrate's time |")
+    print(f"| scipy loop of section 3 (in process, gazeshare.model's exact model) | "
+          f"{t_loop:.2f} | {t_loop / t_repeat:.2f}x calibrate's time (target >= 10) |")
+
+
 def main():
+    if ARGS.end_to_end_only:
+        return end_to_end(ARGS.end_to_end or 1000)
     if ARGS.scale_child:
         return scale_child(ARGS.scale_subjects)
     if ARGS.devices_only:
@@ -475,6 +533,9 @@ def main():
         print(f"| {s} | " + " | ".join(f"{x:+.1f}" for x in e) + " |")
     print(f"| **max abs latency error** | | {np.nanmax(lat):.1f} ms (target <= 10) | | |")
 
+    # 6. end to end ---------------------------------------------------------------
+    if ARGS.end_to_end:
+        end_to_end(ARGS.end_to_end)
     # 5. devices ------------------------------------------------------------------
     if ARGS.no_devices:
         return None

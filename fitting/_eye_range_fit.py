@@ -96,7 +96,9 @@ class CandidateFit:
     sigma: np.ndarray  # (7,)
     std: np.ndarray
     residuals: np.ndarray  # (N, 7), NaN where not measured
-    cost: float
+    cost: float  # the solve's robust loss at its noise weights
+    psi2: float  # sum psi^2 and mean psi' of its whitened residuals (the robust scale)
+    dpsi_mean: float
     lo: np.ndarray | None = None  # (12,)
     hi: np.ndarray | None = None
     open: np.ndarray | None = None  # (12,) bool: either side open
@@ -386,39 +388,53 @@ def fit_candidates(units, des: Designs) -> dict:
     std = covariance(out, free, valid.sum(axis=(1, 2)), valid.any(axis=1).sum(axis=1))
     resid = _offset_residuals(solver.units, out["theta"], np.ones(valid.shape[:2], bool))
     theta = _file_chain(out["theta"], free)
-    er = slice(u, 2 * u)  # the eye-range candidate's rows
-    prof = _profile(units, opts, starts[er], {k: v[er] for k, v in out.items()}, std[er],
-                    free[er], fixed[er], valid[er])
     fits = [CandidateFit(theta[r], free[r], out["sigma"][r], std[r],
                          resid[r, :int(solver.units.n_trials[r])], float(out["loss"][r]),
-                         *((prof.lo[r - u], prof.hi[r - u], prof.lo_open[r - u] |
-                            prof.hi_open[r - u]) if r >= u else ()))
+                         float(out["psi2"][r]), float(out["dpsi_mean"][r]))
             for r in range(len(rows))]
     return {m: fits[j * u:(j + 1) * u] for j, m in enumerate(CANDIDATES)}
 
 
-def _profile(units, opts, starts, out, std, free, fixed, valid):
-    """Profile-likelihood intervals of the eye-range candidate's free parameters, as the
-    share fit computes its own (:mod:`._uncertainty`): each parameter fixed on a grid around
-    the estimate, the others refitted (:func:`._profile.profile_intervals`), each side
-    widened by the sandwich where a channel's noise is known only from the unit's own
-    residuals, with the t quantile of those noise estimates' degrees of freedom. The model
-    is far from quadratic where its parameters trade off (alpha, the head gain and b1 when
-    few shifts fall below the eye-only range), and Wald intervals there undercover."""
+def with_profiles(units, des: Designs, fits, which) -> list:
+    """The eye-range fits ``fits`` (one per unit) with profile-likelihood intervals for the
+    units ``which`` (positions), as the share fit computes its own (:mod:`._uncertainty`):
+    each free parameter fixed on a grid around the estimate, the others refitted (one
+    batched solve, :func:`._profile.profile_intervals`), each side widened by the sandwich
+    where a channel's noise is known only from the unit's own residuals, with the t quantile
+    of those noise estimates' degrees of freedom. The model is far from quadratic where its
+    parameters trade off (alpha, the head gain and b1 when few shifts fall below the
+    eye-only range), and Wald intervals there undercover."""
     from ._batch_solver import BatchSolver
     from ._profile import profile_intervals, sandwich_ratio
     from ._uncertainty import critical_value
 
+    which = np.asarray(which, dtype=int)
+    out = list(fits)
+    if not len(which):
+        return out
+    sub, opts = units.subset(which), _candidate_opts()
+    pick = [fits[i] for i in which]
+    theta = np.array([f.theta for f in pick])
+    free = np.array([f.free for f in pick])
+    inv_sigma = 1.0 / np.array([f.sigma for f in pick])
+    solved = {"theta": theta, "loss": np.array([f.cost for f in pick]),
+              "psi2": np.array([f.psi2 for f in pick]),
+              "dpsi_mean": np.array([f.dpsi_mean for f in pick])}
     zeros = np.zeros(free.shape)
-    theta, inv_sigma = out["theta"], 1.0 / out["sigma"]
-    inflate, var_dof = sandwich_ratio(units, theta, free, inv_sigma, zeros, opts)
+    inflate, var_dof = sandwich_ratio(sub, theta, free, inv_sigma, zeros, opts)
     inflate = np.where(np.isfinite(inflate), np.maximum(inflate, 1.0), 1.0)
-    prof = profile_intervals(BatchSolver(units, opts, starts), theta, std, free, free, fixed,
-                             inv_sigma, zeros, zeros, out, valid.sum(axis=(1, 2)),
+    valid = sub.valid
+    starts = np.broadcast_to(candidate_starts("eye_range"), (len(which), 16, _N))
+    prof = profile_intervals(BatchSolver(sub, opts, starts), theta,
+                             np.array([f.std for f in pick]), free, free, des.fixed[which],
+                             inv_sigma, zeros, zeros, solved, valid.sum(axis=(1, 2)),
                              valid.any(axis=1).sum(axis=1), critical_value(var_dof))
     lo = theta - np.sqrt(inflate) * (theta - prof.lo)
     hi = theta + np.sqrt(inflate) * (prof.hi - theta)
-    return dataclasses.replace(prof, lo=lo, hi=hi)
+    for j, i in enumerate(which):
+        out[i] = dataclasses.replace(fits[i], lo=lo[j], hi=hi[j],
+                                     open=prof.lo_open[j] | prof.hi_open[j])
+    return out
 
 
 def _file_chain(theta, free) -> np.ndarray:
@@ -471,9 +487,9 @@ def heldout_residuals(units, trials, des: Designs, fits: dict) -> dict:
     return held
 
 
-def _selection(trials: Trials, fits, held, fixed_why, i) -> Selection:
-    """Unit ``i``'s choice from its held-out residuals (the module doc's rule 3)."""
-    n_tr = len(trials)
+def _heldout_z(held, fits, i, n_tr):
+    """Unit ``i``'s held-out Huber losses of both candidates on the trials both predict,
+    and the z of their paired per-trial differences (positive: eye-range better)."""
     held = {m: held[m][i, :n_tr] for m in CANDIDATES}
     sigma = fits["eye_range"][i].sigma
     ok = np.isfinite(held["paper"]).any(axis=1) & np.isfinite(held["eye_range"]).any(axis=1)
@@ -482,6 +498,13 @@ def _selection(trials: Trials, fits, held, fixed_why, i) -> Selection:
     n = int(ok.sum())
     z = float(np.mean(d) / (np.std(d, ddof=1) / np.sqrt(n))) if n > 2 and np.std(d) > 0 \
         else 0.0
+    return held, ok, loss, z
+
+
+def _selection(trials: Trials, fits, held, fixed_why, i, force=False) -> Selection:
+    """Unit ``i``'s choice from its held-out residuals (the module doc's rule 3);
+    ``force``: the eye-range model whatever they say (the comparison still recorded)."""
+    held, ok, loss, z = _heldout_z(held, fits, i, len(trials))
     summary = {}
     for m, r in held.items():
         chans = {_CHANNELS[c].replace("_deg", ""): round(_scale(r[ok, c]), 4)
@@ -489,15 +512,17 @@ def _selection(trials: Trials, fits, held, fixed_why, i) -> Selection:
         summary[m] = {"heldout_scale_deg": _overall(r[ok]), "channels": chans,
                       "heldout_loss": round(float(np.sum(loss[m])), 3)}
     ext = fits["eye_range"][i]
-    return Selection("eye_range" if z > SELECT_Z else "paper", fits["paper"][i], ext, summary,
-                     z, n, identified(ext, trials), fixed_why)
+    return Selection("eye_range" if force or z > SELECT_Z else "paper", fits["paper"][i], ext,
+                     summary, z, int(ok.sum()), identified(ext, trials), fixed_why)
 
 
-def select_all(table: pd.DataFrame, by: str, ids, fold_torso: bool, has_root: bool) -> tuple:
+def select_all(table: pd.DataFrame, by: str, ids, fold_torso: bool, has_root: bool,
+               force: bool = False) -> tuple:
     """Fit both candidates to every unit of a checked endpoint table (level ``by``, units
-    ``ids``) and choose between them on held-out trials (the module doc). Returns
-    ``(units, trials, selections)``: the :class:`._units.UnitData`, the :class:`Trials`
-    and the :class:`Selection` of each unit."""
+    ``ids``) and choose between them on held-out trials (the module doc); the units whose
+    file will hold the eye-range model (all with ``force``) get its profile-likelihood
+    intervals. Returns ``(units, trials, selections)``: the :class:`._units.UnitData`, the
+    :class:`Trials` and the :class:`Selection` of each unit."""
     from ._units import build_units
 
     units = build_units(table, by, fold=fold_torso)
@@ -508,7 +533,11 @@ def select_all(table: pd.DataFrame, by: str, ids, fold_torso: bool, has_root: bo
     des = designs(trials)
     fits = fit_candidates(units, des)
     held = heldout_residuals(units, trials, des, fits)
-    sels = [_selection(tr, fits, held, des.reasons[i], i) for i, tr in enumerate(trials)]
+    chosen = [i for i, tr in enumerate(trials)
+              if force or _heldout_z(held, fits, i, len(tr))[3] > SELECT_Z]
+    fits = dict(fits, eye_range=with_profiles(units, des, fits["eye_range"], chosen))
+    sels = [_selection(tr, fits, held, des.reasons[i], i, force)
+            for i, tr in enumerate(trials)]
     return units, trials, sels
 
 
@@ -536,9 +565,8 @@ def select_units(result, *, share_model: str = "auto") -> tuple:
     info = result.info
     units, trials, sels = select_all(result.endpoints, result.level, result.ids,
                                      result.fold_torso,
-                                     bool(info.has_root) if info is not None else False)
-    if share_model == "eye_range":
-        sels = [dataclasses.replace(s, selected="eye_range") for s in sels]
+                                     bool(info.has_root) if info is not None else False,
+                                     force=share_model == "eye_range")
     units = result.units
     pred = np.zeros(units.obs.shape)
     for i, (tr, sel) in enumerate(zip(trials, sels)):

@@ -49,19 +49,21 @@ def report_lines(result, figures=()) -> list:
                    f"{_fmt(s.heldout['eye_range']['heldout_scale_deg'])} | "
                    f"{g.get('verdict', '-')} |")
     labels = L.EYE_RANGE_LABELS
-    out += ["", "Eye-range estimates (95% Gauss-Newton intervals; `-`: held or not "
-            "identified by the unit's data):", "",
+    out += ["", "Eye-range estimates, with 95% profile-likelihood intervals where the unit's "
+            "file holds the eye-range model (the other units' eye-range fits are shown "
+            "without: their files hold the paper's model); `(not identified)`: held, or not "
+            "identified by the unit's data:", "",
             "| unit | " + " | ".join(labels) + " |", "|---|" + "---|" * len(labels)]
     for u, s in zip(result.ids, sels):
         f = s.eye_range
         cells = []
         for k in range(len(labels)):
             v = _fmt(float(f.theta[k]))
-            if s.identified[k]:
+            if not s.identified[k]:
+                v += " (not identified)"
+            elif f.lo is not None:
                 lo, hi = eye_range_interval(s, k)
                 v += f" [{_fmt(lo)}, {_fmt(hi)}]"
-            else:
-                v += " (not identified)"
             cells.append(v)
         out.append(f"| {u} | " + " | ".join(cells) + " |")
     if FIGURE in figures:
