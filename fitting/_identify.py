@@ -55,21 +55,43 @@ def _informed(units: UnitData, fold_torso: bool):
                                                           "head or torso not measured")}
 
 
+MIN_SHIFT_DEG = 1.0
+"""A trial shifts on an axis when its target angle there is at least this large."""
+
+
+def _axis_shifts(units: UnitData) -> dict:
+    """Per axis, (U,) the measured trials that shift on it: its breakpoints need
+    :data:`MIN_TRIALS_SIDE` of them on each side, so with fewer than twice that they are
+    held before any solve (a yaw-only protocol's pitch breakpoints)."""
+    out = {}
+    for name in ("yaw", "pitch"):
+        a, ok = units.axis(name)
+        out[name] = ((a >= MIN_SHIFT_DEG) & ok).sum(axis=1)
+    return out
+
+
 def design_free(units: UnitData, fold_torso: bool, reasons=None) -> np.ndarray:
     """(U, P) bool: which parameters the measured channels of each unit can inform.
 
-    Only the channels are judged here (whether the data can inform a parameter at
-    all); whether this unit's trials constrain it is judged after the fit
+    Only the design is judged here (whether the data can inform a parameter at all: its
+    channels measured, and for a breakpoint trials that shift on its axis); whether this
+    unit's trials constrain it is judged after the fit
     (:func:`judge_identified`). ``reasons``: an optional (U, P) object array that
     receives the reason of every parameter that is not free.
     """
     informed = _informed(units, fold_torso)
     free = np.zeros((len(units.ids), N_PARAMS), dtype=bool)
     why = np.full(free.shape, "", dtype=object)
+    shifts = _axis_shifts(units)
     for k, p in enumerate(PARAMETERS):
         ok, reason = informed[p.label]
         free[:, k] = ok
         why[~ok, k] = reason
+        if L.IS_BREAKPOINT[k]:
+            few = ok & (shifts[L.AXIS[k]] < 2 * MIN_TRIALS_SIDE)
+            free[few, k] = False
+            why[few, k] = (f"fewer than {2 * MIN_TRIALS_SIDE} measured trials shift in "
+                           f"{L.AXIS[k]} (|{L.AXIS[k]}| >= {MIN_SHIFT_DEG:g} deg)")
     if reasons is not None:
         reasons[...] = np.where(free, reasons, why)
     return free

@@ -587,3 +587,24 @@ def test_a_held_breakpoint_takes_the_side_its_data_allow(tmp_path):
     assert pf["share"]["yaw_breakpoints_deg"][0] == pytest.approx(r.theta[0, 0])
     held = pf["provenance"]["extra"]["held_parameter_sd"]["b1_deg"]
     assert held["held_at"] == "posterior mean" and held["from"] in ("cohort", "human range")
+
+
+def test_a_yaw_only_design_holds_the_pitch_breakpoints_before_any_solve():
+    """Identification from the design: with pitch channels measured but no trial shifting
+    in pitch, c1 and c2 are held from the start (no solve spent on them), with the reason;
+    a unit that does shift in pitch keeps them free."""
+    from gazeshare.fitting._identify import MIN_TRIALS_SIDE, design_free
+    from gazeshare.fitting._units import build_units
+
+    df = make_table([PAPER_THETA, PAPER_THETA], seed=3, n_trials=40)
+    df.loc[df["subject"] == "s00", "target_pitch_deg"] = 0.0
+    clean, _ = check_table(df, "test", csv=False)
+    units = build_units(clean, "subject")
+    reasons = np.full((2, len(PARAM_LABELS)), "", dtype=object)
+    free = design_free(units, False, reasons)
+    c = [PARAM_LABELS.index("c1_deg"), PARAM_LABELS.index("c2_deg")]
+    i0, i1 = units.ids.index("s00"), units.ids.index("s01")
+    assert not free[i0, c].any() and free[i1, c].all()
+    assert all(f"fewer than {2 * MIN_TRIALS_SIDE} measured trials shift in pitch" in r
+               for r in reasons[i0, c])
+    assert free[i0, :4].all()  # the yaw breakpoints stay free
