@@ -14,10 +14,11 @@ writing, a verb checks its outputs:
 The writers themselves replace atomically (a temporary beside the target, then a rename),
 so the rule only decides *whether* to replace. :func:`check_files` / :func:`check_folder`
 run before any work; :func:`record_files` / :func:`record_folder` after a successful write.
-Just before each temporary is renamed into place, the record learns its contents too
-(``also``), so that a run killed between that rename and the final record still leaves
-outputs the record vouches for: the next run replaces the old or the new ones without
-``--force``.
+Just before temporaries are renamed into place (the files of one output set together), the
+record learns their contents too (``also``), one write per folder, so that a run killed
+between those renames and the final record still leaves outputs the record vouches for: the
+next run replaces the old or the new ones without ``--force``. Each output is hashed once:
+the final record takes the digest learnt before the rename while the file is still that one.
 
 Before any work, :func:`check_paths` refuses outputs that cannot be written safely: an empty
 path, a symbolic link (an output is replaced by a rename, which would replace the link, not
@@ -53,14 +54,48 @@ def add_force(parser, what: str = "outputs") -> None:
                         "refused")
 
 
-def _digest(path: Path) -> dict:
+_HASHED: dict = {}
+"""real path an output is renamed to -> (its file's identity, its digest): what the record
+learnt just before the rename, taken again by the final record, so each output is hashed
+once."""
+
+
+def _identity(st) -> tuple:
+    return st.st_dev, st.st_ino, st.st_size, st.st_mtime_ns
+
+
+def _hash(fh) -> dict:
     h = hashlib.sha256()
     size = 0
-    with open(path, "rb") as fh:
-        while chunk := fh.read(_CHUNK):
-            h.update(chunk)
-            size += len(chunk)
+    while chunk := fh.read(_CHUNK):
+        h.update(chunk)
+        size += len(chunk)
     return {"size": size, "sha256": h.hexdigest()}
+
+
+def _digest(path: Path) -> dict:
+    """Size and sha256 of the file at ``path``."""
+    with open(path, "rb") as fh:
+        return _hash(fh)
+
+
+def _digest_before_rename(tmp: Path, final: Path) -> dict:
+    """:func:`_digest` of a temporary about to be renamed to ``final``, remembered there."""
+    with open(tmp, "rb") as fh:
+        identity = _identity(os.fstat(fh.fileno()))
+        digest = _hash(fh)
+    _HASHED[_real(final)] = (identity, digest)
+    return dict(digest)
+
+
+def _digest_written(path: Path) -> dict:
+    """:func:`_digest` of an output just written: the one taken before its rename while the
+    file is still that one (same inode, size and modification time)."""
+    known = _HASHED.pop(_real(path), None)
+    with open(path, "rb") as fh:
+        if known is not None and known[0] == _identity(os.fstat(fh.fileno())):
+            return dict(known[1])
+        return _hash(fh)
 
 
 def _read_record(folder: Path) -> dict:
@@ -192,13 +227,13 @@ def record_files(paths) -> None:
         if path.is_file():
             by_folder.setdefault(Path(os.path.abspath(path)).parent, []).append(path)
     for parent, files in by_folder.items():
-        _update_record(parent, {p.name: _digest(p) for p in files})
+        _update_record(parent, {p.name: _digest_written(p) for p in files})
 
 
 def record_folder(path) -> None:
     """Record every file of an output folder gazeshare has just written as a whole."""
     folder = Path(os.path.abspath(path))
-    files = {rel: _digest(folder / rel) for rel in _folder_files(folder)}
+    files = {rel: _digest_written(folder / rel) for rel in _folder_files(folder)}
     _update_record(folder.parent, {_key(folder): {"files": files}})
 
 
@@ -315,6 +350,7 @@ def release_locks() -> None:
     import fcntl
 
     _EXPECTED.clear()
+    _HASHED.clear()
     for folder, (fd, lock) in list(_LOCKS.items()):
         try:
             os.unlink(lock)
@@ -344,22 +380,30 @@ def expect(paths, kind: str = "file") -> None:
         BEFORE_RENAME.append(_before_rename)
 
 
-def _before_rename(target: Path, tmp: Path) -> None:
-    kind = _EXPECTED.get(_real(target))
-    if kind is None:
-        return
-    parent = Path(_real(target)).parent
-    record = _read_record(parent)
-    if kind == "file":
-        entry = dict(record.get(target.name) or {})
-        new = _digest(tmp)
-        entry["also"] = [new]
-        entry.setdefault("size", new["size"])
-        entry.setdefault("sha256", new["sha256"])
-        _update_record(parent, {target.name: entry}, keep=(target.name,))
-    else:
-        key = target.name + "/"
-        entry = dict(record.get(key) or {})
-        entry.setdefault("files", {})
-        entry["also"] = {rel: _digest(tmp / rel) for rel in _folder_files(tmp)}
-        _update_record(parent, {key: entry}, keep=(key,))
+def _before_rename(pairs) -> None:
+    # one record update per folder, however many of its outputs are renamed together
+    changes = {}
+    for target, tmp in pairs:
+        kind = _EXPECTED.get(_real(target))
+        if kind is not None:
+            changes.setdefault(Path(_real(target)).parent, []).append((target, tmp, kind))
+    for parent, items in changes.items():
+        record = _read_record(parent)
+        update = {}
+        for target, tmp, kind in items:
+            final = Path(_real(target))
+            if kind == "file":
+                entry = dict(record.get(target.name) or {})
+                new = _digest_before_rename(tmp, final)
+                entry["also"] = [new]
+                entry.setdefault("size", new["size"])
+                entry.setdefault("sha256", new["sha256"])
+                update[target.name] = entry
+            else:
+                key = target.name + "/"
+                entry = dict(record.get(key) or {})
+                entry.setdefault("files", {})
+                entry["also"] = {rel: _digest_before_rename(tmp / rel, final / rel)
+                                 for rel in _folder_files(tmp)}
+                update[key] = entry
+        _update_record(parent, update, keep=tuple(update))

@@ -2,6 +2,7 @@
 (unchanged) is replaced, anything else is refused unless --force; progress bars after the
 inputs are checked, with correct counts; a bare run says what it did and asks for an input."""
 
+import hashlib
 import json
 
 import pytest
@@ -35,6 +36,33 @@ def test_run_outputs_follow_the_rule(tmp_path, capsys):
     record = json.loads((tmp_path / ".gazeshare-written.json").read_text())
     assert record["format"] == "gazeshare.written" and record["schema_version"] == 1
     assert set(record["files"]) == {"trace.csv"}
+
+
+def test_an_output_set_is_hashed_once_and_recorded_once(tmp_path, monkeypatch):
+    """A run writing three files as one set: each file's sha256 is taken once (before its
+    rename; the final record reuses it) and the folder's record is written twice (before
+    the renames, then the final record), not once per file."""
+    from gazeshare.cli import _overwrite
+
+    hashed, written = [], []
+    real_hash, real_write = _overwrite._hash, _overwrite._write_record
+    monkeypatch.setattr(_overwrite, "_hash", lambda fh: hashed.append(fh.name) or real_hash(fh))
+    monkeypatch.setattr(_overwrite, "_write_record",
+                        lambda folder, files: written.append(dict(files))
+                        or real_write(folder, files))
+    trace = tmp_path / "trace.csv"
+    assert main(["run", "--trace", str(trace), "--bvh", str(tmp_path / "m.bvh"),
+                 "--characters", "2", "--seconds", "0.2"]) == 0
+    names = ("trace.csv", "m_0.bvh", "m_1.bvh")
+    assert len(hashed) == 3 and len(written) == 2
+    assert set(written[0]) == set(written[1]) == set(names)
+    record = json.loads((tmp_path / ".gazeshare-written.json").read_text())["files"]
+    for name in names:
+        data = (tmp_path / name).read_bytes()
+        assert record[name]["sha256"] == hashlib.sha256(data).hexdigest()
+        assert record[name]["size"] == len(data)
+    assert main(["run", "--trace", str(trace), "--bvh", str(tmp_path / "m.bvh"),
+                 "--characters", "2", "--seconds", "0.2"]) == 0  # ours: replaced
 
 
 def test_figures_use_out_and_the_rule(tmp_path, capsys):

@@ -45,18 +45,21 @@ _LEGACY = re.compile(r"^\..+\.(partial-[a-z0-9_]{8}|old-[a-z0-9_]{8}|partial|"
 _SWEPT: set = set()
 
 BEFORE_RENAME: list = []
-"""Callables ``(target, tmp)`` run when a complete temporary is about to replace ``target``
-(file or folder): the command line's ownership record learns the new contents first, so that
-a kill between the rename and the record's update still leaves outputs it vouches for."""
+"""Callables ``(pairs)``, ``pairs`` a list of ``(target, tmp)``, run once when complete
+temporaries are about to replace their targets (files or folders; all the files of an
+:func:`output_set` in one call): the command line's ownership record learns the new contents
+first, so that a kill between the renames and the record's update still leaves outputs it
+vouches for."""
 
 
 def _step(name: str) -> None:
     """A point between two steps of an output write (the fault-injection tests stop here)."""
 
 
-def _before_rename(target, tmp) -> None:
+def _before_rename(pairs) -> None:
+    pairs = [(Path(target), Path(tmp)) for target, tmp in pairs]
     for hook in list(BEFORE_RENAME):
-        hook(Path(target), Path(tmp))
+        hook(pairs)
 
 
 def is_temp_name(name: str) -> bool:
@@ -210,7 +213,7 @@ def replace_into(tmp, path, *, alone: bool = False) -> None:
     if _DEFERRED and not alone:
         _DEFERRED[-1].append((tmp, path))
         return
-    _before_rename(path, tmp)
+    _before_rename([(path, tmp)])
     _step("record updated")
     os.replace(tmp, path)
     _step("file in place")
@@ -249,8 +252,7 @@ def commit_set(pairs) -> None:
     pairs = [(Path(os.path.abspath(t)), Path(os.path.abspath(p))) for t, p in pairs]
     if not pairs:
         return
-    for tmp, path in pairs:
-        _before_rename(path, tmp)
+    _before_rename([(path, tmp) for tmp, path in pairs])
     _step("record updated")
     folders = {}
     for tmp, path in pairs:
@@ -350,7 +352,7 @@ def swap_in_dir(tmp, target, *, durable: bool = True) -> None:
     if durable:
         _fsync_tree(tmp)
     _step("new folder complete")
-    _before_rename(target, tmp)
+    _before_rename([(target, tmp)])
     _step("record updated")
     if not os.path.lexists(target):
         os.rename(tmp, target)
