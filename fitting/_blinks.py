@@ -56,6 +56,7 @@ class BlinkEstimate:
     bands: list = field(default_factory=list)  # dicts: lo_deg, hi_deg, shifts, evoked, ...
     curve: dict | None = None  # field -> (value, ci_low, ci_high); None: not identified
     chance: float = 0.0  # probability that a spontaneous blink falls in a shift's window
+    window_s: float = WINDOW_S  # a blink starting this close to a shift's onset is evoked
 
 
 def read_pupil_blinks(folder) -> BlinkEvents | None:
@@ -88,44 +89,6 @@ def read_pupil_blinks(folder) -> BlinkEvents | None:
         raise InputError(f"{path}: blink times out of order (an end before its start, or a "
                          "start before the previous one)")
     return BlinkEvents(str(path), (start - t0) * 1e-9, (end - t0) * 1e-9)
-
-
-def read_xdf_blinks(path) -> BlinkEvents | None:
-    """Blink markers of an XDF file: string samples of its ``Markers`` streams that name a
-    blink (``blink``, ``blink_start`` / ``blink onset``: a blink starts; ``blink_end`` /
-    ``blink offset``: the last one ends), on the file's (LSL) clock; None when there are
-    none."""
-    from gazeshare._optional import MissingDependency, require
-
-    try:
-        pyxdf = require("pyxdf", f"{path}: reading XDF markers")
-    except MissingDependency as exc:
-        raise InputError(str(exc)) from None
-    try:
-        streams, _ = pyxdf.load_xdf(str(path))
-    except Exception as exc:  # pyxdf raises many kinds on damaged files
-        raise InputError(f"{path}: cannot read as XDF ({type(exc).__name__})") from None
-    starts, ends = [], []
-    for st in streams:
-        info = st["info"]
-        if str((info.get("type") or [""])[0]).lower() != "markers":
-            continue
-        for t, sample in zip(st["time_stamps"], st["time_series"]):
-            text = " ".join(str(v) for v in np.atleast_1d(sample)).lower()
-            if "blink" not in text:
-                continue
-            if "end" in text or "offset" in text:
-                ends.append(float(t))
-            else:
-                starts.append(float(t))
-    if not starts:
-        return None
-    starts = np.sort(np.array(starts))
-    ends = np.sort(np.array(ends)) if ends else starts.copy()
-    # each start's end: the first end marker after it (its start when it has none)
-    idx = np.searchsorted(ends, starts, side="left")
-    end = np.where(idx < len(ends), ends[np.minimum(idx, len(ends) - 1)], starts)
-    return BlinkEvents(str(path), starts, end)
 
 
 def poisson_rate_ci95(count, minutes):
@@ -252,7 +215,7 @@ def estimate_from_arrays(subject, source, time_s, gaze_yaw_deg, gaze_pitch_deg, 
     return BlinkEstimate(
         subject=subject, source=source, minutes=minutes, blinks=int(len(starts)),
         spontaneous=spont, rate_per_min=rate, rate_ci95=poisson_rate_ci95(spont, free_min),
-        shifts=int(len(amps)), bands=bands, chance=chance,
+        shifts=int(len(amps)), bands=bands, chance=chance, window_s=window_s,
         curve=fit_curve(amps, evoked, chance=chance, bootstrap=bootstrap, seed=seed))
 
 
@@ -267,8 +230,9 @@ def _less_chance(f, chance):
 def estimate_blinks(paths, *, format="auto", window_s=WINDOW_S) -> list:
     """One :class:`BlinkEstimate` per recording among ``paths`` that carries blink events
     (a Pupil Labs Neon/Invisible export with ``blinks.csv``, an XDF file with blink
-    markers); the others are skipped."""
-    from gazeshare.importers import detect_format, gaze_in_world, read_recordings
+    markers); the others are skipped. A blink is gaze-evoked when it starts within
+    ``window_s`` of a shift's onset."""
+    from gazeshare.importers import detect_format
 
     out = []
     for path in paths or ():
@@ -279,22 +243,41 @@ def estimate_blinks(paths, *, format="auto", window_s=WINDOW_S) -> list:
                 kind, _ = detect_format(path)
             except InputError:
                 continue
-        if kind == "neon":
-            events = read_pupil_blinks(path)
-        elif kind == "xdf":
-            events = read_xdf_blinks(path)
-        else:
-            continue
-        if events is None:
-            continue
-        rec, _, info = read_recordings([path], format=kind, segment=False)
-        start_s = info["sources"][0]["alignment"]["start_s"]
-        shifted = BlinkEvents(events.source, events.start_s - start_s, events.end_s - start_s)
-        yaw, pitch = gaze_in_world(rec)
-        out.append(estimate_from_arrays(str(rec["subject"].iloc[0]), str(path),
-                                        rec["time_s"].to_numpy(float), yaw, pitch, shifted,
-                                        window_s=window_s))
+        read = {"neon": _neon_gaze_and_blinks, "xdf": _xdf_gaze_and_blinks}.get(kind)
+        found = read(path) if read is not None else None
+        if found is not None:
+            out.append(estimate_from_arrays(*found, window_s=window_s))
     return out
+
+
+def _neon_gaze_and_blinks(path):
+    """``(subject, source, time_s, yaw, pitch, blinks)`` of a Pupil Labs export with a
+    ``blinks.csv`` (None without one), the blinks on the aligned recording's clock."""
+    from gazeshare.importers import gaze_in_world, read_recordings
+
+    events = read_pupil_blinks(path)
+    if events is None:
+        return None
+    rec, _, info = read_recordings([path], format="neon", segment=False)
+    start_s = info["sources"][0]["alignment"]["start_s"]
+    yaw, pitch = gaze_in_world(rec)
+    return (str(rec["subject"].iloc[0]), str(path), rec["time_s"].to_numpy(float), yaw, pitch,
+            BlinkEvents(events.source, events.start_s - start_s, events.end_s - start_s))
+
+
+def _xdf_gaze_and_blinks(path):
+    """The same of an XDF file with blink markers (None without), read once: its blink
+    markers come with the recording."""
+    from gazeshare.importers import align_streams, gaze_in_world, read_recording
+
+    rec = read_recording(path, format="xdf")
+    if rec.blinks is None:
+        return None
+    cont, alignment = align_streams(rec)
+    yaw, pitch = gaze_in_world(cont)
+    start, end = rec.blinks
+    return (rec.subject, str(path), cont["time_s"].to_numpy(float), yaw, pitch,
+            BlinkEvents(str(path), start - alignment.start_s, end - alignment.start_s))
 
 
 def _pooled(estimates) -> BlinkEstimate:
@@ -306,7 +289,12 @@ def _pooled(estimates) -> BlinkEstimate:
     # each recording's time outside the shifts' windows: its spontaneous count over its rate
     free = sum(e.spontaneous / e.rate_per_min if e.rate_per_min > 0 else e.minutes
                for e in estimates)
-    chance = 1.0 - math.exp(-(spont / free) / 60.0 * 2.0 * WINDOW_S)
+    windows = {e.window_s for e in estimates}
+    if len(windows) != 1:
+        raise ValueError(f"blink estimates with different windows ({sorted(windows)} s) "
+                         "cannot be pooled")
+    window_s = windows.pop()
+    chance = 1.0 - math.exp(-(spont / free) / 60.0 * 2.0 * window_s)
     bands = []
     for k, (lo, hi) in enumerate(BANDS_DEG):
         n = sum(e.bands[k]["shifts"] for e in estimates)
@@ -320,7 +308,7 @@ def _pooled(estimates) -> BlinkEstimate:
                          "; ".join(e.source for e in estimates), minutes,
                          sum(e.blinks for e in estimates), spont, spont / free,
                          poisson_rate_ci95(spont, free), sum(e.shifts for e in estimates),
-                         bands, None, chance)
+                         bands, None, chance, window_s)
 
 
 def write_blink_estimates(out_dir, estimates, *, states=None) -> list:
@@ -373,7 +361,7 @@ def write_blink_estimates(out_dir, estimates, *, states=None) -> list:
         extra = dict(prov.get("extra") or {})
         extra["blinks"] = {"recordings": est.source, "minutes": round(est.minutes, 3),
                            "blinks": est.blinks, "spontaneous": est.spontaneous,
-                           "gaze_shifts": est.shifts, "window_s": WINDOW_S,
+                           "gaze_shifts": est.shifts, "window_s": est.window_s,
                            "states": list(states),
                            "bands": [{k: (None if isinstance(v, float) and not math.isfinite(v)
                                           else v) for k, v in b.items()} for b in est.bands]}

@@ -75,6 +75,9 @@ class Recording:
     notes: tuple = ()
     format: str = ""
     epoch_ns: int | None = None  # device time of time_s == 0, for clock sidecars
+    blinks: tuple | None = None
+    """``(start_s, end_s)`` arrays of the blinks the file marks, on its streams' clock;
+    None when it marks none (an XDF file's blink markers)."""
 
 
 def clean_subject(path) -> str:

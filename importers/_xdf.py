@@ -266,4 +266,30 @@ def _recording(streams, path, eye_stream, head_stream, body_stream, channel_map,
         source=str(path),
         notes=tuple(notes),
         format="xdf",
+        blinks=blink_markers(streams),
     )
+
+
+def blink_markers(streams) -> tuple | None:
+    """``(start_s, end_s)`` of the blinks that the string samples of the ``Markers`` streams
+    name (``blink``, ``blink_start`` / ``blink onset``: a blink starts; ``blink_end`` /
+    ``blink offset``: the last one ends), on the file's (LSL) clock; None when none do."""
+    starts, ends = [], []
+    for st in streams:
+        if str((st["info"].get("type") or [""])[0]).lower() != "markers":
+            continue
+        for t, sample in zip(st["time_stamps"], st["time_series"]):
+            text = " ".join(str(v) for v in np.atleast_1d(sample)).lower()
+            if "blink" not in text:
+                continue
+            if "end" in text or "offset" in text:
+                ends.append(float(t))
+            else:
+                starts.append(float(t))
+    if not starts:
+        return None
+    starts = np.sort(np.array(starts))
+    ends = np.sort(np.array(ends)) if ends else starts.copy()
+    # each start's end: the first end marker after it (its start when it has none)
+    idx = np.searchsorted(ends, starts, side="left")
+    return starts, np.where(idx < len(ends), ends[np.minimum(idx, len(ends) - 1)], starts)

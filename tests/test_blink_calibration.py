@@ -133,3 +133,27 @@ def test_blink_markers_of_an_xdf_file(tmp_path):
     assert est.shifts == len(shifts)
     band = est.bands[1]  # 15-30 deg: every shift
     assert band["shifts"] == len(shifts) and band["with_blink"] == len(evoked)
+
+
+def test_pooled_estimates_keep_the_callers_window(tmp_path, simulated):
+    """Two recordings pooled with a 0.3 s window: the chance level and the file's
+    provenance are the 0.3 s window's, not the 0.2 s default's."""
+    ctl, t, yaw, pitch, events = simulated
+    half = len(t) // 2
+    first = BlinkEvents("a", events.start_s[events.start_s < t[half]],
+                        events.end_s[events.start_s < t[half]])
+    second = BlinkEvents("b", events.start_s[events.start_s >= t[half]],
+                         events.end_s[events.start_s >= t[half]])
+    ests = [estimate_from_arrays("sim", "a", t[:half], yaw[:half], pitch[:half], first,
+                                 window_s=0.3, bootstrap=5),
+            estimate_from_arrays("sim", "b", t[half:], yaw[half:], pitch[half:], second,
+                                 window_s=0.3, bootstrap=5)]
+    save_params(tmp_path / "params.json", paper_params())
+    write_blink_estimates(tmp_path, ests)
+    blinks = load_params(tmp_path / "params.json").provenance["extra"]["blinks"]
+    assert blinks["window_s"] == 0.3
+    rate = sum(e.spontaneous for e in ests) / sum(e.spontaneous / e.rate_per_min for e in ests)
+    want = 1.0 - math.exp(-rate / 60.0 * 2.0 * 0.3)
+    from gazeshare.fitting._blinks import _pooled
+
+    assert _pooled(ests).chance == pytest.approx(want)
