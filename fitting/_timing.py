@@ -198,35 +198,6 @@ def _amplitude_spread(amp, m, root_from_deg):
     return out[np.argsort(amp[out], kind="stable")]
 
 
-def _reasons(free, w_obs, big, theta, has):
-    """(U, N_TIMING) why each field is held at its literature default, "" where it is fitted
-    (the rules of :func:`_free_timing`, said)."""
-    eye_any = w_obs[..., channel_index("eye_yaw_deg", "eye_pitch_deg")].any(axis=(1, 2, 3))
-    torso_any = w_obs[..., channel_index("torso_yaw_deg", "torso_pitch_deg")].any(axis=(1, 2, 3))
-    root_any = w_obs[..., CHANNELS.index("root_yaw_deg")].any(axis=(1, 2))
-    b3, b4 = INDEX["b3_deg"], INDEX["b4_deg"]
-    out = np.full(free[:, :N_TIMING].shape, "", dtype=object)
-    n_used = has.sum(axis=1)
-    eye_max = TransitionParams().eye_max_deg
-    for i in range(out.shape[0]):
-        def beyond(limit, what):
-            n = int((big[i] > limit).sum())
-            return (f"{n} of the {int(n_used[i])} trials used go beyond {what} "
-                    f"({limit:.0f} deg); {_MIN_BEYOND} are needed")
-        for k in (0, 2, 8):
-            out[i, k] = "" if eye_any[i] else "no eye columns"
-        out[i, 1] = ("no eye columns" if not eye_any[i]
-                     else beyond(eye_max + 10, "the eye's range + 10 deg"))
-        for k in (5, 6, 7):
-            out[i, k] = ("no torso columns" if not torso_any[i]
-                         else beyond(float(theta[i, b3]) + 10, "b3 + 10 deg"))
-        for k in (9, 10, 11):
-            out[i, k] = ("no root_yaw column" if not root_any[i]
-                         else beyond(float(theta[i, b4]) + _ROOT_MARGIN_DEG,
-                                     f"b4 + {_ROOT_MARGIN_DEG:g} deg"))
-    return np.where(free[:, :N_TIMING], "", out)
-
-
 _GOF_RATIO = 2.0
 _GOF_FLOOR_DEG = 0.5
 
@@ -423,8 +394,7 @@ def fit_timing(share_result, recordings: pd.DataFrame | None = None, *,
                np.nan_to_num(onset[s]), np.where(w_obs, obs[s], 0.0), w_obs.astype(float)]
     theta = share_result.theta
     big = np.abs(tr["yaw"][s]) * has
-    free, eye_any = _free_timing(w_obs, big, theta, has)
-    reasons = _reasons(free, w_obs, big, theta, has)
+    free, eye_any, reasons = _free_timing(w_obs, big, theta, has)
     base_vals = np.array([getattr(TransitionParams(), f) for f in TIMING_FIELDS])
     u = len(ids)
     raw0 = np.concatenate([np.tile(_raw_from_values(base_vals), (u, 1)), np.zeros((u, m))], 1)
@@ -505,26 +475,44 @@ def _select_trials(ids, tr, m, theta):
     return sel
 
 
-def _free_timing(w_obs, big, theta, has):
-    """(U, fields + trials) which timing fields (and trial onsets) the trials inform:
-    eye fields need eye samples (``eye_max_deg`` shifts beyond it), torso fields torso
-    samples and shifts beyond b3, root fields root samples and shifts beyond b4; and
-    ``eye_any`` (U,)."""
+def _timing_rules(w_obs, theta):
+    """The rules of which timing fields the trials inform, one per group of fields:
+    ``(fields, measured (U,), limit (U,) or None, what the limit is, what is missing)``:
+    the fields are fitted where their channels are measured and, with a limit,
+    :data:`_MIN_BEYOND` trials shift beyond it. Also ``eye_any`` (U,)."""
     eye_any = w_obs[..., channel_index("eye_yaw_deg", "eye_pitch_deg")].any(axis=(1, 2, 3))
     torso_any = w_obs[..., channel_index("torso_yaw_deg", "torso_pitch_deg")].any(axis=(1, 2, 3))
     root_any = w_obs[..., CHANNELS.index("root_yaw_deg")].any(axis=(1, 2))
     b3, b4 = INDEX["b3_deg"], INDEX["b4_deg"]
+    eye_limit = np.full(len(theta), TransitionParams().eye_max_deg + 10)
+    return eye_any, (
+        ((0, 2, 8), eye_any, None, "", "no eye columns"),
+        ((1,), eye_any, eye_limit, "the eye's range + 10 deg", "no eye columns"),
+        ((5, 6, 7), torso_any, theta[:, b3] + 10, "b3 + 10 deg", "no torso columns"),
+        ((9, 10, 11), root_any, theta[:, b4] + _ROOT_MARGIN_DEG,
+         f"b4 + {_ROOT_MARGIN_DEG:g} deg", "no root_yaw column"),
+    )
+
+
+def _free_timing(w_obs, big, theta, has):
+    """Which timing fields (and trial onsets) the trials inform, by :func:`_timing_rules`:
+    ``free`` (U, fields + trials), ``eye_any`` (U,) and ``reasons`` (U, N_TIMING), why each
+    field is held at its literature default ("" where it is fitted)."""
+    eye_any, rules = _timing_rules(w_obs, theta)
     free = np.ones((len(theta), N_TIMING + has.shape[1]), dtype=bool)
-    free[:, 0] = eye_any
-    free[:, 1] = eye_any & ((big > TransitionParams().eye_max_deg + 10).sum(1) >= _MIN_BEYOND)
-    free[:, 2] = eye_any
-    free[:, 5:8] = (torso_any & ((big > theta[:, b3:b3 + 1] + 10).sum(1)
-                                 >= _MIN_BEYOND))[:, None]
-    free[:, 8] = eye_any
-    free[:, 9:12] = (root_any & ((big > theta[:, b4:b4 + 1] + _ROOT_MARGIN_DEG).sum(1)
-                                 >= _MIN_BEYOND))[:, None]
+    reasons = np.full((len(theta), N_TIMING), "", dtype=object)
+    n_used = has.sum(axis=1)
+    for fields, measured, limit, what, absent in rules:
+        fields = list(fields)
+        beyond = None if limit is None else (big > limit[:, None]).sum(1)
+        fitted = measured if limit is None else measured & (beyond >= _MIN_BEYOND)
+        free[:, fields] = fitted[:, None]
+        for i in np.flatnonzero(~fitted):
+            reasons[i, fields] = absent if not measured[i] else (
+                f"{int(beyond[i])} of the {int(n_used[i])} trials used go beyond {what} "
+                f"({float(limit[i]):.0f} deg); {_MIN_BEYOND} are needed")
     free[:, N_TIMING:] = has
-    return free, eye_any
+    return free, eye_any, reasons
 
 
 def _solve_rounds(raw0, data_np, theta, free, w_obs, opts):
