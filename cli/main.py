@@ -75,49 +75,17 @@ class _OneLine(logging.Formatter):
         self.verb = verb
 
     def format(self, record):
-        from gazeshare._io import clip
+        from gazeshare._io import clip, warning_text
 
-        if record.name == "py.warnings":  # "file:line: Category: message\n  source"
-            text = str(record.args[0]) if record.args else record.getMessage()
-            parts = text.strip().splitlines()[0].split(": ", 1)
-            text, name = (parts[-1], "python")
-        else:
-            text, name = record.getMessage().strip(), record.name.split(".", 1)[0]
+        name, text = warning_text(record)
         return f"gazeshare {self.verb}: warning: {name}: {clip(text, 200)}"
 
-    def said(self, record) -> str:
-        """``<library> said: <message>`` for folding into an error line."""
-        from gazeshare._io import clip
 
-        line = self.format(record).split(": warning: ", 1)[-1]
-        name, _, text = line.partition(": ")
-        return f"{name} said: {clip(text, 120)}"
-
-
-class _Held(logging.Handler):
-    """Library warnings held until the command ends: printed (one line each) when it
-    succeeds, the first folded into the error line when the input is refused."""
-
-    def __init__(self, formatter):
-        super().__init__(logging.WARNING)
-        self.setFormatter(formatter)
-        self.records = []
-
-    def emit(self, record):
-        self.records.append(record)
-
-    def flush_out(self):
-        for record in self.records:
-            print(self.format(record), file=sys.stderr)
-        self.records.clear()
-
-    def fold(self, message: str) -> str:
-        if not self.records:
-            return message
-        first = self.formatter.said(self.records[0])
-        more = f" and {len(self.records) - 1} more" if len(self.records) > 1 else ""
-        self.records.clear()
-        return f"{message} ({first}{more})"
+def _flush_out(held) -> None:
+    """Print the held warnings of a command that succeeded, one line each."""
+    for record in held.records:
+        print(held.format(record), file=sys.stderr)
+    held.records.clear()
 
 
 class _Once(logging.Filter):
@@ -136,9 +104,12 @@ class _Once(logging.Filter):
 def _route_library_logs(verb, *, hold: bool = True):
     """Library logs (pyxdf, pylsl ...) and Python warnings (numpy's on damaged data) go
     through our logging: WARNING and above, one line each, each text once. Held until the
-    command ends (``hold``; see :class:`_Held`), else printed as they come."""
+    command ends (``hold``; see :class:`gazeshare._io.HeldWarnings`), else printed as they
+    come."""
+    from gazeshare._io import HeldWarnings
+
     if hold:
-        handler = _Held(_OneLine(verb))
+        handler = HeldWarnings(_OneLine(verb))
     else:
         handler = logging.StreamHandler(sys.stderr)
         handler.setFormatter(_OneLine(verb))
@@ -267,18 +238,20 @@ def _main(argv, verb) -> int:
         parser.verb_parsers[verb].error(f"unrecognized arguments: {' '.join(extra)}")
     # a live run's library warnings are news while it runs; the others wait for the end
     held = _route_library_logs(verb, hold=verb not in ("run", "demo", "view"))
-    fold = held.fold if isinstance(held, _Held) else (lambda message: message)
     from gazeshare._optional import MissingDependency
     from gazeshare.errors import InputError
-    from gazeshare._io import one_line, os_error_line
+    from gazeshare._io import HeldWarnings, one_line, os_error_line
+
+    holding = isinstance(held, HeldWarnings)
+    fold = held.fold if holding else (lambda message: message)
 
     from . import _overwrite
 
     _overwrite.VERB = verb
     try:
         rc = int(module.run(args) or 0)
-        if isinstance(held, _Held):
-            held.flush_out()
+        if holding:
+            _flush_out(held)
         return rc
     except (InputError, MissingDependency) as exc:
         print(f"gazeshare {verb}: error: {fold(one_line(exc))}", file=sys.stderr)
@@ -294,7 +267,7 @@ def _main(argv, verb) -> int:
         print(f"gazeshare {verb}: error: {fold(os_error_line(exc))}", file=sys.stderr)
         return 1
     finally:
-        if isinstance(held, _Held):
+        if holding:
             held.records.clear()
         _overwrite.release_locks()
 

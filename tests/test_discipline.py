@@ -5,6 +5,7 @@ rules (collisions, inputs, symlinks, the lock) and live-input checks that use it
 import json
 import logging
 import os
+import sys
 import warnings
 from pathlib import Path
 
@@ -95,6 +96,39 @@ def test_library_warnings_fold_into_the_refusal():
 
 
 # -- through the command line -------------------------------------------------------------
+
+def test_the_command_line_holds_library_warnings_one_way(tmp_path, capsys, monkeypatch):
+    """One holder (gazeshare._io.HeldWarnings) for the reader's fold and the command line:
+    a refused input's line names the first held warning (and how many more, a Python
+    warning among them), a command that succeeds prints each once, after its work."""
+    from gazeshare.cli import _validate
+
+    def refused(args):
+        logging.getLogger("pyxdf").warning("chunk corrupt")
+        warnings.warn("odd header")
+        raise InputError("f: bad")
+
+    def fine(args):
+        logging.getLogger("pyxdf").warning("clock reset")
+        print("done", file=sys.stderr)
+        return 0
+
+    pf = tmp_path / "p.json"
+    monkeypatch.setattr(_validate, "run", refused)
+    assert main(["validate", str(pf)]) == 1
+    assert _err(capsys) == ("gazeshare validate: error: f: bad (pyxdf said: chunk corrupt "
+                            "and 1 more)")
+    with folded_warnings():  # inside a reader: the same fold, a Python warning named so
+        pass
+    with pytest.raises(InputError, match=r"^f: bad \(python said: odd header\)$"):
+        with folded_warnings():
+            warnings.warn("odd header")
+            raise InputError("f: bad")
+    monkeypatch.setattr(_validate, "run", fine)
+    assert main(["validate", str(pf)]) == 0
+    assert capsys.readouterr().err.splitlines() == [
+        "done", "gazeshare validate: warning: pyxdf: clock reset"]
+
 
 def _err(capsys):
     err = capsys.readouterr().err.strip().splitlines()

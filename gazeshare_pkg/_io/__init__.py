@@ -42,6 +42,8 @@ from ._discipline import (
     numeric_values as numeric_values,
     check_declared as check_declared,
     folded_warnings as folded_warnings,
+    HeldWarnings as HeldWarnings,
+    warning_text as warning_text,
 )
 from ._atomic import (
     UMASK as UMASK,

@@ -25,13 +25,12 @@ from __future__ import annotations
 
 import contextlib
 import logging
-import math
 import re
 import warnings
 
 from gazeshare.errors import InputError
 
-from ._strict import MAX_NUMBER_CHARS, ANY, Range, one_line
+from ._strict import MAX_NUMBER_CHARS, ANY, Checker, Range, one_line
 
 QUOTE_CHARS = 80
 """The most characters of the input any message quotes."""
@@ -66,12 +65,7 @@ def parse_number(text, where: str, rule: Range = ANY, *, what: str = "a number")
                          and len(text) <= MAX_NUMBER_CHARS else
                          f"{where}: {quote(text)} is not {what}" if isinstance(text, str) else
                          f"{where}: expected {what}, got {type(text).__name__}")
-    x = float(s)
-    if not math.isfinite(x):
-        raise InputError(f"{where}: {quote(s)} is too large for a number")
-    if not rule.contains(x):
-        raise InputError(f"{where}: must be {rule.describe()}, got {quote(s)}")
-    return x
+    return Checker(where).number(float(s), "", rule, shown=quote(s))  # finite, in rule
 
 
 def parse_integer(text, where: str, minimum: int | None = None, maximum: int | None = None,
@@ -140,24 +134,47 @@ def check_declared(count, unit_bytes, available, source: str, what: str) -> None
                          f"but holds {int(available)} bytes: the file is damaged or cut short")
 
 
-class _Held(logging.Handler):
-    def __init__(self):
+def warning_text(record) -> tuple:
+    """``(who, text)`` of a held warning record: the library's top-level name (``python``
+    for a Python warning routed through logging) and the first line of what it said."""
+    if record.name == "py.warnings":  # "file:line: Category: message\n  source"
+        text = str(record.args[0]) if record.args else record.getMessage()
+        return "python", text.strip().splitlines()[0].split(": ", 1)[-1]
+    return record.name.split(".", 1)[0], record.getMessage().strip()
+
+
+class HeldWarnings(logging.Handler):
+    """What libraries warn or log (WARNING and above), held back: folded into the error line
+    when the input is refused (:meth:`fold`), else passed on or printed afterwards."""
+
+    def __init__(self, formatter=None):
         super().__init__(logging.WARNING)
+        if formatter is not None:
+            self.setFormatter(formatter)
         self.records = []
 
     def emit(self, record):
         self.records.append(record)
+
+    def fold(self, message: str) -> str:
+        """``message (<library> said: <first> and N more)``; the held records are dropped."""
+        if not self.records:
+            return message
+        who, text = warning_text(self.records[0])
+        more = f" and {len(self.records) - 1} more" if len(self.records) > 1 else ""
+        self.records.clear()
+        return f"{message} ({who} said: {clip(text, 120)}{more})"
 
 
 @contextlib.contextmanager
 def folded_warnings(loggers=("pyxdf", "h5py", "scipy", "pandas", "pyarrow")):
     """Hold back what libraries warn or log while a file is read.
 
-    On :class:`InputError` the first held text joins the message (``...; pyxdf said:
-    ...``); on success each is passed on (Python warnings re-issued, log records re-logged),
+    On :class:`InputError` the first held text joins the message (``... (pyxdf said:
+    ...)``, :meth:`HeldWarnings.fold`); on success each is passed on (Python warnings re-issued, log records re-logged),
     so the command line prints them as its one-line warnings.
     """
-    held = _Held()
+    held = HeldWarnings()
     logs = [logging.getLogger(n) for n in loggers]
     saved = [(lg.handlers[:], lg.propagate) for lg in logs]
     for lg in logs:
@@ -168,11 +185,9 @@ def folded_warnings(loggers=("pyxdf", "h5py", "scipy", "pandas", "pyarrow")):
         try:
             yield
         except InputError as exc:
-            said = [f"{r.name.split('.')[0]} said: {r.getMessage()}" for r in held.records]
-            said += [f"{w.category.__name__}: {w.message}" for w in caught]
-            if said:
-                raise InputError(f"{exc} ({clip(said[0])})") from None
-            raise
+            held.records += [logging.makeLogRecord({"name": "python", "levelno": logging.WARNING,
+                                                    "msg": str(w.message)}) for w in caught]
+            raise InputError(held.fold(str(exc))) from None
         finally:
             for lg, (handlers, propagate) in zip(logs, saved):
                 lg.handlers[:] = handlers

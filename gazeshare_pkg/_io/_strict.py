@@ -435,7 +435,9 @@ class Checker:
                 self.fail(join(path, key), "missing (required)")
         return value
 
-    def number(self, value, path: str, rule: Range = ANY) -> float:
+    def number(self, value, path: str, rule: Range = ANY, *, shown: str | None = None) -> float:
+        """A number (JSON's, or one :func:`parse_number` read from text), finite and in
+        ``rule``. ``shown``: how the input wrote it (default: the value itself)."""
         if isinstance(value, NonFinite):
             self.fail(path, f"must be a finite number, got {value.text}")
         if isinstance(value, bool) or not isinstance(value, (int, float)):
@@ -444,10 +446,11 @@ class Checker:
             x = float(value)
         except OverflowError:
             self.fail(path, "must be a finite number, got an integer too large for a float")
+        shown = short(num_text(value)) if shown is None else shown
         if not math.isfinite(x):
-            self.fail(path, f"must be a finite number, got {x!r}")
+            self.fail(path, f"must be a finite number, got {shown}")
         if not rule.contains(x):
-            self.fail(path, f"must be {rule.describe()}, got {short(num_text(value))}")
+            self.fail(path, f"must be {rule.describe()}, got {shown}")
         return x
 
     def integer(self, value, path: str, minimum=0, maximum=None) -> int:
