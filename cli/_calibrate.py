@@ -143,6 +143,7 @@ def _run(args, worker) -> int:
     from ._overwrite import record_folder
 
     bar = None  # drawn once the input is loaded and checked (the first step)
+    render = worker.render if worker is not None else None  # else drawn in-process
 
     def progress(name):
         nonlocal bar
@@ -163,9 +164,9 @@ def _run(args, worker) -> int:
                            exclude_flags=args.exclude_flags,
                            all_starts=not args.rest_starts_only,
                            max_start_deg=args.max_start_deg, share_model=args.share_model,
-                           on_share_fit=worker.prefetch if worker is not None else None)
+                           render=render)
         out = write_calibration(result, args.out, figures=not args.no_figures,
-                                progress=progress, replace=True, worker=worker)
+                                progress=progress, replace=True, render=render)
         blink_lines = _blinks(args, out)
     finally:
         if bar is not None:

@@ -4,8 +4,9 @@
 imports matplotlib while the main process loads the table and fits, then forks a
 second drawing process (matplotlib already imported), and each builds the empty
 figures of the kinds it draws (:data:`ROUTE`, :func:`gazeshare.fitting._draw.prebuild`).
-Once the fit is done the main process sends each figure's payload to its drawing
-process and goes on with the group statistics and the tables; the two draw at the
+The calibration library takes :meth:`FigureWorker.render` as its ``render`` callable
+(:func:`gazeshare.fitting._report.render_figures`): once the fit is done it sends each
+figure's payload to its drawing process and goes on with the group statistics and the tables; the two draw at the
 same time (on a machine with a free core the main process only waits for the slower
 half), each leaving its PNGs in a private temporary folder, and the main process
 writes the files into the output folder (atomically, as before). The drawing code is
@@ -175,12 +176,11 @@ class FigureWorker:
                 self._alive[i] = False
         self._done[name] = None
 
-    def prefetch(self, result) -> None:
-        """Send the figures of the share fit alone (:data:`FIT_FIGURES`)."""
-        from gazeshare.fitting._report import FIT_FIGURES, figure_payloads
-
-        for name, kind, data in figure_payloads(result, which=set(FIT_FIGURES)):
-            self.submit(name, kind, data)
+    def render(self, name, kind, data):
+        """The library's ``render`` callable (:func:`gazeshare.fitting._report.render_figures`):
+        the figure goes to its drawing process now; the returned callable gives its PNG."""
+        self.submit(name, kind, data)
+        return lambda: self.fetch(name)
 
     def fetch(self, name) -> bytes:
         """The PNG of a submitted figure (drawn in-process if the worker could not)."""

@@ -43,6 +43,8 @@ class Calibration:
     # the share model the data chose per unit (:mod:`._eye_range_fit`; None: not compared)
     selection: tuple | None = None  # per unit a Selection
     eye_range_goodness: tuple = ()  # per unit the verdict on its eye-range fit
+    # (name, get_png) of the figures calibrate(render=...) handed over after the share fit
+    started_figures: tuple = ()
 
     def __getattr__(self, name):
         if name.startswith("__") or name == "share":  # (copy, pickle: not the share's)
@@ -409,7 +411,7 @@ def calibrate(data=None, *, by: str = "subject", pooling: str | None = None,
               timing: bool | None = None, bootstrap: int = 0, seed: int = 0,
               format: str = "auto", options=None, timing_options=None, progress=None,
               exclude_flags=EXCLUDE_FLAGS, all_starts: bool = True,
-              max_start_deg: float = MAX_START_DEG, on_share_fit=None,
+              max_start_deg: float = MAX_START_DEG, render=None,
               share_model: str = "auto"):
     """The whole job: load ``data`` (paths, a DataFrame, or ``None`` for the default
     cohort), fit the shares at level ``by``, fit timing, return the :class:`Calibration`
@@ -431,9 +433,13 @@ def calibrate(data=None, *, by: str = "subject", pooling: str | None = None,
     ``share_model``: ``"auto"`` (the default) fits each unit with the eye-range model too
     and writes the one the held-out trials choose (:mod:`._eye_range_fit`); ``"paper"``
     fits eq. 3-8 only; ``"eye_range"`` writes the eye-range model whatever they choose.
-    ``progress``: optional callable ``progress(step_name)``; ``on_share_fit``: optional
-    callable ``on_share_fit(result)``, called once the share fit is done, before the
-    group statistics and the timing (the CLI's figure worker starts drawing then).
+    ``progress``: optional callable ``progress(step_name)``. ``render``: optional callable
+    ``render(name, kind, data) -> get_png`` that draws the report's figures (the contract:
+    :func:`gazeshare.fitting._report.render_figures`): it gets the share fit's figures
+    (``FIT_FIGURES``) once that fit is done, before the group statistics and the timing, so
+    that it can draw them meanwhile; the returned ``started_figures`` are written by
+    :func:`write_calibration`, which hands it the others. None: nothing is drawn here (the
+    figures are drawn when they are written).
     """
     from ._share_fit import fit_share
 
@@ -480,12 +486,16 @@ def calibrate(data=None, *, by: str = "subject", pooling: str | None = None,
     from ._eye_range_fit import select_units
 
     selection, eye_gof = select_units(result, share_model=share_model)
-    if on_share_fit is not None:
-        on_share_fit(result)
+    started = ()
+    if render is not None:
+        from ._report import FIT_FIGURES, render_figures
+
+        started = render_figures(result, render, which=set(FIT_FIGURES))
     stats = _group_stats(result, unpooled, table, info, options, bootstrap, seed)
     calib = Calibration(share=result, group_stats=stats, inputs=tuple(inputs),
                         recordings=timing_rec if timing_rec is not None else result.recordings,
-                        selection=selection, eye_range_goodness=eye_gof)
+                        selection=selection, eye_range_goodness=eye_gof,
+                        started_figures=started)
     step("shares")
     if timing:
         from ._timing import fit_timing

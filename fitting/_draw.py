@@ -123,12 +123,6 @@ def png_bytes(fig) -> bytes:
     return buf.getvalue()
 
 
-def _save(fig, path):
-    from gazeshare._io import atomic_write_bytes
-
-    atomic_write_bytes(path, png_bytes(fig))
-
-
 def _legend(fig, handles, title=None):
     """The figure's legend at its right, outside every panel."""
     fig.legend(handles=handles, loc="upper right", bbox_to_anchor=(0.995, 0.97),

@@ -194,20 +194,21 @@ def _prepare_target(out_dir: Path, replace: bool = False):
 
 
 def write_calibration(result, out_dir, *, figures: bool = True, progress=None,
-                      replace: bool = False, worker=None) -> Path:
+                      replace: bool = False, render=None) -> Path:
     """Write the calibration of ``result`` into ``out_dir`` (see module doc); return it.
 
     ``progress``: optional callable ``progress(step_name)`` (the CLI's bar). An existing
     non-empty ``out_dir`` that is not an earlier calibration is refused unless ``replace``
-    (the CLI decides with its overwrite rule, docs/conventions.md). ``worker``: an
-    optional figure worker that draws the figures in another process (see
-    :func:`gazeshare.fitting._report.write_figures`); the files are the same.
+    (the CLI decides with its overwrite rule, docs/conventions.md). ``render``: optional
+    callable ``render(name, kind, data) -> get_png`` that draws the report's figures (the
+    contract: :func:`gazeshare.fitting._report.render_figures`); None draws them here. The
+    files are the same either way.
     """
     out_dir = Path(out_dir)
     _prepare_target(out_dir, replace)
     tmp = new_temp_dir(out_dir)
     try:
-        files = _write_all(result, tmp, figures=figures, progress=progress, worker=worker)
+        files = _write_all(result, tmp, figures=figures, progress=progress, render=render)
         _swap_in(tmp, out_dir, replace)
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)
@@ -215,7 +216,7 @@ def write_calibration(result, out_dir, *, figures: bool = True, progress=None,
     return out_dir
 
 
-def _write_all(result, tmp: Path, *, figures, progress, worker=None):
+def _write_all(result, tmp: Path, *, figures, progress, render=None):
     step = progress or (lambda name: None)
     files = []
     if result.level == "pooled":
@@ -265,7 +266,7 @@ def _write_all(result, tmp: Path, *, figures, progress, worker=None):
     if figures:
         from ._report import write_figures
 
-        fig_names = write_figures(result, tmp / "figures", group_table=gt, worker=worker)
+        fig_names = write_figures(result, tmp / "figures", group_table=gt, render=render)
         from ._model_report import write_figure
 
         fig_names += write_figure(result, tmp / "figures")

@@ -197,36 +197,49 @@ def figure_payloads(result, *, group_table=None, which=None) -> list:
 _ORDER = ("share_yaw.png", "share_pitch.png", "residuals.png", "breakpoints.png", "groups.png",
           "timecourse.png")
 FIT_FIGURES = _ORDER[:4]
-"""The figures drawn from the share fit alone (no group statistics, no timing): a figure
-worker can start on them as soon as the fit is done."""
+"""The figures drawn from the share fit alone (no group statistics, no timing): a
+``render`` callable gets them as soon as the fit is done (:func:`render_figures`)."""
 
 
-def write_figures(result, folder, *, group_table=None, worker=None) -> list:
+def _draw_here(name, kind, data):
+    """The default ``render``: the figure drawn in this process when its PNG is asked for."""
+    from . import _draw
+
+    return lambda: _draw.png_bytes(_draw.render(kind, data))
+
+
+def render_figures(result, render=None, *, which=None, group_table=None) -> tuple:
+    """``(name, get_png)`` of each of the report's figures (of ``which``; default all).
+
+    ``render``: a callable ``render(name, kind, data) -> get_png``, called once per figure
+    with its file name, its kind and its drawing payload (:func:`figure_payloads`; what
+    :func:`gazeshare.fitting._draw.render` draws) as soon as the payload is known; it
+    returns a callable without arguments that gives the figure's PNG bytes, called once,
+    when the file is written. It may draw elsewhere meanwhile (the command line's figure
+    worker draws in other processes) but must give the bytes :mod:`._draw` draws. None:
+    drawn in this process, when the PNG is asked for."""
+    render = render or _draw_here
+    return tuple((name, render(name, kind, data)) for name, kind, data in
+                 figure_payloads(result, group_table=group_table, which=which))
+
+
+def write_figures(result, folder, *, group_table=None, render=None) -> list:
     """Write the report's figures into ``folder``; return their file names.
 
-    ``worker``: an optional figure worker (:class:`gazeshare.cli._figure_worker.FigureWorker`)
-    that draws them in another process; figures it already holds (``worker.submitted``)
-    are taken from it, the rest are sent to it. Without one they are drawn here. The
-    files are the same either way (the same drawing code, :mod:`._draw`)."""
-    from . import _draw
+    Figures already handed to a ``render`` callable (``result.started_figures``:
+    :func:`gazeshare.fitting.calibrate` starts the share fit's right after it) are taken
+    from there; the others go to ``render`` now (:func:`render_figures`; None: drawn
+    here). The files are the same either way (the same drawing code, :mod:`._draw`)."""
     from gazeshare._io import atomic_write_bytes
 
     folder = Path(folder)
     folder.mkdir(parents=True, exist_ok=True)
-    if worker is None:
-        names = []
-        for name, kind, data in figure_payloads(result, group_table=group_table):
-            _draw._save(_draw.render(kind, data), folder / name)
-            names.append(name)
-        return names
-    names = [name for name in FIT_FIGURES if name in worker.submitted]
-    rest = [name for name in _ORDER if name not in names]
-    for name, kind, data in figure_payloads(result, group_table=group_table, which=set(rest)):
-        worker.submit(name, kind, data)
-        names.append(name)
-    names.sort(key=_ORDER.index)
+    pending = dict(getattr(result, "started_figures", ()) or ())
+    rest = {name for name in _ORDER if name not in pending}
+    pending.update(render_figures(result, render, which=rest, group_table=group_table))
+    names = sorted(pending, key=_ORDER.index)
     for name in names:
-        atomic_write_bytes(folder / name, worker.fetch(name))
+        atomic_write_bytes(folder / name, pending[name]())
     return names
 
 

@@ -16,20 +16,38 @@ from gazeshare.fitting import _draw, _report
 
 
 @pytest.fixture(scope="module")
-def fitted():
+def rendered():
+    """The fit, through a ``render`` callable that records when it is called (and when
+    each PNG is asked for) beside the progress steps: ``(result, calls, render)``."""
     c = sample_cohort(3, 6, 300, endpoints_only=True, yaw_range_deg=(-150, 150))
+    calls = []
+
+    def render(name, kind, data):
+        calls.append(name)
+        return lambda: calls.append("got " + name) or _draw.png_bytes(_draw.render(kind, data))
+
     # the whole job (group statistics included: groups.png), unpooled: one solve
-    return calibrate(c.endpoints, by="subject", pooling="none")
+    result = calibrate(c.endpoints, by="subject", pooling="none", render=render,
+                       progress=lambda step: calls.append("step " + step))
+    return result, calls, render
+
+
+@pytest.fixture(scope="module")
+def fitted(rendered):
+    return dataclasses.replace(rendered[0], started_figures=())
 
 
 @pytest.fixture(scope="module")
 def drawn(fitted, tmp_path_factory):
     """The figures of ``fitted``, drawn once: {file name: matplotlib Figure}."""
     figs = {}
-    with pytest.MonkeyPatch.context() as mp:
-        mp.setattr(_draw, "_save", lambda fig, path: figs.__setitem__(path.name, fig))
-        figs["names"] = _report.write_figures(fitted, tmp_path_factory.mktemp("figs"),
-                                              group_table=fitted.group_stats.figure_table())
+
+    def keep(name, kind, data):  # a render callable that keeps the Figure, writes no PNG
+        return lambda: figs.__setitem__(name, _draw.render(kind, data)) or b""
+
+    figs["names"] = _report.write_figures(fitted, tmp_path_factory.mktemp("figs"),
+                                          group_table=fitted.group_stats.figure_table(),
+                                          render=keep)
     return figs
 
 
@@ -104,6 +122,24 @@ def test_report_says_what_to_expect(fitted, tmp_path):
         dataclasses.replace(fitted, inputs=[str(folder / "endpoints.csv")]), v, [])
     assert "These subjects are synthetic (written by gazeshare synth in" in text
     assert "drawn around the paper's values" in text
+
+
+def test_render_gets_the_share_fit_figures_before_the_timing(rendered, fitted, tmp_path):
+    """calibrate(render=...) hands the share fit's figures over once that fit is done,
+    before the group statistics and the timing; writing the figures hands over the rest
+    and writes what the returned callables give: the bytes of the in-process drawing."""
+    result, calls, render = rendered
+    fit = ["share_yaw.png", "share_pitch.png", "residuals.png", "breakpoints.png"]
+    assert calls == ["step loaded", *fit, "step shares"]
+    assert [name for name, _ in result.started_figures] == fit
+    calls.clear()
+    groups = fitted.group_stats.figure_table()
+    names = _report.write_figures(result, tmp_path / "a", group_table=groups, render=render)
+    assert calls == ["groups.png", *("got " + n for n in (*fit, "groups.png"))]
+    assert _report.write_figures(fitted, tmp_path / "b", group_table=groups) == names
+    for name in names:
+        assert (tmp_path / "a" / name).read_bytes() == (tmp_path / "b" / name).read_bytes(), \
+            name
 
 
 def test_figure_worker_draws_the_same_files(fitted, tmp_path):
