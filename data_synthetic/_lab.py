@@ -30,7 +30,7 @@ import numpy as np
 import pandas as pd
 
 from gazeshare.model import transition_trajectories_np
-from gazeshare.model._bvh_write import BvhJoint, BvhSkeleton
+from gazeshare.model import BvhJoint, BvhSkeleton
 
 from . import _seeding
 from ._noise import CHANNELS, _in_intervals, apply_noise

@@ -36,7 +36,7 @@ import pyarrow.parquet as pq
 
 from gazeshare.errors import InputError
 from gazeshare._io import new_temp_dir
-from gazeshare.model._bvh_write import bvh_text
+from gazeshare.model import bvh_text
 from gazeshare.model._paramfile import file_record
 
 FORMATS = ("csv", "parquet")

@@ -13,10 +13,9 @@ from ._align import (
     estimate_lag_s as estimate_lag_s,
     resample as resample,
 )
+from gazeshare.model import BvhJoint as BvhJoint, BvhMotion as BvhMotion  # the BVH format
 from ._bvh import (
     SKELETONS as SKELETONS,
-    BvhJoint as BvhJoint,
-    BvhMotion as BvhMotion,
     bvh_angles as bvh_angles,
     load_skeleton_map as load_skeleton_map,
     read_bvh as read_bvh,

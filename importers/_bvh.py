@@ -1,11 +1,13 @@
-"""BVH motion capture: hierarchy, per-joint channel orders, forward kinematics of
-the pelvis -> chest -> head chain, and head-on-torso / torso-on-pelvis yaw and pitch.
+"""BVH motion capture as a recording: the skeleton mapping, forward kinematics of the
+pelvis -> chest -> head chain, and head-on-torso / torso-on-pelvis yaw and pitch. The file
+itself (hierarchy, channels, Euler orders) is read by :mod:`gazeshare.model`'s BVH module.
 
 Conventions (docs/importers.md has the long form):
 
 - Rotations are intrinsic Euler angles in each joint's own channel order
-  (``Zrotation Xrotation Yrotation`` means ``R = Rz Rx Ry``); orders may differ
-  between joints. Translations do not matter for orientations and are ignored.
+  (``Zrotation Xrotation Yrotation`` means ``R = Rz Rx Ry``,
+  :meth:`gazeshare.model.BvhSkeleton.rotation_order`). Translations do not matter for
+  orientations and are ignored.
 - In the zero-rotation rest pose every joint frame is aligned with the file's
   frame, so an offset (and a sum of offsets) is a direction in any joint's local
   frame. Each segment (pelvis, chest, head) gets anatomical ``up`` and ``left``
@@ -24,32 +26,16 @@ Conventions (docs/importers.md has the long form):
 
 from __future__ import annotations
 
-import dataclasses
-import math
 import re
-import warnings
 from pathlib import Path
 
 import numpy as np
 
 from gazeshare.errors import InputError
-from gazeshare._io import (
-    check_declared,
-    decode_utf8,
-    one_line,
-    parse_integer,
-    parse_number,
-    quote,
-    read_input_bytes,
-)
+from gazeshare.model import BvhMotion, read_bvh_motion as _read_bvh_file
 
 from ._common import ANGLE_COLUMNS, AUX_COLUMNS, RECORDING_MAX_BYTES, Recording, Stream, clean_subject
 from ._rotation import direction_yaw_pitch_deg, euler_intrinsic, unwrap_deg
-
-# what no plain decimal number holds (np.fromstring would read inf, nan and hex)
-_NOT_DECIMAL = re.compile(r"[^0-9eE+\-. \t\r\n\f\v]")
-_ROT = {"xrotation": "X", "yrotation": "Y", "zrotation": "Z"}
-_POS = {"xposition", "yposition", "zposition"}
 
 # name -> the pelvis, chest and head joints (one parent-to-child chain)
 SKELETONS = {
@@ -62,268 +48,27 @@ SKELETONS = {
 _PREFIXES = ("joint_", "mixamorig:", "mixamorig_", "mixamorig1:", "bip01_", "bip01 ", "j_")
 
 
-@dataclasses.dataclass(frozen=True)
-class BvhJoint:
-    name: str
-    parent: int  # -1 for a root
-    offset: tuple
-    channels: tuple  # lower-case channel names in file order
-    first_column: int  # index of the joint's first channel in a frame row
-    end_site: tuple | None = None  # offset of an End Site child, if any
-
-
-@dataclasses.dataclass(frozen=True)
-class BvhMotion:
-    """A parsed BVH file: joints (file order) and the motion matrix (frames x channels)."""
-
-    joints: tuple
-    frame_time_s: float
-    motion: np.ndarray
-    path: str = ""
-
-    @property
-    def n_frames(self) -> int:
-        return self.motion.shape[0]
-
-    def index(self, name: str) -> int:
-        for i, j in enumerate(self.joints):
-            if j.name == name:
-                return i
-        raise KeyError(name)
-
-    def local_rotations(self, joint: int) -> np.ndarray:
-        """Per-frame local rotation matrices of one joint, shape (frames, 3, 3)."""
-        j = self.joints[joint]
-        order = "".join(_ROT[c] for c in j.channels if c in _ROT)
-        if not order:
-            return np.broadcast_to(np.eye(3), (self.n_frames, 3, 3))
-        cols = [j.first_column + k for k, c in enumerate(j.channels) if c in _ROT]
-        return euler_intrinsic(order, np.radians(self.motion[:, cols]))
-
-
-def _tokens_with_lines(text):
-    for lineno, line in enumerate(text.splitlines(), 1):
-        for tok in line.split():
-            yield lineno, tok
-
-
-MIN_FRAME_TIME_S, MAX_FRAME_TIME_S = 1e-5, 10.0
-"""Frame times accepted from a BVH file (100 kHz to 0.1 Hz)."""
-
-
 def read_bvh_motion(path, *, check_units=True) -> BvhMotion:
-    """Parse a BVH file (hierarchy and motion) with one-line errors."""
-    path = Path(path)
-    raw = read_input_bytes(path, what="a BVH file", max_bytes=RECORDING_MAX_BYTES)
-    if not raw.strip():
-        raise InputError(f"{one_line(path)}: file is empty")
-    text = decode_utf8(raw, one_line(path))
-    m = re.search(r"^\s*MOTION\s*$", text, flags=re.MULTILINE)
-    if not text.lstrip().upper().startswith("HIERARCHY"):
-        raise InputError(f"{path}: line 1: not a BVH file (expected 'HIERARCHY')")
-    if m is None:
-        raise InputError(f"{path}: no MOTION section: the file looks truncated")
-    head_text = text[: m.start()]
-    joints = _parse_hierarchy(head_text, path)
-    n_channels = sum(len(j.channels) for j in joints)
-    body = text[m.end() :]
-    header_lines = head_text.count("\n") + 1
-    frames_m = re.match(r"\s*Frames:\s*(\S+)\s*\n\s*Frame\s+Time:\s*(\S+)[^\n]*\n?", body)
-    if frames_m is None:
-        raise InputError(
-            f"{path}: line {header_lines + 1}: expected 'Frames: N' and 'Frame Time: T'"
-        )
-    src = one_line(path)
-    n_frames = parse_integer(frames_m.group(1), f"{src}: line {header_lines + 1}: Frames",
-                             0, what="a frame count")
-    frame_time = parse_number(frames_m.group(2), f"{src}: line {header_lines + 2}: Frame Time",
-                              what="a frame time in seconds")
-    if math.isfinite(frame_time) and frame_time > 0 and not (
-            MIN_FRAME_TIME_S <= frame_time <= MAX_FRAME_TIME_S):
-        raise InputError(
-            f"{one_line(path)}: line {header_lines + 2}: Frame Time {frame_time:g} s is not a "
-            f"motion capture rate (expected {MIN_FRAME_TIME_S:g}..{MAX_FRAME_TIME_S:g} s)")
-    if not frame_time > 0 or not math.isfinite(frame_time):
-        raise InputError(
-            f"{path}: line {header_lines + 2}: Frame Time must be positive, got {frame_time}"
-        )
-    data = body[frames_m.end() :]
-    first_data_line = header_lines + 3
-    # each value takes two bytes at least ("0 "): a count the file cannot hold is refused
-    # before anything is allocated for it
-    check_declared(n_frames * n_channels, 2, len(data) + 1, f"{src}: line {header_lines + 1}",
-                   "motion values ('Frames' x channels)")
-    odd = _NOT_DECIMAL.search(data)
-    if odd is not None:  # inf, nan, hex: strtod would read them as numbers
-        k = data.count("\n", 0, odd.start())
-        token = data[data.rfind("\n", 0, odd.start()) + 1:].split("\n", 1)[0].split()
-        bad = next((t for t in token if _NOT_DECIMAL.search(t)), odd.group())
-        raise InputError(f"{src}: line {first_data_line + k}: {quote(bad)} is not a number "
-                         "(motion values are plain decimal numbers; a lost sample is not "
-                         "written as inf or nan)")
-    try:
-        with warnings.catch_warnings():
-            # np.fromstring warns (error here) when it stops early at a non-number
-            warnings.simplefilter("error")
-            values = np.fromstring(data, dtype=float, sep=" ") if data.strip() else np.zeros(0)
-    except (ValueError, DeprecationWarning):
-        values = None
-    if values is None or values.size != n_frames * n_channels:
-        _diagnose_motion(data, n_frames, n_channels, first_data_line, path)
-    if n_frames == 0:
-        raise InputError(f"{path}: 'Frames: 0': no motion (empty stream)")
-    motion = values.reshape(n_frames, n_channels)
-    if check_units:
-        _check_degrees(joints, motion, path)
-    return BvhMotion(joints=tuple(joints), frame_time_s=frame_time, motion=motion, path=str(path))
+    """A BVH file read by :func:`gazeshare.model.read_bvh_motion`, up to the recordings'
+    size limit."""
+    return _read_bvh_file(path, check_units=check_units, max_bytes=RECORDING_MAX_BYTES)
 
 
-def _check_degrees(joints, motion, path):
-    """Refuse rotations written in radians: BVH angles are degrees.
-
-    Recognised when every rotation value of the file lies within +-pi while some
-    channel still moves by more than 0.2 (in degrees, a whole capture in which no
-    joint ever turns more than 3 degrees from zero).
-    """
-    cols = [j.first_column + k for j in joints for k, c in enumerate(j.channels) if c in _ROT]
-    if not cols or motion.shape[0] < 2:
-        return
-    rot = motion[:, cols]
-    if np.abs(rot).max() <= np.pi * 1.001 and np.ptp(rot, axis=0).max() > 0.2:
-        raise InputError(
-            f"{path}: rotation channels look like radians, not degrees (every value within "
-            f"+-{np.abs(rot).max():.2f}): BVH rotations are degrees (--no-units-check if they are)"
-        )
+def _joints(motion) -> tuple:
+    """The :class:`gazeshare.model.BvhJoint` of each joint, in file order (the indices
+    below are into it)."""
+    sk = motion.skeleton
+    return tuple(sk.joint(n) for n in sk.order)
 
 
-def _diagnose_motion(data, n_frames, n_channels, first_line, path):
-    lines = data.splitlines()
-    rows = 0
-    for k, line in enumerate(lines):
-        fields = line.split()
-        if not fields:
-            continue
-        for f in fields:
-            try:
-                float(f)
-            except ValueError:
-                raise InputError(
-                    f"{path}: line {first_line + k}: {f[:30]!r} is not a number"
-                ) from None
-        if len(fields) != n_channels:
-            last = k == len(lines) - 1 or not any(s.strip() for s in lines[k + 1 :])
-            why = "the file looks truncated" if last and len(fields) < n_channels else "bad row"
-            raise InputError(
-                f"{path}: line {first_line + k}: frame has {len(fields)} values, the "
-                f"hierarchy declares {n_channels} channels ({why})"
-            )
-        rows += 1
-    raise InputError(
-        f"{path}: header says {n_frames} frames but the MOTION block has {rows}"
-        + (": the file looks truncated" if rows < n_frames else "")
-    )
-
-
-def _parse_hierarchy(text, path):
-    toks = list(_tokens_with_lines(text))
-    joints: list[BvhJoint] = []
-    stack: list[int] = []
-    column = 0
-    i = 1  # skip HIERARCHY
-    pending = None  # the joint whose '{' comes next
-    in_end = False
-    end_offset = None
-
-    def err(k, what):
-        line = toks[k][0] if k < len(toks) else (toks[-1][0] if toks else 1)
-        raise InputError(f"{path}: line {line}: {what}")
-
-    def current(k, what):
-        if not stack:
-            err(k, f"{what} outside a joint")
-        return joints[stack[-1]]
-
-    while i < len(toks):
-        line, tok = toks[i]
-        up = tok.upper()
-        if up in ("ROOT", "JOINT"):
-            # a name may contain spaces ("Bip01 Spine"): the rest of the line
-            k = i + 1
-            while k < len(toks) and toks[k][0] == line and toks[k][1] != "{":
-                k += 1
-            if k == i + 1:
-                err(i, f"{tok} without a name")
-            name = " ".join(t for _, t in toks[i + 1 : k])
-            parent = stack[-1] if stack else -1
-            if up == "JOINT" and parent < 0:
-                err(i, f"JOINT {name} outside a ROOT")
-            pending = {"name": name, "parent": parent, "offset": None, "channels": ()}
-            i = k
-        elif up == "END":
-            in_end = True
-            end_offset = None
-            i += 2  # End Site
-        elif tok == "{":
-            if not in_end:
-                if pending is None:
-                    err(i, "'{' without a joint")
-                joints.append(pending)
-                stack.append(len(joints) - 1)
-                pending = None
-            i += 1
-        elif tok == "}":
-            if in_end:
-                in_end = False
-                if stack:
-                    joints[stack[-1]]["end_site"] = end_offset
-            elif stack:
-                stack.pop()
-            else:
-                err(i, "unbalanced '}'")
-            i += 1
-        elif up == "OFFSET":
-            try:
-                vals = tuple(parse_number(toks[i + k][1], "OFFSET") for k in (1, 2, 3))
-            except (InputError, IndexError):
-                err(i, "OFFSET needs three finite decimal numbers")
-            if in_end:
-                end_offset = vals
-            else:
-                current(i, "OFFSET")["offset"] = vals
-            i += 4
-        elif up == "CHANNELS":
-            try:
-                n = parse_integer(toks[i + 1][1], "CHANNELS", 0, 6)
-                chans = tuple(toks[i + 2 + k][1].lower() for k in range(n))
-            except (InputError, IndexError):
-                err(i, "CHANNELS needs a count and that many names")
-            joint = current(i, "CHANNELS")
-            for c in chans:
-                if c not in _ROT and c not in _POS:
-                    err(i, f"unknown channel {c!r} in joint {joint['name']}")
-            joint["channels"] = chans
-            joint["first_column"] = column
-            column += n
-            i += 2 + n
-        else:
-            err(i, f"unexpected {tok!r} in the hierarchy")
-    if stack or in_end:
-        raise InputError(f"{path}: hierarchy ends inside a joint block: the file looks truncated")
-    if not joints:
-        raise InputError(f"{path}: hierarchy has no joints")
-    out = []
-    for j in joints:
-        out.append(
-            BvhJoint(
-                name=j["name"],
-                parent=j["parent"],
-                offset=j["offset"] or (0.0, 0.0, 0.0),
-                channels=j["channels"],
-                first_column=j.get("first_column", 0),
-                end_site=j.get("end_site"),
-            )
-        )
-    return out
+def _local_rotations(motion, k) -> np.ndarray:
+    """Per-frame local rotation matrices of joint ``k``, shape (frames, 3, 3)."""
+    name = motion.skeleton.order[k]
+    axes = motion.skeleton.rotation_order(name)
+    if not axes:
+        return np.broadcast_to(np.eye(3), (motion.n_frames, 3, 3))
+    cols = list(motion.skeleton.rotation_columns(name))
+    return euler_intrinsic(axes, np.radians(motion.motion[:, cols]))
 
 
 # ---------------------------------------------------------------------------
@@ -397,7 +142,7 @@ def load_skeleton_map(path) -> dict:
 def _resolve(motion: BvhMotion, mapping: dict):
     names = {}
     folded = {}
-    for i, j in enumerate(motion.joints):
+    for i, j in enumerate(_joints(motion)):
         folded.setdefault(_fold(j.name), i)
         names.setdefault(j.name, i)
     out = {}
@@ -427,10 +172,10 @@ def resolve_skeleton(motion: BvhMotion, skeleton=None) -> dict:
             tried.append((len(missing), name, missing))
         tried.sort()
         n, name, missing = tried[0]
-        names = ", ".join(j.name for j in motion.joints[:15])
+        names = ", ".join(motion.skeleton.order[:15])
         raise InputError(
             f"{motion.path}: no shipped skeleton mapping fits: {name!r} lacks {'; '.join(missing) or 'a pelvis>chest>head chain'} "
-            f"(joints: {names}{' ...' if len(motion.joints) > 15 else ''}); give --skeleton MAP.json"
+            f"(joints: {names}{' ...' if len(motion.skeleton.order) > 15 else ''}); give --skeleton MAP.json"
         )
     if isinstance(skeleton, (str, Path)) and str(skeleton) in SKELETONS:
         mapping, label = SKELETONS[str(skeleton)], str(skeleton)
@@ -454,7 +199,7 @@ def _ancestors(motion, i):
     out = []
     while i >= 0:
         out.append(i)
-        i = motion.joints[i].parent
+        i = motion.skeleton.parents[i]
     return out  # i, parent, ..., root
 
 
@@ -476,7 +221,7 @@ def _rest_position(motion, top, joint):
     """Position of ``joint`` relative to ``top`` in the rest pose (sum of offsets)."""
     p = np.zeros(3)
     for k in _path_down(motion, top, joint):
-        p += motion.joints[k].offset
+        p += motion.skeleton.joint(motion.skeleton.order[k]).offset
     return p
 
 
@@ -499,10 +244,10 @@ def _side(name):
 
 
 def _children(motion):
-    kids = {i: [] for i in range(len(motion.joints))}
-    for i, j in enumerate(motion.joints):
-        if j.parent >= 0:
-            kids[j.parent].append(i)
+    kids = {i: [] for i in range(len(motion.skeleton.order))}
+    for i, parent in enumerate(motion.skeleton.parents):
+        if parent >= 0:
+            kids[parent].append(i)
     return kids
 
 
@@ -514,7 +259,7 @@ def _lateral(motion, seg_joint, chain_child, kids):
     while queue and len(found) < 2:
         nxt = []
         for k in queue:
-            side = _side(motion.joints[k].name)
+            side = _side(motion.skeleton.order[k])
             pos = _rest_position(motion, seg_joint, k)
             if side and side not in found and np.linalg.norm(pos) > 1e-9:
                 found[side] = pos
@@ -542,14 +287,14 @@ def segment_axes(motion: BvhMotion, seg: dict, *, forward_axis="+z", overrides=N
     up = {
         "pelvis": _rest_position(motion, p, c),
         "chest": _rest_position(motion, c, h),
-        "head": np.array(motion.joints[h].end_site or (0, 0, 0), dtype=float),
+        "head": np.array(_joints(motion)[h].end_site or (0, 0, 0), dtype=float),
     }
     if np.linalg.norm(up["head"]) < 1e-9:
         up["head"] = up["chest"]
     for k in ("pelvis", "chest"):
         if np.linalg.norm(up[k]) < 1e-9:
             raise InputError(
-                f"{motion.path}: {k} joint {motion.joints[seg[k]].name!r} and the next segment "
+                f"{motion.path}: {k} joint {motion.skeleton.order[seg[k]]!r} and the next segment "
                 "coincide in the rest pose; give the axes in --skeleton MAP.json"
             )
     up = {k: _snap(v) for k, v in up.items()}
@@ -596,7 +341,7 @@ def _chain_rotation(motion, joints, cache):
     r = None
     for k in joints:
         if k not in cache:
-            cache[k] = motion.local_rotations(k)
+            cache[k] = _local_rotations(motion, k)
         r = cache[k] if r is None else r @ cache[k]
     if r is None:
         return np.broadcast_to(np.eye(3), (motion.n_frames, 3, 3))
@@ -619,14 +364,15 @@ def _leg_length(motion, seg):
     (hip, thigh, shank, foot): the body-size unit of the walking speed. Falls back to
     the pelvis-to-head length when the skeleton has no legs."""
     kids = _children(motion)
+    joints = _joints(motion)
     spine = set(_path_down(motion, seg["pelvis"], seg["head"]))
     best = 0.0
     stack = [(k, 0.0) for k in kids[seg["pelvis"]] if k not in spine]
     while stack:
         k, d = stack.pop()
-        d += float(np.linalg.norm(motion.joints[k].offset))
-        if motion.joints[k].end_site is not None:
-            best = max(best, d + float(np.linalg.norm(motion.joints[k].end_site)))
+        d += float(np.linalg.norm(joints[k].offset))
+        if joints[k].end_site is not None:
+            best = max(best, d + float(np.linalg.norm(joints[k].end_site)))
         best = max(best, d)
         stack.extend((c, d) for c in kids[k])
     if best <= 0:
@@ -645,17 +391,17 @@ def _walk_speed(motion, seg, root_chain, cache, up):
     r_parent = None
     moved = False
     for k in root_chain:
-        j = motion.joints[k]
-        local = np.broadcast_to(np.asarray(j.offset, dtype=float), (motion.n_frames, 3)).copy()
-        pc = [(j.first_column + n, "xyz".index(c[0])) for n, c in enumerate(j.channels)
-              if c in _POS]
+        name = motion.skeleton.order[k]
+        local = np.broadcast_to(np.asarray(motion.skeleton.joint(name).offset, dtype=float),
+                                (motion.n_frames, 3)).copy()
+        pc = motion.skeleton.position_columns(name)
         if pc:
             moved = True
             for col, ax in pc:
                 local[:, ax] = motion.motion[:, col]  # a position channel replaces the offset
         pos = pos + (local if r_parent is None else np.einsum("nij,nj->ni", r_parent, local))
         if k not in cache:
-            cache[k] = motion.local_rotations(k)
+            cache[k] = _local_rotations(motion, k)
         r_parent = cache[k] if r_parent is None else r_parent @ cache[k]
     if not moved or motion.n_frames < 3:
         return np.zeros(motion.n_frames)
@@ -707,7 +453,7 @@ def bvh_angles(motion: BvhMotion, skeleton=None, *, up_axis="+y", forward_axis="
         "walk_speed_leg_s": _walk_speed(motion, seg, root_chain, cache, u),
         "tilt_deg": tilt,
         "mapping": seg["mapping"],
-        "joints": {k: motion.joints[seg[k]].name for k in ("pelvis", "chest", "head")},
+        "joints": {k: motion.skeleton.order[seg[k]] for k in ("pelvis", "chest", "head")},
         "axes": axes,
     }
 

@@ -72,11 +72,15 @@ _LAZY = {
     "dumps_params": "._paramfile",
     "make_provenance": "._paramfile",
     "params_json_schema": "._schema",
-    # the BVH writer (numpy only): gazeshare.model.write_bvh(path, BvhSkeleton([...]), frames, dt)
-    "BvhJoint": "._bvh_write",
-    "BvhSkeleton": "._bvh_write",
-    "bvh_text": "._bvh_write",
-    "write_bvh": "._bvh_write",
+    # the BVH format, read and written (numpy only): write_bvh(path, BvhSkeleton([...]),
+    # frames, dt), read_bvh_motion(path) -> BvhMotion
+    "BvhJoint": "._bvh",
+    "BvhSkeleton": "._bvh",
+    "BvhMotion": "._bvh",
+    "bvh_text": "._bvh",
+    "write_bvh": "._bvh",
+    "motion_header": "._bvh",
+    "read_bvh_motion": "._bvh",
     "smooth_error_bound_deg": "._smooth",
     # the transition model in JAX (the numpy twin is imported above)
     "transition_trajectories": "._transition",

@@ -39,6 +39,7 @@ from ._outputs import (
     character_paths as character_paths,
     character_skeleton as character_skeleton,
     parse_host_port as parse_host_port,
+    recorded_yaw_pitch_deg as recorded_yaw_pitch_deg,
 )
 from ._scene import (
     ControllerSettings as ControllerSettings,

@@ -17,7 +17,7 @@ from pathlib import Path
 import numpy as np
 
 from gazeshare._io import new_temp_file, replace_into
-from gazeshare.model._bvh_write import BvhJoint, BvhSkeleton, motion_header
+from gazeshare.model import BvhJoint, BvhSkeleton, motion_header
 
 from ._controller import ATTENTION_STATES, CONVERSATION_STATES, TARGET_KINDS
 from ._layering import (
@@ -119,11 +119,15 @@ class TraceSink:
         self._spool.commit() if ok else self._spool.discard()
 
 
+YAW_CHANNEL, PITCH_CHANNEL = "Yrotation", "Xrotation"
+"""In a BVH recording a joint's yaw is its Yrotation and its pitch up minus its Xrotation."""
+
+
 def character_skeleton(eye_height_m: float = 1.55) -> BvhSkeleton:
     """The recording skeleton (metres, +x left, +y up, +z forward, as the character frame):
     Hips > Spine > Chest > Neck > Head > LeftEye, RightEye; rotations ``Yrotation Xrotation
     Zrotation`` (``Ry @ Rx @ Rz``), so yaw is Yrotation and pitch up is minus Xrotation."""
-    rot = ("Yrotation", "Xrotation", "Zrotation")
+    rot = (YAW_CHANNEL, PITCH_CHANNEL, "Zrotation")
     hips_y = eye_height_m - 0.67
     return BvhSkeleton([
         BvhJoint("Hips", (0.0, hips_y, 0.0), None,
@@ -137,10 +141,17 @@ def character_skeleton(eye_height_m: float = 1.55) -> BvhSkeleton:
     ])
 
 
+def recorded_yaw_pitch_deg(motion) -> dict:
+    """What :class:`BvhSink` recorded, read back: ``{joint: (yaw, pitch)}`` per frame
+    (degrees) of a :class:`gazeshare.model.BvhMotion` on :func:`character_skeleton`."""
+    return {name: (motion.channel(name, YAW_CHANNEL), -motion.channel(name, PITCH_CHANNEL))
+            for name in motion.skeleton.order}
+
+
 class BvhSink:
     """A BVH recording of the produced motion over the rest pose (opens in Blender).
 
-    The hierarchy comes from :class:`gazeshare.model._bvh_write.BvhSkeleton`; frames are
+    The hierarchy comes from :class:`gazeshare.model.BvhSkeleton`; frames are
     spooled to disk as they come (the frame count is only known at the end).
     """
 
@@ -167,7 +178,7 @@ class BvhSink:
         yp = joint_yaw_pitch_deg(c.pose[i], c.eye_angles_deg[i])[self._rows]
         fmt, zero = self._fmt, self._zero_text
         parts = [self._hips_text]
-        for yaw, pitch in yp:
+        for yaw, pitch in yp:  # YAW_CHANNEL, PITCH_CHANNEL (pitch up: minus), Zrotation
             parts.append(f"{_f(yaw, fmt)} {_f(-pitch, fmt)} {zero}")
         self._spool.add(" ".join(parts) + "\n")
         self.frames += 1

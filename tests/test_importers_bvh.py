@@ -10,7 +10,7 @@ from scipy.spatial.transform import Rotation
 from gazeshare.importers import bvh_angles, read_bvh, read_bvh_motion
 from gazeshare.errors import InputError
 from gazeshare.model import share_angles
-from gazeshare.model._bvh_write import BvhJoint, BvhSkeleton, bvh_text
+from gazeshare.model import BvhJoint, BvhSkeleton, bvh_text
 
 DATA = Path(__file__).parent / "data" / "importers" / "bvh"
 CMU = DATA / "cmu_12_01_walk.bvh"
@@ -31,7 +31,7 @@ def test_cmu_walk_reads_with_cmu_mapping():
     m = read_bvh_motion(CMU)
     assert m.n_frames == 524
     assert m.frame_time_s == pytest.approx(1 / 120, rel=1e-3)
-    assert m.motion.shape == (524, sum(len(j.channels) for j in m.joints))
+    assert m.motion.shape == (524, m.skeleton.n_channels)
     a = bvh_angles(m)
     assert a["mapping"] == "cmu"
     assert a["joints"] == {"pelvis": "Hips", "chest": "Spine1", "head": "Head"}
@@ -218,9 +218,7 @@ def _to_radians(text):
     """The CMU file with every rotation value divided by 57.3 (positions kept)."""
     m = read_bvh_motion(CMU)
     rot = np.zeros(m.motion.shape[1], bool)
-    for j in m.joints:
-        for k, c in enumerate(j.channels):
-            rot[j.first_column + k] = c.endswith("rotation")
+    rot[[c for n in m.skeleton.order for c in m.skeleton.rotation_columns(n)]] = True
     motion = np.where(rot, np.radians(m.motion), m.motion)
     head = text[: text.index("MOTION")]
     rows = "\n".join(" ".join(f"{v:.6f}" for v in r) for r in motion)
@@ -271,6 +269,17 @@ def _to_radians(text):
             id="empty-stream",
         ),
         pytest.param(_to_radians, "rotation channels look like radians", id="radians"),
+        pytest.param(
+            lambda t: t.replace("JOINT LeftUpLeg", "JOINT LHipJoint", 1),
+            r"line 10: joint 'LHipJoint' is named twice \(first on line 6\)",
+            id="joint-named-twice",
+        ),
+        pytest.param(
+            lambda t: t.replace("CHANNELS 3 Zrotation Yrotation Xrotation",
+                                "CHANNELS 3 Zrotation Zrotation Xrotation", 1),
+            "line 9: joint LHipJoint names a channel twice",
+            id="channel-twice",
+        ),
     ],
 )
 def test_malformed_bvh(tmp_path, mutate, message):
@@ -279,6 +288,42 @@ def test_malformed_bvh(tmp_path, mutate, message):
     with pytest.raises(InputError, match=message) as info:
         read_bvh(path)
     assert str(path) in str(info.value) and "\n" not in str(info.value)
+
+
+def test_a_written_skeleton_reads_back_as_itself(tmp_path):
+    """One BVH module (gazeshare.model) writes and reads: the skeleton read is the one
+    written (names with a space, any channel order, no channels, End Sites), its channels
+    in the same columns, the frames to the 4 written decimals."""
+    sk = BvhSkeleton((
+        BvhJoint("root", (0, 1.5, 0), None, ("Xposition", "Yposition", "Zposition",
+                                             "Yrotation", "Xrotation", "Zrotation")),
+        BvhJoint("Bip01 Spine", (0, 5, 0), "root", ("Xrotation", "Zrotation", "Yrotation")),
+        BvhJoint("b", (1, 0, 0), "root", ("Zrotation",), end_site=(0, 0, 2)),
+        BvhJoint("a2", (0, 3, 0), "Bip01 Spine", ()),
+    ))
+    frames = np.random.default_rng(0).uniform(-90, 90, (4, len(sk.channel_columns())))
+    path = tmp_path / "x.bvh"
+    path.write_text(bvh_text(sk, frames, 1 / 50))
+    m = read_bvh_motion(path)
+    assert m.skeleton.order == sk.order == ("root", "Bip01 Spine", "a2", "b")
+    assert m.skeleton.channel_columns() == sk.channel_columns()
+    for name in sk.order:
+        want, got = sk.joint(name), m.skeleton.joint(name)
+        assert (got.parent, got.channels, got.offset) == (want.parent, want.channels,
+                                                          tuple(map(float, want.offset)))
+    assert m.skeleton.joint("a2").end_site == (0.0, 3.0, 0.0)  # a leaf's own offset
+    assert m.skeleton.joint("b").end_site == (0.0, 0.0, 2.0)
+    assert [m.skeleton.rotation_order(n) for n in sk.order] == ["YXZ", "XZY", "", "Z"]
+    assert m.skeleton.rotation_columns("b") == (9,)  # after root 6 and Bip01 Spine 3
+    np.testing.assert_array_equal(m.motion, np.round(frames, 4) + 0.0)
+    assert m.frame_time_s == pytest.approx(1 / 50, abs=1e-8)
+    # a frame stores the joints depth first: CHANNELS after a child's would be misread
+    path.write_text("HIERARCHY\nROOT A\n{\n OFFSET 0 0 0\n JOINT B\n {\n  OFFSET 0 1 0\n"
+                    "  CHANNELS 1 Xrotation\n  End Site\n  {\n   OFFSET 0 1 0\n  }\n }\n"
+                    " CHANNELS 1 Yrotation\n}\nMOTION\nFrames: 1\nFrame Time: 0.01\n1 2\n")
+    with pytest.raises(InputError, match="line 8: the CHANNELS of joint 'B' come before "
+                                         "those of 'A'"):
+        read_bvh_motion(path)
 
 
 def test_joint_prefixes_are_matched(tmp_path):

@@ -18,7 +18,7 @@ from gazeshare.data_synthetic._noise import CHANNELS
 from gazeshare.importers import bvh_angles, read_bvh_motion
 from gazeshare.model import (IMPORTANCE_SCALE, InputError, load_params, share_angles,
                              transition_trajectories_np)
-from gazeshare.model._bvh_write import BvhJoint, BvhSkeleton, bvh_text, write_bvh
+from gazeshare.model import BvhJoint, BvhSkeleton, bvh_text, write_bvh
 
 N_SUBJ, N_TRIALS = 3, 6  # one shape for every cohort with time series: one JIT compile
 QUIET = NoiseModel.off()
@@ -345,11 +345,10 @@ def parse_bvh(path):
     motion = read_bvh_motion(path)
     written = [ln.split()[2:] for ln in Path(path).read_text().splitlines()
                if ln.strip().startswith("CHANNELS")]
-    assert [list(j.channels) for j in motion.joints] == [[c.lower() for c in ch]
-                                                         for ch in written]
-    joints = [{"name": j.name, "channels": ch,
-               "parent": None if j.parent < 0 else motion.joints[j.parent].name}
-              for j, ch in zip(motion.joints, written)]
+    sk = motion.skeleton
+    assert [list(sk.joint(n).channels) for n in sk.order] == written
+    joints = [{"name": n, "channels": list(sk.joint(n).channels), "parent": sk.joint(n).parent}
+              for n in sk.order]
     return joints, motion
 
 

@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import csv
 import io
-import math
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -231,75 +230,38 @@ def events_from_trace(rec: Recording) -> list:
 
 # -- BVH ------------------------------------------------------------------------------------
 
-_BVH_JOINTS = ("Hips", "Spine", "Chest", "Neck", "Head", "LeftEye", "RightEye")
-
-
 def read_bvh(path) -> Recording:
-    """A BVH recording written by ``gazeshare run --bvh`` / ``demo`` (its skeleton: Hips >
-    Spine > Chest > Neck > Head > LeftEye, RightEye; yaw = Yrotation, pitch = -Xrotation);
-    the seven angles are the sums of each split pair, each eye its own angles (the pose's
-    eye: their mean). Other skeletons are refused."""
-    from gazeshare._io import read_input_text
+    """A BVH recording written by ``gazeshare run --bvh`` / ``demo`` (its skeleton,
+    :func:`gazeshare.runtime.character_skeleton`: Hips > Spine > Chest > Neck > Head >
+    LeftEye, RightEye), read by :func:`gazeshare.model.read_bvh_motion`; the seven angles
+    are the sums of each split pair, each eye its own angles (the pose's eye: their mean).
+    Other skeletons are refused."""
+    from gazeshare.model import read_bvh_motion
+    from gazeshare.runtime import character_skeleton, recorded_yaw_pitch_deg
 
     path = Path(path)
-    lines = read_input_text(path, what="a BVH recording", max_bytes=VIEW_MAX_BYTES).splitlines()
-    channels, joints = [], []
-    i = 0
-    if not lines or lines[0].strip() != "HIERARCHY":
-        raise InputError(f"{path}: line 1: not a BVH file (no HIERARCHY)")
-    while i < len(lines) and lines[i].strip() != "MOTION":
-        parts = lines[i].split()
-        if parts and parts[0] in ("ROOT", "JOINT"):
-            if len(parts) < 2:
-                raise InputError(f"{path}: line {i + 1}: a joint without a name")
-            joints.append(parts[1])
-        elif parts and parts[0] == "CHANNELS":
-            try:
-                n = int(parts[1])
-            except (IndexError, ValueError):
-                raise InputError(f"{path}: line {i + 1}: CHANNELS needs a count") from None
-            if not joints or len(parts) != n + 2:
-                raise InputError(f"{path}: line {i + 1}: CHANNELS count does not match")
-            channels += [(joints[-1], c) for c in parts[2:]]
-        i += 1
-    if i >= len(lines):
-        raise InputError(f"{path}: no MOTION section")
-    if tuple(joints) != _BVH_JOINTS:
-        raise InputError(f"{path}: not a gazeshare recording: joints {', '.join(joints) or 'none'} "
-                         f"(the view replays BVH written by gazeshare: {', '.join(_BVH_JOINTS)})")
-    try:
-        frames = int(lines[i + 1].split(":")[1])
-        dt = float(lines[i + 2].split(":")[1])
-    except (IndexError, ValueError):
-        raise InputError(f"{path}: line {i + 2}: expected 'Frames: N' and 'Frame Time: S'") from None
-    if not (dt > 0 and math.isfinite(dt)):
-        raise InputError(f"{path}: line {i + 3}: Frame Time must be positive, got {dt:g}")
-    rows = []
-    for k, line in enumerate(lines[i + 3:i + 3 + frames]):
-        vals = [parse_number(v, f"{path}: line {i + 4 + k}") for v in line.split()]
-        if len(vals) != len(channels):
-            raise InputError(f"{path}: line {i + 4 + k}: {len(vals)} values, the hierarchy has "
-                             f"{len(channels)} channels")
-        rows.append(vals)
-    if len(rows) != frames or len(rows) < 2:
-        raise InputError(f"{path}: {len(rows)} frames, the header says {frames}")
-    m = np.asarray(rows)
-    at = {jc: k for k, jc in enumerate(channels)}
+    joints = character_skeleton().order
 
-    def ch(joint, c):
-        k = at.get((joint, c))
-        return m[:, k] if k is not None else np.zeros(len(m))
+    def ours(skeleton):
+        if skeleton.order != joints:
+            raise InputError(f"{path}: not a gazeshare recording: joints "
+                             f"{', '.join(skeleton.order)} (the view replays BVH written by "
+                             f"gazeshare: {', '.join(joints)})")
 
-    eyes = np.stack([ch("LeftEye", "Yrotation"), -ch("LeftEye", "Xrotation"),
-                     ch("RightEye", "Yrotation"), -ch("RightEye", "Xrotation")], axis=1)
-    pose = np.zeros((len(m), 7))
+    # a recording may move by less than the radians check allows: no units check
+    motion = read_bvh_motion(path, check_units=False, max_bytes=VIEW_MAX_BYTES,
+                             check_skeleton=ours)
+    if motion.n_frames < 2:
+        raise InputError(f"{path}: 1 frame; a replay needs 2 at least")
+    yp = recorded_yaw_pitch_deg(motion)
+    eyes = np.stack([*yp["LeftEye"], *yp["RightEye"]], axis=1)
+    pose = np.zeros((motion.n_frames, 7))
     pose[:, 0:2] = 0.5 * (eyes[:, 0:2] + eyes[:, 2:4])  # the eye: between the two
-    pose[:, 2] = ch("Neck", "Yrotation") + ch("Head", "Yrotation")
-    pose[:, 3] = -(ch("Neck", "Xrotation") + ch("Head", "Xrotation"))
-    pose[:, 4] = ch("Spine", "Yrotation") + ch("Chest", "Yrotation")
-    pose[:, 5] = -(ch("Spine", "Xrotation") + ch("Chest", "Xrotation"))
-    pose[:, 6] = ch("Hips", "Yrotation")
-    return Recording(name=path.stem, t=np.arange(len(m)) * dt, pose=pose, source=str(path),
+    pose[:, 2:4] = np.add(yp["Neck"], yp["Head"]).T
+    pose[:, 4:6] = np.add(yp["Spine"], yp["Chest"]).T
+    pose[:, 6] = yp["Hips"][0]
+    return Recording(name=path.stem, t=np.arange(motion.n_frames) * motion.frame_time_s,
+                     pose=pose, source=str(path),
                      events_from="none: a BVH file has the motion only", eyes=eyes)
 
 
