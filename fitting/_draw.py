@@ -3,10 +3,10 @@
 :mod:`gazeshare.fitting._report` turns a fit into one *payload* per figure (a dict of
 arrays and labels, see its ``_*_data`` functions); :func:`render` draws a payload on
 a matplotlib Figure (Agg canvas, no pyplot, fixed margins) and :func:`png_bytes`
-encodes it. This module imports neither JAX nor pandas, so a separate process can
-draw the figures while the fit goes on (``gazeshare calibrate``,
-:mod:`gazeshare.cli._figure_worker`); the same code draws them in-process, so the
-PNG files are the same either way.
+encodes it. This module imports neither JAX nor pandas, so a ``render`` callable
+(:func:`gazeshare.fitting._report.render_figures`) can draw the figures in another process
+while the fit goes on (``gazeshare calibrate``'s figure worker does); the same code draws
+them in-process, so the PNG files are the same either way.
 """
 
 from __future__ import annotations

@@ -99,13 +99,13 @@ def test_library_warnings_fold_into_the_refusal():
 
 def test_the_command_line_holds_library_warnings_one_way(tmp_path, capsys, monkeypatch):
     """One holder (gazeshare._io.HeldWarnings) for the reader's fold and the command line:
-    a refused input's line names the first held warning (and how many more, a Python
-    warning among them), a command that succeeds prints each once, after its work."""
+    a refused input's line names the first held warning (and how many more), a command that
+    succeeds prints each once, after its work; a reader names a Python warning so too."""
     from gazeshare.cli import _validate
 
     def refused(args):
         logging.getLogger("pyxdf").warning("chunk corrupt")
-        warnings.warn("odd header")
+        logging.getLogger("pylsl").warning("clock offset")
         raise InputError("f: bad")
 
     def fine(args):
