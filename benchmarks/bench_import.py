@@ -114,57 +114,32 @@ def write_neon(folder: Path, minutes: float, seed=0):
 
 def write_bvh(path: Path, megabytes: float, seed=0):
     """A CMU-sized skeleton (31 joints, 96 channels, mixed orders); frames tiled from a block."""
-    joints = ["Hips", "LowerBack", "Spine", "Spine1", "Neck", "Neck1", "Head"]
-    lines = [
-        "HIERARCHY",
-        "ROOT Hips",
-        "{",
-        "OFFSET 0 0 0",
-        "CHANNELS 6 Xposition Yposition Zposition Zrotation Yrotation Xrotation",
-    ]
-    depth = 1
-    orders = [
-        "Zrotation Yrotation Xrotation",
-        "Zrotation Xrotation Yrotation",
-        "Xrotation Yrotation Zrotation",
-    ]
-    for k, name in enumerate(joints[1:], 1):
-        lines += [f"JOINT {name}", "{", "OFFSET 0 2 0", f"CHANNELS 3 {orders[k % 3]}"]
-        depth += 1
-    lines += ["End Site", "{", "OFFSET 0 2 0", "}"] + ["}"] * (depth - 1)
+    from gazeshare.model import BvhJoint, BvhSkeleton, motion_header
+
+    chain = ["Hips", "LowerBack", "Spine", "Spine1", "Neck", "Neck1", "Head"]
+    orders = [("Zrotation", "Yrotation", "Xrotation"), ("Zrotation", "Xrotation", "Yrotation"),
+              ("Xrotation", "Yrotation", "Zrotation")]
+    joints = [BvhJoint("Hips", (0, 0, 0), None, ("Xposition", "Yposition", "Zposition")
+                       + orders[0])]
+    joints += [BvhJoint(name, (0, 2, 0), chain[k - 1], orders[k % 3])
+               for k, name in enumerate(chain[1:], 1)]
     # arms and legs hang off the hips: 24 more joints, named by side
-    extra = []
-    for side, sx in (("Left", 1), ("Right", -1)):
-        for limb, oy in (("UpLeg", -1), ("Arm", 0)):
-            for seg in range(6):
-                extra.append((f"{side}{limb}{seg}", sx, oy))
-    body = []
-    for name, sx, oy in extra:
-        body += [
-            f"JOINT {name}",
-            "{",
-            f"OFFSET {sx * 2} {oy} 0",
-            "CHANNELS 3 Zrotation Yrotation Xrotation",
-            "End Site",
-            "{",
-            "OFFSET 1 0 0",
-            "}",
-            "}",
-        ]
-    lines += body + ["}"]
-    n_channels = 6 + 3 * (len(joints) - 1) + 3 * len(extra)
+    joints += [BvhJoint(f"{side}{limb}{seg}", (sx * 2, oy, 0), "Hips", orders[0],
+                        end_site=(1, 0, 0))
+               for side, sx in (("Left", 1), ("Right", -1))
+               for limb, oy in (("UpLeg", -1), ("Arm", 0)) for seg in range(6)]
+    skeleton = BvhSkeleton(joints)
     rng = np.random.default_rng(seed)
-    block = rng.uniform(-40, 40, (1000, n_channels))
+    block = rng.uniform(-40, 40, (1000, skeleton.n_channels))
     buf = io.StringIO()
     np.savetxt(buf, block, fmt="%.5f")
     text = buf.getvalue()
     reps = max(1, int(round(megabytes * 1e6 / len(text))))
-    head = "\n".join(lines) + f"\nMOTION\nFrames: {1000 * reps}\nFrame Time: 0.008333\n"
     with open(path, "w") as fh:
-        fh.write(head)
+        fh.write(motion_header(skeleton, 1000 * reps, 0.008333))
         for _ in range(reps):
             fh.write(text)
-    return 1000 * reps, n_channels
+    return 1000 * reps, skeleton.n_channels
 
 
 def _gaze_session(n, rate=250.0, seed=0):
