@@ -73,7 +73,7 @@ _LAZY = {
     "make_provenance": "._paramfile",
     "params_json_schema": "._schema",
     # the BVH format, read and written (numpy only): write_bvh(path, BvhSkeleton([...]),
-    # frames, dt), read_bvh_motion(path) -> BvhMotion
+    # frames, dt), read_bvh_motion(path, max_bytes=N) -> BvhMotion
     "BvhJoint": "._bvh",
     "BvhSkeleton": "._bvh",
     "BvhMotion": "._bvh",

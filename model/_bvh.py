@@ -283,11 +283,12 @@ def write_bvh(path, skeleton: BvhSkeleton, frames, frame_time_s: float, *,
 _NOT_DECIMAL = re.compile(r"[^0-9eE+\-. \t\r\n\f\v]")
 
 
-def read_bvh_motion(path, *, check_units: bool = True, max_bytes: int = 4 << 30,
+def read_bvh_motion(path, *, max_bytes: int, check_units: bool = True,
                     check_skeleton=None) -> BvhMotion:
     """Read a BVH file (hierarchy and motion); a bad file is one line naming its line.
 
-    ``check_units``: refuse rotations that look like radians (see :func:`check_degrees`).
+    ``max_bytes``: a larger file is refused before it is read. ``check_units``: refuse rotations that look like radians (see
+    :func:`check_degrees`).
     ``check_skeleton``: optional callable ``check_skeleton(skeleton)`` that refuses
     (InputError) a skeleton before the motion is read (the view takes only its own)."""
     path = Path(path)
