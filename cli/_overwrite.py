@@ -23,8 +23,9 @@ Before any work, :func:`check_paths` refuses outputs that cannot be written safe
 path, a symbolic link (an output is replaced by a rename, which would replace the link, not
 what it points to), two outputs naming one file, and an output that is, holds or lies inside
 an input. While a verb writes, the folders of its outputs are locked
-(``.gazeshare-lock``, an advisory ``flock`` released when the process ends, even killed): a
-second writer into one folder is refused with one line naming the holder.
+(``.gazeshare-lock``, an advisory ``flock`` released when the process ends, even killed; the
+protocol is gazeshare._io's): a second writer into one folder is refused with one line
+naming the holder.
 """
 
 from __future__ import annotations
@@ -35,7 +36,6 @@ import os
 from pathlib import Path
 
 RECORD = ".gazeshare-written.json"
-LOCK = ".gazeshare-lock"
 VERB = "?"  # the verb running (set by the command line), named in a lock's holder line
 FORMAT = "gazeshare.written"
 SCHEMA_VERSION = 1
@@ -133,6 +133,8 @@ def check_files(paths, *, force: bool, inputs: dict | None = None) -> None:
 
 
 def _folder_files(folder: Path) -> list:
+    from gazeshare._io import LOCK
+
     out = []
     for root, dirs, files in os.walk(folder):
         dirs[:] = [d for d in dirs if not _is_temp(d)]
@@ -262,70 +264,45 @@ def check_paths(outputs: dict, inputs: dict = None) -> None:
 def _finish_killed_sets(paths) -> None:
     """A killed run's committed output set is finished (under the lock) before the
     outputs are judged, so they are the old set or the new one, never a mix."""
-    from gazeshare._io import RUN_STARTED, roll_forward
+    from gazeshare._io import finish_set
 
     for folder in {Path(_real(p)).parent for p in paths}:
-        roll_forward(folder, RUN_STARTED)
-
-
-_LOCKS: dict = {}
+        finish_set(folder)
 
 
 def lock_folders(paths, verb: str) -> None:
     """Take the write lock of the folder of each output (file or folder) for this process;
-    refuse (InputError) when another gazeshare holds one, naming it. Released at exit."""
-    import fcntl
-    import socket
-    import time
-
+    refuse (InputError) when another gazeshare holds one, naming it. Released at exit (the
+    protocol: gazeshare._io._lock)."""
     from gazeshare.errors import InputError
-    from gazeshare._io import one_line
+    from gazeshare._io import FolderBusy, holder_line, lock_folder, one_line
 
     for path in paths:
         folder = Path(_real(path)).parent
-        if str(folder) in _LOCKS:
-            continue
         folder.mkdir(parents=True, exist_ok=True)
-        lock = folder / LOCK
-        fd = os.open(lock, os.O_RDWR | os.O_CREAT | getattr(os, "O_CLOEXEC", 0), 0o666)
         try:
-            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
-        except OSError:
-            try:
-                holder = os.pread(fd, 400, 0).decode("utf-8", "replace").strip()
-            except OSError:
-                holder = ""
-            os.close(fd)
+            taken = lock_folder(folder, holder_line(verb))
+        except FolderBusy as busy:
             raise InputError(f"{one_line(folder)}: another gazeshare is writing here "
-                             f"({one_line(holder) or 'holder unknown'}); wait for it to "
+                             f"({one_line(busy.holder) or 'holder unknown'}); wait for it to "
                              "finish, or write elsewhere") from None
-        os.ftruncate(fd, 0)
-        os.pwrite(fd, (f"gazeshare {verb}, pid {os.getpid()} on {socket.gethostname()}, "
-                       f"since {time.strftime('%H:%M:%S')}\n").encode(), 0)
-        _LOCKS[str(folder)] = (fd, lock)
-        if len(_LOCKS) == 1:
+        if taken and not _ATEXIT:
             import atexit
 
             atexit.register(release_locks)
+            _ATEXIT.append(True)
+
+
+_ATEXIT: list = []
 
 
 def release_locks() -> None:
-    """Drop this process's locks (the lock files go; a killed process's lock frees itself)
-    and forget the outputs it expected."""
-    import fcntl
+    """Drop this process's locks (each lock file is removed while still held; a killed
+    process's lock frees itself) and forget the outputs it expected."""
+    from gazeshare._io import unlock_all
 
     _EXPECTED.clear()
-    for folder, (fd, lock) in list(_LOCKS.items()):
-        try:
-            os.unlink(lock)
-        except OSError:
-            pass
-        try:
-            fcntl.flock(fd, fcntl.LOCK_UN)
-            os.close(fd)
-        except OSError:
-            pass
-        _LOCKS.pop(folder, None)
+    unlock_all()
 
 
 # ---------------------------------------------------------------------------------------

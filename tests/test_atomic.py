@@ -36,7 +36,7 @@ def _killed_at(step, work, monkeypatch_exchange=False):
                     raise OSError(22, "Invalid argument")
                 _atomic._exchange = no_exchange
 
-            def die(name):
+            def die(name, where=None):
                 if name == step:
                     os._exit(9)
             _atomic._step = die

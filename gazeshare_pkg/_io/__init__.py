@@ -3,13 +3,16 @@
 ``_strict``: the strict reader (bounded inputs, strict JSON numbers, one-line messages).
 ``_discipline``: the gates every value read passes (strict numbers, unique names, dtypes,
 declared sizes, bounded quotes, third-party warnings folded into the error line).
-``_atomic``: atomic writes (temp file or folder, then rename or exchange).
+``_atomic``: atomic writes (temp file or folder, then rename or exchange; sets of files
+swapped in as one, which readers and writers finish after a kill).
+``_lock``: the write lock of an output folder.
 """
 from ._strict import (
     MAX_DEPTH as MAX_DEPTH,
     MAX_NUMBER_CHARS as MAX_NUMBER_CHARS,
     MAX_JSON_BYTES as MAX_JSON_BYTES,
     TEMP_MARK as TEMP_MARK,
+    JOURNAL as JOURNAL,
     one_line as one_line,
     os_error_line as os_error_line,
     join as join,
@@ -48,8 +51,8 @@ from ._atomic import (
     RUN_STARTED as RUN_STARTED,
     BEFORE_RENAME as BEFORE_RENAME,
     OLD_MARK as OLD_MARK,
-    JOURNAL as JOURNAL,
     roll_forward as roll_forward,
+    finish_set as finish_set,
     replace_into as replace_into,
     output_set as output_set,
     commit_set as commit_set,
@@ -63,4 +66,14 @@ from ._atomic import (
     atomic_write_text as atomic_write_text,
     fsync_dir as fsync_dir,
     swap_in_dir as swap_in_dir,
+)
+from ._lock import (
+    LOCK as LOCK,
+    FolderBusy as FolderBusy,
+    holds_lock as holds_lock,
+    holder_line as holder_line,
+    lock_folder as lock_folder,
+    unlock_folder as unlock_folder,
+    unlock_all as unlock_all,
+    folder_locked as folder_locked,
 )

@@ -22,7 +22,7 @@ import tempfile
 import time
 from pathlib import Path
 
-from ._strict import TEMP_MARK
+from ._strict import JOURNAL, TEMP_MARK
 
 # mkstemp creates files 0600; give outputs the permissions open() would (read once, at import).
 UMASK = os.umask(0)
@@ -32,8 +32,6 @@ RUN_STARTED = time.time()
 """When this run started (this module's import): older temporaries are from earlier runs."""
 
 OLD_MARK = TEMP_MARK + "-old"
-JOURNAL = ".gazeshare-commit" + TEMP_MARK
-"""A folder's list of the renames of an :func:`output_set` in progress (its commit point)."""
 
 _DEFERRED: list = []  # the renames of the open output_set, innermost last
 """The previous output folder while :func:`swap_in_dir` falls back to two renames."""
@@ -50,8 +48,9 @@ BEFORE_RENAME: list = []
 a kill between the rename and the record's update still leaves outputs it vouches for."""
 
 
-def _step(name: str) -> None:
-    """A point between two steps of an output write (the fault-injection tests stop here)."""
+def _step(name: str, where=None) -> None:
+    """A point between two steps of an output write in folder ``where`` (the
+    fault-injection tests stop here)."""
 
 
 def _before_rename(target, tmp) -> None:
@@ -79,7 +78,7 @@ def sweep_stale(folder, *, now: float | None = None) -> list:
     _SWEPT.add(key)
     cutoff = RUN_STARTED if now is None else now
     uid = os.getuid() if hasattr(os, "getuid") else None
-    removed = roll_forward(folder, cutoff)
+    removed = finish_set(folder)
     try:
         entries = list(os.scandir(folder))
     except OSError:
@@ -111,36 +110,117 @@ def sweep_stale(folder, *, now: float | None = None) -> list:
     return removed
 
 
+def _journal(folder: Path):
+    """The ``[[temporary, target], ...]`` renames of ``folder``'s journal; None when there is
+    none, or it is not one we wrote."""
+    import json
+
+    try:
+        with open(folder / JOURNAL, encoding="utf-8") as fh:
+            pairs = json.load(fh)["renames"]
+        pairs = [(str(t), str(p)) for t, p in pairs]
+    except (OSError, ValueError, KeyError, TypeError):
+        return None
+    if not all("/" not in t + p and TEMP_MARK in t for t, p in pairs):
+        return None
+    return pairs
+
+
 def roll_forward(folder, cutoff: float | None = None) -> list:
     """Finish the output set a killed run had committed in ``folder`` (its journal written,
     some renames not done): the rest of its renames, then the journal goes. Returns the
-    temporaries renamed into place."""
-    import json
-
+    temporaries renamed into place. A journal modified at or after ``cutoff`` is left (this
+    run's own commit, in progress); so is one whose renames fail (the set stays marked as
+    unfinished). Call it holding the folder's lock: :func:`finish_set` does."""
     folder = Path(folder)
-    journal = folder / JOURNAL
     try:
-        st = os.stat(journal)
-        if cutoff is not None and st.st_mtime >= cutoff:
-            return []  # this run's own commit, in progress
-        with open(journal, encoding="utf-8") as fh:
-            pairs = json.load(fh)["renames"]
-    except (OSError, ValueError, KeyError, TypeError):
+        if cutoff is not None and os.stat(folder / JOURNAL).st_mtime >= cutoff:
+            return []
+    except OSError:
         return []
+    pairs = _journal(folder)
+    return [] if pairs is None else _rename_rest(folder, pairs)[0]
+
+
+def _rename_rest(folder: Path, pairs) -> tuple:
+    """``(temporaries renamed, the OSError that stopped it or None)``; the journal goes
+    once every rename is done."""
     done = []
     for tmp_name, target_name in pairs:
-        if not isinstance(tmp_name, str) or not isinstance(target_name, str) or \
-                "/" in tmp_name + target_name or TEMP_MARK not in tmp_name:
-            continue  # not a journal we wrote
         tmp = folder / tmp_name
-        if os.path.lexists(tmp):
-            with contextlib.suppress(OSError):
-                os.replace(tmp, folder / target_name)
-                done.append(tmp)
+        if not os.path.lexists(tmp):
+            continue  # renamed before the kill
+        try:
+            os.replace(tmp, folder / target_name)
+        except OSError as exc:
+            return done, exc
+        done.append(tmp)
     fsync_dir(folder)
-    with contextlib.suppress(OSError):
-        os.unlink(journal)
-    return done
+    try:
+        os.unlink(folder / JOURNAL)
+    except FileNotFoundError:
+        pass
+    except OSError as exc:
+        return done, exc
+    return done, None
+
+
+SETTLE_WAIT_S = 5.0
+"""How long a reader waits for another process's commit of an output set to finish."""
+
+
+def finish_set(folder, reading: str | None = None) -> list:
+    """Make ``folder``'s outputs whole before they are read or replaced: when a journal says
+    a set of them was being swapped in (:func:`output_set`), complete the swap
+    (:func:`roll_forward`, under the folder's lock) or refuse (InputError, one line).
+
+    ``reading``: the name of the file a reader opens; a set it is not part of is left alone.
+    A writer (which holds the lock) finishes the set at once. A reader takes the lock for
+    the moment of the renames; when a live writer holds it (its commit in progress), the
+    reader waits up to :data:`SETTLE_WAIT_S` for the set to be in place. Returns the
+    temporaries renamed into place.
+    """
+    from gazeshare.errors import InputError
+
+    from ._lock import BRIEF, FolderBusy, folder_locked, holder_line
+    from ._strict import one_line, os_error_line
+
+    folder = Path(folder)
+    if not os.path.lexists(folder / JOURNAL):
+        return []
+    pairs = _journal(folder)
+    if pairs is None or (reading is not None and reading not in {p for _, p in pairs}):
+        return []
+    names = ", ".join(one_line(p) for _, p in pairs)
+    deadline = time.monotonic() + SETTLE_WAIT_S
+    while True:
+        try:
+            with folder_locked(folder, BRIEF + holder_line("(finishing an interrupted "
+                                                           "replacement)")):
+                done, failed = _rename_rest(folder, pairs)
+        except FolderBusy as busy:
+            if not os.path.lexists(folder / JOURNAL):
+                return []  # the holder finished it
+            if time.monotonic() > deadline:
+                raise InputError(f"{one_line(folder)}: another gazeshare "
+                                 f"({one_line(busy.holder) or 'holder unknown'}) is replacing "
+                                 f"{names} here and has not finished; read them again once "
+                                 "it has") from None
+            time.sleep(0.05)
+            continue
+        except OSError as exc:  # the lock file cannot be made: a read-only folder
+            failed = exc
+        if failed is not None:
+            raise InputError(_unfinished(folder, names, os_error_line(failed))) from None
+        return done
+
+
+def _unfinished(folder: Path, names: str, reason: str) -> str:
+    from ._strict import one_line
+
+    return (f"{one_line(folder)}: a gazeshare command was stopped while it replaced {names} "
+            f"as one set, and the set cannot be completed here ({reason}); run that command "
+            "again (or make the folder writable and read again)")
 
 
 def _target_of(temp: str) -> str:
@@ -195,7 +275,7 @@ def atomic_path(path, *, suffix=None, alone: bool = False):
         yield tmp
         with open(tmp, "rb+") as fh:
             os.fsync(fh.fileno())
-        _step("file written")
+        _step("file written", path.parent)
         replace_into(tmp, path, alone=alone)
     except BaseException:
         with contextlib.suppress(FileNotFoundError):
@@ -211,9 +291,9 @@ def replace_into(tmp, path, *, alone: bool = False) -> None:
         _DEFERRED[-1].append((tmp, path))
         return
     _before_rename(path, tmp)
-    _step("record updated")
+    _step("record updated", path.parent)
     os.replace(tmp, path)
-    _step("file in place")
+    _step("file in place", path.parent)
     fsync_dir(path.parent)
 
 
@@ -251,7 +331,7 @@ def commit_set(pairs) -> None:
         return
     for tmp, path in pairs:
         _before_rename(path, tmp)
-    _step("record updated")
+    _step("record updated", pairs[0][1].parent)
     folders = {}
     for tmp, path in pairs:
         if tmp.parent != path.parent:
@@ -260,15 +340,15 @@ def commit_set(pairs) -> None:
     for folder, names in folders.items():
         atomic_write_text(folder / JOURNAL, json.dumps({"renames": names}) + "\n",
                           alone=True, name=JOURNAL)
-    _step("journal written")
+    _step("journal written", pairs[0][1].parent)
     for tmp, path in pairs:
         os.replace(tmp, path)
-        _step("file in place")
+        _step("file in place", path.parent)
     for folder in folders:
         fsync_dir(folder)
         with contextlib.suppress(FileNotFoundError):
             os.unlink(folder / JOURNAL)
-        _step("journal removed")
+        _step("journal removed", folder)
 
 
 def atomic_write_bytes(path, data: bytes, *, alone: bool = False, name=None) -> None:
@@ -349,12 +429,12 @@ def swap_in_dir(tmp, target, *, durable: bool = True) -> None:
     tmp, target = Path(tmp), Path(target)
     if durable:
         _fsync_tree(tmp)
-    _step("new folder complete")
+    _step("new folder complete", target.parent)
     _before_rename(target, tmp)
-    _step("record updated")
+    _step("record updated", target.parent)
     if not os.path.lexists(target):
         os.rename(tmp, target)
-        _step("new folder in place")
+        _step("new folder in place", target.parent)
         fsync_dir(target.parent)
         return
     try:
@@ -366,13 +446,13 @@ def swap_in_dir(tmp, target, *, durable: bool = True) -> None:
             raise
         old = target.parent / f"{tmp.name}{OLD_MARK[len(TEMP_MARK):]}"
         os.rename(target, old)
-        _step("old folder aside")
+        _step("old folder aside", target.parent)
         try:
             os.rename(tmp, target)
         except BaseException:
             os.rename(old, target)
             raise
-    _step("new folder in place")
+    _step("new folder in place", target.parent)
     fsync_dir(target.parent)
     shutil.rmtree(old, ignore_errors=True)
-    _step("old folder removed")
+    _step("old folder removed", target.parent)

@@ -43,6 +43,9 @@ MAX_JSON_BYTES = 1 << 20
 
 TEMP_MARK = ".gz-tmp"
 """In the name of every temporary file or folder gazeshare writes; never read as input."""
+JOURNAL = ".gazeshare-commit" + TEMP_MARK
+"""A folder's list of the renames of an output set being swapped in (``gazeshare._io``'s
+``output_set``): a reader finishes the swap before it reads a file of the set."""
 
 _LINE_BREAKS = "\n\r\x00\x0b\x0c\x1c\x1d\x1e\x85\u2028\u2029"
 
@@ -138,6 +141,7 @@ def open_input(path, *, what: str = "an input file", max_bytes: int | None = Non
     if TEMP_MARK in os.path.basename(os.fspath(path)):
         raise InputError(f"{source}: is a temporary file left by gazeshare (its name holds "
                          f"{TEMP_MARK!r}), not {what}")
+    _whole_set(path)
     flags = os.O_RDONLY | getattr(os, "O_NONBLOCK", 0) | getattr(os, "O_NOCTTY", 0) \
         | getattr(os, "O_CLOEXEC", 0)
     try:
@@ -166,6 +170,21 @@ def open_input(path, *, what: str = "an input file", max_bytes: int | None = Non
     except BaseException:
         os.close(fd)
         raise
+
+
+def _whole_set(path) -> None:
+    """Before a file is read: when it belongs to an output set a killed gazeshare left half
+    swapped in (a journal beside it), the swap is completed first (or refused, one line), so
+    that a reader of several files of the set never sees old and new ones mixed."""
+    try:
+        folder, name = os.path.split(os.path.realpath(os.fsdecode(os.fspath(path))))
+        if not os.path.lexists(os.path.join(folder, JOURNAL)):
+            return
+    except (OSError, ValueError, TypeError):
+        return  # a name the opener refuses, with its own line
+    from ._atomic import finish_set
+
+    finish_set(folder, reading=name)
 
 
 def check_input(path, *, what: str = "an input file", max_bytes: int | None = None) -> None:
