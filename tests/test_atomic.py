@@ -120,3 +120,87 @@ def test_next_run_removes_a_killed_runs_trace_temp(tmp_path, capsys):
     assert main(["run", "--trace", str(out / "trace.csv"), "--seconds", "0.1"]) == 0
     # (and the record of what gazeshare wrote there, docs/conventions.md)
     assert sorted(p.name for p in out.iterdir()) == [".gazeshare-written.json", "trace.csv"]
+
+
+# ---------------------------------------------------------------------------------------
+# A set of files swapped in as one (output_set): a reader never sees old and new mixed.
+
+
+class _Stopped(BaseException):
+    """Stands for a kill in the middle of a set's renames (nothing after it runs)."""
+
+
+def _half_swapped(folder, monkeypatch):
+    """a.csv and b.bvh written as one set, then a new set stopped after its first rename:
+    a new a.csv beside the old b.bvh, the journal saying what is left to do."""
+    from gazeshare._io import JOURNAL, output_set
+
+    with output_set():
+        atomic_write_text(folder / "a.csv", "old a\n")
+        atomic_write_text(folder / "b.bvh", "old b\n")
+
+    def stop(name, where=None):
+        if name == "file in place":
+            raise _Stopped
+
+    monkeypatch.setattr(_atomic, "_step", stop)
+    with pytest.raises(_Stopped), output_set():
+        atomic_write_text(folder / "a.csv", "new a\n")
+        atomic_write_text(folder / "b.bvh", "new b\n")
+    monkeypatch.undo()
+    assert (folder / "a.csv").read_text() == "new a\n"
+    assert (folder / "b.bvh").read_text() == "old b\n" and (folder / JOURNAL).exists()
+
+
+def test_a_reader_completes_a_half_swapped_set(tmp_path, monkeypatch):
+    from gazeshare._io import JOURNAL, LOCK, read_input_text
+
+    _half_swapped(tmp_path, monkeypatch)
+    (tmp_path / "c.txt").write_text("not in the set\n")
+    assert read_input_text(tmp_path / "c.txt") == "not in the set\n"
+    assert (tmp_path / JOURNAL).exists()  # a file outside the set is read as it is
+    assert read_input_text(tmp_path / "b.bvh") == "new b\n"
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["a.csv", "b.bvh", "c.txt"]
+    assert not (tmp_path / JOURNAL).exists() and not (tmp_path / LOCK).exists()
+
+
+def test_a_reader_waits_for_the_writer_of_a_set_then_refuses(tmp_path, monkeypatch):
+    import fcntl
+
+    from gazeshare._io import JOURNAL, LOCK, read_input_text
+
+    _half_swapped(tmp_path, monkeypatch)
+    monkeypatch.setattr(_atomic, "SETTLE_WAIT_S", 0.2)
+    (tmp_path / LOCK).write_text("gazeshare run, pid 1 on host\n")
+    fd = os.open(tmp_path / LOCK, os.O_RDWR)
+    fcntl.flock(fd, fcntl.LOCK_EX)  # a live writer (another open file: flock refuses us)
+    try:
+        with pytest.raises(InputError) as exc:
+            read_input_text(tmp_path / "a.csv")
+        line = str(exc.value)
+        assert "another gazeshare (gazeshare run, pid 1 on host) is replacing a.csv, b.bvh " \
+               "here and has not finished" in line and "\n" not in line
+        assert (tmp_path / "b.bvh").read_text() == "old b\n"  # nothing touched
+    finally:
+        os.close(fd)
+    os.unlink(tmp_path / LOCK)  # the writer is gone: the reader completes the set
+    assert read_input_text(tmp_path / "a.csv") == "new a\n"
+    assert (tmp_path / "b.bvh").read_text() == "new b\n" and not (tmp_path / JOURNAL).exists()
+
+
+def test_a_set_that_cannot_be_completed_is_refused(tmp_path, monkeypatch, capsys):
+    from gazeshare._io import JOURNAL
+
+    _half_swapped(tmp_path, monkeypatch)
+    os.unlink(tmp_path / "b.bvh")
+    (tmp_path / "b.bvh").mkdir()  # the rename of the rest cannot replace a folder
+    (tmp_path / "b.bvh" / "x").write_text("")
+    with pytest.raises(InputError) as exc:
+        _atomic.finish_set(tmp_path, reading="a.csv")
+    assert "was stopped while it replaced a.csv, b.bvh as one set, and the set cannot be " \
+           "completed here" in str(exc.value)
+    assert (tmp_path / JOURNAL).exists()  # still marked unfinished
+    # the command line: one line, exit 1
+    assert main(["view", str(tmp_path / "a.csv"), "--seconds", "0.01"]) == 1
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "cannot be completed here" in err

@@ -166,6 +166,28 @@ def test_a_second_writer_is_refused_naming_the_holder(tmp_path, capsys):
     assert not (tmp_path / ".gazeshare-lock").exists()
 
 
+def test_a_writer_waits_for_a_reader_completing_a_set(tmp_path, capsys):
+    """A reader that completes a killed command's set holds the folder's lock for a moment
+    (its holder line says so): a writer starting then waits instead of being refused."""
+    import fcntl
+    import threading
+
+    from gazeshare._io import BRIEF
+
+    (tmp_path / ".gazeshare-lock").write_text(BRIEF + "gazeshare view, pid 1 on host\n")
+    fd = os.open(tmp_path / ".gazeshare-lock", os.O_RDWR)
+    fcntl.flock(fd, fcntl.LOCK_EX)
+
+    def done():  # what the reader does when the renames are done
+        os.unlink(tmp_path / ".gazeshare-lock")
+        os.close(fd)
+
+    threading.Timer(0.3, done).start()
+    assert main(["run", "--cues", str(CUES), "--seconds", "1", "--trace",
+                 str(tmp_path / "t.csv")]) == 0, _err(capsys)
+    assert (tmp_path / "t.csv").is_file()
+
+
 @pytest.mark.parametrize("spec, needle", [
     ("opentrack://127.0.0.1:4242?rate=0", "option rate='0' is not valid (must be in (0, 1000])"),
     ("opentrack://127.0.0.1:4242?silence_s=-1", "silence_s='-1' is not valid"),
@@ -200,3 +222,40 @@ def test_output_sets_with_relative_paths(tmp_path, monkeypatch, capsys):
     assert (tmp_path / "t.csv").is_file() and (tmp_path / "m.bvh").is_file()
     assert sorted(p.name for p in tmp_path.iterdir()) == [".gazeshare-written.json",
                                                            "m.bvh", "t.csv"]
+
+
+LOCK_STRESS = r"""
+import os, sys, time
+from gazeshare._io import FolderBusy, lock_folder, unlock_folder
+folder, inside = sys.argv[1], os.path.join(sys.argv[1], "inside")
+end = time.monotonic() + float(sys.argv[2])
+held = overlaps = 0
+while time.monotonic() < end:
+    try:
+        lock_folder(folder, "stress")
+    except FolderBusy:
+        continue
+    held += 1
+    try:  # nobody else may be inside while this process holds the lock
+        os.close(os.open(inside, os.O_CREAT | os.O_EXCL | os.O_WRONLY))
+        os.unlink(inside)
+    except FileExistsError:
+        overlaps += 1
+    unlock_folder(folder)
+print(held, overlaps)
+"""
+
+
+def test_the_lock_is_held_by_one_process_at_a_time(tmp_path):
+    """Writers that take and drop one folder's lock as fast as they can: never two inside at
+    once (a releaser removing the lock file lets a third create a new one while a second
+    locks the removed one: acquirers re-check the file they locked)."""
+    import subprocess
+    import sys
+
+    procs = [subprocess.Popen([sys.executable, "-c", LOCK_STRESS, str(tmp_path), "1.5"],
+                              stdout=subprocess.PIPE, text=True) for _ in range(3)]
+    counts = [tuple(map(int, p.communicate(timeout=60)[0].split())) for p in procs]
+    assert all(p.returncode == 0 for p in procs)
+    assert sum(h for h, _ in counts) > 50 and sum(o for _, o in counts) == 0, counts
+    assert sorted(p.name for p in tmp_path.iterdir()) == []  # the lock file goes with its holder

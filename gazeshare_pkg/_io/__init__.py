@@ -69,6 +69,7 @@ from ._atomic import (
 )
 from ._lock import (
     LOCK as LOCK,
+    BRIEF as BRIEF,
     FolderBusy as FolderBusy,
     holds_lock as holds_lock,
     holder_line as holder_line,

@@ -220,7 +220,7 @@ def _unfinished(folder: Path, names: str, reason: str) -> str:
 
     return (f"{one_line(folder)}: a gazeshare command was stopped while it replaced {names} "
             f"as one set, and the set cannot be completed here ({reason}); run that command "
-            "again (or make the folder writable and read again)")
+            "again to write the set whole")
 
 
 def _target_of(temp: str) -> str:
