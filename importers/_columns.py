@@ -353,9 +353,27 @@ class _Mat5(_Table):
         except (ValueError, TypeError, OSError, NotImplementedError) as exc:
             raise InputError(f"{path}: not a readable MATLAB v5 .mat file ({exc})") from None
 
+        self._logical = None
+
     def get(self, src: Source):
         obj = _mat_walk(self.doc, src.column.split("."), src, self)
-        return _trials(obj, src, self)
+        out = _trials(obj, src, self)
+        if src.key not in _TEXT_KEYS and any(a.dtype == np.uint8 for a in out) and \
+                src.column in self.logical():
+            raise InputError(f"{self.path}: map key {src.key!r}: {src.column!r} holds "
+                             "booleans (a MATLAB logical array), expected numbers")
+        return out
+
+    def logical(self) -> set:
+        """The dotted paths of the file's logical arrays (loadmat gives them as uint8)."""
+        if self._logical is None:
+            from gazeshare._io import read_input_bytes
+
+            from ._mat5 import logical_paths
+
+            self._logical = logical_paths(read_input_bytes(
+                self.path, what="a MATLAB .mat file", max_bytes=RECORDING_MAX_BYTES))
+        return self._logical
 
 
 class _H5(_Table):
@@ -417,6 +435,11 @@ class _H5(_Table):
         if ds.dtype.kind not in "iuf":
             numeric_values(np.zeros(0, ds.dtype), f"{self.path}: map key {src.key!r}: "
                            f"{src.column!r}{'' if k is None else f' entry {k + 1}'}")
+        if src.key not in _TEXT_KEYS and \
+                ds.attrs.get("MATLAB_class") in (b"logical", "logical"):  # stored as uint8
+            raise InputError(f"{self.path}: map key {src.key!r}: {src.column!r}"
+                             f"{'' if k is None else f' entry {k + 1}'} holds booleans (a "
+                             "MATLAB logical array), expected numbers")
         self._declared(ds, src, k)
         out = np.empty(int(np.prod(ds.shape)), dtype=np.float64)
         if out.size:

@@ -19,6 +19,7 @@ positive downward, so ``head_yaw_deg = -unwrap(cam_yaw)`` and ``head_pitch_deg =
 
 from __future__ import annotations
 
+import csv
 import io
 import re
 from pathlib import Path
@@ -27,7 +28,7 @@ import numpy as np
 import pandas as pd
 
 from gazeshare.errors import InputError
-from gazeshare._io import decode_utf8, one_line, read_input_bytes
+from gazeshare._io import clip, decode_utf8, one_line, quote, read_input_bytes
 
 from ._common import (
     RECORDING_MAX_BYTES,
@@ -60,6 +61,7 @@ def read_salient360(path, *, subject=None, check_units=True) -> Recording:
     if not raw.strip():
         raise InputError(f"{one_line(path)}: file is empty")
     text = decode_utf8(raw, one_line(path))
+    _no_quotes(path, text)
     first, _, rest = text.partition("\n")
     header = [h.strip() for h in first.strip().split(",")]
     seen = set()
@@ -92,6 +94,21 @@ def read_salient360(path, *, subject=None, check_units=True) -> Recording:
         notes=notes,
         format="salient360",
     )
+
+
+def _no_quotes(path, text: str) -> None:
+    """Salient360 files hold plain numbers and True/False: a double quote means another
+    kind of CSV, whose quoted commas would not split as the fields are counted here."""
+    at = text.find('"')
+    if at < 0:
+        return
+    line = text.count("\n", 0, at) + 1
+    start = text.rfind("\n", 0, at) + 1
+    end = text.find("\n", at)
+    row = text[start:end if end >= 0 else len(text)].rstrip("\r")
+    shown = repr(clip(row[max(0, at - start - 20):], 40))
+    raise InputError(f"{one_line(path)}: line {line}: a quoted field ({shown}); Salient360 "
+                     "rows are plain numbers and True/False separated by commas")
 
 
 def _table(path, header, body):
@@ -129,7 +146,8 @@ def _table(path, header, body):
     # one cut inside the bools is caught by the bool check below.
     try:
         df = pd.read_csv(
-            io.StringIO("\n".join(lines)), header=None, names=header, engine="c", dtype=str
+            io.StringIO("\n".join(lines)), header=None, names=header, engine="c", dtype=str,
+            quoting=csv.QUOTE_NONE,  # as the fields were counted
         )
     except (ValueError, pd.errors.ParserError) as exc:  # e.g. a quote never closed
         where = re.search(r"row (\d+)", str(exc))
@@ -140,13 +158,14 @@ def _table(path, header, body):
 
 
 def _bools(df, column, path):
-    v = df[column].astype(str).str.strip()
+    v = df[column].fillna("").astype(str).str.strip()  # a missing field: NaN
     ok = v.isin(["True", "False", "true", "false"])
     if not ok.all():
         i = int(np.argmin(ok.to_numpy()))
         trunc = " (the file looks truncated)" if i == len(df) - 1 else ""
         raise InputError(
-            f"{path}: line {i + 2}: column {column!r}: {v.iloc[i][:20]!r} is not True/False{trunc}"
+            f"{one_line(path)}: line {i + 2}: column {quote(column, 40)}: "
+            f"{quote(v.iloc[i], 20)} is not True/False{trunc}"
         )
     return v.isin(["True", "true"]).to_numpy()
 

@@ -356,3 +356,72 @@ def test_several_files_of_one_subject_are_blocks_with_unique_trials(tmp_path, ca
 
     clean, _ = check_table(ends, "p1.endpoints.csv")
     assert len(clean) == len(ends) and "block_trial" not in clean.columns
+
+
+@pytest.mark.parametrize("layout", ["struct", "plain", "cell", "compressed", "v7.3",
+                                    "hdf5", "parquet"])
+def test_boolean_angles_are_refused(tmp_path, layout, capsys):
+    """Angles must be numbers: a MATLAB logical array (loadmat reads it as uint8 0/1, the
+    file's array flags say logical), an HDF5 or Parquet boolean column: one line each."""
+    import h5py
+    import scipy.io
+
+    trials = _trials(n=3)
+    out = tmp_path / "f.parquet" if layout == "parquet" else tmp_path / "f.mat"
+    mp = {"format": "gazeshare.columns", "time_s": "t", "eye_yaw_deg": "eye",
+          "head_yaw_deg": "head"}
+    flat = {"t": np.concatenate([tr["time"] + 1.4 * k for k, tr in enumerate(trials)]),
+            "eye": np.concatenate([tr["eye"] for tr in trials]) > 0,
+            "head": np.concatenate([tr["head"] for tr in trials])}
+    if layout == "struct":
+        rec = np.zeros((1, 3), dtype=[(f, object) for f in ("time", "eye", "head")])
+        for k, tr in enumerate(trials):
+            rec[0, k]["time"], rec[0, k]["eye"] = tr["time"], tr["eye"] > 0
+            rec[0, k]["head"] = tr["head"]
+        scipy.io.savemat(out, {"trials": rec})
+        mp = {"format": "gazeshare.columns", "time_s": "trials.time",
+              "eye_yaw_deg": "trials.eye", "head_yaw_deg": "trials.head"}
+    elif layout == "cell":
+        cells = {f: np.empty((1, 3), dtype=object) for f in ("t", "eye", "head")}
+        for k, tr in enumerate(trials):
+            cells["t"][0, k], cells["eye"][0, k] = tr["time"], tr["eye"]
+            cells["head"][0, k] = tr["head"] > 0
+        scipy.io.savemat(out, {"data": cells})
+        mp = {"format": "gazeshare.columns", "time_s": "data.t", "eye_yaw_deg": "data.eye",
+              "head_yaw_deg": "data.head"}
+    elif layout in ("plain", "compressed"):
+        scipy.io.savemat(out, flat, do_compression=layout == "compressed")
+    elif layout == "parquet":
+        pd.DataFrame(flat).to_parquet(out)
+    else:
+        with h5py.File(out, "w", userblock_size=512 if layout == "v7.3" else 0) as f:
+            for name, v in flat.items():
+                d = f.create_dataset(name, data=v.astype(np.uint8) if layout == "v7.3" and
+                                     v.dtype == bool else v)
+                if layout == "v7.3":
+                    d.attrs["MATLAB_class"] = np.bytes_("logical" if v.dtype == bool
+                                                        else "double")
+    m = _write_map(tmp_path / "map.json", mp)
+    code = main(["import", str(out), "--columns", str(m), "-o", str(tmp_path / "o.csv"),
+                 "--quiet"])
+    err = capsys.readouterr().err.strip()
+    assert code == 1 and len(err.splitlines()) == 1, err
+    assert "booleans" in err and ("eye" in err or "head" in err), err
+    assert not (tmp_path / "o.csv").exists()
+
+
+def test_uint8_angles_are_numbers(tmp_path):
+    """A uint8 vector that is not logical is read as the numbers it holds."""
+    import scipy.io
+
+    trials = _trials(n=3)
+    t = np.concatenate([tr["time"] + 1.4 * k for k, tr in enumerate(trials)])
+    head = np.concatenate([tr["head"] for tr in trials])
+    eye = np.concatenate([tr["eye"] for tr in trials])
+    scipy.io.savemat(tmp_path / "u.mat", {"t": t, "eye": eye,
+                                          "head": np.clip(head + 100, 0, 255).astype(np.uint8)})
+    m = _write_map(tmp_path / "map.json", {
+        "format": "gazeshare.columns", "time_s": "t", "eye_yaw_deg": "eye",
+        "head_yaw_deg": {"column": "head", "offset": -100}})
+    r, _, _ = read_recordings(tmp_path / "u.mat", columns=m, segment=False)
+    assert r["head_yaw_deg"].round().nunique() > 10

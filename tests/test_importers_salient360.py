@@ -144,3 +144,34 @@ def test_malformed_salient360(tmp_path, damage, message):
     with pytest.raises(InputError, match=message) as info:
         read_salient360(path)
     assert str(path) in str(info.value) and "\n" not in str(info.value)
+
+
+@pytest.mark.parametrize("where", ["row", "glued-row", "tail", "header"])
+def test_a_quoted_comma_is_one_line(tmp_path, where):
+    """Salient360 files have no quoting: a quoted field (a comma inside it would split
+    differently from the field count) is refused with its line, whatever row it is in."""
+    rows = [_row(1_000_000_000 + k * 4_000_000, 5000 + 4 * k, 355.0, (10 + k) % 360,
+                 (0.1, 0.0, 0.99), glued=where != "row") for k in range(60)]
+    header = HEADER
+    if where in ("row", "glued-row"):
+        rows[5] = rows[5].replace(",0,0,0,0,0,0,", ',"0,5",0,0,0,0,0,', 1)
+    elif where == "tail":
+        rows[5] = rows[5].replace("666.5True,True", '"666.5True,True"')
+    else:
+        header = HEADER.replace("sphere_yaw", '"sphere,yaw"')
+    path = tmp_path / "raw.csv"
+    path.write_text(header + "\n" + "\n".join(rows) + "\n")
+    with pytest.raises(InputError) as exc:
+        read_salient360(path)
+    line = str(exc.value)
+    assert f"line {1 if where == 'header' else 7}: a quoted field" in line and "\n" not in line
+
+
+def test_a_missing_validity_field_is_one_line(tmp_path):
+    rows = [_row(1_000_000_000 + k * 4_000_000, 5000 + 4 * k, 355.0, (10 + k) % 360,
+                 (0.1, 0.0, 0.99)) for k in range(60)]
+    rows[5] = rows[5].replace("666.5True,True", "666.5True,")
+    path = tmp_path / "raw.csv"
+    path.write_text(HEADER + "\n" + "\n".join(rows) + "\n")
+    with pytest.raises(InputError, match=r"line 7: column 'Rval': '' is not True/False"):
+        read_salient360(path)
