@@ -201,7 +201,9 @@ _HDF5 = b"\x89HDF\r\n\x1a\n"
 
 def file_kind(path) -> str:
     """``csv``, ``parquet``, ``mat5``, ``mat73`` or ``hdf5`` from the file's first bytes."""
-    with open(path, "rb") as fh:
+    from gazeshare._io import open_input
+
+    with open_input(path, what="a file a column map reads") as fh:
         head = fh.read(1024 + 8)
     if head.startswith(b"PAR1"):
         return "parquet"
