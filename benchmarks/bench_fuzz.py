@@ -2,14 +2,15 @@
 garbage accepted?
 
 Every format gazeshare reads (parameter file, scene, cue log, head-track CSV, sound file,
-skeleton map, clocks.json, BVH, Neon/Invisible CSV, Salient360 CSV, XDF, measurement table)
-gets variants made from real files (``tests/fuzz_inputs.py``: byte, text and JSON
+skeleton map, clocks.json, BVH, Neon/Invisible CSV, Salient360 CSV in both layouts, XDF,
+a MATLAB .mat read through a column map, measurement table) gets variants made from real files (``tests/fuzz_inputs.py``: byte, text and JSON
 mutations; boundary numbers (subnormals, 1.8e308, ``1_0``, Arabic-Indic and full-width digits,
 hex); structure-aware type confusion (a bool, a list, a quoted comma where a number is);
 unicode edge cases (a lone surrogate escape, bidi and zero-width marks, NUL, U+2028, a
 64 KB line); duplicate column names; declared sizes against the bytes (BVH ``Frames``, XDF
 chunk lengths and sample counts); truncation at chunk boundaries; XDF structure faults
-(labels beyond channels, equal timestamps, absurd rates); special files; and outputs that
+(labels beyond channels, equal timestamps, absurd rates); .mat fields of another type
+(logical, complex, char, sparse, a matrix, a struct, integers); special files; and outputs that
 are the input or a symlink, with the input checked unchanged). Each variant runs ``gazeshare.cli.main.main(argv)`` in a
 worker process (its stdout and stderr captured at the file-descriptor level, so a library
 printing on its own is seen), with a time limit per command and a memory limit per worker.
@@ -44,7 +45,7 @@ import fuzz_inputs as fz  # noqa: E402
 
 SHARE = {"params": 120, "scene": 120, "cues": 120, "head-track": 90, "wav": 50,
          "skeleton-map": 90, "clocks": 60, "bvh": 100, "neon-csv": 70, "salient360": 80,
-         "xdf": 80, "table": 30}
+         "xdf": 80, "table": 30, "salient360-dyn": 60, "mat": 90}
 LIMIT_S = {"run": 30.0, "import": 60.0, "calibrate": 180.0}
 MEMORY_LIMIT_BYTES = 3 << 30
 

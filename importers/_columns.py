@@ -354,14 +354,17 @@ class _Mat5(_Table):
             self.doc = scipy.io.loadmat(path, simplify_cells=True)
         except (ValueError, TypeError, OSError, NotImplementedError) as exc:
             raise InputError(f"{path}: not a readable MATLAB v5 .mat file ({exc})") from None
-
         self._logical = None
 
     def get(self, src: Source):
         obj = _mat_walk(self.doc, src.column.split("."), src, self)
         out = _trials(obj, src, self)
-        if src.key not in _TEXT_KEYS and any(a.dtype == np.uint8 for a in out) and \
-                src.column in self.logical():
+        if src.key in _TEXT_KEYS:
+            return out
+        if any(a.dtype.kind in "US" for a in out):  # a MATLAB char array: not numbers
+            raise InputError(f"{self.path}: map key {src.key!r}: {src.column!r} holds text "
+                             "(a MATLAB char array), expected numbers")
+        if any(a.dtype == np.uint8 for a in out) and src.column in self.logical():
             raise InputError(f"{self.path}: map key {src.key!r}: {src.column!r} holds "
                              "booleans (a MATLAB logical array), expected numbers")
         return out

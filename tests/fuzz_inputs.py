@@ -151,6 +151,35 @@ def _table_seed(work):
     return {"endpoints.csv": c.endpoints.to_csv(index=False).encode()}
 
 
+MAT_MAP = {"format": "gazeshare.columns", "time_s": "trials.time",
+           "eye_yaw_deg": "trials.eye", "head_yaw_deg": "trials.head"}
+
+
+def _mat_bytes(field_of=None) -> bytes:
+    """A MATLAB v5 .mat: a struct array of 4 trials (time, eye-in-head, head; a gaze shift
+    each); ``field_of(name, vector)`` may give a field of another type."""
+    import io
+
+    import scipy.io
+
+    t = np.arange(-0.2, 1.0, 1 / 120)
+    ramp = lambda t0, d: np.clip((t - t0) / d, 0, 1) ** 2  # noqa: E731
+    rec = np.zeros((1, 4), dtype=[(f, object) for f in ("time", "eye", "head")])
+    for k in range(4):
+        amp = (-1) ** k * (20 + 10 * k)
+        head = 0.6 * amp * ramp(0.25, 0.4)
+        fields = {"time": t, "eye": amp * ramp(0.2, 0.1) - head, "head": head}
+        for name, v in fields.items():
+            rec[0, k][name] = field_of(name, v) if field_of else v
+    buf = io.BytesIO()
+    scipy.io.savemat(buf, {"trials": rec})
+    return buf.getvalue()
+
+
+def _mat_seed(work):
+    return {"s.mat": _mat_bytes(), "map.json": json.dumps(MAT_MAP).encode()}
+
+
 _SEEDS = {
     "params": lambda w: {"params.json": (TESTS_DATA / "params" / "fitted_subject.json")
                          .read_bytes()},
@@ -168,6 +197,9 @@ _SEEDS = {
                                                        / "rawDataStatic1.csv", 1200)},
     "xdf": lambda w: {"rec.xdf": _xdf_bytes()},
     "table": _table_seed,
+    "salient360-dyn": lambda w: {"dyn.csv": _head_lines(SHARED / "salient360"
+                                                        / "rawDataDyn1.csv", 1200)},
+    "mat": _mat_seed,
 }
 
 def _run(w, *rest):
@@ -190,6 +222,9 @@ _ARGV = {
     "xdf": lambda p, w: ["import", str(p), "-o", str(w / "out.csv"), "--quiet", "--no-segment"],
     "table": lambda p, w: ["calibrate", str(p), "-o", str(w / "calib"), "--no-figures",
                            "--quiet", "--by", "pooled"],
+    "salient360-dyn": lambda p, w: ["import", str(p), "-o", str(w / "out.csv"), "--quiet"],
+    "mat": lambda p, w: ["import", str(p), "--columns", str(w / "map.json"), "-o",
+                         str(w / "out.csv"), "--quiet"],
 }
 
 FORMATS = {
@@ -205,6 +240,8 @@ FORMATS = {
     "salient360": Format("salient360", "refuse", True),
     "xdf": Format("xdf", "refuse", False),
     "table": Format("table", "refuse", True),
+    "salient360-dyn": Format("salient360-dyn", "refuse", True),
+    "mat": Format("mat", "refuse", False),
 }
 
 
@@ -366,6 +403,37 @@ def _xdf_chunks(d):
         i += 1 + nb + size
 
 
+# a field of the .mat of another type: (name, maker, must be refused)
+_MAT_TYPES = (
+    ("logical", lambda v: v > 0, True), ("complex", lambda v: v + 1j, True),
+    ("text", lambda v: np.char.mod("%.3f", v), True), ("int8", lambda v: np.clip(v, -128, 127)
+                                      .astype(np.int8), False),
+    ("uint8", lambda v: np.clip(np.abs(v), 0, 255).astype(np.uint8), False),
+    ("single", lambda v: v.astype(np.float32), False), ("empty", lambda v: v[:0], False),
+    ("matrix", lambda v: np.stack([v, v]), True), ("nested struct", lambda v: {"x": v}, True),
+    ("cell", lambda v: np.array([v, v[:3]], dtype=object), True),
+    ("all NaN", lambda v: v * np.nan, False), ("one sample", lambda v: v[:1], False),
+    ("sparse", lambda v: __import__("scipy.sparse").sparse.csr_matrix(v), True),
+)
+
+
+def _mat_structure(rng, d, f):
+    """One field of one trial of the .mat of another type (structure-aware type confusion
+    for a binary format); must be refused where numbers cannot be read from it."""
+    if f.name != "mat":
+        return _xdf_structure(rng, d, f)
+    name, make, must = rng.choice(_MAT_TYPES)
+    field = rng.choice(("time", "eye", "head"))
+    state = {"left": rng.randrange(4)}
+
+    def field_of(n, v):
+        if n != field:
+            return v
+        state["left"] -= 1
+        return make(v) if state["left"] == -1 else v
+    return _mat_bytes(field_of), must, f".mat field {field} of one trial: {name}"
+
+
 def _truncate_at_boundary(rng, d, f):
     """Cut exactly at a structural boundary: an XDF chunk's start or end, a line end."""
     if f.name == "xdf":
@@ -453,7 +521,7 @@ BYTE_MUTATIONS = (_cut, _cut_mid_row, _flip, _insert, _delete, _duplicate, _non_
                   _number, _number, _bom, _utf16, _empty, _header_only, _boundary, _boundary,
                   _type_confusion, _type_confusion, _unicode, _unicode, _duplicate_name,
                   _declared_size, _declared_size, _truncate_at_boundary, _xdf_structure,
-                  _xdf_structure)
+                  _xdf_structure, _mat_structure, _mat_structure)
 SPECIAL = ("fifo", "dev-zero", "symlink-loop", "folder", "missing", "newline-name",
            "output-is-input", "output-symlink")
 

@@ -126,7 +126,7 @@ def test_json_reader_any_bytes(blob):
 # -- bytes: mutations of real files, through the command line ----------------------------
 
 _CHEAP = ("params", "scene", "cues", "head-track", "wav", "skeleton-map", "bvh", "salient360",
-          "xdf", "neon-csv")
+          "salient360-dyn", "xdf", "neon-csv", "mat")
 
 
 @pytest.fixture(scope="module")

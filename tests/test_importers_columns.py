@@ -425,3 +425,21 @@ def test_uint8_angles_are_numbers(tmp_path):
         "head_yaw_deg": {"column": "head", "offset": -100}})
     r, _, _ = read_recordings(tmp_path / "u.mat", columns=m, segment=False)
     assert r["head_yaw_deg"].round().nunique() > 10
+
+
+def test_text_angles_in_a_mat_are_refused(tmp_path, capsys):
+    """A MATLAB char matrix of number-like rows is text, not numbers (a typed file says
+    what it holds; only CSV cells are parsed)."""
+    import scipy.io
+
+    trials = _trials(n=3)
+    t = np.concatenate([tr["time"] + 1.4 * k for k, tr in enumerate(trials)])
+    eye = np.concatenate([tr["eye"] for tr in trials])
+    head = np.char.mod("%8.3f", np.concatenate([tr["head"] for tr in trials]))
+    scipy.io.savemat(tmp_path / "c.mat", {"t": t, "eye": eye, "head": head})
+    m = _write_map(tmp_path / "map.json", {"format": "gazeshare.columns", "time_s": "t",
+                                           "eye_yaw_deg": "eye", "head_yaw_deg": "head"})
+    assert main(["import", str(tmp_path / "c.mat"), "--columns", str(m), "-o",
+                 str(tmp_path / "o.csv"), "--quiet"]) == 1
+    assert "'head' holds text (a MATLAB char array), expected numbers" in \
+        capsys.readouterr().err
