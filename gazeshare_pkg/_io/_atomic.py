@@ -7,7 +7,10 @@ accepts as input (:func:`gazeshare._io.open_input` refuses the mark). Before a
 process first writes into a folder, :func:`sweep_stale` removes what killed runs left
 there: temporaries older than this run and owned by this user (also the names older
 versions used). An output folder is replaced by :func:`swap_in_dir`, crash-safe at every
-instant: the old or the new output is at ``DIR``, never neither.
+instant: the old or the new output is at ``DIR``, never neither. Several files that belong
+together are swapped in as one set (:func:`output_set`): a journal lists the renames, and
+a set a killed run left half renamed is completed (:func:`finish_set`) before anyone reads
+or replaces a file of it.
 """
 
 from __future__ import annotations
@@ -302,10 +305,11 @@ def output_set():
     """Files written inside are renamed into place together, as one set, at the end.
 
     A kill at any instant leaves the old set or the new one: the renames are listed in
-    the folder's journal (:data:`JOURNAL`) first, and a later run that finds a journal
-    finishes them (:func:`roll_forward`, from :func:`sweep_stale`) before it writes there;
-    before the journal, the new files are only temporaries, swept as usual. On failure
-    inside, no rename happens and the temporaries go.
+    the folder's journal (:data:`JOURNAL`) first, and whoever next opens a file of the set
+    finishes them (:func:`finish_set`): a reader through
+    :func:`gazeshare._io.open_input`, a writer before it writes there; before the journal,
+    the new files are only temporaries, swept as usual. On failure inside, no rename
+    happens and the temporaries go.
     """
     pairs = []
     _DEFERRED.append(pairs)
