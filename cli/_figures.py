@@ -38,12 +38,15 @@ def run(args) -> int:
     check_files([out / n for n in names], force=args.force)
     out.mkdir(parents=True, exist_ok=True)
     cmp = args.compare_paper
-    written = [
-        share_axis_figure(out / names[0], params, axis="yaw", compare_paper=cmp),
-        share_axis_figure(out / names[1], params, axis="pitch", compare_paper=cmp),
-        share_curves_figure(out / names[2], params, compare_paper=cmp),
-        transition_figure(out / names[3], params),
-    ]
+    from gazeshare._io import output_set
+
+    with output_set():  # the four figures of one parameter set replace the old ones together
+        written = [
+            share_axis_figure(out / names[0], params, axis="yaw", compare_paper=cmp),
+            share_axis_figure(out / names[1], params, axis="pitch", compare_paper=cmp),
+            share_curves_figure(out / names[2], params, compare_paper=cmp),
+            transition_figure(out / names[3], params),
+        ]
     record_files(written)
     for path in written:
         print(path, file=sys.stdout)

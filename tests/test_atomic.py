@@ -7,6 +7,7 @@ next run leaves nothing behind.
 
 import os
 import time
+from pathlib import Path
 
 import pytest
 
@@ -22,6 +23,8 @@ from gazeshare._io import (
     sweep_stale,
 )
 from gazeshare._io import TEMP_MARK, read_json
+
+PARAMS = Path(__file__).parent / "data" / "params" / "fitted_subject.json"
 
 STEPS = ("new folder complete", "old folder aside", "new folder in place", "old folder removed")
 
@@ -204,3 +207,33 @@ def test_a_set_that_cannot_be_completed_is_refused(tmp_path, monkeypatch, capsys
     assert main(["view", str(tmp_path / "a.csv"), "--seconds", "0.01"]) == 1
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and "cannot be completed here" in err
+
+
+def test_figures_are_one_set(tmp_path, monkeypatch, capsys):
+    """`figures` replaces its four PNGs together: stopped after its first rename, the
+    journal marks the set, and the next run completes it and replaces it without --force."""
+    from gazeshare._io import JOURNAL
+
+    out = tmp_path / "figs"
+    assert main(["figures", "-o", str(out)]) == 0
+    first = {p.name: p.read_bytes() for p in out.glob("*.png")}
+    assert len(first) == 4
+    seen = []
+
+    def stop(name, where=None):
+        seen.append(name)
+        if name == "file in place" and "journal written" in seen:
+            raise _Stopped
+
+    monkeypatch.setattr(_atomic, "_step", stop)
+    with pytest.raises(_Stopped):
+        main(["figures", "-o", str(out), "--params", str(PARAMS)])
+    monkeypatch.undo()
+    assert (out / JOURNAL).exists()
+    changed = [n for n, b in first.items() if (out / n).read_bytes() != b]
+    assert len(changed) == 1  # a mix on disk, marked unfinished
+    monkeypatch.setattr(_atomic, "RUN_STARTED", time.time() + 1)
+    monkeypatch.setattr(_atomic, "_SWEPT", set())
+    assert main(["figures", "-o", str(out)]) == 0, capsys.readouterr().err
+    assert {p.name: p.read_bytes() for p in out.glob("*.png")} == first
+    assert not any(is_temp_name(p.name) for p in out.iterdir())
