@@ -51,7 +51,6 @@ from ._atomic import (
     RUN_STARTED as RUN_STARTED,
     BEFORE_RENAME as BEFORE_RENAME,
     OLD_MARK as OLD_MARK,
-    roll_forward as roll_forward,
     finish_set as finish_set,
     replace_into as replace_into,
     output_set as output_set,

@@ -72,7 +72,8 @@ def sweep_stale(folder, *, now: float | None = None) -> list:
     Only gazeshare's temporary names (:func:`is_temp_name`), only entries owned by this
     user and last modified before this run started (``now``). An output folder that a
     killed :func:`swap_in_dir` left aside (``OLD_MARK``) is put back when its ``DIR`` is
-    missing, instead of being removed. Each folder is swept once per run.
+    missing, instead of being removed. A set of outputs a killed run left half renamed
+    is completed first (:func:`finish_set`). Each folder is swept once per run.
     """
     folder = Path(folder)
     key = os.path.abspath(folder)
@@ -129,25 +130,11 @@ def _journal(folder: Path):
     return pairs
 
 
-def roll_forward(folder, cutoff: float | None = None) -> list:
-    """Finish the output set a killed run had committed in ``folder`` (its journal written,
-    some renames not done): the rest of its renames, then the journal goes. Returns the
-    temporaries renamed into place. A journal modified at or after ``cutoff`` is left (this
-    run's own commit, in progress); so is one whose renames fail (the set stays marked as
-    unfinished). Call it holding the folder's lock: :func:`finish_set` does."""
-    folder = Path(folder)
-    try:
-        if cutoff is not None and os.stat(folder / JOURNAL).st_mtime >= cutoff:
-            return []
-    except OSError:
-        return []
-    pairs = _journal(folder)
-    return [] if pairs is None else _rename_rest(folder, pairs)[0]
-
-
 def _rename_rest(folder: Path, pairs) -> tuple:
-    """``(temporaries renamed, the OSError that stopped it or None)``; the journal goes
-    once every rename is done."""
+    """The renames of a journal a killed run left undone (a temporary already gone was
+    renamed before the kill), then the journal goes: ``(temporaries renamed, the OSError
+    that stopped it or None)``; a journal whose renames fail stays (the set is still marked
+    unfinished). Only under the folder's lock: :func:`finish_set`."""
     done = []
     for tmp_name, target_name in pairs:
         tmp = folder / tmp_name
@@ -175,7 +162,7 @@ SETTLE_WAIT_S = 5.0
 def finish_set(folder, reading: str | None = None) -> list:
     """Make ``folder``'s outputs whole before they are read or replaced: when a journal says
     a set of them was being swapped in (:func:`output_set`), complete the swap
-    (:func:`roll_forward`, under the folder's lock) or refuse (InputError, one line).
+    (the rest of its renames, under the folder's lock) or refuse (InputError, one line).
 
     ``reading``: the name of the file a reader opens; a set it is not part of is left alone.
     A writer (which holds the lock) finishes the set at once. A reader takes the lock for
