@@ -281,19 +281,11 @@ def lock_folders(paths, verb: str) -> None:
         folder = Path(_real(path)).parent
         folder.mkdir(parents=True, exist_ok=True)
         try:
-            taken = lock_folder(folder, holder_line(verb))
+            lock_folder(folder, holder_line(verb))
         except FolderBusy as busy:
             raise InputError(f"{one_line(folder)}: another gazeshare is writing here "
                              f"({one_line(busy.holder) or 'holder unknown'}); wait for it to "
                              "finish, or write elsewhere") from None
-        if taken and not _ATEXIT:
-            import atexit
-
-            atexit.register(release_locks)
-            _ATEXIT.append(True)
-
-
-_ATEXIT: list = []
 
 
 def release_locks() -> None:

@@ -28,7 +28,8 @@ BRIEF = "briefly: "
 an acquirer waits for it (up to :data:`BRIEF_WAIT_S`) instead of refusing at once."""
 BRIEF_WAIT_S = 2.0
 
-_HELD: dict = {}  # real path of a folder -> the locked file's descriptor
+_HELD: dict = {}  # real path of a folder -> (the locked file's descriptor, our process id)
+_AT_EXIT: list = []
 
 
 class FolderBusy(Exception):
@@ -99,17 +100,23 @@ def lock_folder(folder, holder: str) -> bool:
         os.close(fd)  # a releaser removed this file after we opened it: take the new one
     os.ftruncate(fd, 0)
     os.pwrite(fd, (holder.rstrip("\n") + "\n").encode("utf-8", "replace"), 0)
-    _HELD[key] = fd
+    if not _HELD and not _AT_EXIT:
+        import atexit
+
+        atexit.register(unlock_all)  # a lock a process forgot still goes with its file
+        _AT_EXIT.append(unlock_all)
+    _HELD[key] = (fd, os.getpid())
     return True
 
 
 def unlock_folder(folder) -> None:
     """Drop this process's lock of ``folder`` (the lock file is removed first, still held)."""
-    fd = _HELD.pop(_key(folder), None)
+    fd, pid = _HELD.pop(_key(folder), (None, None))
     if fd is None:
         return
-    with contextlib.suppress(OSError):
-        os.unlink(os.path.join(_key(folder), LOCK))
+    if pid == os.getpid():  # a forked child shares the lock: only its taker removes it
+        with contextlib.suppress(OSError):
+            os.unlink(os.path.join(_key(folder), LOCK))
     with contextlib.suppress(OSError):
         os.close(fd)
 
