@@ -161,7 +161,9 @@ class _Interrupt:
     ignored" and swallowed, and the command would go on and exit 0; inside an import it can
     leave a native extension (jaxlib) half initialised, and the process may then crash
     (SIGSEGV) instead of saying "interrupted". In both places the handler raises nothing and
-    delivers the signal again a moment later, until it lands outside them.
+    delivers the signal again a moment later, until it lands outside them. Inside the
+    renames of an output set the interrupt is raised once they are done (it would leave the
+    set half swapped in).
     Once raised, further Ctrl-Cs are ignored, so that the clean-up of temporaries the
     interrupt starts is not itself cut short.
     """
@@ -171,6 +173,9 @@ class _Interrupt:
 
     def __call__(self, signum, frame):
         if self.raised:
+            return
+        if _held_by_commit(frame):
+            self.raised = True  # raised by the commit, once its renames are done
             return
         if _in_callback(frame) or _in_import(frame):
             import threading
@@ -197,6 +202,14 @@ def _in_import(frame) -> bool:
             return True
         frame = frame.f_back
     return False
+
+
+def _held_by_commit(frame) -> bool:
+    """Whether ``frame`` runs inside the renames of an output set, which then raise the
+    interrupt when done (nothing is imported in a signal handler: without gazeshare._io
+    loaded, or while it loads, no set is being renamed)."""
+    hold = getattr(sys.modules.get("gazeshare._io"), "hold_interrupt", None)
+    return hold is not None and hold(frame)
 
 
 def _in_callback(frame) -> bool:

@@ -81,3 +81,28 @@ def test_sigint_at_several_instants_of_each_verb(work):
         assert left == [], (verb, delay, left)
     # the interrupts that came while the verb worked were seen as interrupts
     assert sum(p.returncode == 130 for *_, p, _ in procs) >= 4
+
+
+def test_ctrl_c_waits_for_the_renames_of_a_set(tmp_path, monkeypatch, capsys):
+    """Ctrl-C between the renames of run's trace and BVH: the set is completed first, then
+    the command stops ("interrupted", 130) with the new set in place and nothing left."""
+    from gazeshare.cli.main import main
+    from gazeshare._io import JOURNAL, _atomic
+
+    argv = ["run", "--cues", str(CUES), "--seconds", "1", "--trace", str(tmp_path / "t.csv"),
+            "--bvh", str(tmp_path / "m.bvh")]
+    sent = []
+
+    def step(name, where=None):
+        if name == "file in place" and not sent:  # the first file of the set renamed
+            sent.append(name)
+            os.kill(os.getpid(), signal.SIGINT)
+            time.sleep(0.1)  # the handler has run (held by the renames)
+
+    monkeypatch.setattr(_atomic, "_step", step)
+    rc = main(argv)
+    err = capsys.readouterr().err
+    assert rc == 130 and err.strip().endswith("gazeshare run: interrupted"), err
+    assert (tmp_path / "t.csv").is_file() and (tmp_path / "m.bvh").is_file()
+    assert not (tmp_path / JOURNAL).exists()
+    assert not [p.name for p in tmp_path.iterdir() if is_temp_name(p.name)]

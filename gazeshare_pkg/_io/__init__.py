@@ -55,6 +55,7 @@ from ._atomic import (
     replace_into as replace_into,
     output_set as output_set,
     commit_set as commit_set,
+    hold_interrupt as hold_interrupt,
     is_temp_name as is_temp_name,
     sweep_stale as sweep_stale,
     temp_name as temp_name,

@@ -313,7 +313,34 @@ def output_set():
 
 
 def commit_set(pairs) -> None:
-    """Rename ``(tmp, target)`` pairs as one set (see :func:`output_set`)."""
+    """Rename ``(tmp, target)`` pairs as one set (see :func:`output_set`). A Ctrl-C that
+    comes meanwhile is raised once the set is in place (:func:`hold_interrupt`)."""
+    try:
+        _commit(pairs)
+    except BaseException:
+        _HELD_INTERRUPT.clear()
+        raise
+    if _HELD_INTERRUPT:
+        _HELD_INTERRUPT.clear()
+        raise KeyboardInterrupt
+
+
+_HELD_INTERRUPT: list = []
+
+
+def hold_interrupt(frame) -> bool:
+    """For a Ctrl-C handler: when ``frame`` runs inside the renames of an output set
+    (:func:`commit_set`), the interrupt is held and raised as soon as they are done, so
+    that it never leaves a set half swapped in. True when held."""
+    while frame is not None:
+        if frame.f_code is commit_set.__code__:
+            _HELD_INTERRUPT.append(True)
+            return True
+        frame = frame.f_back
+    return False
+
+
+def _commit(pairs) -> None:
     import json
 
     # absolute (mkstemp names its files so): a relative output is beside its temporary too
