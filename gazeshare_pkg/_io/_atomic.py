@@ -7,7 +7,10 @@ accepts as input (:func:`gazeshare._io.open_input` refuses the mark). Before a
 process first writes into a folder, :func:`sweep_stale` removes what killed runs left
 there: temporaries older than this run and owned by this user (also the names older
 versions used). An output folder is replaced by :func:`swap_in_dir`, crash-safe at every
-instant: the old or the new output is at ``DIR``, never neither.
+instant: the old or the new output is at ``DIR``, never neither. Several files that belong
+together are swapped in as one set (:func:`output_set`): a journal lists the renames, and
+a set a killed run left half renamed is completed (:func:`finish_set`) before anyone reads
+or replaces a file of it.
 """
 
 from __future__ import annotations
@@ -22,7 +25,7 @@ import tempfile
 import time
 from pathlib import Path
 
-from ._strict import TEMP_MARK
+from ._strict import JOURNAL, TEMP_MARK
 
 # mkstemp creates files 0600; give outputs the permissions open() would (read once, at import).
 UMASK = os.umask(0)
@@ -32,8 +35,6 @@ RUN_STARTED = time.time()
 """When this run started (this module's import): older temporaries are from earlier runs."""
 
 OLD_MARK = TEMP_MARK + "-old"
-JOURNAL = ".gazeshare-commit" + TEMP_MARK
-"""A folder's list of the renames of an :func:`output_set` in progress (its commit point)."""
 
 _DEFERRED: list = []  # the renames of the open output_set, innermost last
 """The previous output folder while :func:`swap_in_dir` falls back to two renames."""
@@ -52,8 +53,9 @@ first, so that a kill between the renames and the record's update still leaves o
 vouches for."""
 
 
-def _step(name: str) -> None:
-    """A point between two steps of an output write (the fault-injection tests stop here)."""
+def _step(name: str, where=None) -> None:
+    """A point between two steps of an output write in folder ``where`` (the
+    fault-injection tests stop here)."""
 
 
 def _before_rename(pairs) -> None:
@@ -73,7 +75,8 @@ def sweep_stale(folder, *, now: float | None = None) -> list:
     Only gazeshare's temporary names (:func:`is_temp_name`), only entries owned by this
     user and last modified before this run started (``now``). An output folder that a
     killed :func:`swap_in_dir` left aside (``OLD_MARK``) is put back when its ``DIR`` is
-    missing, instead of being removed. Each folder is swept once per run.
+    missing, instead of being removed. A set of outputs a killed run left half renamed
+    is completed first (:func:`finish_set`). Each folder is swept once per run.
     """
     folder = Path(folder)
     key = os.path.abspath(folder)
@@ -82,7 +85,7 @@ def sweep_stale(folder, *, now: float | None = None) -> list:
     _SWEPT.add(key)
     cutoff = RUN_STARTED if now is None else now
     uid = os.getuid() if hasattr(os, "getuid") else None
-    removed = roll_forward(folder, cutoff)
+    removed = finish_set(folder)
     try:
         entries = list(os.scandir(folder))
     except OSError:
@@ -114,36 +117,103 @@ def sweep_stale(folder, *, now: float | None = None) -> list:
     return removed
 
 
-def roll_forward(folder, cutoff: float | None = None) -> list:
-    """Finish the output set a killed run had committed in ``folder`` (its journal written,
-    some renames not done): the rest of its renames, then the journal goes. Returns the
-    temporaries renamed into place."""
+def _journal(folder: Path):
+    """The ``[[temporary, target], ...]`` renames of ``folder``'s journal; None when there is
+    none, or it is not one we wrote."""
     import json
 
-    folder = Path(folder)
-    journal = folder / JOURNAL
     try:
-        st = os.stat(journal)
-        if cutoff is not None and st.st_mtime >= cutoff:
-            return []  # this run's own commit, in progress
-        with open(journal, encoding="utf-8") as fh:
+        with open(folder / JOURNAL, encoding="utf-8") as fh:
             pairs = json.load(fh)["renames"]
+        pairs = [(str(t), str(p)) for t, p in pairs]
     except (OSError, ValueError, KeyError, TypeError):
-        return []
+        return None
+    if not all("/" not in t + p and TEMP_MARK in t for t, p in pairs):
+        return None
+    return pairs
+
+
+def _rename_rest(folder: Path, pairs) -> tuple:
+    """The renames of a journal a killed run left undone (a temporary already gone was
+    renamed before the kill), then the journal goes: ``(temporaries renamed, the OSError
+    that stopped it or None)``; a journal whose renames fail stays (the set is still marked
+    unfinished). Only under the folder's lock: :func:`finish_set`."""
     done = []
     for tmp_name, target_name in pairs:
-        if not isinstance(tmp_name, str) or not isinstance(target_name, str) or \
-                "/" in tmp_name + target_name or TEMP_MARK not in tmp_name:
-            continue  # not a journal we wrote
         tmp = folder / tmp_name
-        if os.path.lexists(tmp):
-            with contextlib.suppress(OSError):
-                os.replace(tmp, folder / target_name)
-                done.append(tmp)
+        if not os.path.lexists(tmp):
+            continue  # renamed before the kill
+        try:
+            os.replace(tmp, folder / target_name)
+        except OSError as exc:
+            return done, exc
+        done.append(tmp)
     fsync_dir(folder)
-    with contextlib.suppress(OSError):
-        os.unlink(journal)
-    return done
+    try:
+        os.unlink(folder / JOURNAL)
+    except FileNotFoundError:
+        pass
+    except OSError as exc:
+        return done, exc
+    return done, None
+
+
+SETTLE_WAIT_S = 5.0
+"""How long a reader waits for another process's commit of an output set to finish."""
+
+
+def finish_set(folder, reading: str | None = None) -> list:
+    """Make ``folder``'s outputs whole before they are read or replaced: when a journal says
+    a set of them was being swapped in (:func:`output_set`), complete the swap
+    (the rest of its renames, under the folder's lock) or refuse (InputError, one line).
+
+    ``reading``: the name of the file a reader opens; a set it is not part of is left alone.
+    A writer (which holds the lock) finishes the set at once. A reader takes the lock for
+    the moment of the renames; when a live writer holds it (its commit in progress), the
+    reader waits up to :data:`SETTLE_WAIT_S` for the set to be in place. Returns the
+    temporaries renamed into place.
+    """
+    from gazeshare.errors import InputError
+
+    from ._lock import BRIEF, FolderBusy, folder_locked, holder_line
+    from ._strict import one_line, os_error_line
+
+    folder = Path(folder)
+    if not os.path.lexists(folder / JOURNAL):
+        return []
+    pairs = _journal(folder)
+    if pairs is None or (reading is not None and reading not in {p for _, p in pairs}):
+        return []
+    names = ", ".join(one_line(p) for _, p in pairs)
+    deadline = time.monotonic() + SETTLE_WAIT_S
+    while True:
+        try:
+            with folder_locked(folder, BRIEF + holder_line("(finishing an interrupted "
+                                                           "replacement)")):
+                done, failed = _rename_rest(folder, pairs)
+        except FolderBusy as busy:
+            if not os.path.lexists(folder / JOURNAL):
+                return []  # the holder finished it
+            if time.monotonic() > deadline:
+                raise InputError(f"{one_line(folder)}: another gazeshare "
+                                 f"({one_line(busy.holder) or 'holder unknown'}) is replacing "
+                                 f"{names} here and has not finished; read them again once "
+                                 "it has") from None
+            time.sleep(0.05)
+            continue
+        except OSError as exc:  # the lock file cannot be made: a read-only folder
+            failed = exc
+        if failed is not None:
+            raise InputError(_unfinished(folder, names, os_error_line(failed))) from None
+        return done
+
+
+def _unfinished(folder: Path, names: str, reason: str) -> str:
+    from ._strict import one_line
+
+    return (f"{one_line(folder)}: a gazeshare command was stopped while it replaced {names} "
+            f"as one set, and the set cannot be completed here ({reason}); run that command "
+            "again to write the set whole")
 
 
 def _target_of(temp: str) -> str:
@@ -198,7 +268,7 @@ def atomic_path(path, *, suffix=None, alone: bool = False):
         yield tmp
         with open(tmp, "rb+") as fh:
             os.fsync(fh.fileno())
-        _step("file written")
+        _step("file written", path.parent)
         replace_into(tmp, path, alone=alone)
     except BaseException:
         with contextlib.suppress(FileNotFoundError):
@@ -214,9 +284,9 @@ def replace_into(tmp, path, *, alone: bool = False) -> None:
         _DEFERRED[-1].append((tmp, path))
         return
     _before_rename([(path, tmp)])
-    _step("record updated")
+    _step("record updated", path.parent)
     os.replace(tmp, path)
-    _step("file in place")
+    _step("file in place", path.parent)
     fsync_dir(path.parent)
 
 
@@ -225,10 +295,11 @@ def output_set():
     """Files written inside are renamed into place together, as one set, at the end.
 
     A kill at any instant leaves the old set or the new one: the renames are listed in
-    the folder's journal (:data:`JOURNAL`) first, and a later run that finds a journal
-    finishes them (:func:`roll_forward`, from :func:`sweep_stale`) before it writes there;
-    before the journal, the new files are only temporaries, swept as usual. On failure
-    inside, no rename happens and the temporaries go.
+    the folder's journal (:data:`JOURNAL`) first, and whoever next opens a file of the set
+    finishes them (:func:`finish_set`): a reader through
+    :func:`gazeshare._io.open_input`, a writer before it writes there; before the journal,
+    the new files are only temporaries, swept as usual. On failure inside, no rename
+    happens and the temporaries go.
     """
     pairs = []
     _DEFERRED.append(pairs)
@@ -245,7 +316,34 @@ def output_set():
 
 
 def commit_set(pairs) -> None:
-    """Rename ``(tmp, target)`` pairs as one set (see :func:`output_set`)."""
+    """Rename ``(tmp, target)`` pairs as one set (see :func:`output_set`). A Ctrl-C that
+    comes meanwhile is raised once the set is in place (:func:`hold_interrupt`)."""
+    try:
+        _commit(pairs)
+    except BaseException:
+        _HELD_INTERRUPT.clear()
+        raise
+    if _HELD_INTERRUPT:
+        _HELD_INTERRUPT.clear()
+        raise KeyboardInterrupt
+
+
+_HELD_INTERRUPT: list = []
+
+
+def hold_interrupt(frame) -> bool:
+    """For a Ctrl-C handler: when ``frame`` runs inside the renames of an output set
+    (:func:`commit_set`), the interrupt is held and raised as soon as they are done, so
+    that it never leaves a set half swapped in. True when held."""
+    while frame is not None:
+        if frame.f_code is commit_set.__code__:
+            _HELD_INTERRUPT.append(True)
+            return True
+        frame = frame.f_back
+    return False
+
+
+def _commit(pairs) -> None:
     import json
 
     # absolute (mkstemp names its files so): a relative output is beside its temporary too
@@ -253,7 +351,7 @@ def commit_set(pairs) -> None:
     if not pairs:
         return
     _before_rename([(path, tmp) for tmp, path in pairs])
-    _step("record updated")
+    _step("record updated", pairs[0][1].parent)
     folders = {}
     for tmp, path in pairs:
         if tmp.parent != path.parent:
@@ -262,15 +360,15 @@ def commit_set(pairs) -> None:
     for folder, names in folders.items():
         atomic_write_text(folder / JOURNAL, json.dumps({"renames": names}) + "\n",
                           alone=True, name=JOURNAL)
-    _step("journal written")
+    _step("journal written", pairs[0][1].parent)
     for tmp, path in pairs:
         os.replace(tmp, path)
-        _step("file in place")
+        _step("file in place", path.parent)
     for folder in folders:
         fsync_dir(folder)
         with contextlib.suppress(FileNotFoundError):
             os.unlink(folder / JOURNAL)
-        _step("journal removed")
+        _step("journal removed", folder)
 
 
 def atomic_write_bytes(path, data: bytes, *, alone: bool = False, name=None) -> None:
@@ -351,12 +449,12 @@ def swap_in_dir(tmp, target, *, durable: bool = True) -> None:
     tmp, target = Path(tmp), Path(target)
     if durable:
         _fsync_tree(tmp)
-    _step("new folder complete")
+    _step("new folder complete", target.parent)
     _before_rename([(target, tmp)])
-    _step("record updated")
+    _step("record updated", target.parent)
     if not os.path.lexists(target):
         os.rename(tmp, target)
-        _step("new folder in place")
+        _step("new folder in place", target.parent)
         fsync_dir(target.parent)
         return
     try:
@@ -368,13 +466,13 @@ def swap_in_dir(tmp, target, *, durable: bool = True) -> None:
             raise
         old = target.parent / f"{tmp.name}{OLD_MARK[len(TEMP_MARK):]}"
         os.rename(target, old)
-        _step("old folder aside")
+        _step("old folder aside", target.parent)
         try:
             os.rename(tmp, target)
         except BaseException:
             os.rename(old, target)
             raise
-    _step("new folder in place")
+    _step("new folder in place", target.parent)
     fsync_dir(target.parent)
     shutil.rmtree(old, ignore_errors=True)
-    _step("old folder removed")
+    _step("old folder removed", target.parent)
