@@ -14,17 +14,19 @@ writing, a verb checks its outputs:
 The writers themselves replace atomically (a temporary beside the target, then a rename),
 so the rule only decides *whether* to replace. :func:`check_files` / :func:`check_folder`
 run before any work; :func:`record_files` / :func:`record_folder` after a successful write.
-Just before each temporary is renamed into place, the record learns its contents too
-(``also``), so that a run killed between that rename and the final record still leaves
-outputs the record vouches for: the next run replaces the old or the new ones without
-``--force``.
+Just before temporaries are renamed into place (the files of one output set together), the
+record learns their contents too (``also``), one write per folder, so that a run killed
+between those renames and the final record still leaves outputs the record vouches for: the
+next run replaces the old or the new ones without ``--force``. Each output is hashed once:
+the final record takes the digest learnt before the rename while the file is still that one.
 
 Before any work, :func:`check_paths` refuses outputs that cannot be written safely: an empty
 path, a symbolic link (an output is replaced by a rename, which would replace the link, not
 what it points to), two outputs naming one file, and an output that is, holds or lies inside
 an input. While a verb writes, the folders of its outputs are locked
-(``.gazeshare-lock``, an advisory ``flock`` released when the process ends, even killed): a
-second writer into one folder is refused with one line naming the holder.
+(``.gazeshare-lock``, an advisory ``flock`` released when the process ends, even killed; the
+protocol is gazeshare._io's): a second writer into one folder is refused with one line
+naming the holder.
 """
 
 from __future__ import annotations
@@ -35,7 +37,6 @@ import os
 from pathlib import Path
 
 RECORD = ".gazeshare-written.json"
-LOCK = ".gazeshare-lock"
 VERB = "?"  # the verb running (set by the command line), named in a lock's holder line
 FORMAT = "gazeshare.written"
 SCHEMA_VERSION = 1
@@ -53,14 +54,48 @@ def add_force(parser, what: str = "outputs") -> None:
                         "refused")
 
 
-def _digest(path: Path) -> dict:
+_HASHED: dict = {}
+"""real path an output is renamed to -> (its file's identity, its digest): what the record
+learnt just before the rename, taken again by the final record, so each output is hashed
+once."""
+
+
+def _identity(st) -> tuple:
+    return st.st_dev, st.st_ino, st.st_size, st.st_mtime_ns
+
+
+def _hash(fh) -> dict:
     h = hashlib.sha256()
     size = 0
-    with open(path, "rb") as fh:
-        while chunk := fh.read(_CHUNK):
-            h.update(chunk)
-            size += len(chunk)
+    while chunk := fh.read(_CHUNK):
+        h.update(chunk)
+        size += len(chunk)
     return {"size": size, "sha256": h.hexdigest()}
+
+
+def _digest(path: Path) -> dict:
+    """Size and sha256 of the file at ``path``."""
+    with open(path, "rb") as fh:
+        return _hash(fh)
+
+
+def _digest_before_rename(tmp: Path, final: Path) -> dict:
+    """:func:`_digest` of a temporary about to be renamed to ``final``, remembered there."""
+    with open(tmp, "rb") as fh:
+        identity = _identity(os.fstat(fh.fileno()))
+        digest = _hash(fh)
+    _HASHED[_real(final)] = (identity, digest)
+    return dict(digest)
+
+
+def _digest_written(path: Path) -> dict:
+    """:func:`_digest` of an output just written: the one taken before its rename while the
+    file is still that one (same inode, size and modification time)."""
+    known = _HASHED.pop(_real(path), None)
+    with open(path, "rb") as fh:
+        if known is not None and known[0] == _identity(os.fstat(fh.fileno())):
+            return dict(known[1])
+        return _hash(fh)
 
 
 def _read_record(folder: Path) -> dict:
@@ -133,6 +168,8 @@ def check_files(paths, *, force: bool, inputs: dict | None = None) -> None:
 
 
 def _folder_files(folder: Path) -> list:
+    from gazeshare._io import LOCK
+
     out = []
     for root, dirs, files in os.walk(folder):
         dirs[:] = [d for d in dirs if not _is_temp(d)]
@@ -192,13 +229,13 @@ def record_files(paths) -> None:
         if path.is_file():
             by_folder.setdefault(Path(os.path.abspath(path)).parent, []).append(path)
     for parent, files in by_folder.items():
-        _update_record(parent, {p.name: _digest(p) for p in files})
+        _update_record(parent, {p.name: _digest_written(p) for p in files})
 
 
 def record_folder(path) -> None:
     """Record every file of an output folder gazeshare has just written as a whole."""
     folder = Path(os.path.abspath(path))
-    files = {rel: _digest(folder / rel) for rel in _folder_files(folder)}
+    files = {rel: _digest_written(folder / rel) for rel in _folder_files(folder)}
     _update_record(folder.parent, {_key(folder): {"files": files}})
 
 
@@ -262,70 +299,38 @@ def check_paths(outputs: dict, inputs: dict = None) -> None:
 def _finish_killed_sets(paths) -> None:
     """A killed run's committed output set is finished (under the lock) before the
     outputs are judged, so they are the old set or the new one, never a mix."""
-    from gazeshare._io import RUN_STARTED, roll_forward
+    from gazeshare._io import finish_set
 
     for folder in {Path(_real(p)).parent for p in paths}:
-        roll_forward(folder, RUN_STARTED)
-
-
-_LOCKS: dict = {}
+        finish_set(folder)
 
 
 def lock_folders(paths, verb: str) -> None:
     """Take the write lock of the folder of each output (file or folder) for this process;
-    refuse (InputError) when another gazeshare holds one, naming it. Released at exit."""
-    import fcntl
-    import socket
-    import time
-
+    refuse (InputError) when another gazeshare holds one, naming it. Released at exit (the
+    protocol: gazeshare._io._lock)."""
     from gazeshare.errors import InputError
-    from gazeshare._io import one_line
+    from gazeshare._io import FolderBusy, holder_line, lock_folder, one_line
 
     for path in paths:
         folder = Path(_real(path)).parent
-        if str(folder) in _LOCKS:
-            continue
         folder.mkdir(parents=True, exist_ok=True)
-        lock = folder / LOCK
-        fd = os.open(lock, os.O_RDWR | os.O_CREAT | getattr(os, "O_CLOEXEC", 0), 0o666)
         try:
-            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
-        except OSError:
-            try:
-                holder = os.pread(fd, 400, 0).decode("utf-8", "replace").strip()
-            except OSError:
-                holder = ""
-            os.close(fd)
+            lock_folder(folder, holder_line(verb))
+        except FolderBusy as busy:
             raise InputError(f"{one_line(folder)}: another gazeshare is writing here "
-                             f"({one_line(holder) or 'holder unknown'}); wait for it to "
+                             f"({one_line(busy.holder) or 'holder unknown'}); wait for it to "
                              "finish, or write elsewhere") from None
-        os.ftruncate(fd, 0)
-        os.pwrite(fd, (f"gazeshare {verb}, pid {os.getpid()} on {socket.gethostname()}, "
-                       f"since {time.strftime('%H:%M:%S')}\n").encode(), 0)
-        _LOCKS[str(folder)] = (fd, lock)
-        if len(_LOCKS) == 1:
-            import atexit
-
-            atexit.register(release_locks)
 
 
 def release_locks() -> None:
-    """Drop this process's locks (the lock files go; a killed process's lock frees itself)
-    and forget the outputs it expected."""
-    import fcntl
+    """Drop this process's locks (each lock file is removed while still held; a killed
+    process's lock frees itself) and forget the outputs it expected."""
+    from gazeshare._io import unlock_all
 
     _EXPECTED.clear()
-    for folder, (fd, lock) in list(_LOCKS.items()):
-        try:
-            os.unlink(lock)
-        except OSError:
-            pass
-        try:
-            fcntl.flock(fd, fcntl.LOCK_UN)
-            os.close(fd)
-        except OSError:
-            pass
-        _LOCKS.pop(folder, None)
+    _HASHED.clear()
+    unlock_all()
 
 
 # ---------------------------------------------------------------------------------------
@@ -344,22 +349,30 @@ def expect(paths, kind: str = "file") -> None:
         BEFORE_RENAME.append(_before_rename)
 
 
-def _before_rename(target: Path, tmp: Path) -> None:
-    kind = _EXPECTED.get(_real(target))
-    if kind is None:
-        return
-    parent = Path(_real(target)).parent
-    record = _read_record(parent)
-    if kind == "file":
-        entry = dict(record.get(target.name) or {})
-        new = _digest(tmp)
-        entry["also"] = [new]
-        entry.setdefault("size", new["size"])
-        entry.setdefault("sha256", new["sha256"])
-        _update_record(parent, {target.name: entry}, keep=(target.name,))
-    else:
-        key = target.name + "/"
-        entry = dict(record.get(key) or {})
-        entry.setdefault("files", {})
-        entry["also"] = {rel: _digest(tmp / rel) for rel in _folder_files(tmp)}
-        _update_record(parent, {key: entry}, keep=(key,))
+def _before_rename(pairs) -> None:
+    # one record update per folder, however many of its outputs are renamed together
+    changes = {}
+    for target, tmp in pairs:
+        kind = _EXPECTED.get(_real(target))
+        if kind is not None:
+            changes.setdefault(Path(_real(target)).parent, []).append((target, tmp, kind))
+    for parent, items in changes.items():
+        record = _read_record(parent)
+        update = {}
+        for target, tmp, kind in items:
+            final = Path(_real(target))
+            if kind == "file":
+                entry = dict(record.get(target.name) or {})
+                new = _digest_before_rename(tmp, final)
+                entry["also"] = [new]
+                entry.setdefault("size", new["size"])
+                entry.setdefault("sha256", new["sha256"])
+                update[target.name] = entry
+            else:
+                key = target.name + "/"
+                entry = dict(record.get(key) or {})
+                entry.setdefault("files", {})
+                entry["also"] = {rel: _digest_before_rename(tmp / rel, final / rel)
+                                 for rel in _folder_files(tmp)}
+                update[key] = entry
+        _update_record(parent, update, keep=tuple(update))

@@ -22,7 +22,6 @@ from gazeshare.model import N_CHANNELS
 from . import _compile
 from . import _solver as S
 from ._exact import exact_channels
-from ._layout import N_PARAMS
 from ._units import UnitData
 
 CHUNK_UNITS = 32
@@ -64,15 +63,20 @@ class BatchSolver:
         warm[:, 0, :] = theta
         return warm
 
-    def refit(self, rows, free, fixed, inv_sigma, mu, prior_isd, start) -> dict:
+    def refit(self, rows, free, fixed, inv_sigma, mu, prior_isd, start, keep=None) -> dict:
         """Refit rows of units (``rows`` positions, repeats allowed), each from one
         ``start`` (R, P) with its own ``free``/``fixed``, on the profile's schedule
-        (:func:`._profile.profile_opts`: one temperature, the exact polish)."""
+        (:func:`._profile.profile_opts`: one temperature, the exact polish). ``keep``
+        (R, N) bool: the trials each row is fitted on (a cross-validation's training
+        part; default all)."""
         from ._profile import CHUNK_ROWS, profile_opts
 
-        return self.subset(rows).solve(free, fixed, inv_sigma, mu, prior_isd,
-                                       np.asarray(start)[:, None, :],
-                                       opts=profile_opts(self.opts), chunk_units=CHUNK_ROWS)
+        solver = self.subset(rows)
+        if keep is not None:
+            solver = dataclasses.replace(solver, units=solver.units.masked(keep))
+        return solver.solve(free, fixed, inv_sigma, mu, prior_isd,
+                            np.asarray(start)[:, None, :],
+                            opts=profile_opts(self.opts), chunk_units=CHUNK_ROWS)
 
     def _padded_units(self) -> int:
         """The padded unit axis: multiples of 8 up to one chunk (few shapes, little
@@ -87,7 +91,7 @@ class BatchSolver:
         obs = np.where(valid, units.obs, 0.0)
         fold = np.full(len(units.ids), float(units.fold))
         return [units.yaw, units.pitch, units.importance, obs, valid.astype(float), inv_sigma,
-                mu, prior_isd, fold]
+                mu, prior_isd, fold, units.start_array]
 
     def warm_refit(self, free, fixed, inv_sigma, mu, prior_isd, start, *,
                    steps=None) -> dict:
@@ -95,28 +99,45 @@ class BatchSolver:
         Levenberg-Marquardt steps on the exact model, the given noise weights): ``free``,
         ``fixed``, ``start`` (U, G, P) natural, G rows per unit; ``inv_sigma`` (U, C),
         ``mu`` and ``prior_isd`` (U, P) per unit. ``steps``: the step bound (default
-        :data:`._refit.REFIT_STEPS`). Returns ``theta`` (U, G, P), ``loss`` and ``steps``
-        (U, G)."""
+        :data:`._refit.REFIT_STEPS` a pass; rows still short of the stopping rule go on, up to
+        :data:`._refit.REFIT_PASSES` passes). Returns ``theta`` (U, G, P), ``loss``,
+        ``steps`` and ``done`` (U, G)."""
+        from . import _refit
+
+        steps = int(_refit.REFIT_STEPS if steps is None else steps)
+        fixed = np.asarray(fixed, dtype=float)
+        out = self._warm_pass(free, fixed, inv_sigma, mu, prior_isd, start, steps)
+        for _ in range(_refit.REFIT_PASSES - 1):
+            more = np.nonzero(~out["done"].all(axis=1))[0]
+            if not len(more):
+                break
+            part = self.subset(more)._warm_pass(free[more], fixed[more], inv_sigma[more],
+                                                mu[more], prior_isd[more],
+                                                out["theta"][more], steps)
+            part["steps"] = part["steps"] + out["steps"][more]
+            for k, v in part.items():
+                out[k][more] = v
+        return out
+
+    def _warm_pass(self, free, fixed, inv_sigma, mu, prior_isd, start, steps) -> dict:
+        """One pass of :meth:`warm_refit`: at most ``steps`` steps from ``start``."""
         from . import _refit
 
         u, g = np.shape(start)[:2]
-        steps = int(_refit.REFIT_STEPS if steps is None else steps)
-        fixed = np.asarray(fixed, dtype=float)
         raw = S.raw_from_theta(start, free, fixed)
-        u_pad = self._padded_units()
-        chunk = min(u_pad, max(8, _refit.ROWS_PER_CALL // max(g, 1) // 8 * 8))
+        chunk = max(_refit.ROWS_PER_CALL // g, 1)
         arrs = _pad_units(self._data_arrays(inv_sigma, mu, prior_isd) + [free, fixed, raw],
-                          -(-u_pad // chunk) * chunk)
+                          -(-u // chunk) * chunk)
         arrs[4][u:] = 0.0  # padding units carry no data
         prog = S.program(self.opts)
         outs = []
         for lo in range(0, arrs[0].shape[0], chunk):
             sl = _compile.host_arrays([a[lo:lo + chunk] for a in arrs])
             outs.append(_compile.call("refit_rows", _refit.refit_program,
-                                      (sl[11], S.SolveData(*sl[:9]), sl[9], sl[10]),
+                                      (sl[12], S.SolveData(*sl[:10]), sl[10], sl[11]),
                                       static={"opts": prog, "steps": steps}))
         outs = _compile.fetch(outs)
-        return {k: np.concatenate([np.asarray(o[k]) for o in outs])[:u] for k in outs[0]}
+        return {k: np.concatenate([np.asarray(o[k]) for o in outs])[:u].copy() for k in outs[0]}
 
     def solve(self, free, prior_theta, inv_sigma, mu, prior_isd, starts_theta=None, *,
               opts=None, chunk_units=None) -> dict:
@@ -156,9 +177,9 @@ class BatchSolver:
                 sl[4][n_real:] = 0.0
             sl = _compile.host_arrays(sl)
             outs.append(_compile.call("solve_units", S.solve_scheduled,
-                                      (sl[11], S.SolveData(*sl[:9]), sl[9], sl[10], sched),
+                                      (sl[12], S.SolveData(*sl[:10]), sl[10], sl[11], sched),
                                       static={"opts": S.program(opts)}, per_device=chunk))
-        outs = [S.unpack(o) for o in _compile.fetch(outs)]
+        outs = [S.unpack(o, free.shape[1]) for o in _compile.fetch(outs)]
         return {k: np.concatenate([o[k] for o in outs])[:u] for k in outs[0]}
 
 
@@ -187,7 +208,7 @@ def covariance(out, free, n_valid, n_offsets=0):
     added to ``J^T J / s^2``.
     """
     u = free.shape[0]
-    std = np.full((u, N_PARAMS), np.nan)
+    std = np.full(free.shape, np.nan)
     n_off = np.broadcast_to(np.asarray(n_offsets), (u,))
     for i in range(u):
         f = free[i]

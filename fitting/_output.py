@@ -128,7 +128,8 @@ def _provenance(result, unit, i):
                           + ["eye-range model fitted to this unit alone (no pooling)"])
         r = sel.eye_range.residuals
         rms = float(np.sqrt(np.nanmean(r[np.isfinite(r)] ** 2)))
-        solver = {"name": "scipy.optimize.least_squares (trf), gazeshare eye-range fit",
+        solver = {"name": "gazeshare batched robust Levenberg-Marquardt (optimistix), "
+                          "eye-range fit",
                   "options": {"temperatures_deg": list(TEMPERATURES_DEG), "loss": "huber",
                               "loss_scale_sigma": HUBER_K}}
     prov = make_provenance(result.inputs, counts=counts, residual_rms_deg=rms, solver=solver,
@@ -194,20 +195,21 @@ def _prepare_target(out_dir: Path, replace: bool = False):
 
 
 def write_calibration(result, out_dir, *, figures: bool = True, progress=None,
-                      replace: bool = False, worker=None) -> Path:
+                      replace: bool = False, render=None) -> Path:
     """Write the calibration of ``result`` into ``out_dir`` (see module doc); return it.
 
     ``progress``: optional callable ``progress(step_name)`` (the CLI's bar). An existing
     non-empty ``out_dir`` that is not an earlier calibration is refused unless ``replace``
-    (the CLI decides with its overwrite rule, docs/conventions.md). ``worker``: an
-    optional figure worker that draws the figures in another process (see
-    :func:`gazeshare.fitting._report.write_figures`); the files are the same.
+    (the CLI decides with its overwrite rule, docs/conventions.md). ``render``: optional
+    callable ``render(name, kind, data) -> get_png`` that draws the report's figures (the
+    contract: :func:`gazeshare.fitting._report.render_figures`); None draws them here. The
+    files are the same either way.
     """
     out_dir = Path(out_dir)
     _prepare_target(out_dir, replace)
     tmp = new_temp_dir(out_dir)
     try:
-        files = _write_all(result, tmp, figures=figures, progress=progress, worker=worker)
+        files = _write_all(result, tmp, figures=figures, progress=progress, render=render)
         _swap_in(tmp, out_dir, replace)
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)
@@ -215,7 +217,7 @@ def write_calibration(result, out_dir, *, figures: bool = True, progress=None,
     return out_dir
 
 
-def _write_all(result, tmp: Path, *, figures, progress, worker=None):
+def _write_all(result, tmp: Path, *, figures, progress, render=None):
     step = progress or (lambda name: None)
     files = []
     if result.level == "pooled":
@@ -265,7 +267,7 @@ def _write_all(result, tmp: Path, *, figures, progress, worker=None):
     if figures:
         from ._report import write_figures
 
-        fig_names = write_figures(result, tmp / "figures", group_table=gt, worker=worker)
+        fig_names = write_figures(result, tmp / "figures", group_table=gt, render=render)
         from ._model_report import write_figure
 
         fig_names += write_figure(result, tmp / "figures")

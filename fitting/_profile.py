@@ -42,9 +42,10 @@ from ._layout import N_PARAMS, Z95
 
 _DOMAIN = np.array([[S._B_MIN, p.domain.limit - 1.0] if p.domain.kind == "chain"
                     else [p.domain.fit_range[0] + 1e-3, p.domain.fit_range[1] - 1e-3]
-                    for p in L.PARAMETERS])
+                    for p in L.EYE_RANGE_PARAMETERS])
 """(P, 2) where a profile or posterior grid point may lie: a breakpoint 1 deg inside its
-axis, a weight just inside its fitted range."""
+axis, a weight (or the eye-range model's own parameters) just inside its fitted range.
+The paper's vector is the first eight rows."""
 
 
 @dataclasses.dataclass
@@ -110,7 +111,8 @@ def profile_intervals(solver, theta, std, free, shown, prior_theta, inv_sigma, m
 
 
 _OUT_KEYS = ("loss", "psi2", "dpsi_mean", "jtj")
-"""What the profile and the posterior grids read of the final solve's outputs."""
+"""What the profile and the posterior grids read of the final solve's outputs (``jtj``, the
+Gauss-Newton information that moves a profile fit's start, where the solve has one)."""
 
 
 def _blocks(rows):
@@ -135,7 +137,7 @@ def _in_blocks(rows, solver, out, call):
     if len(blocks) == 1:
         return [(slice(None), call(slice(None), solver, out))]
     return [(idx, call(idx, solver.subset(idx),
-                       {k: np.asarray(out[k])[idx] for k in _OUT_KEYS}))
+                       {k: np.asarray(out[k])[idx] for k in _OUT_KEYS if k in out}))
             for idx in blocks]
 
 
@@ -228,7 +230,7 @@ class _Sides:
     def start(cls, theta, std, on, crit):
         """The first refit of each side at the Wald bound ``crit x std``."""
         u, p = theta.shape
-        edge = np.stack([theta - _DOMAIN[:, 0], _DOMAIN[:, 1] - theta], axis=-1)
+        edge = np.stack([theta - _DOMAIN[:p, 0], _DOMAIN[:p, 1] - theta], axis=-1)
         sd = np.where(on, std, 0.0)[..., None]
         far = np.clip(np.minimum(FAR_SE * sd, edge), 0.0, None)
         z = np.where(on, crit, Z95)[..., None]
@@ -317,62 +319,42 @@ class _Sides:
 def _refit_sides(solver, todo, theta, free, prior_theta, inv_sigma, mu, prior_isd, out,
                  sides, with_ref):
     """One batched warm refit of the ``todo`` sides (U, P, 2) bool, each profile fit
-    started on the estimate's Gauss-Newton trace from the nearest point already refitted.
-    A unit's sides are rows of that unit, a power of two of them (padded with copies of
-    its first), one solve per such count; ``with_ref`` adds a last row per unit, free,
-    from the estimate. Returns the losses (U, P, 2), the reference rows' (U,) (None
-    without ``with_ref``) and the fits' parameters (U, P, 2, P); NaN where not refitted."""
-    u, p = theta.shape
-    ui, ki, si = np.nonzero(todo)
-    units, first, counts = np.unique(ui, return_index=True, return_counts=True)
-    rows_of = 1 << np.ceil(np.log2(counts)).astype(int)
-    loss = np.full((u, p, 2), np.nan)
-    th = np.full((u, p, 2, p), np.nan)
-    ref = np.full(u, np.nan) if with_ref else None
-    nxt = sides.values()[ui, ki, si]
-    base = sides.nearest()[ui, ki, si]
-    for g in np.unique(rows_of):
-        sel = rows_of == g
-        # every slot of a unit's rows: its own side, or (padding) a copy of its first one
-        slots = np.arange(g)[None, :]
-        fill = np.where(slots < counts[sel, None], first[sel, None] + slots, first[sel, None])
-        rows = fill.reshape(-1)
-        o = _warm_rows(solver, units[sel], g, ki[rows], nxt[rows], base[rows], theta, free,
-                       prior_theta, inv_sigma, mu, prior_isd, out, with_ref)
-        mine = fill[slots < counts[sel, None]]
-        n_mine = np.nonzero(slots < counts[sel, None])
-        loss[ui[mine], ki[mine], si[mine]] = o["loss"][n_mine]
-        th[ui[mine], ki[mine], si[mine]] = o["theta"][n_mine]
-        if with_ref:
-            ref[units[sel]] = o["loss"][:, -1]
-    return loss, ref, th
-
-
-def _warm_rows(solver, units, g, k, vals, base, theta, free, prior_theta, inv_sigma, mu,
-               prior_isd, out, with_ref):
-    """Refit ``g`` rows of each of the ``units`` (``k``, ``vals``, ``base``: (n g,), row
-    ``r`` of unit ``j`` at ``j g + r``): parameter ``k`` fixed at ``vals``, the others
-    from ``base`` moved along the estimate's trace; plus the free reference row."""
+    started on the estimate's Gauss-Newton trace from the nearest point already refitted,
+    plus (``with_ref``) a free refit of every unit from its estimate. Every refit is a row
+    of its own (its unit's trials copied), so every round runs one compiled shape. Returns
+    the losses (U, P, 2), the reference refits' (U,) (None without ``with_ref``) and the
+    fits' parameters (U, P, 2, P); NaN where not refitted."""
     from ._refit import trace_start
 
-    n, p = len(units), theta.shape[1]
-    unit = np.repeat(units, g)
-    free_r = np.array(free[unit], dtype=bool, copy=True)
-    fixed_r = np.array(prior_theta[unit], dtype=float, copy=True)
-    start = trace_start(base, np.asarray(out["jtj"], dtype=float)[unit], free_r, k, vals)
-    r = np.arange(len(unit))
-    free_r[r, k] = False
-    fixed_r[r, k] = vals
+    u, p = theta.shape
+    ui, ki, si = np.nonzero(todo)
+    vals = sides.values()[ui, ki, si]
+    base = sides.nearest()[ui, ki, si]
+    free_r = np.array(free[ui], dtype=bool, copy=True)
+    fixed_r = np.array(prior_theta[ui], dtype=float, copy=True)
+    hess = out.get("jtj")
+    start = (trace_start(base, np.asarray(hess, dtype=float)[ui], free_r, ki, vals)
+             if hess is not None else np.array(base, dtype=float, copy=True))
+    r = np.arange(len(ui))
+    free_r[r, ki] = False
+    fixed_r[r, ki] = vals
     start = np.where(free_r, start, fixed_r)
     _order(start, free_r, fixed_r)
-    arrs = [a.reshape(n, g, p) for a in (start, free_r, fixed_r)]
+    rows = ui
     if with_ref:
-        ref_rows = [theta[units], free[units], prior_theta[units]]
-        arrs = [np.concatenate([a, b[:, None]], axis=1) for a, b in zip(arrs, ref_rows)]
-    sub = solver if n == len(solver.units.ids) else solver.subset(units)
-    o = sub.warm_refit(arrs[1], arrs[2], inv_sigma[units], mu[units], prior_isd[units],
-                       arrs[0])
-    return {key: np.asarray(o[key], dtype=float) for key in ("loss", "theta")}
+        every = np.arange(u)
+        rows = np.concatenate([ui, every])
+        start = np.concatenate([start, theta])
+        free_r = np.concatenate([free_r, free])
+        fixed_r = np.concatenate([fixed_r, prior_theta])
+    o = solver.subset(rows).warm_refit(free_r[:, None], fixed_r[:, None], inv_sigma[rows],
+                                       mu[rows], prior_isd[rows], start[:, None])
+    got = np.asarray(o["loss"], dtype=float)[:, 0]
+    loss = np.full((u, p, 2), np.nan)
+    th = np.full((u, p, 2, p), np.nan)
+    loss[ui, ki, si] = got[:len(ui)]
+    th[ui, ki, si] = np.asarray(o["theta"], dtype=float)[:len(ui), 0]
+    return loss, (got[len(ui):] if with_ref else None), th
 
 
 def _lr_scale(out, free, n_valid, n_off):
@@ -455,7 +437,8 @@ def sandwich_ratio(units, theta, free, inv_sigma, prior_info, opts, fit_offsets=
     w = valid.astype(float)
 
     def whitened(t):
-        pred = exact_channels(t, units.yaw, units.pitch, units.importance, units.fold)
+        pred = exact_channels(t, units.yaw, units.pitch, units.importance, units.fold,
+                              units.start_array)
         r = np.where(valid, pred - obs, 0.0)
         if fit_offsets:
             n = np.maximum(w.sum(axis=1, keepdims=True), 1.0)
@@ -463,15 +446,16 @@ def sandwich_ratio(units, theta, free, inv_sigma, prior_info, opts, fit_offsets=
         return r * inv_sigma[:, None, :] * w
 
     r0 = whitened(th)
-    jac = np.zeros(r0.shape + (N_PARAMS,))
-    for k in range(N_PARAMS):
-        h = 1e-4 if L.IS_BREAKPOINT[k] else 1e-5
+    n_par = th.shape[1]
+    jac = np.zeros(r0.shape + (n_par,))
+    for k, par in enumerate(L.parameters_of(n_par)):
+        h = 1e-4 if par.domain.kind == "chain" else 1e-5
         tp, tm = th.copy(), th.copy()
         tp[:, k] += h
         tm[:, k] -= h
         jac[..., k] = (whitened(tp) - whitened(tm)) / (2 * h)
-    ratio = np.full((u, N_PARAMS), np.nan)
-    dofs = np.full((u, N_PARAMS), np.nan)
+    ratio = np.full((u, n_par), np.nan)
+    dofs = np.full((u, n_par), np.nan)
     n_ch = r0.shape[-1]
     k_h = opts.loss_scale
     for i in range(u):
@@ -480,7 +464,7 @@ def sandwich_ratio(units, theta, free, inv_sigma, prior_info, opts, fit_offsets=
             continue
         m = valid[i].reshape(-1)
         r = r0[i].reshape(-1)[m]
-        j = jac[i].reshape(-1, N_PARAMS)[m][:, f]
+        j = jac[i].reshape(-1, n_par)[m][:, f]
         if opts.loss == "huber":
             psi = np.clip(r, -k_h, k_h)
             dpsi = (np.abs(r) <= k_h).astype(float)

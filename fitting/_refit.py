@@ -5,12 +5,11 @@ is fixed a few standard errors from its estimate and every other free one (and t
 channel offsets) is refitted. The estimate's own Gauss-Newton information already says
 where the others go to first order (:func:`trace_start`: the conditional shift
 ``-H_nn^-1 H_nk d``), so a few Levenberg-Marquardt steps on the exact piecewise model
-(:func:`._solver._stage`, the fit's own step) finish the job. :func:`refit_rows` runs
-them with no ranking of starts, no smooth stages and no noise re-estimation, a fixed
-step bound, every row of a unit on that unit's data (a ``vmap`` over the unit's rows
-inside a ``vmap`` over units: the trials are not copied per row), in large calls (every
-row runs the same bound, so a large call wastes nothing on rows that stop early, and
-the whole block is one transfer to the device and back).
+(:func:`._solver._stage`, the fit's own step) finish the job. :func:`refit_program` runs
+them with no ranking of starts, no smooth stages and no noise re-estimation and a fixed
+step bound, every row on its unit's data, in calls of one shape
+(:data:`ROWS_PER_CALL` rows: one compile per trial count). Every row of a call runs at
+most the same few steps, so a row that stops early wastes little.
 """
 
 from __future__ import annotations
@@ -22,22 +21,27 @@ import jax.numpy as jnp
 import numpy as np
 
 from . import _solver as S
-from ._layout import N_PARAMS
 
-REFIT_STEPS = 2
-"""Levenberg-Marquardt steps of a warm-started refit (at most; a row whose Gauss-Newton
-gap is already below the fit's stopping rule stops earlier)."""
+REFIT_STEPS = 3
+"""Levenberg-Marquardt steps of one pass of a warm-started refit (at most; a row whose
+Gauss-Newton gap is already below the fit's stopping rule stops earlier) ..."""
 
-ROWS_PER_CALL = 1024
-"""Refit rows per compiled call (units x rows of each unit, at least one unit)."""
+REFIT_PASSES = 3
+"""... and passes at most: a row that ran out of steps before the stopping rule fired goes
+on from where it stopped in the next pass (the same compiled program), so the few refits
+that must cross a kink get there without every row paying for their steps."""
+
+ROWS_PER_CALL = 32
+"""Refit rows per compiled call: every call has this shape (one compile per trial count),
+the last padded with copies."""
 
 
 def _refit_one(raw0, data, free, fixed, opts: S.Program, steps: int):
     """One row: ``steps`` Levenberg-Marquardt steps on the exact model from ``raw0``."""
-    raw, n, _ = S._stage(raw0, data, 0.0, free, fixed, opts, steps, exact=True)
+    raw, n, done = S._stage(raw0, data, 0.0, free, fixed, opts, steps, exact=True)
     theta = S.theta_from_raw(raw, free, fixed)
     r = S._unit_residuals(theta, data, 0.0, opts, exact=True)
-    return dict(theta=theta, loss=0.5 * jnp.sum(r * r), steps=n)
+    return dict(theta=theta, loss=0.5 * jnp.sum(r * r), steps=n, done=done)
 
 
 @functools.partial(jax.jit, static_argnames=("opts", "steps"))
@@ -45,7 +49,8 @@ def refit_program(start_raw, data, free, fixed, opts: S.Program, steps: int):
     """Refit every row of every unit: ``start_raw``, ``free``, ``fixed`` (U, G, P) (G rows
     per unit), ``data`` a :class:`._solver.SolveData` of the U units. Returns ``theta`` (U,
     G, P), ``loss`` (U, G) (the robust loss with the pooling prior, at ``data``'s noise
-    weights) and ``steps`` (U, G)."""
+    weights), ``steps`` (U, G) and ``done`` (U, G): the stopping rule fired (converged or
+    stalled) within the steps."""
     def unit(s, d, f, x):
         return jax.vmap(lambda s1, f1, x1: _refit_one(s1, d, f1, x1, opts, steps))(s, f, x)
 
@@ -61,7 +66,7 @@ def trace_start(theta, hess, free, k, value):
     r = np.arange(len(k))
     nu = np.array(free, dtype=bool, copy=True)
     nu[r, k] = False
-    eye = np.eye(N_PARAMS, dtype=bool)
+    eye = np.eye(nu.shape[1], dtype=bool)
     h = np.asarray(hess, dtype=float)
     # the held and the profiled parameters' rows and columns become the identity
     a = np.where(nu[:, :, None] & nu[:, None, :], h, np.where(eye[None], 1.0, 0.0))

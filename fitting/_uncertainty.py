@@ -214,7 +214,7 @@ def _profiled(solver: BatchSolver, design: Design, stage: Stage, out, w, redo, p
 
     idx = np.nonzero(redo)[0]
     sub = solver if redo.all() else solver.subset(idx)
-    o_sub = out if redo.all() else {k: np.asarray(out[k])[idx] for k in _OUT_KEYS}
+    o_sub = out if redo.all() else {k: np.asarray(out[k])[idx] for k in _OUT_KEYS if k in out}
     part = profile_intervals(sub, np.asarray(out["theta"], float)[idx], w["std_gn"][idx],
                              stage.free[idx], w["shown"][idx], stage.prior[idx],
                              (1.0 / w["fit_sigma"])[idx], stage.mu[idx], stage.isd[idx], o_sub,

@@ -35,10 +35,12 @@ from ._share import (
     exact_split as exact_split,
     ShareRatios as ShareRatios,
     importance_scale as importance_scale,
+    model_split as model_split,
     root_yaw_deg as root_yaw_deg,
     share_angles as share_angles,
     share_ratios as share_ratios,
 )
+from ._eye_range import exact_ops as eye_range_exact_ops
 from ._transition_np import (
     SegmentState as SegmentState,
     Trajectory as Trajectory,
@@ -70,11 +72,15 @@ _LAZY = {
     "dumps_params": "._paramfile",
     "make_provenance": "._paramfile",
     "params_json_schema": "._schema",
-    # the BVH writer (numpy only): gazeshare.model.write_bvh(path, BvhSkeleton([...]), frames, dt)
-    "BvhJoint": "._bvh_write",
-    "BvhSkeleton": "._bvh_write",
-    "bvh_text": "._bvh_write",
-    "write_bvh": "._bvh_write",
+    # the BVH format, read and written (numpy only): write_bvh(path, BvhSkeleton([...]),
+    # frames, dt), read_bvh_motion(path, max_bytes=N) -> BvhMotion
+    "BvhJoint": "._bvh",
+    "BvhSkeleton": "._bvh",
+    "BvhMotion": "._bvh",
+    "bvh_text": "._bvh",
+    "write_bvh": "._bvh",
+    "motion_header": "._bvh",
+    "read_bvh_motion": "._bvh",
     "smooth_error_bound_deg": "._smooth",
     # the transition model in JAX (the numpy twin is imported above)
     "transition_trajectories": "._transition",
