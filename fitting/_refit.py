@@ -31,7 +31,7 @@ REFIT_PASSES = 3
 on from where it stopped in the next pass (the same compiled program), so the few refits
 that must cross a kink get there without every row paying for their steps."""
 
-ROWS_PER_CALL = 32
+ROWS_PER_CALL = 8
 """Refit rows per compiled call: every call has this shape (one compile per trial count),
 the last padded with copies."""
 
