@@ -49,10 +49,10 @@ def report_lines(result, figures=()) -> list:
                    f"{_fmt(s.heldout['eye_range']['heldout_scale_deg'])} | "
                    f"{g.get('verdict', '-')} |")
     labels = L.EYE_RANGE_LABELS
-    out += ["", "Eye-range estimates, with 95% profile-likelihood intervals where the unit's "
-            "file holds the eye-range model (the other units' eye-range fits are shown "
-            "without: their files hold the paper's model); `(not identified)`: held, or not "
-            "identified by the unit's data:", "",
+    out += ["", "Eye-range estimates. Where the unit's file holds the eye-range model, each "
+            "has its 95% profile-likelihood interval; the other units' files hold the "
+            "paper's model, and their eye-range fits are shown without one. "
+            "`(not identified)`: held, or not identified by the unit's data.", "",
             "| unit | " + " | ".join(labels) + " |", "|---|" + "---|" * len(labels)]
     for u, s in zip(result.ids, sels):
         f = s.eye_range

@@ -25,7 +25,7 @@ import tempfile
 import time
 from pathlib import Path
 
-from ._strict import JOURNAL, TEMP_MARK
+from ._names import JOURNAL, TEMP_MARK
 
 # mkstemp creates files 0600; give outputs the permissions open() would (read once, at import).
 UMASK = os.umask(0)
@@ -176,7 +176,7 @@ def finish_set(folder, reading: str | None = None) -> list:
     from gazeshare.errors import InputError
 
     from ._lock import BRIEF, FolderBusy, folder_locked, holder_line
-    from ._strict import one_line, os_error_line
+    from ._names import one_line, os_error_line
 
     folder = Path(folder)
     if not os.path.lexists(folder / JOURNAL):
@@ -209,7 +209,7 @@ def finish_set(folder, reading: str | None = None) -> list:
 
 
 def _unfinished(folder: Path, names: str, reason: str) -> str:
-    from ._strict import one_line
+    from ._names import one_line
 
     return (f"{one_line(folder)}: a gazeshare command was stopped while it replaced {names} "
             f"as one set, and the set cannot be completed here ({reason}); run that command "
