@@ -336,13 +336,18 @@ def end_to_end(n):
     tmp = tempfile.mkdtemp(prefix="gazeshare-e2e-")
     try:
         c, clean, _ = cohort_table(11, n, 200)
-        csv = os.path.join(tmp, "cohort.csv")
+        csv, small = os.path.join(tmp, "cohort.csv"), os.path.join(tmp, "small.csv")
         c.endpoints.to_csv(csv, index=False)
+        cohort_table(12, 24, 200)[0].endpoints.to_csv(small, index=False)
         cli = [sys.executable, "-m", "gazeshare.cli.main"]
-        cal = lambda o: cli + ["calibrate", csv, "-o", os.path.join(tmp, o),  # noqa: E731
-                               "--no-figures", "--quiet", "--force"]
+        cal = lambda o, f=csv: cli + ["calibrate", f, "-o",  # noqa: E731
+                                      os.path.join(tmp, o), "--no-figures", "--quiet",
+                                      "--force"]
         script = [sys.executable, os.path.join(here, "scipy_share_fit.py"), csv,
                   os.path.join(tmp, "scipy.csv")]
+        # the compile cache warm for this code, at another unit count: the first run below
+        # is a new unit count, not a new program
+        t_warm = _wall(cal("warm", small))
         t_first = _wall(cal("first"))
         t_script = _wall(script)
         t_repeat = _wall(cal("repeat"))
@@ -357,6 +362,7 @@ def end_to_end(n):
           f"{os.getloadavg()[0]:.1f})")
     print("| case | wall s | ratio |")
     print("|---|---|---|")
+    print(f"| calibrate, 24 subjects (warms the compile cache) | {t_warm:.2f} | |")
     print(f"| calibrate, first run at this unit count | {t_first:.2f} | "
           f"{t_first / t_repeat:.2f}x the repeat (target <= 1.3) |")
     print(f"| calibrate, repeat | {t_repeat:.2f} | |")
