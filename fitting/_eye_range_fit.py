@@ -99,6 +99,7 @@ class CandidateFit:
     cost: float  # the solve's robust loss at its noise weights
     psi2: float  # sum psi^2 and mean psi' of its whitened residuals (the robust scale)
     dpsi_mean: float
+    jtj: np.ndarray  # (12, 12) its Gauss-Newton information (a profile refit's start)
     lo: np.ndarray | None = None  # (12,)
     hi: np.ndarray | None = None
     open: np.ndarray | None = None  # (12,) bool: either side open
@@ -390,7 +391,7 @@ def fit_candidates(units, des: Designs) -> dict:
     theta = _file_chain(out["theta"], free)
     fits = [CandidateFit(theta[r], free[r], out["sigma"][r], std[r],
                          resid[r, :int(solver.units.n_trials[r])], float(out["loss"][r]),
-                         float(out["psi2"][r]), float(out["dpsi_mean"][r]))
+                         float(out["psi2"][r]), float(out["dpsi_mean"][r]), out["jtj"][r])
             for r in range(len(rows))]
     return {m: fits[j * u:(j + 1) * u] for j, m in enumerate(CANDIDATES)}
 
@@ -419,7 +420,8 @@ def with_profiles(units, des: Designs, fits, which) -> list:
     inv_sigma = 1.0 / np.array([f.sigma for f in pick])
     solved = {"theta": theta, "loss": np.array([f.cost for f in pick]),
               "psi2": np.array([f.psi2 for f in pick]),
-              "dpsi_mean": np.array([f.dpsi_mean for f in pick])}
+              "dpsi_mean": np.array([f.dpsi_mean for f in pick]),
+              "jtj": np.array([f.jtj for f in pick])}
     zeros = np.zeros(free.shape)
     inflate, var_dof = sandwich_ratio(sub, theta, free, inv_sigma, zeros, opts)
     inflate = np.where(np.isfinite(inflate), np.maximum(inflate, 1.0), 1.0)
