@@ -46,7 +46,7 @@ def run_cell(cell, n_subjects, seed):
     table, info, truth = cohort_table(cell, n_subjects, seed)
     ids = list(truth)
     units = E.unit_trials(table, "subject", ids, info.fold_torso, info.has_root)
-    des, ud = E.designs(units), _units(table, ids, info)
+    des, ud = E.designs(units), E.units_of(table, "subject", ids, info.fold_torso)
     fits = E.with_profiles(ud, des, E.fit_candidates(ud, des)["eye_range"], range(len(ids)))
     ident, hit, z = [], [], []
     for tr, fit, s in zip(units, fits, ids):
@@ -55,13 +55,6 @@ def run_cell(cell, n_subjects, seed):
         z.append((fit.theta - truth[s]) / fit.std)
     return {"ident": np.array(ident), "hit": np.array(hit), "z": np.array(z),
             "secs": time.perf_counter() - t0, "subjects": len(units)}
-
-
-def _units(table, ids, info):
-    from gazeshare.fitting._units import build_units
-
-    units = build_units(table, "subject", fold=info.fold_torso)
-    return units.subset([units.ids.index(s) for s in ids])
 
 
 def table_rows(name, res) -> tuple:

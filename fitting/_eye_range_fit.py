@@ -336,6 +336,7 @@ class Designs:
     free: dict  # candidate -> (U, 12) bool
     fixed: np.ndarray  # (U, 12) natural values of the held parameters
     reasons: list  # per unit, (12,) why each held parameter is held ("" where free)
+    folded: np.ndarray  # (U,) no torso: b3 is held out of b2's way (:func:`design`)
 
 
 def designs(trials) -> Designs:
@@ -343,7 +344,8 @@ def designs(trials) -> Designs:
     parts = [design(tr) for tr in trials]
     return Designs({"eye_range": np.array([p[0] for p in parts]),
                     "paper": np.array([p[1] for p in parts])},
-                   np.array([p[2] for p in parts]), [p[3] for p in parts])
+                   np.array([p[2] for p in parts]), [p[3] for p in parts],
+                   np.array([tr.fold_torso for tr in trials], dtype=bool))
 
 
 def _candidate_opts():
@@ -388,7 +390,7 @@ def fit_candidates(units, des: Designs) -> dict:
     valid = solver.units.valid
     std = covariance(out, free, valid.sum(axis=(1, 2)), valid.any(axis=1).sum(axis=1))
     resid = _offset_residuals(solver.units, out["theta"], np.ones(valid.shape[:2], bool))
-    theta = _file_chain(out["theta"], free)
+    theta = _file_chain(out["theta"], np.concatenate([des.folded] * len(CANDIDATES)))
     fits = [CandidateFit(theta[r], free[r], out["sigma"][r], std[r],
                          resid[r, :int(solver.units.n_trials[r])], float(out["loss"][r]),
                          float(out["psi2"][r]), float(out["dpsi_mean"][r]), out["jtj"][r])
@@ -439,12 +441,13 @@ def with_profiles(units, des: Designs, fits, which) -> list:
     return out
 
 
-def _file_chain(theta, free) -> np.ndarray:
-    """``theta`` (R, 12) with a b3 that only made room for b2 (held, no torso: it has no
-    effect) at the paper's value, or one degree above b2 where b2 lies beyond it."""
+def _file_chain(theta, folded) -> np.ndarray:
+    """``theta`` (R, 12) with the b3 of the ``folded`` rows, held only to make room for b2 (no
+    torso: it has no effect), at the paper's value, or one degree above b2 where b2 lies
+    beyond it."""
     b2, b3, b4 = _K["b2_deg"], _K["b3_deg"], _K["b4_deg"]
     out = np.array(theta, dtype=float, copy=True)
-    room = ~free[:, b3] & (out[:, b3] == out[:, b4] - 1.0)
+    room = np.asarray(folded, dtype=bool)
     out[room, b3] = np.minimum(np.maximum(L.PAPER_THETA[b3], out[room, b2] + 1.0),
                                out[room, b4] - 1.0)
     return out
@@ -503,10 +506,11 @@ def _heldout_z(held, fits, i, n_tr):
     return held, ok, loss, z
 
 
-def _selection(trials: Trials, fits, held, fixed_why, i, force=False) -> Selection:
-    """Unit ``i``'s choice from its held-out residuals (the module doc's rule 3);
-    ``force``: the eye-range model whatever they say (the comparison still recorded)."""
-    held, ok, loss, z = _heldout_z(held, fits, i, len(trials))
+def _selection(trials: Trials, fits, scored, fixed_why, i, force=False) -> Selection:
+    """Unit ``i``'s choice from its held-out scores ``scored`` (:func:`_heldout_z`: the
+    module doc's rule 3); ``force``: the eye-range model whatever they say (the comparison
+    still recorded)."""
+    held, ok, loss, z = scored
     summary = {}
     for m, r in held.items():
         chans = {_CHANNELS[c].replace("_deg", ""): round(_scale(r[ok, c]), 4)
@@ -525,22 +529,27 @@ def select_all(table: pd.DataFrame, by: str, ids, fold_torso: bool, has_root: bo
     file will hold the eye-range model (all with ``force``) get its profile-likelihood
     intervals. Returns ``(units, trials, selections)``: the :class:`._units.UnitData`, the
     :class:`Trials` and the :class:`Selection` of each unit."""
-    from ._units import build_units
-
-    units = build_units(table, by, fold=fold_torso)
-    order = [units.ids.index(str(x)) if str(x) in units.ids else units.ids.index(x)
-             for x in ids]
-    units = units.subset(order)
+    units = units_of(table, by, ids, fold_torso)
     trials = unit_trials(table, by, ids, fold_torso, has_root)
     des = designs(trials)
     fits = fit_candidates(units, des)
     held = heldout_residuals(units, trials, des, fits)
-    chosen = [i for i, tr in enumerate(trials)
-              if force or _heldout_z(held, fits, i, len(tr))[3] > SELECT_Z]
+    scored = [_heldout_z(held, fits, i, len(tr)) for i, tr in enumerate(trials)]
+    chosen = [i for i, sc in enumerate(scored) if force or sc[3] > SELECT_Z]
     fits = dict(fits, eye_range=with_profiles(units, des, fits["eye_range"], chosen))
-    sels = [_selection(tr, fits, held, des.reasons[i], i, force)
+    sels = [_selection(tr, fits, scored[i], des.reasons[i], i, force)
             for i, tr in enumerate(trials)]
     return units, trials, sels
+
+
+def units_of(table: pd.DataFrame, by: str, ids, fold_torso: bool):
+    """The :class:`._units.UnitData` of a checked endpoint table's units ``ids``, in that
+    order (the order of :func:`unit_trials`)."""
+    from ._units import build_units
+
+    units = build_units(table, by, fold=fold_torso)
+    position = {u: k for k, u in enumerate(units.ids)}
+    return units.subset([position[str(x)] for x in ids])
 
 
 # ---------------------------------------------------------------------------

@@ -345,10 +345,8 @@ class _Checker(Checker):
             return self.boolean(value, leaf.path)
         if leaf.kind == "string":
             text = self.string(value, leaf.path)
-            if leaf.path == "share.model" and text not in SHARE_MODELS:
-                self.fail(leaf.path, f"must be one of {_list(SHARE_MODELS)}, got "
-                          f"{_short(json.dumps(text))}")
-            return text
+            return self.one_of(text, leaf.path, SHARE_MODELS) if leaf.path == "share.model" \
+                else text
         if not leaf.shape:
             return self.number(value, leaf.path, leaf.rule)
         n = leaf.shape[0]
@@ -475,9 +473,7 @@ class _Checker(Checker):
             gof = self.obj(value["goodness_of_fit"], gp,
                            required=("verdict", "residual_scale_deg", "noise_deg"), closed=False)
             rec = self.free_json(gof, gp)
-            if gof["verdict"] not in GOODNESS_VERDICTS:
-                self.fail(f"{gp}.verdict", f"must be one of {_list(GOODNESS_VERDICTS)}, got "
-                          f"{_short(json.dumps(gof['verdict']))}")
+            self.one_of(gof["verdict"], f"{gp}.verdict", GOODNESS_VERDICTS)
             for key in ("residual_scale_deg", "noise_deg"):
                 v = gof[key]
                 rec[key] = None if v is None else self.number(v, f"{gp}.{key}", Range(0.0))
@@ -487,9 +483,7 @@ class _Checker(Checker):
             sel = self.obj(value["model_selection"], mp,
                            required=("selected", "rule", "candidates"), closed=False)
             rec = self.free_json(sel, mp)
-            if sel["selected"] not in SHARE_MODELS:
-                self.fail(f"{mp}.selected", f"must be one of {_list(SHARE_MODELS)}, got "
-                          f"{_short(json.dumps(sel['selected']))}")
+            self.one_of(sel["selected"], f"{mp}.selected", SHARE_MODELS)
             self.obj(sel["candidates"], f"{mp}.candidates", closed=False)
             out["model_selection"] = rec
         if "notes" in value:

@@ -465,6 +465,13 @@ class Checker:
             self.fail(path, f"must look like {example}, got {short(json.dumps(value))}")
         return value
 
+    def one_of(self, value, path: str, choices):
+        """``value`` if it is one of ``choices`` (strings), else a refusal naming them."""
+        if value not in choices:
+            self.fail(path, f"must be one of {', '.join(choices)}, got "
+                            f"{short(json.dumps(value))}")
+        return value
+
     def boolean(self, value, path: str) -> bool:
         if not isinstance(value, bool):
             self.fail(path, f"must be true or false, got {describe(value)}")
