@@ -35,7 +35,7 @@ from gazeshare.errors import InputError
 from gazeshare._io import Checker, check_declared, numeric_values, quote, read_json
 
 from ._common import ANGLE_COLUMNS, RECORDING_MAX_BYTES, Recording, Stream, canon, \
-    clean_subject
+    clean_subject, library_read
 from ._rotation import unwrap_deg, wrap_deg
 
 TABLE_KEYS = ("subject", "trial", "time_s", "target_yaw_deg", "target_pitch_deg",
@@ -350,10 +350,8 @@ class _Mat5(_Table):
         super().__init__(path, kind)
         import scipy.io
 
-        try:
+        with library_read(path, "a MATLAB v5 .mat file"):
             self.doc = scipy.io.loadmat(path, simplify_cells=True)
-        except (ValueError, TypeError, OSError, NotImplementedError) as exc:
-            raise InputError(f"{path}: not a readable MATLAB v5 .mat file ({exc})") from None
         self._logical = None
 
     def get(self, src: Source):

@@ -3,6 +3,7 @@ errors, case-insensitive column lookup and the radians-where-degrees check."""
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import io
 import os
@@ -78,6 +79,20 @@ class Recording:
     blinks: tuple | None = None
     """``(start_s, end_s)`` arrays of the blinks the file marks, on its streams' clock;
     None when it marks none (an XDF file's blink markers)."""
+
+
+@contextlib.contextmanager
+def library_read(path, what: str):
+    """A third-party parser reading a user's file (pyxdf, scipy.io): what it raises on a
+    damaged file comes in many kinds (ValueError, IndexError, UnboundLocalError, zlib and
+    struct errors), so any of them is the file's refusal, in one line naming the kind."""
+    try:
+        yield
+    except InputError:
+        raise
+    except Exception as exc:  # noqa: BLE001 - see the docstring
+        raise InputError(f"{path}: cannot read as {what} ({type(exc).__name__}: "
+                         f"{quote(exc)})") from None
 
 
 def clean_subject(path) -> str:

@@ -23,9 +23,10 @@ from pathlib import Path
 import numpy as np
 
 from gazeshare.errors import InputError
-from gazeshare._io import check_declared, folded_warnings, open_input, quote, unique_names
+from gazeshare._io import check_declared, folded_warnings, open_input, unique_names
 
-from ._common import RECORDING_MAX_BYTES, Recording, Stream, check_degrees, clean_subject
+from ._common import (RECORDING_MAX_BYTES, Recording, Stream, check_degrees, clean_subject,
+                      library_read)
 
 _DEFAULT_PICK = {
     "eye": ("gaze", "eyetracking", "eye", "eye_tracker", "eyetracker"),
@@ -182,11 +183,8 @@ def read_xdf(
     scan_xdf(data, str(path))
     del data
     with folded_warnings():  # pyxdf's own warnings join our line if the file is refused
-        try:
+        with library_read(path, "XDF"):
             streams, _ = pyxdf.load_xdf(str(path))
-        except Exception as exc:  # pyxdf raises many kinds on damaged files
-            raise InputError(f"{path}: cannot read as XDF ({type(exc).__name__}: "
-                             f"{quote(exc)})") from None
         return _recording(streams, path, eye_stream, head_stream, body_stream, channel_map,
                           subject, check_units)
 

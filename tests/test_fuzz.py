@@ -184,3 +184,22 @@ def test_devices_and_fifos_in_bounded_memory(tmp_path):
     assert "BAD []" in done.stdout, (done.stdout, done.stderr[-2000:])
     lines = [ln for ln in done.stderr.splitlines() if ": error: " in ln]
     assert len(lines) == 2 * (len(fz.FORMATS) - 2), done.stderr
+
+
+def test_a_library_parser_error_of_any_kind_is_the_files_refusal(tmp_path):
+    """scipy and pyxdf raise many kinds of errors on a damaged file (a bit-flipped .mat gave
+    an UnboundLocalError inside scipy's reader): every one is a one-line refusal naming the
+    file and the kind, never a traceback; our own refusals pass through unchanged."""
+    from gazeshare.errors import InputError
+    from gazeshare.importers._common import library_read
+
+    path = tmp_path / "s.mat"
+    with pytest.raises(InputError) as info:
+        with library_read(path, "a MATLAB v5 .mat file"):
+            raise UnboundLocalError("local variable 'arr' referenced before assignment")
+    msg = str(info.value)
+    assert msg.startswith(f"{path}: cannot read as a MATLAB v5 .mat file (UnboundLocalError")
+    assert "\n" not in msg
+    with pytest.raises(InputError, match="^ours$"):
+        with library_read(path, "XDF"):
+            raise InputError("ours")
