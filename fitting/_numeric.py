@@ -1,68 +1,94 @@
-"""Two small numerical routines in plain numpy/Python: weighted isotonic regression and
-Brent's root finder.
+"""Two small numerical routines in plain numpy/Python: weighted isotonic regression (one
+lock-step pass over a stack of series) and Brent's root finder.
 
 They replace ``scipy.optimize.isotonic_regression`` (the model check,
 :mod:`gazeshare.fitting._goodness`) and ``scipy.optimize.brentq`` (the group
 statistics' tau interval, :mod:`gazeshare.fitting._groups`): importing
 ``scipy.optimize`` took about 0.3 s of a small study's 5 s on the project machine,
-for two functions of a few lines. Both give scipy's results (isotonic: to rounding,
-~1e-15 relative; brentq: the same iterates, bit for bit), checked in
-``tests/test_numeric.py`` against scipy itself.
+for two functions of a few lines; and scipy fits one series a call, where the model
+check wants the fits of every prefix of thousands of series (one pass here). Both give
+scipy's results (isotonic: to rounding, ~1e-15 relative; brentq: the same iterates, bit
+for bit), checked in ``tests/test_numeric.py`` against scipy itself.
 """
 
 from __future__ import annotations
 
 import math
+from typing import NamedTuple
 
 import numpy as np
 
 
-def isotonic_prefixes(y, w, lengths) -> list:
-    """Weighted non-decreasing least-squares fits of ``y[:L]`` for every ``L`` in
-    ``lengths`` (ascending), in one pass of the pool-adjacent-violators algorithm.
+class IsotonicHistory(NamedTuple):
+    """What one lock-step pass of pool-adjacent-violators leaves per row and step ``i``:
+    the block that step ``i`` closes (the new point pooled with the blocks before it)."""
 
-    Left to right, each new point starts a block and is pooled with the blocks before
-    it while their mean is not below its own; after ``L`` points the blocks are the
-    fit of the first ``L`` (pooling never looks ahead), so one pass gives every
-    prefix. Returns one array per length."""
-    yl = np.asarray(y, dtype=float).tolist()
-    wl = np.asarray(w, dtype=float).tolist()
-    sums, weights, counts, means = [], [], [], []
-    out = []
-    want = list(lengths)
-    j = 0
-    while j < len(want) and want[j] <= 0:
-        out.append(np.empty(0))
-        j += 1
-    for i, (yi, wi) in enumerate(zip(yl, wl)):
-        s, ww, c, m = yi * wi, wi, 1, yi
-        while means and means[-1] >= m:
-            s += sums.pop()
-            ww += weights.pop()
-            c += counts.pop()
-            means.pop()
-            m = s / ww
-        sums.append(s)
-        weights.append(ww)
-        counts.append(c)
-        means.append(m)
-        while j < len(want) and want[j] == i + 1:
-            out.append(np.repeat(np.array(means), counts))
-            j += 1
-    return out
+    level: np.ndarray  # (S, N) its place on the stack of blocks (0: the first block)
+    mean: np.ndarray  # (S, N) its mean: the fit of its points while it lasts
+    sse: np.ndarray  # (S, N) weighted squared residuals of the fit of the first i + 1 points
 
 
-def isotonic(y, w, increasing=True) -> np.ndarray:
-    """Weighted isotonic least-squares fit of ``y`` (``w`` > 0), non-decreasing or, with
-    ``increasing=False``, non-increasing (the fit of the reversed sequence, reversed:
-    as ``scipy.optimize.isotonic_regression`` does)."""
-    y = np.asarray(y, dtype=float)
-    if len(y) == 0:
-        return y
-    w = np.asarray(w, dtype=float)
-    if increasing:
-        return isotonic_prefixes(y, w, [len(y)])[0]
-    return isotonic_prefixes(y[::-1], w[::-1], [len(y)])[0][::-1]
+def isotonic_history(y, w, n) -> IsotonicHistory:
+    """The pool-adjacent-violators pass over the first ``n[s]`` points of every row of
+    ``y``, ``w`` (S, N; ``w`` > 0 there), all rows in lock step: the non-decreasing
+    weighted least-squares fit of every prefix at once (:func:`prefix_fit`).
+
+    Left to right, each new point starts a block and is pooled with the blocks before it
+    while their mean is not below its own; after ``L`` points the blocks are the fit of
+    the first ``L`` (pooling never looks ahead). Every row does the arithmetic of the
+    one-series algorithm in the same order, so its fit does not depend on the rows beside
+    it. The prefix ``sse`` is summed block by block from non-negative terms (a merge adds
+    ``w_a w_b / (w_a + w_b) (m_a - m_b)^2``): accurate to rounding, not bit for bit the
+    sum over the points."""
+    n_rows, width = np.shape(y)
+    read = np.arange(width) < np.asarray(n)[:, None]
+    # one row of these per step (contiguous); a row's padding is pooled harmlessly
+    y_steps = np.where(read, y, 0.0).T.copy()
+    w_steps = np.where(read, w, 1.0).T.copy()
+    # the blocks of all rows, flat: row r's stack at r * width ... r * width + top[r] - 1
+    sums, weights, means, sses, cums = (np.zeros(n_rows * width) for _ in range(5))
+    base = np.arange(n_rows) * width
+    top = np.zeros(n_rows, dtype=np.intp)  # blocks on each row's stack
+    level, mean, sse = (np.empty((width, n_rows), dtype=d) for d in (np.intp, float, float))
+    for i in range(width):
+        m, ww = y_steps[i].copy(), w_steps[i].copy()
+        s, e = m * ww, np.zeros(n_rows)
+        below = base + top - 1  # each row's top block
+        pool = np.flatnonzero((top > 0) & (means[below] >= m))
+        while pool.size:
+            b = below[pool]
+            wb, wp = weights[b], ww[pool]
+            e[pool] += sses[b] + wb * wp / (wb + wp) * (means[b] - m[pool]) ** 2
+            s[pool] += sums[b]
+            ww[pool] = wp + wb
+            m[pool] = s[pool] / ww[pool]
+            below[pool] = b - 1
+            pool = pool[(b > base[pool]) & (means[b - 1] >= m[pool])]
+        top = below - base + 1
+        at = base + top
+        # cums: the blocks' squared residuals summed up the stack
+        total = e + np.where(top > 0, cums[np.maximum(below, 0)], 0.0)
+        sums[at], weights[at], means[at], sses[at], cums[at] = s, ww, m, e, total
+        level[i], mean[i], sse[i] = top, m, total
+        top += 1
+    return IsotonicHistory(level.T, mean.T, sse.T)
+
+
+def prefix_fit(history, lengths) -> np.ndarray:
+    """(S, N) per row the fit of its first ``lengths[s]`` points from
+    :func:`isotonic_history` (zeros after them; ``lengths`` at most the ``n`` passed).
+
+    After ``L`` points, the block holding point ``p`` is the one that the last step in
+    ``p ... L - 1`` with the lowest stack level closed: a block lasts until a later step
+    pools down to its level."""
+    n_rows, width = history.level.shape
+    pos = np.arange(width)
+    inside = pos < np.asarray(lengths)[:, None]
+    # the lowest level first, of equals the latest step: one key, minimised right to left
+    key = np.where(inside, history.level * (width + 1) + (width - pos), np.iinfo(np.intp).max)
+    key = np.minimum.accumulate(key[:, ::-1], axis=1)[:, ::-1]
+    step = width - np.where(inside, key, 0) % (width + 1)
+    return np.where(inside, np.take_along_axis(history.mean, np.minimum(step, width - 1), 1), 0.0)
 
 
 def brentq(f, a, b, xtol=2e-12, rtol=4 * np.finfo(float).eps, maxiter=100) -> float:
