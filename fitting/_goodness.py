@@ -322,7 +322,8 @@ def _checked_series(units, pred, offsets, starts) -> Series:
     unit, channel = np.nonzero((n >= MIN_SAMPLES) & ~zero)
     angle, y, ok, n = angle[unit, channel], y[unit, channel], ok[unit, channel], n[unit, channel]
     model_scale = _scales(pred[unit, :, channel] - y, ok)
-    order = np.lexsort((np.abs(angle), ~ok), axis=1)  # valid first, stable by |A|
+    # stable by |A|, the valid trials first (NaN sorts last, after an infinite |A|)
+    order = np.argsort(np.where(ok, np.abs(angle), np.nan), axis=1, kind="stable")
     valid = np.arange(width) < n[:, None]
     angle = np.where(valid, np.take_along_axis(angle, order, axis=1), 1.0)
     y = np.where(valid, np.take_along_axis(y, order, axis=1), 0.0)

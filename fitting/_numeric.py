@@ -58,7 +58,8 @@ def isotonic_history(y, w, n) -> IsotonicHistory:
         while pool.size:
             b = below[pool]
             wb, wp = weights[b], ww[pool]
-            e[pool] += sses[b] + wb * wp / (wb + wp) * (means[b] - m[pool]) ** 2
+            with np.errstate(over="ignore", invalid="ignore"):  # absurd values: inf
+                e[pool] += sses[b] + wb * wp / (wb + wp) * (means[b] - m[pool]) ** 2
             s[pool] += sums[b]
             ww[pool] = wp + wb
             m[pool] = s[pool] / ww[pool]
