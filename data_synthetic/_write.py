@@ -37,7 +37,7 @@ import pyarrow.parquet as pq
 from gazeshare.errors import InputError
 from gazeshare._io import new_temp_dir
 from gazeshare.model import bvh_text
-from gazeshare.model._paramfile import file_record
+from gazeshare.model import file_record
 
 FORMATS = ("csv", "parquet")
 TRUTH_CREATED_UTC = "2026-01-01T00:00:00Z"

@@ -24,6 +24,7 @@ anything else is refused.
 from __future__ import annotations
 
 import json
+import os
 import re
 import shutil
 from pathlib import Path
@@ -34,7 +35,7 @@ import pandas as pd
 from gazeshare.errors import InputError
 from gazeshare._io import atomic_write_text
 from gazeshare._io import new_temp_dir, swap_in_dir
-from gazeshare.model._paramfile import make_provenance, save_params
+from gazeshare.model import file_record, make_provenance, save_params
 
 from ._layout import HUMAN_RANGE, PARAM_LABELS
 from gazeshare.model import CHANNELS
@@ -85,14 +86,24 @@ def _held_sd(result, i):
             for k in range(len(PARAM_LABELS)) if not result.free[i, k] and np.isfinite(sd[i, k])}
 
 
-def _provenance(result, unit, i):
+def _samples_per_unit(result) -> dict | None:
+    """Unit -> recording samples, counted in one pass (None without recordings)."""
+    if result.info is None or result.recordings is None:
+        return None
+    rec = result.recordings
+    if result.level == "pooled":
+        return {str(u): len(rec) for u in result.ids}
+    return rec[result.level].astype(str).value_counts().to_dict()
+
+
+def _provenance(result, unit, i, inputs, samples):
+    """Unit ``i``'s provenance; ``inputs`` the input files' records (hashed once for every
+    file), ``samples`` :func:`_samples_per_unit`."""
     info = result.info
     counts = {"trials": int(result.n_trials[i]),
               "subjects": len(result.units.subjects[i])}
-    if info is not None and result.recordings is not None:
-        col = result.level if result.level != "pooled" else None
-        rec = result.recordings
-        counts["samples"] = int(len(rec) if col is None else (rec[col].astype(str) == unit).sum())
+    if samples is not None:
+        counts["samples"] = int(samples.get(str(unit), 0))
     solver = {"name": solver_name(result.options),
               "options": {"temperatures_deg": list(result.options.temperatures_deg),
                           "loss": result.options.loss,
@@ -132,7 +143,7 @@ def _provenance(result, unit, i):
                           "eye-range fit",
                   "options": {"temperatures_deg": list(TEMPERATURES_DEG), "loss": "huber",
                               "loss_scale_sigma": HUBER_K}}
-    prov = make_provenance(result.inputs, counts=counts, residual_rms_deg=rms, solver=solver,
+    prov = make_provenance(inputs, counts=counts, residual_rms_deg=rms, solver=solver,
                            notes=notes, extra=extra, goodness_of_fit=eye_goodness(result, i))
     sels = getattr(result, "selection", None)
     if sels:
@@ -234,6 +245,10 @@ def _write_all(result, tmp: Path, *, figures, progress, render=None):
             targets.append((u, f"params/{name}.json"))
     failed = (np.zeros(len(result.ids), bool) if result.failed is None
               else np.asarray(result.failed, bool))
+    inputs = result.inputs or ()
+    inputs = [file_record(p) for p in ([inputs] if isinstance(inputs, (str, os.PathLike))
+                                       else inputs)]
+    samples = _samples_per_unit(result)
     for i, (unit, rel) in enumerate(targets):
         if failed[i]:  # a failed fit is reported, never written as if fitted
             continue
@@ -244,7 +259,7 @@ def _write_all(result, tmp: Path, *, figures, progress, render=None):
             unc = {**{k: v for k, v in unc.items() if not k.startswith("share.")},
                    **eye_range_uncertainty(sel)}
         save_params(tmp / rel, params, uncertainty=unc,
-                    provenance=_provenance(result, unit, i), overwrite=True)
+                    provenance=_provenance(result, unit, i, inputs, samples), overwrite=True)
         files.append(rel)
     step("parameter files")
     validation = validate_against_paper(result)

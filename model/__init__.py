@@ -71,6 +71,7 @@ _LAZY = {
     "params_from_dict": "._paramfile",
     "dumps_params": "._paramfile",
     "make_provenance": "._paramfile",
+    "file_record": "._paramfile",
     "params_json_schema": "._schema",
     # the BVH format, read and written (numpy only): write_bvh(path, BvhSkeleton([...]),
     # frames, dt), read_bvh_motion(path, max_bytes=N) -> BvhMotion

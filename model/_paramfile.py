@@ -801,7 +801,9 @@ def make_provenance(inputs=(), *, counts=None, residual_rms_deg=None, solver=Non
                     notes=None, extra=None, created_utc=None, goodness_of_fit=None) -> dict:
     """A provenance object: tool version, UTC time, sha256 of each input file, fit summary.
 
-    ``inputs`` are file paths (hashed in 1 MiB chunks); ``counts`` a mapping with
+    ``inputs`` are file paths (hashed in 1 MiB chunks) or their :func:`file_record`
+    mappings (a caller writing many files from the same inputs hashes them once);
+    ``counts`` a mapping with
     ``subjects``/``trials``/``samples``; ``solver`` a mapping with ``name`` and
     optionally ``options``, ``iterations``, ``converged``; ``created_utc`` a
     ``datetime`` (default: now) or an ISO 8601 UTC string; ``goodness_of_fit`` a
@@ -821,7 +823,8 @@ def make_provenance(inputs=(), *, counts=None, residual_rms_deg=None, solver=Non
     if isinstance(inputs, (str, os.PathLike)):
         inputs = [inputs]
     if inputs:
-        prov["inputs"] = [file_record(p) for p in inputs]
+        prov["inputs"] = [dict(p) if isinstance(p, Mapping) else file_record(p)
+                          for p in inputs]
     if counts is not None:
         prov["counts"] = {k: int(v) for k, v in dict(counts).items()}
     if residual_rms_deg is not None:
