@@ -15,6 +15,7 @@ for writing (:func:`save_params`); the rest work on plain objects.
 from __future__ import annotations
 
 import dataclasses
+from collections.abc import Mapping
 import datetime as _dt
 import difflib
 import functools

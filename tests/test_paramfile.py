@@ -186,6 +186,10 @@ def test_make_provenance_hashes_inputs(tmp_path):
     assert load_params(path).provenance == prov
     with pytest.raises(InputError, match="missing.csv: cannot read input file"):
         make_provenance([tmp_path / "missing.csv"])
+    # a record hashed once stands for its file: the same provenance, no second read
+    rec = pfm.file_record(f)
+    f.write_bytes(b"changed after hashing")
+    assert make_provenance([rec])["inputs"] == prov["inputs"]
 
 
 def test_missing_provenance_basics_are_filled_in(tmp_path):
