@@ -436,7 +436,8 @@ def calibrate(data=None, *, by: str = "subject", pooling: str | None = None,
     ``progress``: optional callable ``progress(step_name)``. ``render``: optional callable
     ``render(name, kind, data) -> get_png`` that draws the report's figures (the contract:
     :func:`gazeshare.fitting._report.render_figures`): it gets the share fit's figures
-    (``FIT_FIGURES``) once that fit is done, before the group statistics and the timing, so
+    (``FIT_FIGURES``) once that fit is done, before the model selection, the group
+    statistics and the timing, and the share-model figure once the selection is made, so
     that it can draw them meanwhile; the returned ``started_figures`` are written by
     :func:`write_calibration`, which hands it the others. None: nothing is drawn here (the
     figures are drawn when they are written).
@@ -484,18 +485,17 @@ def calibrate(data=None, *, by: str = "subject", pooling: str | None = None,
     result, unpooled = fit_share(table, by=by, pooling=pooling, info=info, options=options,
                                  bootstrap=bootstrap, seed=seed, also_unpooled=True)
     from ._eye_range_fit import select_units
+    from ._report import FIT_FIGURES, MODEL_FIGURE
+
+    started = _start_figures(render, result, FIT_FIGURES)
 
     selection, eye_gof = select_units(result, share_model=share_model)
-    started = ()
-    if render is not None:
-        from ._report import FIT_FIGURES, render_figures
-
-        started = render_figures(result, render, which=set(FIT_FIGURES))
     stats = _group_stats(result, unpooled, table, info, options, bootstrap, seed)
     calib = Calibration(share=result, group_stats=stats, inputs=tuple(inputs),
                         recordings=timing_rec if timing_rec is not None else result.recordings,
-                        selection=selection, eye_range_goodness=eye_gof,
-                        started_figures=started)
+                        selection=selection, eye_range_goodness=eye_gof)
+    calib = dataclasses.replace(calib, started_figures=started + _start_figures(
+        render, calib, (MODEL_FIGURE,)))
     step("shares")
     if timing:
         from ._timing import fit_timing
@@ -506,6 +506,16 @@ def calibrate(data=None, *, by: str = "subject", pooling: str | None = None,
     from ._validate import validate_against_paper
 
     return dataclasses.replace(calib, validation=validate_against_paper(calib))
+
+
+def _start_figures(render, result, which) -> tuple:
+    """``(name, get_png)`` of the figures ``which`` handed to ``render`` now (none without
+    one), so that it draws them while the calibration goes on."""
+    if render is None:
+        return ()
+    from ._report import render_figures
+
+    return render_figures(result, render, which=set(which))
 
 
 def _group_stats(result, unpooled, table, info, options, bootstrap, seed):

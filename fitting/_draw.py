@@ -327,8 +327,57 @@ def _timecourse(d):
     return fig
 
 
+def _start_colour(cmap, start_deg):
+    """The colour of the dots at this eye start, but a mid grey at 0, where the colour
+    map's near-white would vanish against the page."""
+    return "0.45" if start_deg == 0 else cmap((start_deg + 30) / 60)
+
+
+def _share_models(d):
+    """``share_models.png``: both share models' eye curves over each unit's trials."""
+    from matplotlib import colormaps
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+    from matplotlib.lines import Line2D
+
+    panels = d["panels"]
+    n = len(panels)
+    cols = min(n, 3)
+    rows = -(-n // cols)
+    cmap = colormaps["coolwarm"]
+    fig = Figure(figsize=(WIDTH_IN, 2.4 * rows + 1.0), dpi=_DPI, layout="constrained")
+    FigureCanvasAgg(fig)
+    axes = fig.subplots(rows, cols, squeeze=False, sharex=True)
+    sc = None
+    for i, p in enumerate(panels):
+        ax = axes[i // cols][i % cols]
+        ax.tick_params(labelsize=FONT_PT)
+        sc = ax.scatter(p["x"], p["y"], s=10, c=p["toward"], cmap=cmap, vmin=-30, vmax=30,
+                        edgecolors="0.3", linewidths=0.3, zorder=1)
+        for start, curve in zip(d["starts"], p["curves"]):
+            ax.plot(p["grid"], curve, "-", color=_start_colour(cmap, start), lw=1.6, zorder=2)
+        ax.plot(p["grid"], p["paper"], "k--", lw=1.2, zorder=3)
+        ax.set_title(p["title"], fontsize=FONT_PT)
+        ax.grid(alpha=0.3)
+    for j in range(n, rows * cols):
+        axes[j // cols][j % cols].set_visible(False)
+    for c in range(cols):  # the lowest panel drawn in each column
+        axes[(n - 1 - c) // cols][c].set_xlabel("|shift| (deg)", fontsize=FONT_PT)
+    fig.supylabel("eye change toward the target (deg)", fontsize=FONT_PT)
+    cb = fig.colorbar(sc, ax=axes, shrink=0.8)
+    cb.set_label("eye start toward the target (deg)", fontsize=FONT_PT)
+    cb.ax.tick_params(labelsize=FONT_PT)
+    handles = [Line2D([], [], color=_start_colour(cmap, st), lw=1.6,
+                      label=f"eye-range model, eye start {st:+g} deg") for st in d["starts"]]
+    handles.append(Line2D([], [], color="k", ls="--", lw=1.2,
+                          label="paper's model (eq. 3-8, no start)"))
+    fig.legend(handles=handles, loc="outside lower center", ncols=2, frameon=False,
+               fontsize=FONT_PT)
+    return fig
+
+
 KINDS = {"share": _share, "residuals": _residuals, "breakpoints": _breakpoints,
-         "groups": _groups, "timecourse": _timecourse}
+         "groups": _groups, "timecourse": _timecourse, "share_models": _share_models}
 
 
 def render(kind, data):

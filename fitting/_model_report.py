@@ -4,8 +4,6 @@ start-position effect (``share_models.png``)."""
 
 from __future__ import annotations
 
-from pathlib import Path
-
 import numpy as np
 
 from . import _layout as L
@@ -76,71 +74,34 @@ def report_lines(result, figures=()) -> list:
     return out
 
 
-def write_figure(result, folder) -> list:
-    """Draw ``share_models.png`` into ``folder``; returns the file names written."""
+def figure_data(result) -> dict | None:
+    """The payload of ``share_models.png`` (plain arrays and labels, drawn by
+    :func:`gazeshare.fitting._draw.render`, kind ``"share_models"``), or None when no
+    model selection was made. Per panel (the first :data:`_MAX_PANELS` units): the
+    measured eye change toward the target against ``|shift|``, each trial's eye start
+    toward the target, and both fits' curves (the eye-range fit at the starts
+    :data:`_STARTS_SHOWN_DEG`, the paper's with the eye at rest)."""
     sels = getattr(result, "selection", None)
     if not sels:
-        return []
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
+        return None
     from ._eye_range_fit import _EYE_X as eye, predict_exact, unit_trials
 
     info = result.info
     trials = unit_trials(result.endpoints, result.level, result.ids, result.fold_torso,
                          bool(info.has_root) if info is not None else False)
-    from matplotlib.lines import Line2D
-
-    from ._draw import FONT_PT, WIDTH_IN
-
-    n = min(len(sels), _MAX_PANELS)
-    cols = min(n, 3)
-    rows = -(-n // cols)
-    cmap = plt.get_cmap("coolwarm")
-    with plt.rc_context({"font.size": FONT_PT}):
-        fig, axes = plt.subplots(rows, cols, figsize=(WIDTH_IN, 2.4 * rows + 1.0),
-                                 squeeze=False, sharex=True, layout="constrained")
-        for i in range(n):
-            ax = axes[i // cols][i % cols]
-            tr, s = trials[i], sels[i]
-            ok = np.isfinite(tr.obs[:, eye])
-            toward = tr.starts[:, 0] * np.sign(tr.yaw)
-            sc = ax.scatter(np.abs(tr.yaw[ok]), (np.sign(tr.yaw) * tr.obs[:, eye])[ok], s=10,
-                            c=toward[ok], cmap=cmap, vmin=-30, vmax=30, edgecolors="0.3",
-                            linewidths=0.3, zorder=1)
-            grid = np.linspace(0.5, max(np.max(np.abs(tr.yaw)), 1.0), 160)
-            for start in _STARTS_SHOWN_DEG:
-                g = _grid_trials(tr, grid, start)
-                ax.plot(grid, predict_exact(s.eye_range.theta, g)[:, eye], "-",
-                        color=_start_colour(cmap, start), lw=1.6, zorder=2)
-            g0 = _grid_trials(tr, grid, 0.0)
-            ax.plot(grid, predict_exact(s.paper.theta, g0)[:, eye], "k--", lw=1.2, zorder=3)
-            ax.set_title(f"{result.ids[i]}: chosen {s.selected}", fontsize=FONT_PT)
-            ax.grid(alpha=0.3)
-        for j in range(n, rows * cols):
-            axes[j // cols][j % cols].set_visible(False)
-        for c in range(cols):  # the lowest panel drawn in each column
-            axes[(n - 1 - c) // cols][c].set_xlabel("|shift| (deg)")
-        fig.supylabel("eye change toward the target (deg)")
-        fig.colorbar(sc, ax=axes, shrink=0.8, label="eye start toward the target (deg)")
-        handles = [Line2D([], [], color=_start_colour(cmap, st), lw=1.6,
-                          label=f"eye-range model, eye start {st:+g} deg")
-                   for st in _STARTS_SHOWN_DEG]
-        handles.append(Line2D([], [], color="k", ls="--", lw=1.2,
-                              label="paper's model (eq. 3-8, no start)"))
-        fig.legend(handles=handles, loc="outside lower center", ncols=2, frameon=False)
-        Path(folder).mkdir(parents=True, exist_ok=True)
-        fig.savefig(Path(folder) / FIGURE, dpi=150)
-    plt.close(fig)
-    return [FIGURE]
-
-
-def _start_colour(cmap, start_deg):
-    """The colour of the dots at this start, but a mid grey at 0, where the colour map's
-    near-white would vanish against the page."""
-    return "0.45" if start_deg == 0 else cmap((start_deg + 30) / 60)
+    panels = []
+    for i in range(min(len(sels), _MAX_PANELS)):
+        tr, s = trials[i], sels[i]
+        ok = np.isfinite(tr.obs[:, eye])
+        grid = np.linspace(0.5, max(np.max(np.abs(tr.yaw)), 1.0), 160)
+        panels.append({
+            "x": np.abs(tr.yaw[ok]), "y": (np.sign(tr.yaw) * tr.obs[:, eye])[ok],
+            "toward": (tr.starts[:, 0] * np.sign(tr.yaw))[ok], "grid": grid,
+            "curves": [predict_exact(s.eye_range.theta, _grid_trials(tr, grid, st))[:, eye]
+                       for st in _STARTS_SHOWN_DEG],
+            "paper": predict_exact(s.paper.theta, _grid_trials(tr, grid, 0.0))[:, eye],
+            "title": f"{result.ids[i]}: chosen {s.selected}"})
+    return {"panels": panels, "starts": _STARTS_SHOWN_DEG}
 
 
 def _grid_trials(tr, grid, eye_start):

@@ -283,9 +283,6 @@ def _write_all(result, tmp: Path, *, figures, progress, render=None):
         from ._report import write_figures
 
         fig_names = write_figures(result, tmp / "figures", group_table=gt, render=render)
-        from ._model_report import write_figure
-
-        fig_names += write_figure(result, tmp / "figures")
         files += [f"figures/{n}" for n in fig_names]
     step("figures")
     from ._report import report_markdown

@@ -23,6 +23,8 @@ import numpy as np
 from gazeshare.model import CHANNELS, PITCH_CHANNELS, YAW_CHANNELS, channel_index
 
 from ._layout import PAPER_THETA, PARAM_LABELS
+from ._model_report import FIGURE as MODEL_FIGURE
+from ._model_report import figure_data as model_figure_data
 
 _UNIT_COLOURS = ("tab:blue", "tab:orange", "tab:green", "tab:red", "tab:purple", "tab:brown",
                  "tab:pink", "tab:olive", "tab:cyan", "#1a1a1a")
@@ -191,11 +193,15 @@ def figure_payloads(result, *, group_table=None, which=None) -> list:
         d = _timecourse_data(result)
         if d is not None:
             out.append(("timecourse.png", "timecourse", d))
+    if want(MODEL_FIGURE):
+        d = model_figure_data(result)
+        if d is not None:
+            out.append((MODEL_FIGURE, "share_models", d))
     return out
 
 
 _ORDER = ("share_yaw.png", "share_pitch.png", "residuals.png", "breakpoints.png", "groups.png",
-          "timecourse.png")
+          "timecourse.png", MODEL_FIGURE)
 FIT_FIGURES = _ORDER[:4]
 """The figures drawn from the share fit alone (no group statistics, no timing): a
 ``render`` callable gets them as soon as the fit is done (:func:`render_figures`)."""

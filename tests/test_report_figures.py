@@ -126,16 +126,18 @@ def test_report_says_what_to_expect(fitted, tmp_path):
 
 def test_render_gets_the_share_fit_figures_before_the_timing(rendered, fitted, tmp_path):
     """calibrate(render=...) hands the share fit's figures over once that fit is done,
-    before the group statistics and the timing; writing the figures hands over the rest
-    and writes what the returned callables give: the bytes of the in-process drawing."""
+    and the share-model figure once the model selection is made, before the group
+    statistics and the timing; writing the figures hands over the rest and writes what the
+    returned callables give: the bytes of the in-process drawing."""
     result, calls, render = rendered
-    fit = ["share_yaw.png", "share_pitch.png", "residuals.png", "breakpoints.png"]
+    fit = ["share_yaw.png", "share_pitch.png", "residuals.png", "breakpoints.png",
+           "share_models.png"]
     assert calls == ["step loaded", *fit, "step shares"]
     assert [name for name, _ in result.started_figures] == fit
     calls.clear()
     groups = fitted.group_stats.figure_table()
     names = _report.write_figures(result, tmp_path / "a", group_table=groups, render=render)
-    assert calls == ["groups.png", *("got " + n for n in (*fit, "groups.png"))]
+    assert calls == ["groups.png", *("got " + n for n in (*fit[:4], "groups.png", fit[4]))]
     assert _report.write_figures(fitted, tmp_path / "b", group_table=groups) == names
     for name in names:
         assert (tmp_path / "a" / name).read_bytes() == (tmp_path / "b" / name).read_bytes(), \
@@ -155,7 +157,8 @@ def test_figure_worker_draws_the_same_files(fitted, tmp_path):
     assert _figure_worker.start() is None  # this process has imported JAX: no fork
     payloads = _report.figure_payloads(fitted, group_table=fitted.group_stats.figure_table())
     assert [n for n, _, _ in payloads] == ["share_yaw.png", "share_pitch.png",
-                                           "residuals.png", "breakpoints.png", "groups.png"]
+                                           "residuals.png", "breakpoints.png", "groups.png",
+                                           "share_models.png"]
     (tmp_path / "payloads.pkl").write_bytes(pickle.dumps(payloads))
     code = (
         "import pickle, sys\n"
