@@ -19,6 +19,9 @@ from typing import NamedTuple
 import numpy as np
 
 
+_FEW_ROWS = 16  # rows left pooling at which a Python loop is cheaper than numpy calls
+
+
 class IsotonicHistory(NamedTuple):
     """What one lock-step pass of pool-adjacent-violators leaves per row and step ``i``:
     the block that step ``i`` closes (the new point pooled with the blocks before it)."""
@@ -45,34 +48,52 @@ def isotonic_history(y, w, n) -> IsotonicHistory:
     # one row of these per step (contiguous); a row's padding is pooled harmlessly
     y_steps = np.where(read, y, 0.0).T.copy()
     w_steps = np.where(read, w, 1.0).T.copy()
-    # the blocks of all rows, flat: row r's stack at r * width ... r * width + top[r] - 1
-    sums, weights, means, sses, cums = (np.zeros(n_rows * width) for _ in range(5))
-    base = np.arange(n_rows) * width
-    top = np.zeros(n_rows, dtype=np.intp)  # blocks on each row's stack
+    # the blocks of all rows, flat: row r's stack from base[r] up, below it a floor slot
+    # (mean NaN: never pooled; squared residuals 0)
+    sums, weights, means, sses, cums = (np.zeros(n_rows * (width + 1)) for _ in range(5))
+    base = np.arange(n_rows) * (width + 1) + 1
+    means[base - 1] = np.nan
+    below = base - 1  # each row's top block
     level, mean, sse = (np.empty((width, n_rows), dtype=d) for d in (np.intp, float, float))
-    for i in range(width):
-        m, ww = y_steps[i].copy(), w_steps[i].copy()
-        s, e = m * ww, np.zeros(n_rows)
-        below = base + top - 1  # each row's top block
-        pool = np.flatnonzero((top > 0) & (means[below] >= m))
-        while pool.size:
-            b = below[pool]
-            wb, wp = weights[b], ww[pool]
-            with np.errstate(over="ignore", invalid="ignore"):  # absurd values: inf
+    with np.errstate(over="ignore", invalid="ignore"):  # absurd values: an SSE of inf
+        for i in range(width):
+            m, ww = y_steps[i].copy(), w_steps[i].copy()
+            s, e = m * ww, np.zeros(n_rows)
+            pool = np.flatnonzero(means[below] >= m)
+            while pool.size > _FEW_ROWS:
+                b = below[pool]
+                wb, wp = weights[b], ww[pool]
                 e[pool] += sses[b] + wb * wp / (wb + wp) * (means[b] - m[pool]) ** 2
-            s[pool] += sums[b]
-            ww[pool] = wp + wb
-            m[pool] = s[pool] / ww[pool]
-            below[pool] = b - 1
-            pool = pool[(b > base[pool]) & (means[b - 1] >= m[pool])]
-        top = below - base + 1
-        at = base + top
-        # cums: the blocks' squared residuals summed up the stack
-        total = e + np.where(top > 0, cums[np.maximum(below, 0)], 0.0)
-        sums[at], weights[at], means[at], sses[at], cums[at] = s, ww, m, e, total
-        level[i], mean[i], sse[i] = top, m, total
-        top += 1
+                s[pool] += sums[b]
+                ww[pool] = wp + wb
+                m[pool] = s[pool] / ww[pool]
+                below[pool] = b - 1
+                pool = pool[means[b - 1] >= m[pool]]
+            for r in pool.tolist():  # the last few rows pool one at a time: the same sums
+                below[r], s[r], ww[r], m[r], e[r] = _pool_row(
+                    int(below[r]), s[r], ww[r], m[r], e[r], sums, weights, means, sses)
+            below += 1
+            # cums: the blocks' squared residuals summed up the stack
+            total = e + cums[below - 1]
+            for stack, value in ((sums, s), (weights, ww), (means, m), (sses, e), (cums, total)):
+                stack[below] = value
+            level[i], mean[i], sse[i] = below - base, m, total
     return IsotonicHistory(level.T, mean.T, sse.T)
+
+
+def _pool_row(b, s, w, m, e, sums, weights, means, sses) -> tuple:
+    """One row's pooling of the points taken so far (sum ``s``, weight ``w``, mean ``m``,
+    squared residuals ``e``) with block ``b`` and those below it while their mean is not
+    below the pooled one: (the block below, s, w, m, e)."""
+    while True:
+        wb = weights[b]
+        e += sses[b] + wb * w / (wb + w) * (means[b] - m) ** 2
+        s += sums[b]
+        w = w + wb
+        m = s / w
+        b -= 1
+        if not means[b] >= m:
+            return b, s, w, m, e
 
 
 def prefix_fit(history, lengths) -> np.ndarray:
