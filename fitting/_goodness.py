@@ -53,7 +53,7 @@ _KIND = np.array([0 if c in _EYE else 1 if c in _MONOTONE_UP else 2
 _CHUNK_VALUES = 1 << 17  # trials in one chunk (more: slower, the stacks outgrow the caches)
 
 
-class Series(NamedTuple):
+class CheckedSeries(NamedTuple):
     """The checked (unit, channel) series of a model check, one per row, each sorted by
     ``|target|`` (stable) with its ``n`` valid trials first and padding after them."""
 
@@ -306,7 +306,7 @@ def goodness_of_fit(result) -> list:
     return judge(result.ids, units, pred, result.offsets_deg, result.failed, starts)
 
 
-def _checked_series(units, pred, offsets, starts) -> Series:
+def _checked_series(units, pred, offsets, starts) -> CheckedSeries:
     """The series :func:`judge` checks: every (unit, channel) with at least
     :data:`MIN_SAMPLES` trials that have a finite measurement and ``|A| >= 0.5`` deg (a
     root channel that is zero throughout is not checked)."""
@@ -330,7 +330,7 @@ def _checked_series(units, pred, offsets, starts) -> Series:
     x, n_starts = None, np.zeros(len(n), dtype=int)
     if starts is not None:
         x, n_starts = _varying_starts(starts, unit, channel, order, angle, valid)
-    return Series(unit, channel, n, angle, y, x, n_starts, model_scale)
+    return CheckedSeries(unit, channel, n, angle, y, x, n_starts, model_scale)
 
 
 def _varying_starts(starts, unit, channel, order, angle, valid) -> tuple:
