@@ -45,8 +45,9 @@ def run_cell(cell, n_subjects, seed):
     t0 = time.perf_counter()
     table, info, truth = cohort_table(cell, n_subjects, seed)
     ids = list(truth)
-    units = E.unit_trials(table, "subject", ids, info.fold_torso, info.has_root)
-    des, ud = E.designs(units), E.units_of(table, "subject", ids, info.fold_torso)
+    ud = E.units_of(table, "subject", ids, info.fold_torso)
+    units = E.unit_trials(ud, table, "subject", info.has_root)
+    des = E.designs(units)
     fits = E.with_profiles(ud, des, E.fit_candidates(ud, des)["eye_range"], range(len(ids)))
     ident, hit, z = [], [], []
     for tr, fit, s in zip(units, fits, ids):

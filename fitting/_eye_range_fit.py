@@ -38,7 +38,6 @@ import numpy as np
 import pandas as pd
 
 from . import _layout as L
-from ._starts import START_COLUMNS
 
 N_FOLDS = 5
 SELECT_Z = 1.6448536269514722
@@ -146,26 +145,32 @@ def _json_ready(value):
     return value
 
 
-def unit_trials(endpoints: pd.DataFrame, by: str, ids, fold_torso: bool,
-                has_root: bool) -> list:
-    """The :class:`Trials` of each unit of a checked endpoint table (level ``by``)."""
-    df = endpoints
-    col = (np.array(["pooled"] * len(df)) if by == "pooled"
-           else df[by].astype(str).to_numpy())
-    starts = np.nan_to_num(np.stack([
-        pd.to_numeric(df[c], errors="coerce").to_numpy(dtype=float) if c in df.columns
-        else np.zeros(len(df)) for c in START_COLUMNS], axis=-1))
-    block = (df["block"].astype(str).to_numpy() if "block" in df.columns
-             else np.array([""] * len(df)))
-    obs = df[list(_CHANNELS)].to_numpy(dtype=float)
-    out = []
-    for u in ids:
-        m = col == str(u)
-        out.append(Trials(df["target_yaw_deg"].to_numpy(float)[m],
-                          df["target_pitch_deg"].to_numpy(float)[m], starts[m],
-                          df["importance_scale"].to_numpy(float)[m], obs[m], block[m],
-                          bool(fold_torso), not has_root))
-    return out
+def unit_trials(units, endpoints: pd.DataFrame, by: str, has_root: bool) -> list:
+    """The :class:`Trials` of each unit of ``units`` (:func:`units_of` of the checked
+    endpoint table ``endpoints`` at level ``by``): its arrays without the padding, and
+    each trial's block, read from the table in the units' trial order (a stable sort by
+    unit, as :func:`._units.build_units` orders them)."""
+    n = np.asarray(units.n_trials, dtype=int)
+    blocks = _unit_blocks(endpoints, by, units.ids, n)
+    starts = units.start_array
+    return [Trials(units.yaw[i, :k], units.pitch[i, :k], starts[i, :k],
+                   units.importance[i, :k], units.obs[i, :k], blocks[i], bool(units.fold),
+                   not has_root) for i, k in enumerate(n)]
+
+
+def _unit_blocks(endpoints, by, ids, n) -> list:
+    """Per unit ``ids``, the ``block`` of each of its ``n`` trials ("" without a block
+    column), in table order within the unit."""
+    if by == "pooled":
+        codes = np.zeros(len(endpoints), dtype=np.int64)
+    else:
+        codes = pd.Categorical(endpoints[by].astype(str).to_numpy(),
+                               categories=[str(u) for u in ids]).codes.astype(np.int64)
+    block = (endpoints["block"].astype(str).to_numpy() if "block" in endpoints.columns
+             else np.array([""] * len(endpoints)))
+    mine = np.flatnonzero(codes >= 0)
+    order = mine[np.argsort(codes[mine], kind="stable")]
+    return np.split(block[order], np.cumsum(n)[:-1])
 
 
 # ---------------------------------------------------------------------------
@@ -372,30 +377,61 @@ def _offset_residuals(units, theta, keep):
     return resid + np.where(n > 0, offset, 0.0)[:, None, :]
 
 
-def fit_candidates(units, des: Designs) -> dict:
-    """Both candidates of every unit in one batched solve (the share fit's solver on the
-    eye-range model's twelve parameters; the paper's candidate holds the four at the
-    paper's point). Returns ``{candidate: [CandidateFit, ...]}``."""
-    from ._batch_solver import BatchSolver, covariance
+def fit_candidates(units, des: Designs, paper=None) -> dict:
+    """Both candidates of every unit (the share fit's solver on the eye-range model's
+    twelve parameters; the paper's candidate holds the four at the paper's point).
+    ``paper``: the calibration's own fit of eq. 3-8, ``(theta (U, 8), sigma (U, 7))`` in
+    the units' order: the paper's candidate is that fit's model, so it is refitted from
+    its estimate at its noise weights (no pooling prior, the candidate's held values) on
+    the profile's schedule (:meth:`._batch_solver.BatchSolver.refit`); None: annealed
+    from its grid of starts with the eye-range one. Returns ``{candidate: [CandidateFit,
+    ...]}``."""
+    from ._batch_solver import BatchSolver
 
     u, opts = len(units.ids), _candidate_opts()
-    rows = np.concatenate([np.arange(u)] * len(CANDIDATES))
+    annealed = CANDIDATES if paper is None else ("eye_range",)
+    rows = np.concatenate([np.arange(u)] * len(annealed))
     starts = np.concatenate([np.broadcast_to(candidate_starts(m), (u, 16, _N))
-                             for m in CANDIDATES])
-    free = np.concatenate([des.free[m] for m in CANDIDATES])
-    fixed = np.concatenate([des.fixed] * len(CANDIDATES))
+                             for m in annealed])
+    free = np.concatenate([des.free[m] for m in annealed])
+    fixed = np.concatenate([des.fixed] * len(annealed))
     solver = BatchSolver(units.subset(rows), opts, starts)
     zeros = np.zeros(free.shape)
     out = solver.solve(free, fixed, np.full((len(rows), 7), 1.0 / _SIGMA_INIT), zeros, zeros)
-    valid = solver.units.valid
+    fits = _candidate_fits(solver.units, out, free, np.concatenate([des.folded] * len(annealed)))
+    by_model = {m: fits[j * u:(j + 1) * u] for j, m in enumerate(annealed)}
+    if paper is not None:
+        paper_solver = BatchSolver.of(units, opts, candidate_starts("paper"))
+        by_model["paper"] = _refit_paper(paper_solver, des, *paper)
+    return {m: by_model[m] for m in CANDIDATES}
+
+
+def _refit_paper(solver, des: Designs, theta, sigma) -> list:
+    """The paper's candidate of every unit of ``solver``, refitted from the calibration's
+    estimate ``theta`` (U, 8) at its noise ``sigma`` (U, 7) (a channel it has no noise for
+    is not measured: any finite weight)."""
+    start = np.tile(L.EYE_RANGE_PAPER_POINT, (len(theta), 1))
+    start[:, :L.N_PARAMS] = theta
+    sigma = np.asarray(sigma, dtype=float)
+    inv_sigma = np.where(np.isfinite(sigma) & (sigma > 0), 1.0 / sigma, 1.0 / _SIGMA_INIT)
+    free = des.free["paper"]
+    zeros = np.zeros(free.shape)
+    out = solver.refit(np.arange(len(theta)), free, des.fixed, inv_sigma, zeros, zeros, start)
+    return _candidate_fits(solver.units, out, free, des.folded)
+
+
+def _candidate_fits(units, out, free, folded) -> list:
+    """The :class:`CandidateFit` of each row of a solve's outputs ``out`` on ``units``."""
+    from ._batch_solver import covariance
+
+    valid = units.valid
     std = covariance(out, free, valid.sum(axis=(1, 2)), valid.any(axis=1).sum(axis=1))
-    resid = _offset_residuals(solver.units, out["theta"], np.ones(valid.shape[:2], bool))
-    theta = _file_chain(out["theta"], np.concatenate([des.folded] * len(CANDIDATES)))
-    fits = [CandidateFit(theta[r], free[r], out["sigma"][r], std[r],
-                         resid[r, :int(solver.units.n_trials[r])], float(out["loss"][r]),
+    resid = _offset_residuals(units, out["theta"], np.ones(valid.shape[:2], bool))
+    theta = _file_chain(out["theta"], folded)
+    return [CandidateFit(theta[r], free[r], out["sigma"][r], std[r],
+                         resid[r, :int(units.n_trials[r])], float(out["loss"][r]),
                          float(out["psi2"][r]), float(out["dpsi_mean"][r]), out["jtj"][r])
-            for r in range(len(rows))]
-    return {m: fits[j * u:(j + 1) * u] for j, m in enumerate(CANDIDATES)}
+            for r in range(len(free))]
 
 
 def with_profiles(units, des: Designs, fits, which) -> list:
@@ -464,15 +500,18 @@ def _fold_array(trials, n) -> np.ndarray:
 
 def heldout_residuals(units, trials, des: Designs, fits: dict) -> dict:
     """``{candidate: (U, N, 7)}`` each trial's residual when its fold was held out: both
-    candidates refitted on each training part (warm-started from their full fit, the
-    noise weights fixed at the eye-range fit's), in batched solves."""
+    candidates refitted on each training part with the noise weights fixed at the
+    eye-range fit's. A training part is most of the unit's trials, so its optimum lies a
+    fraction of a standard error from the candidate's full fit: each refit is a few
+    Levenberg-Marquardt steps on the exact model from there
+    (:meth:`._batch_solver.BatchSolver.warm_refit`, the profile's refits), every refit of
+    every unit batched."""
     from ._batch_solver import BatchSolver
 
     u, n = len(trials), units.yaw.shape[1]
     folds = _fold_array(trials, n)
     held = {m: np.full(units.obs.shape, np.nan) for m in CANDIDATES}
     sigma = np.array([f.sigma for f in fits["eye_range"]])
-    solver = BatchSolver.of(units, _candidate_opts(), candidate_starts("eye_range"))
     cells = [(i, k, m) for i in range(u) for k in range(N_FOLDS) for m in CANDIDATES
              if (folds[i] == k).any() and ((folds[i] >= 0) & (folds[i] != k)).sum() >= 8]
     for lo in range(0, len(cells), MAX_CV_ROWS):
@@ -483,9 +522,11 @@ def heldout_residuals(units, trials, des: Designs, fits: dict) -> dict:
         free = np.array([des.free[m][i] for i, _, m in block])
         start = np.array([fits[m][i].theta for i, _, m in block])
         zeros = np.zeros(free.shape)
-        out = solver.refit(rows, free, des.fixed[rows], 1.0 / sigma[rows], zeros, zeros,
-                           start, keep=keep)
-        resid = _offset_residuals(units.subset(rows), out["theta"], keep)
+        solver = BatchSolver.of(units.subset(rows).masked(keep), _candidate_opts(),
+                                candidate_starts("eye_range"))
+        out = solver.warm_refit(free[:, None], des.fixed[rows][:, None], 1.0 / sigma[rows],
+                                zeros, zeros, start[:, None])
+        resid = _offset_residuals(units.subset(rows), out["theta"][:, 0], keep)
         for r, (i, k, m) in enumerate(block):
             test = folds[i] == k
             held[m][i, test] = resid[r, test]
@@ -523,16 +564,18 @@ def _selection(trials: Trials, fits, scored, fixed_why, i, force=False) -> Selec
 
 
 def select_all(table: pd.DataFrame, by: str, ids, fold_torso: bool, has_root: bool,
-               force: bool = False) -> tuple:
+               force: bool = False, paper=None) -> tuple:
     """Fit both candidates to every unit of a checked endpoint table (level ``by``, units
     ``ids``) and choose between them on held-out trials (the module doc); the units whose
     file will hold the eye-range model (all with ``force``) get its profile-likelihood
-    intervals. Returns ``(units, trials, selections)``: the :class:`._units.UnitData`, the
-    :class:`Trials` and the :class:`Selection` of each unit."""
+    intervals. ``paper``: the calibration's fit of eq. 3-8 of these units, ``(theta,
+    sigma)``, which the paper's candidate starts from (:func:`fit_candidates`). Returns
+    ``(units, trials, selections)``: the :class:`._units.UnitData`, the :class:`Trials`
+    and the :class:`Selection` of each unit."""
     units = units_of(table, by, ids, fold_torso)
-    trials = unit_trials(table, by, ids, fold_torso, has_root)
+    trials = unit_trials(units, table, by, has_root)
     des = designs(trials)
-    fits = fit_candidates(units, des)
+    fits = fit_candidates(units, des, paper)
     held = heldout_residuals(units, trials, des, fits)
     scored = [_heldout_z(held, fits, i, len(tr)) for i, tr in enumerate(trials)]
     chosen = [i for i, sc in enumerate(scored) if force or sc[3] > SELECT_Z]
@@ -570,22 +613,22 @@ def select_units(result, *, share_model: str = "auto") -> tuple:
                          f"{share_model!r}")
     if share_model == "paper" or result.endpoints is None:
         return None, ()
+    from ._exact import exact_channels
     from ._goodness import judge
-    from ._starts import has_start_columns, unit_starts
 
     info = result.info
-    units, trials, sels = select_all(result.endpoints, result.level, result.ids,
-                                     result.fold_torso,
-                                     bool(info.has_root) if info is not None else False,
-                                     force=share_model == "eye_range")
+    _, _, sels = select_all(result.endpoints, result.level, result.ids, result.fold_torso,
+                            bool(info.has_root) if info is not None else False,
+                            force=share_model == "eye_range",
+                            paper=(result.theta, result.sigma_deg))
     units = result.units
-    pred = np.zeros(units.obs.shape)
-    for i, (tr, sel) in enumerate(zip(trials, sels)):
-        pred[i, :len(tr)] = predict_exact(sel.eye_range.theta, tr)
-    starts = (unit_starts(result.endpoints, result.level, result.ids, units.yaw.shape[1])
-              if has_start_columns(result.endpoints) else None)
+    theta = np.array([sel.eye_range.theta for sel in sels])
+    pred = exact_channels(theta, units.yaw, units.pitch, units.importance, units.fold,
+                          units.start_array)
+    trial = np.arange(units.yaw.shape[1])[None, :] < np.asarray(units.n_trials)[:, None]
+    pred = np.where(trial[..., None], pred, 0.0)
     return tuple(sels), tuple(judge(result.ids, units, pred, np.zeros(units.obs.shape[::2]),
-                                    None, starts, model="the eye-range model"))
+                                    None, units.starts, model="the eye-range model"))
 
 
 def selected(result, i) -> Selection | None:

@@ -86,10 +86,11 @@ def write_figure(result, folder) -> list:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from ._eye_range_fit import _EYE_X as eye, predict_exact, unit_trials
+    from ._eye_range_fit import _EYE_X as eye, predict_exact, unit_trials, units_of
 
     info = result.info
-    trials = unit_trials(result.endpoints, result.level, result.ids, result.fold_torso,
+    units = units_of(result.endpoints, result.level, result.ids, result.fold_torso)
+    trials = unit_trials(units, result.endpoints, result.level,
                          bool(info.has_root) if info is not None else False)
     from matplotlib.lines import Line2D
 
