@@ -11,10 +11,9 @@ Run: ``nice python benchmarks/bench_eye_range.py [--people 5] [--trials 40] [--t
    channel's residual scale against the flexible curve's (and the paper fit's, for
    comparison).
 2. *False selection*: ``--null`` subjects (``--null-torso`` with the torso) drawn from the
-   paper's model, through :func:`gazeshare.fitting.calibrate` with its defaults (the
-   comparison of :func:`gazeshare.fitting._eye_range_fit.select_units`, its paper
-   candidate refitted from the share fit): the share that chooses the eye-range model
-   (target at most 0.05), with its binomial standard error.
+   paper's model, each compared as calibrate compares them
+   (:func:`gazeshare.fitting._eye_range_fit.select_all`): the share that chooses the
+   eye-range model (target at most 0.05), with its binomial standard error.
 """
 
 from __future__ import annotations
@@ -76,10 +75,12 @@ def lab(model, args):
 def null_rate(n, torso, args):
     design = TwoTargetDesign(trials_per_block=args.trials, torso=torso)
     c = sample_two_target(1000 + args.seed, n, design, EyeRangePopulation(model="paper"))
-    from gazeshare.fitting import calibrate
+    from gazeshare.fitting import check_table
 
+    table, info = check_table(c.endpoints, "null cohort", csv=False)
     t0 = time.perf_counter()
-    zs = [s.z for s in calibrate(c.endpoints, by="subject").selection]
+    _, _, sels = E.select_all(table, "subject", list(c.truth), info.fold_torso, info.has_root)
+    zs = [s.z for s in sels]
     rate = float(np.mean(np.array(zs) > E.SELECT_Z))
     se = np.sqrt(rate * (1 - rate) / n) if n else float("nan")
     print(f"| paper truth, {args.trials}/block, {'torso' if torso else 'eye+head'} | {n} | "

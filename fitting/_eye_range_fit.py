@@ -377,61 +377,30 @@ def _offset_residuals(units, theta, keep):
     return resid + np.where(n > 0, offset, 0.0)[:, None, :]
 
 
-def fit_candidates(units, des: Designs, paper=None) -> dict:
-    """Both candidates of every unit (the share fit's solver on the eye-range model's
-    twelve parameters; the paper's candidate holds the four at the paper's point).
-    ``paper``: the calibration's own fit of eq. 3-8, ``(theta (U, 8), sigma (U, 7))`` in
-    the units' order: the paper's candidate is that fit's model, so it is refitted from
-    its estimate at its noise weights (no pooling prior, the candidate's held values) on
-    the profile's schedule (:meth:`._batch_solver.BatchSolver.refit`); None: annealed
-    from its grid of starts with the eye-range one. Returns ``{candidate: [CandidateFit,
-    ...]}``."""
-    from ._batch_solver import BatchSolver
+def fit_candidates(units, des: Designs) -> dict:
+    """Both candidates of every unit in one batched solve (the share fit's solver on the
+    eye-range model's twelve parameters; the paper's candidate holds the four at the
+    paper's point). Returns ``{candidate: [CandidateFit, ...]}``."""
+    from ._batch_solver import BatchSolver, covariance
 
     u, opts = len(units.ids), _candidate_opts()
-    annealed = CANDIDATES if paper is None else ("eye_range",)
-    rows = np.concatenate([np.arange(u)] * len(annealed))
+    rows = np.concatenate([np.arange(u)] * len(CANDIDATES))
     starts = np.concatenate([np.broadcast_to(candidate_starts(m), (u, 16, _N))
-                             for m in annealed])
-    free = np.concatenate([des.free[m] for m in annealed])
-    fixed = np.concatenate([des.fixed] * len(annealed))
+                             for m in CANDIDATES])
+    free = np.concatenate([des.free[m] for m in CANDIDATES])
+    fixed = np.concatenate([des.fixed] * len(CANDIDATES))
     solver = BatchSolver(units.subset(rows), opts, starts)
     zeros = np.zeros(free.shape)
     out = solver.solve(free, fixed, np.full((len(rows), 7), 1.0 / _SIGMA_INIT), zeros, zeros)
-    fits = _candidate_fits(solver.units, out, free, np.concatenate([des.folded] * len(annealed)))
-    by_model = {m: fits[j * u:(j + 1) * u] for j, m in enumerate(annealed)}
-    if paper is not None:
-        paper_solver = BatchSolver.of(units, opts, candidate_starts("paper"))
-        by_model["paper"] = _refit_paper(paper_solver, des, *paper)
-    return {m: by_model[m] for m in CANDIDATES}
-
-
-def _refit_paper(solver, des: Designs, theta, sigma) -> list:
-    """The paper's candidate of every unit of ``solver``, refitted from the calibration's
-    estimate ``theta`` (U, 8) at its noise ``sigma`` (U, 7) (a channel it has no noise for
-    is not measured: any finite weight)."""
-    start = np.tile(L.EYE_RANGE_PAPER_POINT, (len(theta), 1))
-    start[:, :L.N_PARAMS] = theta
-    sigma = np.asarray(sigma, dtype=float)
-    inv_sigma = np.where(np.isfinite(sigma) & (sigma > 0), 1.0 / sigma, 1.0 / _SIGMA_INIT)
-    free = des.free["paper"]
-    zeros = np.zeros(free.shape)
-    out = solver.refit(np.arange(len(theta)), free, des.fixed, inv_sigma, zeros, zeros, start)
-    return _candidate_fits(solver.units, out, free, des.folded)
-
-
-def _candidate_fits(units, out, free, folded) -> list:
-    """The :class:`CandidateFit` of each row of a solve's outputs ``out`` on ``units``."""
-    from ._batch_solver import covariance
-
-    valid = units.valid
+    valid = solver.units.valid
     std = covariance(out, free, valid.sum(axis=(1, 2)), valid.any(axis=1).sum(axis=1))
-    resid = _offset_residuals(units, out["theta"], np.ones(valid.shape[:2], bool))
-    theta = _file_chain(out["theta"], folded)
-    return [CandidateFit(theta[r], free[r], out["sigma"][r], std[r],
-                         resid[r, :int(units.n_trials[r])], float(out["loss"][r]),
+    resid = _offset_residuals(solver.units, out["theta"], np.ones(valid.shape[:2], bool))
+    theta = _file_chain(out["theta"], np.concatenate([des.folded] * len(CANDIDATES)))
+    fits = [CandidateFit(theta[r], free[r], out["sigma"][r], std[r],
+                         resid[r, :int(solver.units.n_trials[r])], float(out["loss"][r]),
                          float(out["psi2"][r]), float(out["dpsi_mean"][r]), out["jtj"][r])
-            for r in range(len(free))]
+            for r in range(len(rows))]
+    return {m: fits[j * u:(j + 1) * u] for j, m in enumerate(CANDIDATES)}
 
 
 def with_profiles(units, des: Designs, fits, which) -> list:
@@ -564,18 +533,16 @@ def _selection(trials: Trials, fits, scored, fixed_why, i, force=False) -> Selec
 
 
 def select_all(table: pd.DataFrame, by: str, ids, fold_torso: bool, has_root: bool,
-               force: bool = False, paper=None) -> tuple:
+               force: bool = False) -> tuple:
     """Fit both candidates to every unit of a checked endpoint table (level ``by``, units
     ``ids``) and choose between them on held-out trials (the module doc); the units whose
     file will hold the eye-range model (all with ``force``) get its profile-likelihood
-    intervals. ``paper``: the calibration's fit of eq. 3-8 of these units, ``(theta,
-    sigma)``, which the paper's candidate starts from (:func:`fit_candidates`). Returns
-    ``(units, trials, selections)``: the :class:`._units.UnitData`, the :class:`Trials`
-    and the :class:`Selection` of each unit."""
+    intervals. Returns ``(units, trials, selections)``: the :class:`._units.UnitData`, the
+    :class:`Trials` and the :class:`Selection` of each unit."""
     units = units_of(table, by, ids, fold_torso)
     trials = unit_trials(units, table, by, has_root)
     des = designs(trials)
-    fits = fit_candidates(units, des, paper)
+    fits = fit_candidates(units, des)
     held = heldout_residuals(units, trials, des, fits)
     scored = [_heldout_z(held, fits, i, len(tr)) for i, tr in enumerate(trials)]
     chosen = [i for i, sc in enumerate(scored) if force or sc[3] > SELECT_Z]
@@ -619,9 +586,11 @@ def select_units(result, *, share_model: str = "auto") -> tuple:
     info = result.info
     _, _, sels = select_all(result.endpoints, result.level, result.ids, result.fold_torso,
                             bool(info.has_root) if info is not None else False,
-                            force=share_model == "eye_range",
-                            paper=(result.theta, result.sigma_deg))
+                            force=share_model == "eye_range")
     units = result.units
+    # every unit at once on the share fit's units; without a root column the design holds
+    # b4 at 180 deg (no root turn), so the head-in-world needs no root folded in (as in the
+    # candidates' fit)
     theta = np.array([sel.eye_range.theta for sel in sels])
     pred = exact_channels(theta, units.yaw, units.pitch, units.importance, units.fold,
                           units.start_array)
