@@ -84,10 +84,11 @@ def figure_data(result) -> dict | None:
     sels = getattr(result, "selection", None)
     if not sels:
         return None
-    from ._eye_range_fit import _EYE_X as eye, predict_exact, unit_trials
+    from ._eye_range_fit import _EYE_X as eye, predict_exact, unit_trials, units_of
 
     info = result.info
-    trials = unit_trials(result.endpoints, result.level, result.ids, result.fold_torso,
+    units = units_of(result.endpoints, result.level, result.ids, result.fold_torso)
+    trials = unit_trials(units, result.endpoints, result.level,
                          bool(info.has_root) if info is not None else False)
     panels = []
     for i in range(min(len(sels), _MAX_PANELS)):
