@@ -48,17 +48,21 @@ def run_cell(cell, n_subjects, seed):
     units = E.unit_trials(table, "subject", ids, info.fold_torso, info.has_root)
     des, ud = E.designs(units), E.units_of(table, "subject", ids, info.fold_torso)
     fits = E.with_profiles(ud, des, E.fit_candidates(ud, des)["eye_range"], range(len(ids)))
-    ident, hit, z = [], [], []
+    ident, hit, z, err = [], [], [], []
     for tr, fit, s in zip(units, fits, ids):
         ident.append(E.identified(fit, tr))
         hit.append((fit.lo <= truth[s]) & (truth[s] <= fit.hi))
         z.append((fit.theta - truth[s]) / fit.std)
+        err.append(fit.theta - truth[s])
     return {"ident": np.array(ident), "hit": np.array(hit), "z": np.array(z),
-            "secs": time.perf_counter() - t0, "subjects": len(units)}
+            "err": np.array(err), "secs": time.perf_counter() - t0, "subjects": len(units)}
 
 
 def table_rows(name, res) -> tuple:
-    """(coverage row, bias row) of a cell, Markdown."""
+    """(coverage row, bias row) of a cell, Markdown. A bias cell is the mean z (estimate -
+    truth over the unit's own SE) with its Monte Carlo standard error, then the mean error
+    over the standard deviation of the errors (the standardized bias of simulation studies:
+    it does not move where a unit's SE is smaller exactly when its error is negative)."""
     cov, bias = [], []
     for k in range(len(NAMES)):
         m = res["ident"][:, k] & np.isfinite(res["z"][:, k])
@@ -69,7 +73,10 @@ def table_rows(name, res) -> tuple:
             continue
         c = res["hit"][m, k].mean()
         cov.append(f"{c:.3f}{'' if 0.92 <= c <= 0.98 else '*'} ({n})")
-        zk = res["z"][m, k]
-        bias.append(f"{zk.mean():+.2f}" + ("" if abs(zk.mean()) < 0.1 else "*"))
+        zk, ek = res["z"][m, k], res["err"][m, k]
+        mc = zk.std() / np.sqrt(n)
+        std_bias = ek.mean() / ek.std() if n > 1 and ek.std() > 0 else float("nan")
+        bias.append(f"{zk.mean():+.2f}" + ("" if abs(zk.mean()) < 0.1 else "*")
+                    + f" ±{mc:.2f} ({std_bias:+.2f})")
     return (f"| {name} | " + " | ".join(cov) + f" | {res['subjects']} | {res['secs']:.0f} |",
             f"| {name} | " + " | ".join(bias) + " |")

@@ -296,7 +296,8 @@ def main():
             print(row, flush=True)
             bias_rows.append(bias)
         print("\nBias: mean (estimate - truth) / SE over the identified intervals "
-              "(target |x| < 0.1)")
+              "(target |x| < 0.1), +- its Monte Carlo SE; in brackets the mean error over "
+              "the SD of the errors")
         print("| cell | " + " | ".join(tt.NAMES) + " |")
         print("|---|" + "---|" * len(tt.NAMES))
         print("\n".join(bias_rows))

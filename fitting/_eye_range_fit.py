@@ -603,6 +603,17 @@ def reported(theta) -> np.ndarray:
     return np.clip(np.asarray(theta, float), lo, hi)
 
 
+def beyond_reported(fit: CandidateFit) -> dict:
+    """``{k: (fitted, written)}``: the free parameters of an eye-range fit estimated
+    outside their reported range (a weight above 1: the fit's coordinate runs past it so
+    the estimate and its interval are not cut at the bound), and the value the parameter
+    file holds instead. The file's provenance and the report both name them."""
+    theta = np.asarray(fit.theta, float)
+    written = reported(theta)
+    return {int(k): (float(theta[k]), float(written[k]))
+            for k in np.flatnonzero(fit.free & (written != theta))}
+
+
 def eye_range_share(sel: Selection):
     """The chosen eye-range parameters as plain floats (:class:`ShareParams`), the weights
     clipped to [0, 1]."""
@@ -663,6 +674,11 @@ def eye_range_extra(sel: Selection) -> dict:
                 "standard error above its limit, too few trials beside it, or (eye range) "
                 "the eye reaches it on too few trials") for k in range(_N)
                 if not sel.identified[k]},
+            "beyond_reported_range": {
+                L.EYE_RANGE_LABELS[k]: {"fitted": a, "written": b,
+                                        "range": list(L.EYE_RANGE_PARAMETERS[k].domain.
+                                                      report_range)}
+                for k, (a, b) in beyond_reported(fit).items()},
             "noise_sigma_deg": {c.replace("_deg", ""): float(s)
                                 for c, s in zip(_CHANNELS, fit.sigma)
                                 if np.isfinite(fit.residuals[:, _CHANNELS.index(c)]).any()}}

@@ -13,6 +13,7 @@ Imports numpy and :mod:`gazeshare.model` only (no JAX): the CLI and the report r
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 
 import numpy as np
@@ -188,6 +189,12 @@ def share_params(theta, as_float=False):
     return ShareParams(**fields_of(theta, as_float), model=model_of(theta.shape[-1]))
 
 
+def weight_range(n_params: int) -> tuple:
+    """``(lo, hi)``: the fitted range of the weights in a parameter vector of ``n_params``
+    (:data:`WEIGHT` in the paper's model, :data:`EYE_RANGE_WEIGHT` in the eye-range one)."""
+    return parameters_of(n_params)[INDEX["alpha"]].domain.fit_range
+
+
 def paper_theta() -> np.ndarray:
     """(P,) the paper's values (:func:`gazeshare.model.paper_params`), in ``theta`` order."""
     from gazeshare.model import paper_params
@@ -235,8 +242,17 @@ EYE_RANGE_ROWS = (
     Param("head_start_gain", "share.head_start_gain", None, "", (0.0, 1.2),
           Domain("bounded", fit_range=(-1.0, 1.5), report_range=(-2.0, 2.0)), 0.3, 0.05),
 )
-EYE_RANGE_PARAMETERS = PARAMETERS + EYE_RANGE_ROWS
-"""The eye-range model's parameter vector: the paper's eight, then its own four."""
+EYE_RANGE_WEIGHT = Domain("weight", fit_range=(-0.5, 1.5), report_range=(0.0, 1.0))
+"""The weights' domain in the eye-range model: fitted half a unit beyond [0, 1] on each
+side. A person's alpha lies near 1 and the eye-range model informs it by the few shifts
+inside the start-moved eye-only range, so its standard error reaches a few hundredths to
+a tenth: on (-0.05, 1.05) the estimate and its profile interval would end at the bound,
+the interval would stay open there, and the units with a high estimate would drop out
+of the identified ones (a bias of the rest toward low alpha)."""
+EYE_RANGE_PARAMETERS = tuple(dataclasses.replace(p, domain=EYE_RANGE_WEIGHT)
+                             if p.domain is WEIGHT else p for p in PARAMETERS) + EYE_RANGE_ROWS
+"""The eye-range model's parameter vector: the paper's eight (the weights on
+:data:`EYE_RANGE_WEIGHT`), then its own four."""
 EYE_RANGE_LABELS = tuple(p.label for p in EYE_RANGE_PARAMETERS)
 EYE_RANGE_PAPER_POINT = np.concatenate([PAPER_THETA, [0.0, 1.0, 180.0, 0.0]])
 """(12,) the eye-range model at the paper's point: eq. 3-8 with the paper's values."""

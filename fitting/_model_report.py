@@ -40,7 +40,7 @@ def report_lines(result, figures=()) -> list:
            "judges that model.", "",
            "| unit | chosen | z | held-out scale paper (deg) | held-out scale eye-range "
            "(deg) | verdict on the chosen model |", "|---|---|---|---|---|---|"]
-    from ._eye_range_fit import eye_range_interval, goodness
+    from ._eye_range_fit import beyond_reported, eye_range_interval, goodness
 
     for i, (u, s) in enumerate(zip(result.ids, sels)):
         g = goodness(result, i) or {}
@@ -52,13 +52,17 @@ def report_lines(result, figures=()) -> list:
     out += ["", "Eye-range estimates. Where the unit's file holds the eye-range model, each "
             "has its 95% profile-likelihood interval; the other units' files hold the "
             "paper's model, and their eye-range fits are shown without one. "
-            "`(not identified)`: held, or not identified by the unit's data.", "",
+            "`(not identified)`: held, or not identified by the unit's data; "
+            "`(file: x)`: fitted outside the parameter's range, the file holds x.", "",
             "| unit | " + " | ".join(labels) + " |", "|---|" + "---|" * len(labels)]
     for u, s in zip(result.ids, sels):
         f = s.eye_range
         cells = []
+        beyond = beyond_reported(f)
         for k in range(len(labels)):
             v = _fmt(float(f.theta[k]))
+            if k in beyond:
+                v += f" (file: {_fmt(beyond[k][1])})"
             if not s.identified[k]:
                 v += " (not identified)"
             elif f.lo is not None:

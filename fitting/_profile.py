@@ -40,12 +40,24 @@ from . import _layout as L
 from . import _solver as S
 from ._layout import N_PARAMS, Z95
 
-_DOMAIN = np.array([[S._B_MIN, p.domain.limit - 1.0] if p.domain.kind == "chain"
-                    else [p.domain.fit_range[0] + 1e-3, p.domain.fit_range[1] - 1e-3]
-                    for p in L.EYE_RANGE_PARAMETERS])
-"""(P, 2) where a profile or posterior grid point may lie: a breakpoint 1 deg inside its
-axis, a weight (or the eye-range model's own parameters) just inside its fitted range.
-The paper's vector is the first eight rows."""
+def _domain(params) -> np.ndarray:
+    return np.array([[S._B_MIN, p.domain.limit - 1.0] if p.domain.kind == "chain"
+                     else [p.domain.fit_range[0] + 1e-3, p.domain.fit_range[1] - 1e-3]
+                     for p in params])
+
+
+_DOMAIN = _domain(L.PARAMETERS)
+"""(8, 2) where a profile or posterior grid point of the paper's model may lie: a
+breakpoint 1 deg inside its axis, a weight just inside its fitted range."""
+_DOMAINS = {len(ps): _domain(ps) for ps in (L.PARAMETERS, L.EYE_RANGE_PARAMETERS)}
+"""Parameter count -> its model's (P, 2) grid domain (the eye-range model's weights and
+own parameters just inside their fitted ranges)."""
+
+
+def _domain_of(p: int) -> np.ndarray:
+    """The (p, 2) grid domain of a parameter vector of ``p``: its model's, or the leading
+    ``p`` rows of the paper's."""
+    return _DOMAINS[p] if p in _DOMAINS else _DOMAIN[:p]
 
 
 @dataclasses.dataclass
@@ -230,7 +242,8 @@ class _Sides:
     def start(cls, theta, std, on, crit):
         """The first refit of each side at the Wald bound ``crit x std``."""
         u, p = theta.shape
-        edge = np.stack([theta - _DOMAIN[:p, 0], _DOMAIN[:p, 1] - theta], axis=-1)
+        dom = _domain_of(p)
+        edge = np.stack([theta - dom[:, 0], dom[:, 1] - theta], axis=-1)
         sd = np.where(on, std, 0.0)[..., None]
         far = np.clip(np.minimum(FAR_SE * sd, edge), 0.0, None)
         z = np.where(on, crit, Z95)[..., None]
@@ -630,7 +643,8 @@ def _posterior_block(solver, theta, free, held, held_value, held_sd, inv_sigma, 
     ki = np.repeat(cells[:, 1], g)
     vals = centre[ui, ki] + np.tile(grid, len(cells)) * scale[ui, ki]
     # inside the domain and the chain: between the held neighbours of the same chain
-    lo_d, hi_d = _DOMAIN[ki, 0].copy(), _DOMAIN[ki, 1].copy()
+    dom = _domain_of(theta.shape[-1])
+    lo_d, hi_d = dom[ki, 0].copy(), dom[ki, 1].copy()
     for chain in L.CHAINS:
         for pos, k in enumerate(chain):
             rows = ki == k

@@ -37,9 +37,10 @@ Parameter vector (natural, degrees and weights), in this order::
 Unconstrained coordinates ``raw`` keep the breakpoints ordered and the
 weights bounded: ``b1 = 0.5 + 10 softplus(r1)``, ``b(k+1) = b(k) + 1 +
 10 softplus(r(k+1))`` (the same for c1, c2), ``alpha = -0.05 + 1.1 sigmoid(r7)``,
-``beta`` likewise; weights are clipped to [0, 1] when reported. The factor 10 makes one raw unit about 10 deg, so the
-undamped Levenberg-Marquardt step sees breakpoints and weight logits on
-comparable scales. (``gazeshare.model.share_to_raw`` is the runtime's
+``beta`` likewise (the eye-range model: ``-0.5 + 2 sigmoid(r)``,
+:data:`._layout.EYE_RANGE_WEIGHT`); weights are clipped to [0, 1] when reported. The
+factor 10 makes one raw unit about 10 deg, so the undamped Levenberg-Marquardt step sees
+breakpoints and weight logits on comparable scales. (``gazeshare.model.share_to_raw`` is the runtime's
 parametrisation; ours differs because the paper's alpha = beta = 1 sits on the
 boundary, where a fit needs free increments rather than softmax shares.)
 
@@ -99,10 +100,9 @@ from ._layout import CHAINS, N_PARAMS, PAPER_THETA  # noqa: F401  (CHAINS, PAPER
 _B_MIN = 0.5
 _MIN_GAP = 1.0
 _BP_SCALE = 10.0
-# Weights are fitted on (-0.05, 1.05) and clipped to [0, 1] when reported: the
-# paper's alpha = beta = 1 is then an interior point with a finite raw value
-# and an honest standard error, instead of a logit drifting to infinity.
-_W_LOW, _W_HIGH = L.WEIGHT.fit_range
+# Weights are fitted on (-0.05, 1.05) (the eye-range model: (-0.5, 1.5)) and clipped to
+# [0, 1] when reported: the paper's alpha = beta = 1 is then an interior point with a
+# finite raw value and an honest standard error, instead of a logit drifting to infinity.
 _W = L.WEIGHTS
 _SIGMA_FLOOR_DEG = 0.05
 GAP_TOL = 0.01
@@ -266,7 +266,8 @@ def theta_from_raw(raw, free=None, fixed=None):
     for domain, idx in L.CHAIN_DOMAINS:
         for k, v in zip(idx, _chain_values(jnp, raw, free, fixed, idx, sig, sp, domain.limit)):
             vals[k] = v
-    w = _W_LOW + (_W_HIGH - _W_LOW) * jax.nn.sigmoid(raw[..., _W])
+    w_lo, w_hi = L.weight_range(raw.shape[-1])
+    w = w_lo + (w_hi - w_lo) * jax.nn.sigmoid(raw[..., _W])
     if free is not None:
         w = jnp.where(free[..., _W], w, fixed[..., _W])
     _put_weights(vals, w)
@@ -317,7 +318,8 @@ def feasible(theta, free, fixed):
     for domain, idx in L.CHAIN_DOMAINS:
         for k, (v, *_) in zip(idx, _domain_chain(jnp, t, free, fixed, idx, domain.limit)):
             vals[k] = v
-    _put_weights(vals, jnp.clip(t[..., _W], _W_LOW + 1e-4, _W_HIGH - 1e-4))
+    w_lo, w_hi = L.weight_range(t.shape[-1])
+    _put_weights(vals, jnp.clip(t[..., _W], w_lo + 1e-4, w_hi - 1e-4))
     out = jnp.stack(vals, axis=-1)
     if t.shape[-1] == N_PARAMS:
         return out
@@ -348,7 +350,8 @@ def raw_from_theta(theta, free=None, fixed=None):
             r = np.where(bounded, _logit((v - lo) / width),
                          _softplus_inv((v - lo) / _BP_SCALE))
             raw[..., k] = r if free is None else np.where(free[..., k], r, 0.0)
-    w = (np.clip(t[..., _W], _W_LOW + 1e-4, _W_HIGH - 1e-4) - _W_LOW) / (_W_HIGH - _W_LOW)
+    w_lo, w_hi = L.weight_range(t.shape[-1])
+    w = (np.clip(t[..., _W], w_lo + 1e-4, w_hi - 1e-4) - w_lo) / (w_hi - w_lo)
     raw[..., _W] = np.log(w) - np.log1p(-w)
     if free is not None:
         raw[..., _W] = np.where(free[..., _W], raw[..., _W], 0.0)

@@ -13,7 +13,9 @@ def test_every_share_field_is_a_row_and_the_paper_values_come_from_the_model():
     # eye-range model's four); ``model`` names which of the two the file holds
     fields = {f.name for f in dataclasses.fields(ShareParams)} - {"model"}
     assert {p.path.split(".", 1)[1] for p in L.EYE_RANGE_PARAMETERS} == fields
-    assert L.EYE_RANGE_PARAMETERS[:L.N_PARAMS] == L.PARAMETERS
+    # the paper's eight rows, the weights on the eye-range model's wider fitted range
+    assert [dataclasses.replace(p, domain=q.domain) for p, q in
+            zip(L.EYE_RANGE_PARAMETERS, L.PARAMETERS)] == list(L.PARAMETERS)
     theta = L.paper_theta()
     assert L.share_params(theta, as_float=True) == paper_params().share
     assert len(set(L.PARAM_LABELS)) == L.N_PARAMS == len(theta)

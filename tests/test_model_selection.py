@@ -48,12 +48,17 @@ def test_every_trial_is_used_and_the_data_choose(lab):
         assert sel["selected"] == "eye_range" and "held-out" in sel["rule"]
         c = sel["candidates"]
         assert c["eye_range"]["heldout_scale_deg"] < 0.5 * c["paper"]["heldout_scale_deg"]
-        # the fitted head gain and eye-start gain: within their intervals of the truth
+        # the fitted head gain and eye-start gain: within their intervals of the truth where
+        # identified (t002's eye-only range may hold none of its shifts: its head gain and
+        # alpha then trade along a ridge the data do not bound)
         t = truth[unit].share
+        assert pf.identified("share.eye_start_gain")
+        assert pf.identified("share.head_gain") or unit == "t002"
         for field, value in (("share.head_gain", t.head_gain),
                              ("share.eye_start_gain", t.eye_start_gain)):
-            lo, hi = pf.ci95(field)
-            assert pf.identified(field) and lo - 0.05 <= value <= hi + 0.05, (field, lo, hi)
+            if pf.identified(field):
+                lo, hi = pf.ci95(field)
+                assert lo - 0.05 <= value <= hi + 0.05, (field, lo, hi)
     pf = load_params(out / "params" / "paper1.json")
     assert pf.params.share.model == "paper"
     assert pf.provenance["model_selection"]["selected"] == "paper"
@@ -88,3 +93,41 @@ def test_paper_point_of_the_fitter_is_the_paper_model():
 
     for k, name in enumerate(CHANNELS):
         np.testing.assert_allclose(pred[:, k], getattr(a, name), atol=1e-9)
+
+
+@pytest.fixture(scope="module")
+def at_bound():
+    """Three people whose alpha is exactly 1 (the eye takes all of a shift inside its
+    eye-only range), fitted with the eye-range model and profiled, as calibrate fits them."""
+    from gazeshare.fitting import _eye_range_fit as E
+    from gazeshare.fitting import check_table
+
+    c = sample_two_target(11, 3, TwoTargetDesign(trials_per_block=40),
+                          EyeRangePopulation(alpha=(1.0, 1.0)))
+    table, info = check_table(c.endpoints, "two-target", csv=False)
+    ids = list(c.truth)
+    trials = E.unit_trials(table, "subject", ids, info.fold_torso, info.has_root)
+    des, units = E.designs(trials), E.units_of(table, "subject", ids, info.fold_torso)
+    fits = E.with_profiles(units, des, E.fit_candidates(units, des)["eye_range"], range(3))
+    return trials, fits
+
+
+def test_a_weight_at_its_bound_is_fitted_and_profiled_past_it(at_bound):
+    """alpha = 1 is the edge of [0, 1]: the eye-range fit's coordinate runs past it, so the
+    estimate is not cut there and a profile interval closes above it. On the paper fit's
+    (-0.05, 1.05) every estimate ended below 1.05 and an interval reaching it stayed open:
+    the units with a high estimate were then not identified, a bias toward low alpha."""
+    from gazeshare.fitting import _eye_range_fit as E
+    from gazeshare.fitting._layout import EYE_RANGE_WEIGHT, INDEX
+
+    trials, fits = at_bound
+    a = INDEX["alpha"]
+    est = np.array([f.theta[a] for f in fits])
+    assert (est > 1.05).any() and (est < EYE_RANGE_WEIGHT.fit_range[1] - 0.01).all()
+    ident = [E.identified(f, tr)[a] for f, tr in zip(fits, trials)]
+    closed = [f.hi[a] for f, ok in zip(fits, ident) if ok]
+    assert closed and all(h > 1.05 and lo < 1.0 for h, lo in
+                          zip(closed, [f.lo[a] for f, ok in zip(fits, ident) if ok]))
+    # the file holds [0, 1]: a value fitted above 1 is named with what the file holds
+    high = next(f for f in fits if f.theta[a] > 1.0)
+    assert E.beyond_reported(high)[a] == (pytest.approx(float(high.theta[a])), 1.0)
