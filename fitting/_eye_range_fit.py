@@ -274,19 +274,33 @@ def candidate_starts(model: str) -> np.ndarray:
     return pts
 
 
+def breakpoint_axes(theta, trials: Trials) -> np.ndarray:
+    """(6, N) where each trial lies on the axis of each breakpoint b1 ... b4, c1, c2 of the
+    eye-range model ``theta``: the amplitude plus the start's shift of that breakpoint
+    (``s_e u`` for the eye-only range b1, b2 and c1, c2; ``s_h v`` for b3), so a trial is
+    below a breakpoint exactly when the model puts it below (b4 also turns the root, on the
+    amplitude itself)."""
+    ax, ay = np.abs(trials.yaw), np.abs(trials.pitch)
+    s_e, s_h = theta[_K["eye_start_gain"]], theta[_K["head_start_gain"]]
+    u = s_e * trials.starts[:, 0] * np.sign(trials.yaw)
+    w = s_e * trials.starts[:, 1] * np.sign(trials.pitch)
+    v = s_h * trials.starts[:, 2] * np.sign(trials.yaw)
+    return np.stack([ax + u, ax + u, ax + v, ax, ay + w, ay + w])
+
+
 def identified(fit: CandidateFit, trials: Trials) -> np.ndarray:
     """(12,) bool: free, a finite standard error below the layout's limit, a profile
     interval closed on both sides and no wider than the limit's Wald interval, trials on
-    both sides of a breakpoint, and an eye motor range the eye reached."""
+    both sides of a breakpoint (where the start moves it, :func:`breakpoint_axes`), and an
+    eye motor range the eye reached."""
     limit = np.array([p.unidentified_std for p in L.EYE_RANGE_PARAMETERS])
     ok = fit.free & np.isfinite(fit.std) & (fit.std < limit)
     if fit.lo is not None:
         with np.errstate(invalid="ignore"):
             ok &= ~fit.open & ((fit.hi - fit.lo) < 2 * L.Z95 * limit)
-    ax, ay = np.abs(trials.yaw), np.abs(trials.pitch)
+    axes = breakpoint_axes(fit.theta, trials)
     for k in range(6):
-        a = ax if k < 4 else ay
-        v = fit.theta[k]
+        a, v = axes[k], fit.theta[k]
         if ok[k] and ((a < v).sum() < MIN_SIDE or (a > v).sum() < MIN_SIDE):
             ok[k] = False
     k = _K["eye_range_deg"]

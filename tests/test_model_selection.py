@@ -131,3 +131,29 @@ def test_a_weight_at_its_bound_is_fitted_and_profiled_past_it(at_bound):
     # the file holds [0, 1]: a value fitted above 1 is named with what the file holds
     high = next(f for f in fits if f.theta[a] > 1.0)
     assert E.beyond_reported(high)[a] == (pytest.approx(float(high.theta[a])), 1.0)
+
+
+def test_a_breakpoint_is_judged_on_the_axis_the_start_moves_it_on():
+    """b1 - s_e u is where the eye-only range ends for a shift whose eye starts u deg toward
+    the target: a shift of 14 deg starting 10 deg away (u = -10, s_e = 0.6) lies below a b1
+    of 10, inside the eye-only range, though its amplitude is above it."""
+    from gazeshare.fitting import _eye_range_fit as E
+    from gazeshare.fitting._layout import EYE_RANGE_PAPER_POINT, INDEX
+
+    n = 12
+    yaw = np.array([14.0, -14.0, 15.0] + [40.0, -40.0, 80.0, -80.0] * 2 + [120.0])
+    starts = np.zeros((n, 3))
+    starts[:3, 0] = -10.0 * np.sign(yaw[:3])  # the eye starts away from the target
+    tr = E.Trials(yaw, np.zeros(n), starts, np.ones(n), np.zeros((n, 7)),
+                  np.array([""] * n), True, True)
+    theta = EYE_RANGE_PAPER_POINT.copy()
+    theta[[INDEX["b1_deg"], INDEX["b2_deg"]]] = 10.0, 30.0
+    theta[8] = 0.6  # eye_start_gain
+    free = np.zeros(12, bool)
+    free[INDEX["b1_deg"]] = True
+    fit = E.CandidateFit(theta, free, np.ones(7), np.where(free, 0.5, np.nan),
+                         np.zeros((n, 7)), 0.0, 0.0, 1.0, np.eye(12),
+                         lo=theta - 1.0, hi=theta + 1.0, open=np.zeros(12, bool))
+    assert E.identified(fit, tr)[INDEX["b1_deg"]]
+    fit.theta[8] = 0.0  # without the start's shift, no shift lies below b1
+    assert not E.identified(fit, tr)[INDEX["b1_deg"]]
