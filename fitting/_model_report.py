@@ -50,17 +50,17 @@ def report_lines(result, figures=()) -> list:
     out += ["", "Eye-range estimates. Where the unit's file holds the eye-range model, each "
             "has its 95% profile-likelihood interval; the other units' files hold the "
             "paper's model, and their eye-range fits are shown without one. "
-            "`(not identified)`: held, or not identified by the unit's data; "
-            "`(file: x)`: fitted outside the parameter's range, the file holds x.", "",
+            "`(not identified)`: held, or not identified by the unit's data; `(file: x)`: "
+            "fitted outside the parameter's range (eye-range files), the file holds x.", "",
             "| unit | " + " | ".join(labels) + " |", "|---|" + "---|" * len(labels)]
     for u, s in zip(result.ids, sels):
         f = s.eye_range
         cells = []
-        beyond = beyond_reported(f)
+        beyond = beyond_reported(f) if s.selected == "eye_range" else {}
         for k in range(len(labels)):
             v = _fmt(float(f.theta[k]))
-            if k in beyond:
-                v += f" (file: {_fmt(beyond[k][1])})"
+            if k in beyond:  # enough digits to show it past the range
+                v = f"{beyond[k][0]:.5g} (file: {_fmt(beyond[k][1])})"
             if not s.identified[k]:
                 v += " (not identified)"
             elif f.lo is not None:
