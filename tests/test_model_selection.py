@@ -101,7 +101,9 @@ def at_bound():
     eye-only range), fitted with the eye-range model and profiled, as calibrate fits them."""
     from gazeshare.fitting import _eye_range_fit as E
     from gazeshare.fitting import check_table
+    from gazeshare.fitting._api import enable_compile_cache
 
+    enable_compile_cache()  # as calibrate does: the lab's compiled solvers serve these shapes
     c = sample_two_target(11, 3, TwoTargetDesign(trials_per_block=40),
                           EyeRangePopulation(alpha=(1.0, 1.0)))
     table, info = check_table(c.endpoints, "two-target", csv=False)
