@@ -108,8 +108,9 @@ def at_bound():
                           EyeRangePopulation(alpha=(1.0, 1.0)))
     table, info = check_table(c.endpoints, "two-target", csv=False)
     ids = list(c.truth)
-    trials = E.unit_trials(table, "subject", ids, info.fold_torso, info.has_root)
-    des, units = E.designs(trials), E.units_of(table, "subject", ids, info.fold_torso)
+    units = E.units_of(table, "subject", ids, info.fold_torso)
+    trials = E.unit_trials(units, table, "subject", info.has_root)
+    des = E.designs(trials)
     fits = E.with_profiles(units, des, E.fit_candidates(units, des)["eye_range"], range(3))
     return trials, fits
 
