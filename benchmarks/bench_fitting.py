@@ -319,11 +319,11 @@ def speed_only():
           f"{', '.join(f'{x:.2f}' for x in os.getloadavg())}")
 
 
-def _wall(cmd):
+def _wall(cmd, env=None):
     import subprocess
 
     t = time.perf_counter()
-    subprocess.run(cmd, check=True, capture_output=True)
+    subprocess.run(cmd, check=True, capture_output=True, env=env)
     return time.perf_counter() - t
 
 
@@ -345,12 +345,13 @@ def end_to_end(n):
                                       "--force"]
         script = [sys.executable, os.path.join(here, "scipy_share_fit.py"), csv,
                   os.path.join(tmp, "scipy.csv")]
-        # the compile cache warm for this code, at another unit count: the first run below
-        # is a new unit count, not a new program
-        t_warm = _wall(cal("warm", small))
-        t_first = _wall(cal("first"))
+        # a compile cache of its own, warmed by this code at another unit count only: the
+        # first run below is a new unit count, not a new program
+        env = dict(os.environ, GAZESHARE_CACHE_DIR=os.path.join(tmp, "cache"))
+        t_warm = _wall(cal("warm", small), env)
+        t_first = _wall(cal("first"), env)
         t_script = _wall(script)
-        t_repeat = _wall(cal("repeat"))
+        t_repeat = _wall(cal("repeat"), env)
         sigma = np.full(len(CHANNELS), 1.5)
         t0 = time.perf_counter()
         for _, df in clean.groupby("subject", sort=False):
@@ -362,7 +363,7 @@ def end_to_end(n):
           f"{os.getloadavg()[0]:.1f})")
     print("| case | wall s | ratio |")
     print("|---|---|---|")
-    print(f"| calibrate, 24 subjects (warms the compile cache) | {t_warm:.2f} | |")
+    print(f"| calibrate, 24 subjects (an empty compile cache: compiles) | {t_warm:.2f} | |")
     print(f"| calibrate, first run at this unit count | {t_first:.2f} | "
           f"{t_first / t_repeat:.2f}x the repeat (target <= 1.3) |")
     print(f"| calibrate, repeat | {t_repeat:.2f} | |")

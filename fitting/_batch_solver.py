@@ -27,6 +27,15 @@ from ._units import UnitData
 CHUNK_UNITS = 32
 
 
+def unit_bucket(u: int) -> int:
+    """The padded unit axis of a solve of ``u`` units: 1, 8 or whole chunks of
+    :data:`CHUNK_UNITS`. Each compiled program then has three unit shapes, and a fit of
+    more than 8 units pads every one of its solves (its holds and refits of a few units
+    too) to the chunk (:meth:`BatchSolver.of`), so one cohort size warms the compile cache
+    for every larger one."""
+    return 1 if u <= 1 else 8 if u <= 8 else -(-u // CHUNK_UNITS) * CHUNK_UNITS
+
+
 def _pad_units(arrs, u_pad):
     out = []
     for a in arrs:
@@ -51,6 +60,11 @@ class BatchSolver:
         """The solver of ``units``; ``starts`` (K, P) natural (default
         :data:`._solver.DEFAULT_STARTS`), the same for every unit."""
         theta = np.asarray(S.DEFAULT_STARTS if starts is None else starts, dtype=float)
+        # a fit of more than 8 units pads its subsets to the chunk too (units.subset keeps
+        # pad_units); a smaller fit's single-unit subsets stay at 1, whose arithmetic (XLA
+        # does not vectorise a batch of 1) differs from a padded batch's in the last bits
+        if len(units.ids) > 8:
+            units = dataclasses.replace(units, pad_units=max(units.pad_units, CHUNK_UNITS))
         return cls(units, opts, np.broadcast_to(theta, (len(units.ids),) + theta.shape))
 
     def subset(self, idx) -> "BatchSolver":
@@ -79,10 +93,9 @@ class BatchSolver:
                             opts=profile_opts(self.opts), chunk_units=CHUNK_ROWS)
 
     def _padded_units(self) -> int:
-        """The padded unit axis: multiples of 8 up to one chunk (few shapes, little
-        padding), then whole chunks."""
-        u = len(self.units.ids)
-        return max(self.units.pad_units or 1, -(-u // 8) * 8 if u > 1 else 1)
+        """The padded unit axis (:func:`unit_bucket`), at least the fit's own
+        (``units.pad_units``)."""
+        return max(self.units.pad_units, unit_bucket(len(self.units.ids)))
 
     def _data_arrays(self, inv_sigma, mu, prior_isd) -> list:
         """The fields of :class:`._solver.SolveData` of every unit (numpy, unpadded)."""
