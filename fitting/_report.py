@@ -398,6 +398,30 @@ def _direction_lines(rows, reference_word) -> list:
             enumerate(lines[:2])]
 
 
+def _chosen_check(result, i) -> dict:
+    """Unit ``i``'s model check of the share model its file holds."""
+    from ._eye_range_fit import goodness
+
+    return goodness(result, i) or {}
+
+
+def _eye_range_units(result) -> int:
+    return sum(s.selected == "eye_range" for s in (getattr(result, "selection", None) or ()))
+
+
+def _adequacy_line(result, n, word) -> str:
+    """How many units the share model in their files describes (without the final stop)."""
+    chosen = [_chosen_check(result, i).get("verdict") for i in range(n)]
+    line = f"- The share model is adequate for {chosen.count('adequate')} of {n} {word}s"
+    m = _eye_range_units(result)
+    if not m:
+        return line
+    paper = [x.get("verdict") for x in (result.goodness or [])]
+    return (f"- The share model in the files (the eye-range model for {m} of {n} {word}s) is "
+            f"adequate for {chosen.count('adequate')} of them; the paper's model alone for "
+            f"{paper.count('adequate')}")
+
+
 def summary_lines(result, validation, truth=None) -> list:
     """The report's opening summary (at most 10 lines)."""
     from ._truth import input_truth
@@ -418,9 +442,8 @@ def summary_lines(result, validation, truth=None) -> list:
     else:
         note = getattr(result.info, "timing_note", "") or "not requested"
         out.append(f"- Timing not fitted: {note}.")
-    g = [x.get("verdict") for x in (result.goodness or [])]
     failed = int(np.sum(result.failed)) if result.failed is not None else 0
-    out.append(f"- The share model is adequate for {g.count('adequate')} of {n} {word}s"
+    out.append(_adequacy_line(result, n, word)
                + (f"; {failed} fits failed." if failed else "."))
     out.extend(_direction_lines(_share_rows(validation), "paper"))
     if truth is not None:
@@ -513,9 +536,13 @@ def missing_joint_columns(info) -> list:
 def _model_check_lines(result) -> list:
     """The goodness-of-fit verdicts of the share model and, if fitted, the timing model."""
     out = ["", "## Does the model describe the data?"]
+    sels = getattr(result, "selection", None) if _eye_range_units(result) else None
     out.append("Share model: each unit's residuals are compared with those of a flexible share "
                "curve (isotonic or single-peaked, cross-validated). *Inadequate* means the "
-               "model leaves more than measurement noise.")
+               "model leaves more than measurement noise."
+               + (" Each unit is judged with the model its file holds (*model*); the "
+                  "paper's model's verdict on the same unit is the column after the reason."
+                  if sels else ""))
     timing = result.timing
     if timing is not None:
         out.append("Timing model: each channel's residual while the joints move is compared "
@@ -523,22 +550,26 @@ def _model_check_lines(result) -> list:
                    "the still noise, and above 0.5 deg.")
     out.append("")
     failed = result.failed if result.failed is not None else np.zeros(len(result.ids), bool)
-    cols = ["unit", "share model", "model residual (deg)", "flexible-curve residual (deg)",
-            "reason"] + (["timing model", "timing reason"] if timing is not None else [])
+    cols = (["unit"] + (["model"] if sels else []) + [
+        "share model", "model residual (deg)", "flexible-curve residual (deg)", "reason"]
+        + (["paper's model"] if sels else [])
+        + (["timing model", "timing reason"] if timing is not None else []))
     out.append("| " + " | ".join(cols) + " |")
     out.append("|" + "---|" * len(cols))
+    bold = lambda v: "**inadequate**" if v == "inadequate" else v  # noqa: E731
     for i, u in enumerate(result.ids):
-        g = result.goodness[i] if result.goodness else {}
-        verdict = "FIT FAILED" if failed[i] else g.get("verdict", "-")
-        if verdict == "inadequate":
-            verdict = "**inadequate**"
-        cells = [str(u), verdict, _fmt(g.get("residual_scale_deg")), _fmt(g.get("noise_deg")),
-                 _cell(g.get("reason", ""))]
+        g = _chosen_check(result, i)
+        verdict = "FIT FAILED" if failed[i] else bold(g.get("verdict", "-"))
+        cells = ([str(u)] + ([sels[i].selected] if sels else [])
+                 + [verdict, _fmt(g.get("residual_scale_deg")), _fmt(g.get("noise_deg")),
+                    _cell(g.get("reason", ""))])
+        if sels:
+            paper = result.goodness[i] if result.goodness else {}
+            cells.append("FIT FAILED" if failed[i] else bold(paper.get("verdict", "-")))
         if timing is not None:
             tv = (timing.verdict(timing.ids.index(u)) if u in timing.ids
                   else {"verdict": "-", "reason": ""})
-            v = tv["verdict"]
-            cells += ["**inadequate**" if v == "inadequate" else v, _cell(tv["reason"])]
+            cells += [bold(tv["verdict"]), _cell(tv["reason"])]
         out.append("| " + " | ".join(cells) + " |")
     if failed.any():
         out.append("")

@@ -65,6 +65,20 @@ def test_every_trial_is_used_and_the_data_choose(lab):
     report = (out / "report.md").read_text()
     assert "## Share model: paper or eye-range" in report
     assert (out / "figures" / "share_models.png").stat().st_size > 10_000
+    # the summary and the model check speak of the model each file holds, and give the
+    # paper's own verdict beside it
+    verdicts = {u: load_params(out / "params" / f"{u}.json").provenance["goodness_of_fit"]
+                ["verdict"] for u in ("t001", "t002", "paper1")}
+    adequate = list(verdicts.values()).count("adequate")
+    assert (f"The share model in the files (the eye-range model for 2 of 3 subjects) is "
+            f"adequate for {adequate} of them; the paper's model alone for ") in report
+    check = report.split("## Does the model describe the data?")[1].split("\n## ")[0]
+    assert "| unit | model | share model |" in check
+    for unit in ("t001", "t002"):
+        row = next(r for r in check.splitlines() if r.startswith(f"| {unit} |"))
+        cells = [c.strip() for c in row.strip("|").split("|")]
+        assert cells[1] == "eye_range" and cells[2] == verdicts[unit] == "adequate"
+        assert cells[6] == "**inadequate**"  # the paper's model leaves the eye's share
 
 
 def test_validate_shows_both_models(lab, capsys):
