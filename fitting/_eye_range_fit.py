@@ -547,13 +547,14 @@ def _selection(trials: Trials, fits, scored, fixed_why, i, force=False) -> Selec
 
 
 def select_all(table: pd.DataFrame, by: str, ids, fold_torso: bool, has_root: bool,
-               force: bool = False) -> tuple:
+               force: bool = False, units=None) -> tuple:
     """Fit both candidates to every unit of a checked endpoint table (level ``by``, units
     ``ids``) and choose between them on held-out trials (the module doc); the units whose
     file will hold the eye-range model (all with ``force``) get its profile-likelihood
-    intervals. Returns ``(units, trials, selections)``: the :class:`._units.UnitData`, the
-    :class:`Trials` and the :class:`Selection` of each unit."""
-    units = units_of(table, by, ids, fold_torso)
+    intervals. ``units``: the table's :class:`._units.UnitData` in ``ids`` order where the
+    caller has it (a share fit's; default :func:`units_of`). Returns ``(units, trials,
+    selections)``: the units, the :class:`Trials` and the :class:`Selection` of each unit."""
+    units = units_of(table, by, ids, fold_torso) if units is None else units
     trials = unit_trials(units, table, by, has_root)
     des = designs(trials)
     fits = fit_candidates(units, des)
@@ -598,10 +599,10 @@ def select_units(result, *, share_model: str = "auto") -> tuple:
     from ._goodness import judge
 
     info = result.info
+    units = result.units
     _, _, sels = select_all(result.endpoints, result.level, result.ids, result.fold_torso,
                             bool(info.has_root) if info is not None else False,
-                            force=share_model == "eye_range")
-    units = result.units
+                            force=share_model == "eye_range", units=units)
     # every unit at once on the share fit's units; without a root column the design holds
     # b4 at 180 deg (no root turn), so the head-in-world needs no root folded in (as in the
     # candidates' fit)

@@ -88,11 +88,10 @@ def figure_data(result) -> dict | None:
     sels = getattr(result, "selection", None)
     if not sels:
         return None
-    from ._eye_range_fit import _EYE_X as eye, predict_exact, unit_trials, units_of
+    from ._eye_range_fit import _EYE_X as eye, predict_exact, unit_trials
 
     info = result.info
-    units = units_of(result.endpoints, result.level, result.ids, result.fold_torso)
-    trials = unit_trials(units, result.endpoints, result.level,
+    trials = unit_trials(result.units, result.endpoints, result.level,
                          bool(info.has_root) if info is not None else False)
     panels = []
     for i in range(min(len(sels), _MAX_PANELS)):
