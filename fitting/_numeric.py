@@ -63,7 +63,7 @@ def isotonic_history(y, w, n) -> IsotonicHistory:
             while pool.size > _FEW_ROWS:
                 b = below[pool]
                 wb, wp = weights[b], ww[pool]
-                e[pool] += sses[b] + wb * wp / (wb + wp) * (means[b] - m[pool]) ** 2
+                e[pool] += _merged_sse(sses[b], wb, wp, means[b], m[pool])
                 s[pool] += sums[b]
                 ww[pool] = wp + wb
                 m[pool] = s[pool] / ww[pool]
@@ -81,13 +81,19 @@ def isotonic_history(y, w, n) -> IsotonicHistory:
     return IsotonicHistory(level.T, mean.T, sse.T)
 
 
+def _merged_sse(sse_b, w_b, w, m_b, m):
+    """The squared residuals a merge adds: block ``b``'s own and ``w_b w / (w_b + w)
+    (m_b - m)^2`` (arrays or numbers)."""
+    return sse_b + w_b * w / (w_b + w) * (m_b - m) ** 2
+
+
 def _pool_row(b, s, w, m, e, sums, weights, means, sses) -> tuple:
     """One row's pooling of the points taken so far (sum ``s``, weight ``w``, mean ``m``,
     squared residuals ``e``) with block ``b`` and those below it while their mean is not
     below the pooled one: (the block below, s, w, m, e)."""
     while True:
         wb = weights[b]
-        e += sses[b] + wb * w / (wb + w) * (means[b] - m) ** 2
+        e += _merged_sse(sses[b], wb, w, means[b], m)
         s += sums[b]
         w = w + wb
         m = s / w
