@@ -47,6 +47,21 @@ def _pad_units(arrs, u_pad):
     return out
 
 
+def _call_slices(arrs, u, step) -> list:
+    """The host arrays of each compiled call: ``arrs`` (the :class:`._solver.SolveData`
+    fields, then free, fixed and the starts; unit axis ``u``) in slices of ``step`` units,
+    the last slice padded with copies of its last unit that carry no data."""
+    out = []
+    for lo in range(0, u, step):
+        sl = [a[lo:lo + step] for a in arrs]
+        n_real = sl[0].shape[0]
+        if n_real < step:
+            sl = _pad_units(sl, step)
+            sl[4][n_real:] = 0.0  # a padded copy, not the caller's array
+        out.append(_compile.host_arrays(sl))
+    return out
+
+
 @dataclass(frozen=True)
 class BatchSolver:
     """Every solve of one share fit: the units, the options and each unit's starts."""
@@ -139,17 +154,11 @@ class BatchSolver:
         u, g = np.shape(start)[:2]
         raw = S.raw_from_theta(start, free, fixed)
         chunk = max(_refit.ROWS_PER_CALL // g, 1)
-        arrs = _pad_units(self._data_arrays(inv_sigma, mu, prior_isd) + [free, fixed, raw],
-                          -(-u // chunk) * chunk)
-        arrs[4][u:] = 0.0  # padding units carry no data
-        prog = S.program(self.opts)
-        outs = []
-        for lo in range(0, arrs[0].shape[0], chunk):
-            sl = _compile.host_arrays([a[lo:lo + chunk] for a in arrs])
-            outs.append(_compile.call("refit_rows", _refit.refit_program,
-                                      (sl[12], S.SolveData(*sl[:10]), sl[10], sl[11]),
-                                      static={"opts": prog, "steps": steps}))
-        outs = _compile.fetch(outs)
+        arrs = self._data_arrays(inv_sigma, mu, prior_isd) + [free, fixed, raw]
+        calls = [(sl[12], S.SolveData(*sl[:10]), sl[10], sl[11])
+                 for sl in _call_slices(arrs, u, chunk)]
+        outs = _compile.call_all("refit_rows", _refit.refit_program, calls,
+                                 static={"opts": S.program(self.opts), "steps": steps})
         return {k: np.concatenate([np.asarray(o[k]) for o in outs])[:u].copy() for k in outs[0]}
 
     def solve(self, free, prior_theta, inv_sigma, mu, prior_isd, starts_theta=None, *,
@@ -172,27 +181,17 @@ class BatchSolver:
         sched = _compile.host_arrays(S.schedule(opts, grid=starts.shape[1] > 1))
         k_pad = S.start_count(starts.shape[1])
         starts = np.pad(starts, [(0, 0), (0, k_pad - starts.shape[1]), (0, 0)], mode="edge")
-        arrs = _pad_units(self._data_arrays(inv_sigma, mu, prior_isd) + [free, fixed, starts],
-                          u_pad)
-        if u_pad > u:  # padding units carry no data
-            arrs[4][u:] = 0.0
+        arrs = self._data_arrays(inv_sigma, mu, prior_isd) + [free, fixed, starts]
         # Large fits go in chunks of CHUNK_UNITS units (one compiled shape for any cohort
         # size; a unit that needs many steps only holds up its own chunk). With several JAX
         # devices, one call takes one chunk per device (gazeshare.fitting._compile).
         chunk = min(u_pad, chunk_units or CHUNK_UNITS)
         step = chunk * (_compile.unit_multiple() if u_pad > chunk else 1)
-        outs = []
-        for lo in range(0, u_pad, step):
-            sl = [a[lo:lo + step] for a in arrs]
-            if sl[0].shape[0] < step:  # last call: pad with data-free units
-                n_real = sl[0].shape[0]
-                sl = _pad_units(sl, step)
-                sl[4][n_real:] = 0.0
-            sl = _compile.host_arrays(sl)
-            outs.append(_compile.call("solve_units", S.solve_scheduled,
-                                      (sl[12], S.SolveData(*sl[:10]), sl[10], sl[11], sched),
-                                      static={"opts": S.program(opts)}, per_device=chunk))
-        outs = [S.unpack(o, free.shape[1]) for o in _compile.fetch(outs)]
+        calls = [(sl[12], S.SolveData(*sl[:10]), sl[10], sl[11], sched)
+                 for sl in _call_slices(arrs, u, step)]
+        outs = _compile.call_all("solve_units", S.solve_scheduled, calls,
+                                 static={"opts": S.program(opts)}, per_device=chunk)
+        outs = [S.unpack(o, free.shape[1]) for o in outs]
         return {k: np.concatenate([o[k] for o in outs])[:u] for k in outs[0]}
 
 

@@ -33,12 +33,15 @@ import contextlib
 import functools
 import hashlib
 import os
+import threading
 from pathlib import Path
 
 _EXPORT_DIR: Path | None = None
 _MEMO: dict = {}  # key -> callable (jitted exported call)
 _DEVICES = None  # None: all of jax.devices()
 _SOURCE_HASH = None
+_TRACE_LOCK = threading.Lock()  # one thread traces and exports a program; the others wait
+_POOL = None  # the threads of call_all (created on first use)
 last_call = {}
 """What the latest :func:`call` did: ``{"name", "devices", "export"}``, export one of
 ``"memory"``/``"disk"`` (exported program found), ``"miss"`` (traced and saved now) or
@@ -137,6 +140,38 @@ def fetch(outs):
     return jax.device_get(outs)
 
 
+def _cores() -> int:
+    try:
+        return len(os.sched_getaffinity(0))
+    except AttributeError:  # not on Linux
+        return os.cpu_count() or 1
+
+
+def call_all(name, fn, calls, *, static=None, per_device=None) -> list:
+    """``fetch(call(name, fn, args, ...))`` of every ``args`` in ``calls``, in order.
+
+    On one CPU device the calls run on a pool of threads, one per core: XLA's CPU client
+    runs a program of a chunk's size on the thread that calls it, so calls made one after
+    the other use one core. Each call's arithmetic is the same on any thread, so the
+    results are identical to a sequential run. The first call runs alone, so a program
+    is traced and compiled once. Elsewhere (accelerators, several devices) calls are
+    dispatched asynchronously already and go one after the other."""
+    global _POOL
+    import jax
+
+    calls = list(calls)
+    run = lambda args: fetch(call(name, fn, args, static=static, per_device=per_device))  # noqa: E731
+    threads = min(_cores(), len(calls))
+    if threads < 2 or len(_devices()) > 1 or jax.default_backend() != "cpu":
+        return fetch([call(name, fn, a, static=static, per_device=per_device) for a in calls])
+    first = run(calls[0])
+    if _POOL is None:
+        from concurrent.futures import ThreadPoolExecutor
+
+        _POOL = ThreadPoolExecutor(_cores(), thread_name_prefix="gazeshare-solve")
+    return [first] + list(_POOL.map(run, calls[1:]))
+
+
 @functools.lru_cache(maxsize=None)
 def _versions():
     from importlib.metadata import version
@@ -231,7 +266,8 @@ def _single(name, fn, static, args):
     is on (see :data:`last_call`), else ``fn`` itself (``"off"``)."""
     if _EXPORT_DIR is not None:
         try:
-            return _exported(name, fn, static, args)
+            with _TRACE_LOCK:
+                return _exported(name, fn, static, args)
         except Exception:  # noqa: BLE001 - e.g. a primitive jax.export cannot serialise
             pass
     return functools.partial(fn, **static), "off"
