@@ -332,14 +332,28 @@ def _huber(r):
     return np.where(a <= HUBER_K, 0.5 * r * r, HUBER_K * a - 0.5 * HUBER_K ** 2)
 
 
-def _scale(r):
-    r = r[np.isfinite(r)]
-    return float(1.4826 * np.median(np.abs(r - np.median(r)))) if len(r) else float("nan")
+def _medians(x) -> np.ndarray:
+    """Median of each column of ``x`` (N, C) over its finite entries, NaN where none: the
+    arithmetic of ``np.median`` (the mean of the two middle values), all columns at once."""
+    n = np.isfinite(x).sum(axis=0)
+    if not len(x):
+        return np.full(x.shape[1], np.nan)
+    s = np.sort(np.where(np.isfinite(x), x, np.nan), axis=0)  # NaN sorts last
+    cols = np.arange(x.shape[1])
+    mid = (s[np.maximum((n - 1) // 2, 0), cols] + s[np.minimum(n // 2, len(x) - 1), cols]) / 2
+    return np.where(n > 0, mid, np.nan)
 
 
-def _overall(res) -> float:
-    s = [_scale(res[:, c]) for c in range(res.shape[1]) if np.isfinite(res[:, c]).sum()]
-    return round(float(np.sqrt(np.mean(np.square(s)))), 4) if s else float("nan")
+def _scales(res) -> np.ndarray:
+    """(C,) each channel's robust residual scale: 1.4826 x the MAD of its finite entries."""
+    return 1.4826 * _medians(np.abs(res - _medians(res)))
+
+
+def _overall(res, scales=None) -> float:
+    """The root mean square of the measured channels' scales (:func:`_scales`)."""
+    s = _scales(res) if scales is None else scales
+    s = s[np.isfinite(res).any(axis=0)]
+    return round(float(np.sqrt(np.mean(np.square(s)))), 4) if len(s) else float("nan")
 
 
 CANDIDATES = ("paper", "eye_range")
@@ -537,9 +551,10 @@ def _selection(trials: Trials, fits, scored, fixed_why, i, force=False) -> Selec
     held, ok, loss, z = scored
     summary = {}
     for m, r in held.items():
-        chans = {_CHANNELS[c].replace("_deg", ""): round(_scale(r[ok, c]), 4)
+        scales = _scales(r[ok])
+        chans = {_CHANNELS[c].replace("_deg", ""): round(float(scales[c]), 4)
                  for c in range(7) if np.isfinite(r[ok, c]).sum()}
-        summary[m] = {"heldout_scale_deg": _overall(r[ok]), "channels": chans,
+        summary[m] = {"heldout_scale_deg": _overall(r[ok], scales), "channels": chans,
                       "heldout_loss": round(float(np.sum(loss[m])), 3)}
     ext = fits["eye_range"][i]
     return Selection("eye_range" if force or z > SELECT_Z else "paper", fits["paper"][i], ext,

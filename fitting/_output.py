@@ -164,7 +164,7 @@ def identification_extra(result, i) -> dict:
     range, and the channel offsets and residuals the file's values produce (exact model,
     see docs/calibration.md)."""
     names = [c.removesuffix("_deg") for c in CHANNELS]
-    valid = result.units.valid[i]
+    valid = np.isfinite(result.units.obs[i])  # this unit's (every unit's costs U times more)
     out = {"held_at_prior": [p for k, p in enumerate(PARAM_LABELS)
                              if result.free is not None and not result.free[i, k]],
            "not_identified": {p: (result.reasons[i, k] or "not identified")
@@ -258,8 +258,10 @@ def _write_all(result, tmp: Path, *, figures, progress, render=None):
             params = params.replace(share=eye_range_share(sel))
             unc = {**{k: v for k, v in unc.items() if not k.startswith("share.")},
                    **eye_range_uncertainty(sel)}
+        # no fsync per file: swap_in_dir syncs the whole folder before it is renamed in
         save_params(tmp / rel, params, uncertainty=unc,
-                    provenance=_provenance(result, unit, i, inputs, samples), overwrite=True)
+                    provenance=_provenance(result, unit, i, inputs, samples), overwrite=True,
+                    durable=False)
         files.append(rel)
     step("parameter files")
     validation = validate_against_paper(result)
