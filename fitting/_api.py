@@ -7,6 +7,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 from pathlib import Path
 
@@ -482,14 +483,19 @@ def calibrate(data=None, *, by: str = "subject", pooling: str | None = None,
     info = dataclasses.replace(info, timing_note=(
         "" if timing else "skipped (--no-timing)" if skipped
         else "the input has no time courses (an endpoint table)"))
-    result, unpooled = fit_share(table, by=by, pooling=pooling, info=info, options=options,
-                                 bootstrap=bootstrap, seed=seed, also_unpooled=True)
     from ._eye_range_fit import select_units
     from ._report import FIT_FIGURES, MODEL_FIGURE
+    from ._share_fit import share_input
 
-    started = _start_figures(render, result, FIT_FIGURES)
-
-    selection, eye_gof = select_units(result, share_model=share_model)
+    inp = share_input(table, by=by, info=info)
+    # The model selection needs nothing of the share fit: it runs beside it, so that one
+    # fit's Python steps overlap the other's compiled solves (the same arithmetic either
+    # way: each solve's results do not depend on what runs beside it).
+    with _beside(select_units, inp, share_model=share_model) as selecting:
+        result, unpooled = fit_share(inp, pooling=pooling, options=options,
+                                     bootstrap=bootstrap, seed=seed, also_unpooled=True)
+        started = _start_figures(render, result, FIT_FIGURES)
+    selection, eye_gof = selecting.result()
     stats = _group_stats(result, unpooled, table, info, options, bootstrap, seed)
     calib = Calibration(share=result, group_stats=stats, inputs=tuple(inputs),
                         recordings=timing_rec if timing_rec is not None else result.recordings,
@@ -506,6 +512,27 @@ def calibrate(data=None, *, by: str = "subject", pooling: str | None = None,
     from ._validate import validate_against_paper
 
     return dataclasses.replace(calib, validation=validate_against_paper(calib))
+
+
+@contextlib.contextmanager
+def _beside(fn, *args, **kwargs):
+    """``fn(*args, **kwargs)`` on a thread of its own while the ``with`` body runs; yields
+    its future (``future.result()`` waits, and raises ``fn``'s exception). The thread is a
+    daemon: an error or Ctrl-C in the body is raised at once, not after ``fn`` is done."""
+    import threading
+    from concurrent.futures import Future
+
+    future = Future()
+
+    def run():
+        future.set_running_or_notify_cancel()
+        try:
+            future.set_result(fn(*args, **kwargs))
+        except BaseException as exc:  # noqa: BLE001 - handed to whoever reads the result
+            future.set_exception(exc)
+
+    threading.Thread(target=run, name="gazeshare-select", daemon=True).start()
+    yield future
 
 
 def _start_figures(render, result, which) -> tuple:

@@ -598,24 +598,25 @@ def units_of(table: pd.DataFrame, by: str, ids, fold_torso: bool):
 SHARE_MODEL_CHOICES = ("auto", "paper", "eye_range")
 
 
-def select_units(result, *, share_model: str = "auto") -> tuple:
-    """Fit both candidates to every unit of ``result`` (a :class:`FitResult` of the
-    paper's model) and choose: ``(selection, goodness)``, per unit a :class:`Selection`
-    and the verdict on its eye-range fit (the :class:`Calibration` record keeps them);
-    ``(None, ())`` when not compared. ``share_model="eye_range"`` writes the eye-range
-    model whatever the data say (the comparison is still recorded); ``"paper"`` skips the
-    comparison."""
+def select_units(inp, *, share_model: str = "auto") -> tuple:
+    """Fit both candidates to every unit of ``inp`` (the
+    :class:`gazeshare.fitting._share_fit.ShareInput` the share fit reads; it needs nothing
+    of that fit, so the two can run at the same time) and choose: ``(selection,
+    goodness)``, per unit a :class:`Selection` and the verdict on its eye-range fit (the
+    :class:`Calibration` record keeps them); ``(None, ())`` when not compared.
+    ``share_model="eye_range"`` writes the eye-range model whatever the data say (the
+    comparison is still recorded); ``"paper"`` skips the comparison."""
     if share_model not in SHARE_MODEL_CHOICES:
         raise ValueError(f"share_model must be one of {SHARE_MODEL_CHOICES}, got "
                          f"{share_model!r}")
-    if share_model == "paper" or result.endpoints is None:
+    if share_model == "paper" or inp.table is None:
         return None, ()
     from ._exact import exact_channels
     from ._goodness import judge
 
-    info = result.info
-    units = result.units
-    _, _, sels = select_all(result.endpoints, result.level, result.ids, result.fold_torso,
+    info = inp.info
+    units = inp.units
+    _, _, sels = select_all(inp.table, inp.by, list(units.ids), bool(units.fold),
                             bool(info.has_root) if info is not None else False,
                             force=share_model == "eye_range", units=units)
     # every unit at once on the share fit's units; without a root column the design holds
@@ -626,7 +627,7 @@ def select_units(result, *, share_model: str = "auto") -> tuple:
                           units.start_array)
     trial = np.arange(units.yaw.shape[1])[None, :] < np.asarray(units.n_trials)[:, None]
     pred = np.where(trial[..., None], pred, 0.0)
-    return tuple(sels), tuple(judge(result.ids, units, pred, np.zeros(units.obs.shape[::2]),
+    return tuple(sels), tuple(judge(list(units.ids), units, pred, np.zeros(units.obs.shape[::2]),
                                     None, units.starts, model="the eye-range model"))
 
 

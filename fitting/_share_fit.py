@@ -170,6 +170,29 @@ def _nan_none(x):
 # ---------------------------------------------------------------------------
 # The pipeline.
 
+@dataclass(frozen=True)
+class ShareInput:
+    """What every fit of a calibration reads: the checked endpoint table, its
+    :class:`TableInfo`, the recording table it came from (None for an endpoint table) and
+    its units (:func:`build_units`). The share fit and the model selection both start
+    from it (:func:`share_input`), so the table is settled and grouped once."""
+
+    table: pd.DataFrame
+    info: TableInfo
+    recordings: pd.DataFrame | None
+    units: UnitData
+    by: str
+
+
+def share_input(table, *, by: str = "subject", info=None, pad_trials: int | None = None,
+                pad_units: int | None = None) -> ShareInput:
+    """The :class:`ShareInput` of ``table`` (as :func:`fit_share` takes it) at level ``by``."""
+    table, info, recordings = _endpoints(table, info)
+    units = build_units(table, by, pad_trials, fold=bool(info.fold_torso),
+                        pad_units=int(pad_units or 0))
+    return ShareInput(table, info, recordings, units, by)
+
+
 def fit_share(table, *, by: str = "subject", pooling: str | None = None, info=None,
               options: S.SolverOptions | None = None, starts=None, bootstrap: int = 0,
               seed: int = 0, pad_trials: int | None = None,
@@ -177,9 +200,10 @@ def fit_share(table, *, by: str = "subject", pooling: str | None = None, info=No
               goodness: bool = True, also_unpooled: bool = False):
     """Fit the share parameters of eq. 3-8 to a measurement table.
 
-    ``table``: a checked endpoint frame, a raw frame (checked here), or a
+    ``table``: a checked endpoint frame, a raw frame (checked here), a
     recording frame (settled poses extracted, see
-    :func:`gazeshare.fitting.settled_endpoints`). ``by``: ``"pooled"``,
+    :func:`gazeshare.fitting.settled_endpoints`), or a :class:`ShareInput` (whose level
+    and padding are then used). ``by``: ``"pooled"``,
     ``"subject"`` or ``"group"``. ``pooling``: ``"none"`` or ``"partial"``
     (subjects shrunk toward their group; default ``"partial"`` for
     ``by="subject"``). ``starts``: (K, P) starting points in natural units
@@ -195,10 +219,10 @@ def fit_share(table, *, by: str = "subject", pooling: str | None = None, info=No
     check; what the group statistics read), from the same solves up to the pooling step,
     or None where the fit itself is unpooled.
     """
-    table, info, recordings = _endpoints(table, info)
+    inp = table if isinstance(table, ShareInput) else share_input(
+        table, by=by, info=info, pad_trials=pad_trials, pad_units=pad_units)
+    table, info, recordings, units, by = inp.table, inp.info, inp.recordings, inp.units, inp.by
     pooling = _pooling_of(by, pooling)
-    units = build_units(table, by, pad_trials, fold=bool(info.fold_torso),
-                        pad_units=int(pad_units or 0))
     solver = BatchSolver.of(units, options or S.SolverOptions(), starts)
     design = judge_design(solver)
     first = initial_solve(solver, design, info)
