@@ -17,16 +17,24 @@ LOG = Path(__file__).parent / "data" / "runtime" / "weapon_shop_cues.jsonl"
 N = 3
 
 
+def _udp_socket():
+    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    # --no-realtime sends 6 s of bundles in well under a second: a receive buffer of the
+    # default size (about 200 kB) overflows before the draining thread gets the GIL
+    s.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 8 << 20)
+    return s
+
+
 def _receivers(n):
     socks = []
     for _ in range(64):  # n consecutive free UDP ports on loopback
-        first = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        first = _udp_socket()
         first.bind(("127.0.0.1", 0))
         port = first.getsockname()[1]
         socks = [first]
         try:
             for i in range(1, n):
-                s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+                s = _udp_socket()
                 s.bind(("127.0.0.1", port + i))
                 socks.append(s)
             return port, socks
