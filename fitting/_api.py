@@ -491,7 +491,9 @@ def calibrate(data=None, *, by: str = "subject", pooling: str | None = None,
     # The model selection needs nothing of the share fit: it runs beside it, so that one
     # fit's Python steps overlap the other's compiled solves (the same arithmetic either
     # way: each solve's results do not depend on what runs beside it).
-    with _beside(select_units, inp, share_model=share_model) as selecting:
+    # (its own copy of the table: pandas does not promise that reads from two threads are safe)
+    mine = dataclasses.replace(inp, table=inp.table.copy())
+    with _beside(select_units, mine, share_model=share_model) as selecting:
         result, unpooled = fit_share(inp, pooling=pooling, options=options,
                                      bootstrap=bootstrap, seed=seed, also_unpooled=True)
         started = _start_figures(render, result, FIT_FIGURES)

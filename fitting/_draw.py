@@ -345,9 +345,19 @@ def _share_models(d):
     cols = min(n, 3)
     rows = -(-n // cols)
     cmap = colormaps["coolwarm"]
-    fig = Figure(figsize=(WIDTH_IN, 2.4 * rows + 1.0), dpi=_DPI, layout="constrained")
+    # fixed margins in inches (a constrained layout measured every label at each draw, most
+    # of this figure's drawing time): y label and ticks at the left, the colour bar at the
+    # right, titles above each panel, x labels and the legend (two columns) below
+    legend_in = 0.22 * -(-(len(d["starts"]) + 1) // 2) + 0.1
+    left, right, top, bottom, gap_w, gap_h = 0.95, 1.35, 0.35, 0.55 + legend_in, 0.6, 0.6
+    panel_h = 2.2
+    w, h = WIDTH_IN, rows * panel_h + (rows - 1) * gap_h + top + bottom
+    fig = Figure(figsize=(w, h), dpi=_DPI)
     FigureCanvasAgg(fig)
     axes = fig.subplots(rows, cols, squeeze=False, sharex=True)
+    panel_w = (w - left - right - (cols - 1) * gap_w) / cols
+    fig.subplots_adjust(left=left / w, right=1.0 - right / w, bottom=bottom / h, top=1.0 - top / h,
+                        wspace=gap_w / panel_w, hspace=gap_h / panel_h)
     sc = None
     for i, p in enumerate(panels):
         ax = axes[i // cols][i % cols]
@@ -361,18 +371,23 @@ def _share_models(d):
         ax.grid(alpha=0.3)
     for j in range(n, rows * cols):
         axes[j // cols][j % cols].set_visible(False)
-    for c in range(cols):  # the lowest panel drawn in each column
-        axes[(n - 1 - c) // cols][c].set_xlabel("|shift| (deg)", fontsize=FONT_PT)
-    fig.supylabel("eye change toward the target (deg)", fontsize=FONT_PT)
-    cb = fig.colorbar(sc, ax=axes, shrink=0.8)
+    for c in range(cols):  # the lowest panel drawn in each column: its ticks and label
+        low = axes[(n - 1 - c) // cols][c]
+        low.tick_params(labelbottom=True)
+        low.set_xlabel("|shift| (deg)", fontsize=FONT_PT)
+    fig.supylabel("eye change toward the target (deg)", fontsize=FONT_PT, x=0.15 / w)
+    span = h - top - bottom
+    cax = fig.add_axes([1.0 - (right - 0.25) / w, (bottom + 0.1 * span) / h, 0.14 / w,
+                        0.8 * span / h])
+    cb = fig.colorbar(sc, cax=cax)
     cb.set_label("eye start toward the target (deg)", fontsize=FONT_PT)
     cb.ax.tick_params(labelsize=FONT_PT)
     handles = [Line2D([], [], color=_start_colour(cmap, st), lw=1.6,
                       label=f"eye-range model, eye start {st:+g} deg") for st in d["starts"]]
     handles.append(Line2D([], [], color="k", ls="--", lw=1.2,
                           label="paper's model (eq. 3-8, no start)"))
-    fig.legend(handles=handles, loc="outside lower center", ncols=2, frameon=False,
-               fontsize=FONT_PT)
+    fig.legend(handles=handles, loc="lower center", bbox_to_anchor=(0.5, 0.005), ncols=2,
+               frameon=False, fontsize=FONT_PT)
     return fig
 
 
