@@ -88,7 +88,8 @@ _NOT_TRACED = {"_report.py", "_output.py", "_api.py", "_validate.py", "_tables.p
                "_share_fit.py", "_uncertainty.py", "_pooling.py", "_population.py",
                "_profile.py", "_units.py", "_batch_solver.py", "_starts.py", "_timing.py",
                "_figures.py", "_transition_figure.py", "_paramfile.py", "_bvh.py",
-               "_eye_range_fit.py", "_model_report.py", "_blinks.py", "_truth.py"}
+               "_eye_range_fit.py", "_model_report.py", "_blinks.py", "_truth.py",
+               "_compile.py"}
 """Files of fitting/ and model/ that no cached function is built from (editing them keeps
 the cache); any other file there, a new one included, is part of the key."""
 
@@ -169,7 +170,14 @@ def call_all(name, fn, calls, *, static=None, per_device=None) -> list:
         from concurrent.futures import ThreadPoolExecutor
 
         _POOL = ThreadPoolExecutor(_cores(), thread_name_prefix="gazeshare-solve")
-    return [first] + list(_POOL.map(run, calls[1:]))
+    futures = [_POOL.submit(run, args) for args in calls[1:]]
+    try:
+        return [first] + [f.result() for f in futures]
+    except BaseException:
+        # an error or Ctrl-C: the calls not started yet are dropped, not run to the end
+        for f in futures:
+            f.cancel()
+        raise
 
 
 @functools.lru_cache(maxsize=None)
