@@ -62,6 +62,16 @@ def _call_slices(arrs, u, step) -> list:
     return out
 
 
+def fit_padding(units: UnitData) -> UnitData:
+    """``units`` as every solve of a fit of them pads them: a fit of more than 8 units pads
+    its subsets (a few units' holds, refits and profiles) to the chunk too (units.subset
+    keeps pad_units); a smaller fit's single-unit subsets stay at 1, whose arithmetic (XLA
+    does not vectorise a batch of 1) differs from a padded batch's in the last bits."""
+    if len(units.ids) > 8:
+        return dataclasses.replace(units, pad_units=max(units.pad_units, CHUNK_UNITS))
+    return units
+
+
 @dataclass(frozen=True)
 class BatchSolver:
     """Every solve of one share fit: the units, the options and each unit's starts."""
@@ -75,11 +85,7 @@ class BatchSolver:
         """The solver of ``units``; ``starts`` (K, P) natural (default
         :data:`._solver.DEFAULT_STARTS`), the same for every unit."""
         theta = np.asarray(S.DEFAULT_STARTS if starts is None else starts, dtype=float)
-        # a fit of more than 8 units pads its subsets to the chunk too (units.subset keeps
-        # pad_units); a smaller fit's single-unit subsets stay at 1, whose arithmetic (XLA
-        # does not vectorise a batch of 1) differs from a padded batch's in the last bits
-        if len(units.ids) > 8:
-            units = dataclasses.replace(units, pad_units=max(units.pad_units, CHUNK_UNITS))
+        units = fit_padding(units)
         return cls(units, opts, np.broadcast_to(theta, (len(units.ids),) + theta.shape))
 
     def subset(self, idx) -> "BatchSolver":

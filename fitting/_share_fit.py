@@ -32,7 +32,7 @@ from gazeshare.model import Params, ShareParams, paper_params
 
 from . import _layout as L
 from . import _solver as S
-from ._batch_solver import BatchSolver, covariance, exact_residuals
+from ._batch_solver import BatchSolver, covariance, exact_residuals, fit_padding
 from ._held import held_posteriors
 from ._identify import design_free, judge_identified
 from ._layout import HUMAN_RANGE, N_PARAMS, PARAM_LABELS, UNIDENTIFIED_STD
@@ -174,7 +174,8 @@ def _nan_none(x):
 class ShareInput:
     """What every fit of a calibration reads: the checked endpoint table, its
     :class:`TableInfo`, the recording table it came from (None for an endpoint table) and
-    its units (:func:`build_units`). The share fit and the model selection both start
+    its units (:func:`build_units`, padded as the fit's solves pad them:
+    :func:`._batch_solver.fit_padding`). The share fit and the model selection both start
     from it (:func:`share_input`), so the table is settled and grouped once."""
 
     table: pd.DataFrame
@@ -190,7 +191,7 @@ def share_input(table, *, by: str = "subject", info=None, pad_trials: int | None
     table, info, recordings = _endpoints(table, info)
     units = build_units(table, by, pad_trials, fold=bool(info.fold_torso),
                         pad_units=int(pad_units or 0))
-    return ShareInput(table, info, recordings, units, by)
+    return ShareInput(table, info, recordings, fit_padding(units), by)
 
 
 def fit_share(table, *, by: str = "subject", pooling: str | None = None, info=None,
