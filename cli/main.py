@@ -141,6 +141,7 @@ class _Interrupt:
 
     def __init__(self):
         self.raised = False
+        self.deferred = False  # a Ctrl-C came inside an import or a callback: delivered later
 
     def __call__(self, signum, frame):
         if self.raised:
@@ -150,6 +151,8 @@ class _Interrupt:
             return
         if _in_callback(frame) or _in_import(frame):
             import threading
+
+            self.deferred = True
 
             timer = threading.Timer(0.05, _send_sigint)
             timer.daemon = True
@@ -213,8 +216,9 @@ def main(argv=None) -> int:
             rc = _main(argv, verb)
         except Exception:
             # an interrupt inside a C extension's import (numpy's) comes back as another
-            # error (ImportError): it is still the interrupt
-            if not interrupt.raised:
+            # error (ImportError), and one that reached the import machinery's own locks as
+            # a KeyError from importlib: after a Ctrl-C it is still the interrupt
+            if not (interrupt.raised or interrupt.deferred):
                 raise
             raise KeyboardInterrupt from None
     except KeyboardInterrupt:
