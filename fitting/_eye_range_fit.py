@@ -332,21 +332,13 @@ def _huber(r):
     return np.where(a <= HUBER_K, 0.5 * r * r, HUBER_K * a - 0.5 * HUBER_K ** 2)
 
 
-def _medians(x) -> np.ndarray:
-    """Median of each column of ``x`` (N, C) over its finite entries, NaN where none: the
-    arithmetic of ``np.median`` (the mean of the two middle values), all columns at once."""
-    n = np.isfinite(x).sum(axis=0)
-    if not len(x):
-        return np.full(x.shape[1], np.nan)
-    s = np.sort(np.where(np.isfinite(x), x, np.nan), axis=0)  # NaN sorts last
-    cols = np.arange(x.shape[1])
-    mid = (s[np.maximum((n - 1) // 2, 0), cols] + s[np.minimum(n // 2, len(x) - 1), cols]) / 2
-    return np.where(n > 0, mid, np.nan)
-
-
 def _scales(res) -> np.ndarray:
-    """(C,) each channel's robust residual scale: 1.4826 x the MAD of its finite entries."""
-    return 1.4826 * _medians(np.abs(res - _medians(res)))
+    """(C,) each channel's robust residual scale (1.4826 MAD of its finite entries; NaN
+    where none): the model check's :func:`._goodness.robust_scales`, one row per channel."""
+    from ._goodness import robust_scales
+
+    r = np.asarray(res, dtype=float).T
+    return robust_scales(r, np.isfinite(r))
 
 
 def _overall(res, scales=None) -> float:

@@ -67,7 +67,7 @@ class CheckedSeries(NamedTuple):
     model_scale: np.ndarray  # (S,) robust scale of the model's residuals (deg)
 
 
-def _scales(r, valid) -> np.ndarray:
+def robust_scales(r, valid) -> np.ndarray:
     """Per row the robust scale (1.4826 MAD) of the finite ``r`` where ``valid``; NaN where
     none. Medians by sorting (the middle value, or the mean of the two middle ones: what
     ``np.median`` returns)."""
@@ -81,6 +81,8 @@ def _scales(r, valid) -> np.ndarray:
             mid = np.where(m % 2 == 1, lo, (lo + hi) / 2)
         return np.where(m > 0, mid, np.nan)
 
+    if not np.shape(r)[1]:  # no samples at all
+        return np.full(np.shape(r)[0], np.nan)
     with np.errstate(invalid="ignore"):
         ok = valid & np.isfinite(r)
         dev = np.abs(r - medians(r, ok)[:, None])
@@ -289,7 +291,7 @@ def _flexible_scales(series) -> np.ndarray:
         size = max(1, _CHUNK_VALUES // (int(series.n[rows[-1]]) + 1))
         for chunk in np.split(rows, np.arange(size, len(rows), size)):
             resid = _cv_residuals(series, chunk, with_starts)
-            out[chunk] = _scales(resid, np.arange(resid.shape[1]) < series.n[chunk, None])
+            out[chunk] = robust_scales(resid, np.arange(resid.shape[1]) < series.n[chunk, None])
     return out
 
 
@@ -321,7 +323,7 @@ def _checked_series(units, pred, offsets, starts) -> CheckedSeries:
     zero = ~np.any(ok & (y != 0), axis=2) & (np.arange(len(CHANNELS)) == _ROOT)
     unit, channel = np.nonzero((n >= MIN_SAMPLES) & ~zero)
     angle, y, ok, n = angle[unit, channel], y[unit, channel], ok[unit, channel], n[unit, channel]
-    model_scale = _scales(pred[unit, :, channel] - y, ok)
+    model_scale = robust_scales(pred[unit, :, channel] - y, ok)
     # stable by |A|, the valid trials first (NaN sorts last, after an infinite |A|)
     order = np.argsort(np.where(ok, np.abs(angle), np.nan), axis=1, kind="stable")
     valid = np.arange(width) < n[:, None]

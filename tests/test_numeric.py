@@ -145,7 +145,7 @@ def test_the_model_checks_stacked_steps_are_numpys():
     values[0, 3] = np.nan
     values[1, :] = np.inf
     valid = np.arange(width) < nt[:, None]
-    scales = _goodness._scales(values, valid)
+    scales = _goodness.robust_scales(values, valid)
     for r in range(rows):
         v = values[r, :nt[r]]
         v = v[np.isfinite(v)]
