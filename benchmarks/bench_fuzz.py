@@ -128,6 +128,7 @@ def main(argv=None) -> int:
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--only", nargs="*", choices=sorted(fz.FORMATS))
     ap.add_argument("--show", type=int, default=10, help="list the first N failures")
+    ap.add_argument("--keep", type=Path, help="copy each failing variant's folder here")
     args = ap.parse_args(argv)
     names = args.only or list(fz.FORMATS)
     total = sum(SHARE[n] for n in names)
@@ -165,6 +166,8 @@ def main(argv=None) -> int:
                 table[name][outcome] += 1
                 if outcome in ("traceback", "messy", "hang", "memory", "garbage"):
                     failures.append((name, v.label, outcome, v.argv, rc, err[-600:]))
+                    if args.keep:
+                        shutil.copytree(work, args.keep / work.name, dirs_exist_ok=True)
                 shutil.rmtree(work, ignore_errors=True)
     finally:
         worker.kill()

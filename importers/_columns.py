@@ -348,11 +348,21 @@ def _trials(obj, src, table):
 class _Mat5(_Table):
     def __init__(self, path, kind, cmap):
         super().__init__(path, kind)
+        import io
+
         import scipy.io
 
+        from gazeshare._io import read_input_bytes
+
+        from ._mat5 import UnsafeMatFile, survey
+
+        data = read_input_bytes(path, what="a MATLAB .mat file", max_bytes=RECORDING_MAX_BYTES)
+        try:
+            self.survey = survey(data)
+        except UnsafeMatFile as exc:
+            raise InputError(f"{path}: cannot read as a MATLAB v5 .mat file: {exc}") from None
         with library_read(path, "a MATLAB v5 .mat file"):
-            self.doc = scipy.io.loadmat(path, simplify_cells=True)
-        self._logical = None
+            self.doc = scipy.io.loadmat(io.BytesIO(data), simplify_cells=True)
 
     def get(self, src: Source):
         obj = _mat_walk(self.doc, src.column.split("."), src, self)
@@ -362,21 +372,10 @@ class _Mat5(_Table):
         if any(a.dtype.kind in "US" for a in out):  # a MATLAB char array: not numbers
             raise InputError(f"{self.path}: map key {src.key!r}: {src.column!r} holds text "
                              "(a MATLAB char array), expected numbers")
-        if any(a.dtype == np.uint8 for a in out) and src.column in self.logical():
+        if any(a.dtype == np.uint8 for a in out) and src.column in self.survey.logical:
             raise InputError(f"{self.path}: map key {src.key!r}: {src.column!r} holds "
                              "booleans (a MATLAB logical array), expected numbers")
         return out
-
-    def logical(self) -> set:
-        """The dotted paths of the file's logical arrays (loadmat gives them as uint8)."""
-        if self._logical is None:
-            from gazeshare._io import read_input_bytes
-
-            from ._mat5 import logical_paths
-
-            self._logical = logical_paths(read_input_bytes(
-                self.path, what="a MATLAB .mat file", max_bytes=RECORDING_MAX_BYTES))
-        return self._logical
 
 
 class _H5(_Table):

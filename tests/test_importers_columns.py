@@ -410,6 +410,50 @@ def test_boolean_angles_are_refused(tmp_path, layout, capsys):
     assert not (tmp_path / "o.csv").exists()
 
 
+@pytest.mark.parametrize("compressed", [False, True])
+@pytest.mark.parametrize("code", [0, 14, 25, 0x8000])
+def test_number_array_of_a_non_number_type_is_refused(tmp_path, compressed, code, capsys):
+    """A damaged .mat whose number array claims a data type that is not a number type (an
+    array, an unused code) crashes scipy's reader outright; the import refuses it first, in
+    one line naming the variable and the byte."""
+    import struct
+    import zlib
+
+    import scipy.io
+
+    trials = _trials(n=3)
+    t = np.concatenate([tr["time"] + 1.4 * k for k, tr in enumerate(trials)])
+    eye = np.concatenate([tr["eye"] for tr in trials])
+    head = np.concatenate([tr["head"] for tr in trials])
+    out = tmp_path / "d.mat"
+    scipy.io.savemat(out, {"t": t, "eye": eye, "head": head}, do_compression=compressed)
+    data = bytearray(out.read_bytes())
+    if compressed:  # the variables are compressed one by one: find eye's, patch, re-pack
+        pos = 128
+        while True:
+            size = struct.unpack_from("<I", data, pos + 4)[0]
+            body = bytearray(zlib.decompress(bytes(data[pos + 8:pos + 8 + size])))
+            at = body.find(eye.tobytes())
+            if at >= 0:
+                break
+            pos += 8 + size
+        struct.pack_into("<I", body, at - 8, code)
+        packed = zlib.compress(bytes(body))
+        data[pos:pos + 8 + size] = struct.pack("<II", 15, len(packed)) + packed
+    else:
+        struct.pack_into("<I", data, data.find(eye.tobytes()) - 8, code)
+    out.write_bytes(bytes(data))
+    m = _write_map(tmp_path / "map.json", {"format": "gazeshare.columns", "time_s": "t",
+                                           "eye_yaw_deg": "eye", "head_yaw_deg": "head"})
+    rc = main(["import", str(out), "--columns", str(m), "-o", str(tmp_path / "o.csv"),
+               "--quiet"])
+    err = capsys.readouterr().err.strip()
+    assert rc == 1 and len(err.splitlines()) == 1, err
+    assert "d.mat" in err and "'eye'" in err and f"type code {code}," in err, err
+    assert "byte" in err and "not a number type" in err, err
+    assert not (tmp_path / "o.csv").exists()
+
+
 def test_uint8_angles_are_numbers(tmp_path):
     """A uint8 vector that is not logical is read as the numbers it holds."""
     import scipy.io
