@@ -27,13 +27,13 @@ import os
 import sys
 
 
-ROUTE = {"share": 0, "residuals": 0, "breakpoints": 1, "groups": 1, "timecourse": 1,
-         "share_models": 0}
+ROUTE = {"share": 0, "residuals": 0, "timecourse": 0, "breakpoints": 1, "groups": 1,
+         "share_models": 1}
 """Which of the two drawing processes draws each kind of figure (any other: the first).
-The share figures and residuals come with the share fit, the breakpoints too, the group
-figure a little later: about half of the drawing each (project machine, 2026-12-18:
-share + residuals 0.9 s, breakpoints + groups 0.85 s). The share-model figure comes after
-the model selection, when the first process is done with the share fit's."""
+Each takes about half of the drawing: the first the two share figures, the residuals and
+the time course; the second the breakpoints, the share-model figure (the slowest one,
+which comes after the model selection) and the group figure (which comes after the group
+statistics)."""
 
 
 def _close_all(conns):

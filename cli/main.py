@@ -198,6 +198,11 @@ def _in_callback(frame) -> bool:
     return False
 
 
+_QUICK_EXIT = frozenset({"calibrate", "validate", "synth", "import", "figures"})
+"""Verbs whose installed command leaves without the interpreter's teardown (see
+:func:`main`): they hold no device, socket or sound stream open at the end."""
+
+
 def main(argv=None) -> int:
     """Run one command line; returns the exit code (0, 1 bad input, 2 usage, 130 Ctrl-C)."""
     import signal
@@ -229,14 +234,21 @@ def main(argv=None) -> int:
     finally:
         if old is not None:
             signal.signal(signal.SIGINT, old)
-    if real and rc == 130:
-        # the clean-up ran while the interrupt unwound; leave now, without the interpreter's
-        # teardown racing native threads (XLA's) that may still be running
+    if real and (rc == 130 or verb in _QUICK_EXIT):
+        # Leave now, without the interpreter's teardown: after an interrupt the clean-up ran
+        # while it unwound, and the teardown could race native threads (XLA's) that may
+        # still be running; after a fit every file is written and closed, and tearing down
+        # JAX's and XLA's modules one by one takes a good part of a second.
+        import logging
         import os
 
-        sys.stdout.flush()
-        sys.stderr.flush()
-        os._exit(130)
+        logging.shutdown()
+        for stream in (sys.stdout, sys.stderr):
+            try:
+                stream.flush()
+            except (OSError, ValueError):  # a closed pipe: nothing more can reach it
+                pass
+        os._exit(rc)
     return rc
 
 

@@ -10,11 +10,15 @@ prediction) in one of two ways:
   on disk as a ``jax.export`` artifact. A later process deserialises it instead
   of tracing the solver again (tracing is what JAX's persistent compilation
   cache does not cover); the compile step that follows hits that compilation
-  cache. The key is the function's name, the static options, the padded shapes
-  and dtypes of the arguments, the JAX/jaxlib versions, the backend and a hash
-  of the gazeshare source files the function is built from, so an edited
-  solver, another JAX or another shape never meets a stale artifact. Results
-  are the same as without the cache: the artifact *is* the traced program.
+  cache. On the default device the program compiled from it is kept as well
+  (``.jaxexec``, :mod:`jax.experimental.serialize_executable`), and a later
+  process loads that executable as it is: no MLIR module is built and hashed
+  for the compilation cache's key. The key is the function's name, the static
+  options, the padded shapes and dtypes of the arguments, the JAX/jaxlib
+  versions, the backend and a hash of the gazeshare source files the function
+  is built from, so an edited solver, another JAX or another shape never meets
+  a stale artifact. Results are the same as without the cache: the artifact
+  *is* the traced program, and the executable the one compiled from it.
 - **Several devices** (``jax.devices()``, e.g. several GPUs, or
   ``XLA_FLAGS=--xla_force_host_platform_device_count=N`` on a CPU host): the
   unit axis is sharded over a 1-D :class:`jax.sharding.Mesh` (axis ``"units"``)
@@ -37,7 +41,8 @@ import threading
 from pathlib import Path
 
 _EXPORT_DIR: Path | None = None
-_MEMO: dict = {}  # key -> callable (jitted exported call)
+_MEMO: dict = {}  # key -> the jitted call of the exported program
+_PROGRAMS: dict = {}  # key -> its compiled :class:`_Program` on the default device
 _DEVICES = None  # None: all of jax.devices()
 _SOURCE_HASH = None
 _TRACE_LOCK = threading.Lock()  # one thread traces and exports a program; the others wait
@@ -200,19 +205,169 @@ def _key(name, static, args):
     return f"{name}-{hashlib.sha256(text.encode()).hexdigest()[:24]}"
 
 
-def _exported(name, fn, static, args):
-    """The jitted call of the exported program for ``args``' shapes (disk, or traced now)."""
+def _exported(name, fn, static, args, default_device):
+    """The program for ``args``' shapes: where the arguments are on the default device, a
+    :class:`_Program` (its compiled executable from disk, or compiled on its first call
+    and kept); elsewhere the jitted call of the exported program (disk, or traced now)."""
     import jax
-    from jax import export
 
     from gazeshare._optional import require
 
     # jax.export's serialisation format; without it the solver is traced (no cache)
     require("flatbuffers", "the calibration solver cache")
     key = _key(name, sorted(static.items()), args)
-    hit = _MEMO.get(key)
-    if hit is not None:
-        return hit, "memory"
+    if not default_device:
+        return _exported_call(key, name, fn, static, args)
+    prog = _PROGRAMS.get(key)
+    if prog is not None:
+        return prog, "memory"
+    loaded = _load_executable(key)  # several threads load their programs at once
+    how, jitted = "disk", None
+    if loaded is None:
+        jitted, how = _exported_call(key, name, fn, static, args)
+    specs = jax.tree_util.tree_map(lambda x: jax.ShapeDtypeStruct(x.shape, x.dtype), args)
+    prog = _Program(key, specs, loaded, jitted,
+                    lambda: _exported_call(key, name, fn, static, args)[0])
+    _PROGRAMS[key] = prog
+    return prog, how
+
+
+class _Program:
+    """A compiled executable of an exported program, called as the jitted call it comes
+    from. Loaded from disk, or compiled on the first call (outside the trace lock, so two
+    threads compile two programs at once) and then kept on disk. An argument of another
+    type than it was compiled for goes to the jitted call instead."""
+
+    def __init__(self, key, specs, compiled, jitted, make_jitted):
+        self._key, self._specs, self._compiled = key, specs, compiled
+        self._jitted, self._make_jitted = jitted, make_jitted
+
+    def _jit(self):
+        if self._jitted is None:
+            self._jitted = self._make_jitted()
+        return self._jitted
+
+    def __call__(self, *args):
+        if self._compiled is None:
+            hits = _cache_hits()
+            compiled = self._jit().lower(*self._specs).compile()
+            if _cache_hits() == hits:
+                # only an executable compiled now: one JAX's compilation cache gave back
+                # serialises without its kernels (its next load fails when it runs)
+                _save_executable(self._key, compiled)
+            self._compiled = compiled
+        try:
+            return self._compiled(*args)
+        except TypeError:  # e.g. a weakly typed scalar: the jitted call takes it
+            return self._jit()(*args)
+
+
+def _executable_path(key) -> Path:
+    return _EXPORT_DIR / f"{key}.jaxexec"
+
+
+def _load_executable(key):
+    """The executable kept for ``key``, loaded; None if there is none or it is unreadable.
+
+    Loading it skips what a cache hit of JAX's own compilation cache costs first: turning
+    the exported program into an MLIR module and hashing it for the cache key. The file
+    is this user's cache, trusted as JAX's own compilation cache is (both hold native
+    code)."""
+    import pickle
+
+    from jax.experimental import serialize_executable
+
+    path = _executable_path(key)
+    if not path.is_file():
+        return None
+    try:
+        _native_kernels_ready()
+        payload, in_tree, out_tree = pickle.loads(path.read_bytes())
+        import jax
+
+        # compiled for the default device alone (not every device of the backend)
+        return serialize_executable.deserialize_and_load(
+            payload, in_tree, out_tree, execution_devices=jax.devices()[:1])
+    except Exception:  # noqa: BLE001 - a damaged or foreign file: compiled again
+        try:
+            path.unlink()
+        except OSError:
+            pass
+        return None
+
+
+_HITS = threading.local()
+
+
+def _cache_hits() -> int:
+    """How many programs JAX's compilation cache has given back on this thread so far."""
+    _watch_cache_hits()
+    return getattr(_HITS, "n", 0)
+
+
+@functools.lru_cache(maxsize=None)
+def _watch_cache_hits() -> None:
+    import jax.monitoring
+
+    def count(event, **_):
+        if event == "/jax/compilation_cache/cache_hits":
+            _HITS.n = getattr(_HITS, "n", 0) + 1
+
+    jax.monitoring.register_event_listener(count)
+
+
+@functools.lru_cache(maxsize=None)
+def _native_kernels_ready() -> None:
+    """Make the CPU's LAPACK kernels callable before an executable that calls them is loaded.
+
+    jaxlib finds its LAPACK functions (scipy's) when a program with a linear solve is
+    lowered; a loaded executable is not lowered, and its first Cholesky factorisation
+    would call a null pointer. Lowering one small factorisation does that set-up."""
+    try:
+        from jax._src.lax.linalg import initialize_lapack  # what that lowering calls
+    except ImportError:
+        import jax
+        import numpy as np
+
+        jax.jit(jax.lax.linalg.cholesky).lower(jax.ShapeDtypeStruct((2, 2), np.float32))
+    else:
+        initialize_lapack()
+
+
+def _save_executable(key, compiled) -> None:
+    import pickle
+
+    from jax.experimental import serialize_executable
+
+    try:
+        blob = pickle.dumps(serialize_executable.serialize(compiled),
+                            protocol=pickle.HIGHEST_PROTOCOL)
+        path = _executable_path(key)
+        tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+        tmp.write_bytes(blob)
+        os.replace(tmp, path)
+    except Exception:  # noqa: BLE001 - a cache is an optimisation: the next run compiles
+        pass
+
+
+def _exported_call(key, name, fn, static, args):
+    """``(jax.jit(exported.call), how)`` for ``args``' shapes: the exported program from
+    memory, from disk, or traced and saved now (one thread at a time)."""
+    with _TRACE_LOCK:
+        hit = _MEMO.get(key)
+        if hit is not None:
+            return hit, "memory"
+        call, how = _export(key, name, fn, static, args)
+        _MEMO[key] = call
+        return call, how
+
+
+def _export(key, name, fn, static, args):
+    """The exported program's jitted call, and whether it came from ``"disk"`` or was
+    traced now (``"miss"``, saved for later processes)."""
+    import jax
+    from jax import export
+
     path = _EXPORT_DIR / f"{key}.jaxexport"
     exp = None
     how = "disk"
@@ -236,9 +391,7 @@ def _exported(name, fn, static, args):
             os.replace(tmp, path)
         except OSError:  # a cache is an optimisation: a read-only folder costs a trace
             pass
-    call = jax.jit(exp.call)
-    _MEMO[key] = call
-    return call, how
+    return jax.jit(exp.call), how
 
 
 def call(name, fn, args, *, static=None, per_device=None):
@@ -263,19 +416,19 @@ def call(name, fn, args, *, static=None, per_device=None):
         return _sharded(name, fn, static, args, devs, n_lead)
     if _DEVICES is not None:
         args = jax.device_put(args, devs[0])
-    single, how = _single(name, fn, static, args)
+    single, how = _single(name, fn, static, args, devs[0] == jax.devices()[0])
     last_call.update(name=name, devices=1, export=how)
     export_counts[how] += 1
     return single(*args)
 
 
-def _single(name, fn, static, args):
-    """The one-device callable for ``args``' shapes: the exported program when the cache
-    is on (see :data:`last_call`), else ``fn`` itself (``"off"``)."""
+def _single(name, fn, static, args, default_device=False):
+    """The one-device callable for ``args``' shapes: the cached program when the cache is
+    on (see :data:`last_call`; a compiled executable where the arguments are on the
+    default device), else ``fn`` itself (``"off"``)."""
     if _EXPORT_DIR is not None:
         try:
-            with _TRACE_LOCK:
-                return _exported(name, fn, static, args)
+            return _exported(name, fn, static, args, default_device)
         except Exception:  # noqa: BLE001 - e.g. a primitive jax.export cannot serialise
             pass
     return functools.partial(fn, **static), "off"

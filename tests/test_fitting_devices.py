@@ -1,5 +1,6 @@
 """Several JAX devices: the share fit sharded over 2 host devices equals the 1-device fit;
-a solver read back from the on-disk export cache gives the same fit as the traced one.
+a solver read back from the on-disk cache (exported, or compiled for one device) gives
+the same fit as the traced one.
 
 Subprocesses (the device count is fixed when JAX starts); the fits are small (20 subjects
 x 40 trials, chunks of 8 units).
@@ -74,7 +75,20 @@ def test_two_host_devices_give_the_one_device_fit_and_the_cache_keeps_it(tmp_pat
     _same(first["two"], first["one"])
     assert np.isfinite(np.array(first["one"]["theta"])).all()
     assert any(f.endswith(".jaxexport") for f in os.listdir(tmp_path / "cache" / "exported"))
+    # the one-device programs are kept compiled too, and loaded as they are
+    kept = [f for f in os.listdir(tmp_path / "cache" / "exported") if f.endswith(".jaxexec")]
+    assert kept
     again = _run(_TWO_AND_ONE, cache)
     assert again["how"]["disk"] and not again["how"]["miss"] and not again["how"]["off"]
     _same(first["two"], again["two"])
     _same(first["one"], again["one"])
+    # a damaged compiled program is compiled again from the exported one: the same fit.
+    # JAX's compilation cache gives that program back, and an executable it gave back is
+    # not kept (it would serialise without its kernels): the damaged file is removed.
+    for f in kept:
+        (tmp_path / "cache" / "exported" / f).write_bytes(b"not a program")
+    third = _run(_TWO_AND_ONE, cache)
+    assert not third["how"]["miss"] and not third["how"]["off"]
+    _same(first["one"], third["one"])
+    left = os.listdir(tmp_path / "cache" / "exported")
+    assert not [f for f in kept if f in left]
