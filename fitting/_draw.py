@@ -83,7 +83,18 @@ def prebuild(kinds) -> None:
     same calls in the same order, so the PNG is the same."""
     for kind in kinds:
         for layout in LAYOUTS.get(kind, ()):
-            _READY.setdefault(layout, []).append(_new_figure(*layout))
+            fig, axes = _new_figure(*layout)
+            for ax in axes.flat:
+                # a tick is made when an axis is first drawn with it, and making one costs
+                # about as much as drawing it: made ahead, the draw reuses them (a tick left
+                # over is not drawn)
+                ax.xaxis.get_major_ticks(_TICKS_AHEAD)
+                ax.yaxis.get_major_ticks(_TICKS_AHEAD)
+            _READY.setdefault(layout, []).append((fig, axes))
+
+
+_TICKS_AHEAD = 9
+"""Ticks made ahead per axis: matplotlib's default locator draws at most this many."""
 
 
 def _figure(rows, cols, size, right, bottom=0.75):
