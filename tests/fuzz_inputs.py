@@ -434,6 +434,30 @@ def _mat_structure(rng, d, f):
     return _mat_bytes(field_of), must, f".mat field {field} of one trial: {name}"
 
 
+def _mat_type_code(rng, d, f):
+    """A number array's data element in the .mat claiming a type code that is no number
+    type (an array, compressed data, an unused code): scipy's reader looks the code up
+    unchecked, so the file must be refused before scipy reads it."""
+    if f.name != "mat":
+        return _xdf_structure(rng, d, f)
+    import struct
+
+    vectors = []
+    data = bytearray(_mat_bytes(lambda n, v: vectors.append(v) or v))
+    tags = sorted({at - 8 for v in vectors for at in _occurrences(data, v.tobytes())})
+    code = rng.choice((0, 8, 10, 11, 14, 15, 19, 20, 31, 0x7FFF))
+    struct.pack_into("<I", data, rng.choice(tags), code)
+    return bytes(data), True, f".mat number array's data type code {code}"
+
+
+def _occurrences(data: bytes, part: bytes) -> list:
+    out, at = [], data.find(part)
+    while at >= 0:
+        out.append(at)
+        at = data.find(part, at + 1)
+    return out
+
+
 def _truncate_at_boundary(rng, d, f):
     """Cut exactly at a structural boundary: an XDF chunk's start or end, a line end."""
     if f.name == "xdf":
@@ -521,7 +545,7 @@ BYTE_MUTATIONS = (_cut, _cut_mid_row, _flip, _insert, _delete, _duplicate, _non_
                   _number, _number, _bom, _utf16, _empty, _header_only, _boundary, _boundary,
                   _type_confusion, _type_confusion, _unicode, _unicode, _duplicate_name,
                   _declared_size, _declared_size, _truncate_at_boundary, _xdf_structure,
-                  _xdf_structure, _mat_structure, _mat_structure)
+                  _xdf_structure, _mat_structure, _mat_structure, _mat_type_code)
 SPECIAL = ("fifo", "dev-zero", "symlink-loop", "folder", "missing", "newline-name",
            "output-is-input", "output-symlink")
 
