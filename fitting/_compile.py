@@ -263,7 +263,25 @@ class _Program:
 
 
 def _executable_path(key) -> Path:
-    return _EXPORT_DIR / f"{key}.jaxexec"
+    return _EXPORT_DIR / f"{key}-{_host_tag()}.jaxexec"
+
+
+@functools.lru_cache(maxsize=None)
+def _host_tag() -> str:
+    """What native code is compiled for beyond the exported program's key: the XLA flags
+    and this processor's instruction set (a cache folder shared by machines of another
+    kind, or used with other flags, then holds one executable per kind)."""
+    import platform
+
+    cpu = ""
+    try:
+        with open("/proc/cpuinfo", encoding="utf-8", errors="replace") as fh:
+            cpu = next((line for line in fh if line.startswith(("flags", "Features"))), "")
+    except OSError:
+        pass
+    text = "|".join([os.environ.get("XLA_FLAGS", ""), platform.machine(), platform.processor(),
+                     " ".join(sorted(cpu.split(":", 1)[-1].split()))])
+    return hashlib.sha256(text.encode()).hexdigest()[:12]
 
 
 def _load_executable(key):
