@@ -293,6 +293,7 @@ def _load_executable(key):
     code)."""
     import pickle
 
+    import jax
     from jax.experimental import serialize_executable
 
     path = _executable_path(key)
@@ -301,8 +302,6 @@ def _load_executable(key):
     try:
         _native_kernels_ready()
         payload, in_tree, out_tree = pickle.loads(path.read_bytes())
-        import jax
-
         # compiled for the default device alone (not every device of the backend)
         return serialize_executable.deserialize_and_load(
             payload, in_tree, out_tree, execution_devices=jax.devices()[:1])
@@ -340,7 +339,8 @@ def _native_kernels_ready() -> None:
 
     jaxlib finds its LAPACK functions (scipy's) when a program with a linear solve is
     lowered; a loaded executable is not lowered, and its first Cholesky factorisation
-    would call a null pointer. Lowering one small factorisation does that set-up."""
+    would call a null pointer. jaxlib's set-up is called as lowering calls it (or, where
+    JAX no longer has it there, one small factorisation is lowered)."""
     try:
         from jax._src.lax.linalg import initialize_lapack  # what that lowering calls
     except ImportError:
@@ -357,15 +357,18 @@ def _save_executable(key, compiled) -> None:
 
     from jax.experimental import serialize_executable
 
+    path = _executable_path(key)
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
     try:
         blob = pickle.dumps(serialize_executable.serialize(compiled),
                             protocol=pickle.HIGHEST_PROTOCOL)
-        path = _executable_path(key)
-        tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
         tmp.write_bytes(blob)
         os.replace(tmp, path)
     except Exception:  # noqa: BLE001 - a cache is an optimisation: the next run compiles
-        pass
+        try:
+            tmp.unlink()
+        except OSError:
+            pass
 
 
 def _exported_call(key, name, fn, static, args):
