@@ -209,8 +209,6 @@ def _exported(name, fn, static, args, default_device):
     """The program for ``args``' shapes: where the arguments are on the default device, a
     :class:`_Program` (its compiled executable from disk, or compiled on its first call
     and kept); elsewhere the jitted call of the exported program (disk, or traced now)."""
-    import jax
-
     from gazeshare._optional import require
 
     # jax.export's serialisation format; without it the solver is traced (no cache)
@@ -222,14 +220,17 @@ def _exported(name, fn, static, args, default_device):
     if prog is not None:
         return prog, "memory"
     loaded = _load_executable(key)  # several threads load their programs at once
-    how, jitted = "disk", None
-    if loaded is None:
-        jitted, how = _exported_call(key, name, fn, static, args)
-    specs = jax.tree_util.tree_map(lambda x: jax.ShapeDtypeStruct(x.shape, x.dtype), args)
-    prog = _Program(key, specs, loaded, jitted,
+    how = "disk" if loaded is not None else _exported_call(key, name, fn, static, args)[1]
+    prog = _Program(key, _specs(args), loaded,
                     lambda: _exported_call(key, name, fn, static, args)[0])
     _PROGRAMS[key] = prog
     return prog, how
+
+
+def _specs(args):
+    import jax
+
+    return jax.tree_util.tree_map(lambda x: jax.ShapeDtypeStruct(x.shape, x.dtype), args)
 
 
 class _Program:
@@ -238,14 +239,9 @@ class _Program:
     threads compile two programs at once) and then kept on disk. An argument of another
     type than it was compiled for goes to the jitted call instead."""
 
-    def __init__(self, key, specs, compiled, jitted, make_jitted):
-        self._key, self._specs, self._compiled = key, specs, compiled
-        self._jitted, self._make_jitted = jitted, make_jitted
-
-    def _jit(self):
-        if self._jitted is None:
-            self._jitted = self._make_jitted()
-        return self._jitted
+    def __init__(self, key, specs, compiled, jitted):
+        """``jitted``: gives the exported program's jitted call (kept in memory once made)."""
+        self._key, self._specs, self._compiled, self._jit = key, specs, compiled, jitted
 
     def __call__(self, *args):
         if self._compiled is None:
@@ -357,14 +353,25 @@ def _save_executable(key, compiled) -> None:
 
     from jax.experimental import serialize_executable
 
-    path = _executable_path(key)
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
     try:
         blob = pickle.dumps(serialize_executable.serialize(compiled),
                             protocol=pickle.HIGHEST_PROTOCOL)
+    except Exception:  # noqa: BLE001 - not serialisable here: the next run compiles
+        return
+    _keep(_executable_path(key), blob)
+
+
+def _keep(path: Path, blob: bytes) -> None:
+    """Put a cache file in place whole (a name of this process's first, then a rename, so
+    that processes writing the same file at once never mix); no fsync: a cache file lost
+    in a crash is made again. A folder that cannot be written costs the next run a trace
+    or a compile, never an error."""
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
         tmp.write_bytes(blob)
         os.replace(tmp, path)
-    except Exception:  # noqa: BLE001 - a cache is an optimisation: the next run compiles
+    except OSError:
         try:
             tmp.unlink()
         except OSError:
@@ -399,19 +406,12 @@ def _export(key, name, fn, static, args):
             exp = None
     if exp is None:
         how = "miss"
-        specs = jax.tree_util.tree_map(lambda x: jax.ShapeDtypeStruct(x.shape, x.dtype), args)
-        exp = export.export(jax.jit(functools.partial(fn, **static)))(*specs)
+        exp = export.export(jax.jit(functools.partial(fn, **static)))(*_specs(args))
         blob = exp.serialize()
         # run what later processes will read back: the same module, so the same key in
         # the persistent compilation cache (a fresh export lowers with other metadata)
         exp = export.deserialize(blob)
-        try:
-            _EXPORT_DIR.mkdir(parents=True, exist_ok=True)
-            tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-            tmp.write_bytes(blob)
-            os.replace(tmp, path)
-        except OSError:  # a cache is an optimisation: a read-only folder costs a trace
-            pass
+        _keep(path, blob)
     return jax.jit(exp.call), how
 
 

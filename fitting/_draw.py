@@ -94,7 +94,8 @@ def prebuild(kinds) -> None:
 
 
 _TICKS_AHEAD = 9
-"""Ticks made ahead per axis: matplotlib's default locator draws at most this many."""
+"""Ticks made ahead per axis: about as many as matplotlib's default locator draws on these
+panels (a draw that needs more makes them then)."""
 
 
 def _figure(rows, cols, size, right, bottom=0.75):

@@ -3,8 +3,9 @@
 Per unit (subject, group or pooled, the same units as the share fit) and with
 the unit's fitted share parameters held fixed, the differentiable transition
 model (:func:`gazeshare.model.transition_trajectories`, smooth at
-``temperature_deg``, annealed to 0.01 deg: nearly the exact model) is fitted to every measured sample of a subset of trials
-(``max_trials`` per unit, spread over the amplitudes) by a robust (Huber), masked
+``temperature_deg``, annealed to 0.01 deg: nearly the exact model) is fitted to every
+measured sample of a subset of trials (``max_trials`` per unit, spread over the
+amplitudes) by a robust (Huber), masked
 least-squares fit, all units in one ``vmap``: optimistix's stock
 ``LevenbergMarquardt`` (not the share fit's ``ShareLM``: the timing loss has no kinks
 to anneal through, and its stopping rule is the step size), one solve per temperature.
@@ -59,8 +60,8 @@ _ONSET_SCALE_S = 0.02
 
 @dataclass(frozen=True)
 class TimingOptions:
-    # down to 0.01 deg: the smooth model's bias at 0.1 (it rounds the root's and torso's
-    # small amplitudes) moved root and torso timing by 1.4-2.8 standard errors
+    # down to 0.01 deg: at 0.1 the smooth model rounds the root's and the torso's small
+    # amplitudes, and their fitted timing moved by more than its standard errors
     temperatures_deg: tuple = (0.5, 0.1, 0.01)
     max_steps: int = 30
     max_trials: int = 24
