@@ -161,7 +161,7 @@ _NAME_RULES = {
 _SUFFIX_RULES = (
     ("_per_deg_s", Range(0.0, meaning="seconds per degree")),
     ("_per_min", _PER_MIN),
-    ("_deg_s", Range(0.0, low_open=True, meaning="a velocity, degrees per second")),
+    ("_deg_s", Range(0.0, 5000.0, low_open=True, meaning="a velocity, degrees per second")),
     ("_s", _DURATION),
     ("_dbfs", Range(high=0.0, meaning="a level, dB full scale")),
     ("_scale", _POSITIVE),

@@ -52,9 +52,11 @@ def smoothstep(s):
 
 
 def gaze_blink_probability(amplitude_deg, eyes):
-    """The gaze-evoked blink curve: max / (1 + exp(-(A - half) / width))."""
-    return eyes.gaze_blink_max / (
-        1.0 + math.exp(-(amplitude_deg - eyes.gaze_blink_half_deg) / eyes.gaze_blink_width_deg))
+    """The gaze-evoked blink curve: max / (1 + exp(-(A - half) / width)). The exponent is
+    capped where exp overflows (a narrow curve far from its half point): the curve is 0
+    there to within 1e-304, as JavaScript's Math.exp (Infinity) makes it."""
+    z = -(amplitude_deg - eyes.gaze_blink_half_deg) / eyes.gaze_blink_width_deg
+    return eyes.gaze_blink_max / (1.0 + math.exp(min(z, 700.0)))
 
 
 def blink_closure(tau, close_s, closed_s, open_s):

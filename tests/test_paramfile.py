@@ -402,7 +402,12 @@ CASES = [
     pytest.param(set_(("transition", "head_latency_s"), -0.01),
                  "transition.head_latency_s: must be >= 0, got -0.01", id="latency-negative"),
     pytest.param(set_(("transition", "eye_peak_velocity_deg_s"), 0),
-                 "transition.eye_peak_velocity_deg_s: must be > 0, got 0", id="velocity-zero"),
+                 "transition.eye_peak_velocity_deg_s: must be in (0, 5000], got 0",
+                 id="velocity-zero"),
+    # a velocity no gaze shift has: the runtime's shift would last no time at all
+    pytest.param(set_(("transition", "eye_peak_velocity_deg_s"), 1e300),
+                 "transition.eye_peak_velocity_deg_s: must be in (0, 5000], got 1e+300",
+                 id="velocity-absurd"),
     pytest.param(set_(("transition", "eye_max_deg"), 0.0),
                  "transition.eye_max_deg: must be in (0, 90], got 0.0", id="eye-max-zero"),
     pytest.param(set_(("transition", "eye_max_deg"), 91),

@@ -115,7 +115,7 @@ const NAME_RULES = {
 const SUFFIX_RULES = [
   ["_per_deg_s", new Range({ low: 0 })],
   ["_per_min", PER_MIN],
-  ["_deg_s", new Range({ low: 0, lowOpen: true })],
+  ["_deg_s", r(0, 5000, true)],
   ["_s", new Range({ low: 0 })],
   ["_dbfs", new Range({ high: 0 })],
   ["_scale", new Range({ low: 0, lowOpen: true })],
