@@ -258,26 +258,27 @@ def _write_all(result, tmp: Path, *, figures, progress, render=None):
             params = params.replace(share=eye_range_share(sel))
             unc = {**{k: v for k, v in unc.items() if not k.startswith("share.")},
                    **eye_range_uncertainty(sel)}
-        # no fsync per file: swap_in_dir syncs the whole folder before it is renamed in
+        # (every file here: no fsync of its own; swap_in_dir syncs the whole folder before
+        # it is renamed in)
         save_params(tmp / rel, params, uncertainty=unc,
                     provenance=_provenance(result, unit, i, inputs, samples), overwrite=True,
                     durable=False)
         files.append(rel)
     step("parameter files")
     validation = validate_against_paper(result)
-    atomic_write_text(tmp / "validation.csv", validation.to_csv(index=False))
-    atomic_write_text(tmp / "estimates.csv", result.table().to_csv(index=False))
+    _put(tmp / "validation.csv", validation.to_csv(index=False))
+    _put(tmp / "estimates.csv", result.table().to_csv(index=False))
     files += ["validation.csv", "estimates.csv"]
     from ._truth import truth_table
 
     truth = truth_table(result, validation)
     if truth is not None:
-        atomic_write_text(tmp / "truth.csv", truth.to_csv(index=False))
+        _put(tmp / "truth.csv", truth.to_csv(index=False))
         files.append("truth.csv")
     stats = getattr(result, "group_stats", None)
     gt = stats.figure_table() if stats is not None else None
     if stats is not None:
-        atomic_write_text(tmp / "groups.csv", stats.table().to_csv(index=False))
+        _put(tmp / "groups.csv", stats.table().to_csv(index=False))
         files.append("groups.csv")
     step("tables")
     fig_names = []
@@ -289,9 +290,8 @@ def _write_all(result, tmp: Path, *, figures, progress, render=None):
     step("figures")
     from ._report import report_markdown
 
-    atomic_write_text(tmp / "report.md", report_markdown(result, validation, fig_names,
-                                                         group_stats=stats, files=files,
-                                                         truth=truth))
+    _put(tmp / "report.md", report_markdown(result, validation, fig_names, group_stats=stats,
+                                            files=files, truth=truth))
     files.append("report.md")
     manifest = {"format": "gazeshare.calibration", "schema_version": 1, "level": result.level,
                 "pooling": result.pooling, "units": [str(u) for u in result.ids],
@@ -320,9 +320,15 @@ def _write_all(result, tmp: Path, *, figures, progress, render=None):
             manifest["input"]["starts"] = info.starts
         if info.empty:
             manifest["input"]["empty_blocks"] = [dict(e) for e in info.empty]
-    atomic_write_text(tmp / MANIFEST, json.dumps(manifest, indent=2) + "\n")
+    _put(tmp / MANIFEST, json.dumps(manifest, indent=2) + "\n")
     step("report")
     return files
+
+
+def _put(path: Path, text: str) -> None:
+    """Write a file of the temporary folder: no fsync of its own (:func:`_swap_in` syncs
+    the whole folder before it is renamed in)."""
+    atomic_write_text(path, text, durable=False)
 
 
 def _swap_in(tmp: Path, out_dir: Path, replace: bool = False):

@@ -736,8 +736,8 @@ def save_params(path, params: Params, *, uncertainty=None, provenance=None,
     The document is validated first (nothing is written for invalid values). An
     existing file with different content is an :class:`InputError` unless
     ``overwrite=True``; an identical one is left as it is. ``durable=False`` skips
-    the per-file fsync (still atomic); for bulk writers that fill a temporary folder,
-    sync once and rename the folder into place.
+    the file's and its folder's fsync (still atomic); for bulk writers that fill a
+    temporary folder, sync once and rename the folder into place.
     """
     path = Path(path)
     source = _one_line(str(path))
@@ -746,7 +746,7 @@ def save_params(path, params: Params, *, uncertainty=None, provenance=None,
     if path.is_dir():
         raise InputError(f"{source}: is a directory, not a parameter file name")
     if overwrite:
-        atomic_write_bytes(path, data)
+        atomic_write_bytes(path, data, durable=durable)
         return path
     if _same_content(path, data):
         return path

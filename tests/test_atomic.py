@@ -16,6 +16,7 @@ from gazeshare.errors import InputError
 from gazeshare._io import _atomic
 from gazeshare._io import (
     OLD_MARK,
+    atomic_write_bytes,
     atomic_write_text,
     is_temp_name,
     new_temp_dir,
@@ -237,3 +238,19 @@ def test_figures_are_one_set(tmp_path, monkeypatch, capsys):
     assert main(["figures", "-o", str(out)]) == 0, capsys.readouterr().err
     assert {p.name: p.read_bytes() for p in out.glob("*.png")} == first
     assert not any(is_temp_name(p.name) for p in out.iterdir())
+
+
+def test_files_of_a_temporary_folder_are_synced_once_with_it(tmp_path, monkeypatch):
+    """``durable=False`` (a file inside a folder that swap_in_dir syncs as a whole) writes
+    atomically without an fsync of its own; the default syncs the file and its folder."""
+    from gazeshare.model import paper_params, save_params
+
+    synced = []
+    real_fsync = os.fsync
+    monkeypatch.setattr(os, "fsync", lambda fd: (synced.append(fd), real_fsync(fd))[1])
+    atomic_write_bytes(tmp_path / "a.txt", b"one", durable=False)
+    save_params(tmp_path / "p.json", paper_params(), overwrite=True, durable=False)
+    assert (tmp_path / "a.txt").read_bytes() == b"one" and (tmp_path / "p.json").is_file()
+    assert synced == []
+    atomic_write_bytes(tmp_path / "a.txt", b"two")
+    assert (tmp_path / "a.txt").read_bytes() == b"two" and len(synced) == 2  # file, folder

@@ -254,31 +254,35 @@ def new_temp_dir(path) -> Path:
 
 
 @contextlib.contextmanager
-def atomic_path(path, *, suffix=None, alone: bool = False):
+def atomic_path(path, *, suffix=None, alone: bool = False, durable: bool = True):
     """Yield a temporary path in the target's folder; on success it replaces ``path``.
 
     For libraries that want a filename (``DataFrame.to_parquet``, ``savefig``).
     The temp name ends with the target's suffix so format detection still works.
     Inside an :func:`output_set` the rename waits for the set, unless ``alone``.
+    ``durable=False``: no fsync of the file or its folder (still atomic), for files
+    inside a temporary folder that :func:`swap_in_dir` syncs as a whole.
     """
     path = Path(path)
     fd, tmp = new_temp_file(path, suffix if suffix is not None else path.suffix)
     os.close(fd)
     try:
         yield tmp
-        with open(tmp, "rb+") as fh:
-            os.fsync(fh.fileno())
+        if durable:
+            with open(tmp, "rb+") as fh:
+                os.fsync(fh.fileno())
         _step("file written", path.parent)
-        replace_into(tmp, path, alone=alone)
+        replace_into(tmp, path, alone=alone, durable=durable)
     except BaseException:
         with contextlib.suppress(FileNotFoundError):
             os.unlink(tmp)
         raise
 
 
-def replace_into(tmp, path, *, alone: bool = False) -> None:
+def replace_into(tmp, path, *, alone: bool = False, durable: bool = True) -> None:
     """Rename the complete, synced temporary ``tmp`` onto ``path`` (or, inside an
-    :func:`output_set` and not ``alone``, at the end of the set, with the others)."""
+    :func:`output_set` and not ``alone``, at the end of the set, with the others);
+    ``durable=False``: the folder is not synced after the rename."""
     tmp, path = Path(tmp), Path(path)
     if _DEFERRED and not alone:
         _DEFERRED[-1].append((tmp, path))
@@ -287,7 +291,8 @@ def replace_into(tmp, path, *, alone: bool = False) -> None:
     _step("record updated", path.parent)
     os.replace(tmp, path)
     _step("file in place", path.parent)
-    fsync_dir(path.parent)
+    if durable:
+        fsync_dir(path.parent)
 
 
 @contextlib.contextmanager
@@ -371,8 +376,9 @@ def _commit(pairs) -> None:
         _step("journal removed", folder)
 
 
-def atomic_write_bytes(path, data: bytes, *, alone: bool = False, name=None) -> None:
-    """Write ``data`` to ``path`` atomically."""
+def atomic_write_bytes(path, data: bytes, *, alone: bool = False, name=None,
+                       durable: bool = True) -> None:
+    """Write ``data`` to ``path`` atomically (``durable``: see :func:`atomic_path`)."""
     if name is not None:  # a temporary's own name (the journal): written without sweeping
         fd, tmp = tempfile.mkstemp(prefix=".gazeshare-commit.", suffix=TEMP_MARK,
                                    dir=Path(path).parent)
@@ -387,14 +393,15 @@ def atomic_write_bytes(path, data: bytes, *, alone: bool = False, name=None) -> 
                 os.unlink(tmp)
             raise
         return
-    with atomic_path(path, alone=alone) as tmp, open(tmp, "wb") as fh:
+    with atomic_path(path, alone=alone, durable=durable) as tmp, open(tmp, "wb") as fh:
         fh.write(data)
 
 
 def atomic_write_text(path, text: str, encoding="utf-8", *, alone: bool = False,
-                      name=None) -> None:
-    """Write ``text`` to ``path`` atomically (UTF-8, ``\\n`` line ends)."""
-    atomic_write_bytes(path, text.encode(encoding), alone=alone, name=name)
+                      name=None, durable: bool = True) -> None:
+    """Write ``text`` to ``path`` atomically (UTF-8, ``\\n`` line ends; ``durable``: see
+    :func:`atomic_path`)."""
+    atomic_write_bytes(path, text.encode(encoding), alone=alone, name=name, durable=durable)
 
 
 def fsync_dir(folder: Path) -> None:
