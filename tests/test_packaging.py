@@ -21,6 +21,11 @@ PYPROJECT = tomllib.loads((ROOT / "pyproject.toml").read_text(encoding="utf-8"))
 PACKAGE_DIRS = PYPROJECT["tool"]["setuptools"]["package-dir"]  # gazeshare.x -> folder
 
 
+BOUND_ONLY = {"ml-dtypes"}
+"""Declared only to bound the version of a dependency's own dependency (pyproject.toml says
+why); never imported by gazeshare itself."""
+
+
 def _sources(folders):
     for folder in folders:
         yield from sorted((ROOT / folder).rglob("*.py"))
@@ -65,7 +70,7 @@ def test_core_dependencies_are_exactly_what_the_package_imports():
     declared = _declared()
     undeclared = {d: sorted(f)[:3] for d, f in imported.items() if d not in declared}
     assert not undeclared, f"imported but not declared in [project] dependencies: {undeclared}"
-    unused = declared - set(imported)
+    unused = declared - set(imported) - BOUND_ONLY
     assert not unused, f"declared but never imported: {sorted(unused)}"
 
 
