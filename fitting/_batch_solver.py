@@ -88,9 +88,15 @@ class BatchSolver:
         units = fit_padding(units)
         return cls(units, opts, np.broadcast_to(theta, (len(units.ids),) + theta.shape))
 
-    def subset(self, idx) -> "BatchSolver":
-        """The solver of the units ``idx`` (positions, repeats allowed)."""
-        return dataclasses.replace(self, units=self.units.subset(idx), starts=self.starts[idx])
+    def subset(self, idx, same_shape: bool = False) -> "BatchSolver":
+        """The solver of the units ``idx`` (positions, repeats allowed). ``same_shape``: its
+        solves run the compiled shape of this solver's, so each unit's arithmetic is the
+        same to the last bit as in a solve of them all (a fit of at most 8 units pads a
+        single unit to 1, not 8)."""
+        units = self.units.subset(idx)
+        if same_shape:
+            units = dataclasses.replace(units, pad_units=self._padded_units())
+        return dataclasses.replace(self, units=units, starts=self.starts[idx])
 
     def warm(self, theta) -> np.ndarray:
         """Starts with ``theta`` (U, P) first, then the unit's own (one compiled shape)."""

@@ -326,20 +326,26 @@ def initial_solve(solver: BatchSolver, design: Design, info=None) -> Stage:
 
 def hold_unidentified(solver: BatchSolver, design: Design, stage: Stage) -> Stage:
     """What this unit's data do not identify is held at the prior in the solve itself, so
-    the file's values are the ones that produced its residuals (at most two passes). A
-    free parameter that still fails the check keeps its fitted value (it produced the
-    residuals), flagged not identified, without an interval."""
+    the file's values are the ones that produced its residuals (at most two passes, each
+    solving again only the units that hold something more). A free parameter that still
+    fails the check keeps its fitted value (it produced the residuals), flagged not
+    identified, without an interval."""
     for _ in range(2):
-        if np.array_equal(stage.ident, stage.free):
+        idx = np.nonzero((stage.ident != stage.free).any(axis=1))[0]
+        if not len(idx):
             break
-        free = stage.free & stage.ident
-        out = solver.solve(free, stage.prior, 1.0 / stage.sigma, design.zeros, design.zeros,
-                           solver.warm(np.where(free, stage.theta, stage.prior)))
-        std = covariance(out, free, design.n_valid, design.n_off)
-        reasons = stage.reasons.copy()  # a parameter once held stays held, with its reason
-        ident = judge_identified(solver.units, out["theta"], std, free, reasons)
-        stage = dataclasses.replace(stage, out=out, free=free, std=std, ident=ident,
-                                    reasons=reasons)
+        free = (stage.free & stage.ident)[idx]
+        sub = solver.subset(idx, same_shape=True)
+        out = sub.solve(free, stage.prior[idx], 1.0 / stage.sigma[idx], design.zeros[idx],
+                        design.zeros[idx],
+                        sub.warm(np.where(free, stage.theta[idx], stage.prior[idx])))
+        std = covariance(out, free, design.n_valid[idx], design.n_off[idx])
+        reasons = stage.reasons[idx].copy()  # a parameter once held stays held, with its reason
+        ident = judge_identified(sub.units, out["theta"], std, free, reasons)
+        stage = dataclasses.replace(
+            stage, out=replace_rows(stage.out, idx, out), free=_rows(stage.free, idx, free),
+            std=_rows(stage.std, idx, std), ident=_rows(stage.ident, idx, ident),
+            reasons=_rows(stage.reasons, idx, reasons))
     return stage
 
 
