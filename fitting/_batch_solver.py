@@ -140,15 +140,15 @@ class BatchSolver:
         ``fixed``, ``start`` (U, G, P) natural, G rows per unit; ``inv_sigma`` (U, C),
         ``mu`` and ``prior_isd`` (U, P) per unit. ``steps``: the step bound (default
         :data:`._refit.REFIT_STEPS` a pass; rows still short of the stopping rule go on, up to
-        :data:`._refit.REFIT_PASSES` passes). Returns ``theta`` (U, G, P), ``loss``,
-        ``steps`` and ``done`` (U, G)."""
+        :data:`._refit.REFIT_PASSES` passes; one that accepted no step in a pass stops).
+        Returns ``theta`` (U, G, P), ``loss``, ``steps``, ``done`` and ``moved`` (U, G)."""
         from . import _refit
 
         steps = int(_refit.REFIT_STEPS if steps is None else steps)
         fixed = np.asarray(fixed, dtype=float)
         out = self._warm_pass(free, fixed, inv_sigma, mu, prior_isd, start, steps)
         for _ in range(_refit.REFIT_PASSES - 1):
-            more = np.nonzero(~out["done"].all(axis=1))[0]
+            more = np.nonzero((~out["done"] & out["moved"]).any(axis=1))[0]
             if not len(more):
                 break
             part = self.subset(more)._warm_pass(free[more], fixed[more], inv_sigma[more],

@@ -29,7 +29,9 @@ Gauss-Newton gap is already below the fit's stopping rule stops earlier) ..."""
 REFIT_PASSES = 3
 """... and passes at most: a row that ran out of steps before the stopping rule fired goes
 on from where it stopped in the next pass (the same compiled program), so the few refits
-that must cross a kink get there without every row paying for their steps."""
+that must cross a kink get there without every row paying for their steps. A row whose
+pass accepted no step stops there: the next pass would start from the same point with
+the same damping and reject the same steps."""
 
 ROWS_PER_CALL = 8
 """Refit rows per compiled call: every call has this shape (one compile per trial count),
@@ -41,7 +43,8 @@ def _refit_one(raw0, data, free, fixed, opts: S.Program, steps: int):
     raw, n, done = S._stage(raw0, data, 0.0, free, fixed, opts, steps, exact=True)
     theta = S.theta_from_raw(raw, free, fixed)
     r = S._unit_residuals(theta, data, 0.0, opts, exact=True)
-    return dict(theta=theta, loss=0.5 * jnp.sum(r * r), steps=n, done=done)
+    moved = jnp.any(raw != jnp.where(free, raw0, 0.0))
+    return dict(theta=theta, loss=0.5 * jnp.sum(r * r), steps=n, done=done, moved=moved)
 
 
 @functools.partial(jax.jit, static_argnames=("opts", "steps"))
@@ -49,8 +52,8 @@ def refit_program(start_raw, data, free, fixed, opts: S.Program, steps: int):
     """Refit every row of every unit: ``start_raw``, ``free``, ``fixed`` (U, G, P) (G rows
     per unit), ``data`` a :class:`._solver.SolveData` of the U units. Returns ``theta`` (U,
     G, P), ``loss`` (U, G) (the robust loss with the pooling prior, at ``data``'s noise
-    weights), ``steps`` (U, G) and ``done`` (U, G): the stopping rule fired (converged or
-    stalled) within the steps."""
+    weights), ``steps`` (U, G), ``done`` (U, G): the stopping rule fired (converged or
+    stalled) within the steps, and ``moved`` (U, G): a step was accepted."""
     def unit(s, d, f, x):
         return jax.vmap(lambda s1, f1, x1: _refit_one(s1, d, f1, x1, opts, steps))(s, f, x)
 
