@@ -27,7 +27,8 @@ measured in this one run on the same data and printed as tables:
    profile intervals, the model selection, report; ``--no-figures``) as whole processes,
    a first run at this unit count and a repeat, beside the plain scipy script
    (``benchmarks/scipy_share_fit.py``: pandas + ``least_squares`` per subject) and the
-   scipy loop of section 3 on the same CSV.
+   scipy loop of section 3 on the same CSV, from one start and from three (the best
+   kept: the baseline issue 26 names).
 
 Targets (issue 4): breakpoints <= 0.5 deg, alpha/beta <= 0.02, coverage
 90-98%, one subject <= 50 ms, 1,000 x 200 <= 5 s, compile <= 20 s, scipy
@@ -117,8 +118,16 @@ def _exact(th, yaw, pitch, imp):
     return np.stack([getattr(a, c) for c in CHANNELS], axis=-1)
 
 
-def scipy_fit(df_subject, sigma):
-    """scipy.optimize.least_squares on the same model, loss and channel weights."""
+SCIPY_STARTS = np.array([[15.0, 30.0, 50.0, 130.0, 10.0, 20.0, 0.95, 0.95],
+                         [10.0, 20.0, 40.0, 110.0, 7.0, 15.0, 0.8, 0.8],
+                         [22.0, 40.0, 65.0, 150.0, 14.0, 28.0, 0.95, 0.7]])
+"""The scipy loop's starts: the paper's values; with ``starts=3`` (the baseline issue 26
+names: "3 starts, no interval"), two more, lower and higher, and the best of the three."""
+
+
+def scipy_fit(df_subject, sigma, starts=1):
+    """scipy.optimize.least_squares on the same model, loss and channel weights, from the
+    first ``starts`` of :data:`SCIPY_STARTS` (the lowest cost kept)."""
     from scipy.optimize import least_squares
 
     yaw = df_subject["target_yaw_deg"].to_numpy()
@@ -133,10 +142,11 @@ def scipy_fit(df_subject, sigma):
         d = d - d.sum(0) / np.maximum(ok.sum(0), 1) * ok  # same offset projection
         return (d / sigma).ravel()
 
-    x0 = np.array([15.0, 30.0, 50.0, 130.0, 10.0, 20.0, 0.95, 0.95])
     lo = np.array([0.5, 1.5, 2.5, 3.5, 0.5, 1.5, -0.05, -0.05])
     hi = np.array([60.0, 90.0, 120.0, 180.0, 45.0, 60.0, 1.05, 1.05])
-    sol = least_squares(resid, x0, bounds=(lo, hi), loss="huber", f_scale=2.5, x_scale="jac")
+    sol = min((least_squares(resid, x0, bounds=(lo, hi), loss="huber", f_scale=2.5,
+                             x_scale="jac") for x0 in SCIPY_STARTS[:starts]),
+              key=lambda r: r.cost)
     th = sol.x.copy()
     th[6:] = np.clip(th[6:], 0, 1)
     return th
@@ -353,10 +363,12 @@ def end_to_end(n):
         t_script = _wall(script)
         t_repeat = _wall(cal("repeat"), env)
         sigma = np.full(len(CHANNELS), 1.5)
-        t0 = time.perf_counter()
-        for _, df in clean.groupby("subject", sort=False):
-            scipy_fit(df, sigma)
-        t_loop = time.perf_counter() - t0
+        t_loop = {}
+        for k in (1, 3):
+            t0 = time.perf_counter()
+            for _, df in clean.groupby("subject", sort=False):
+                scipy_fit(df, sigma, starts=k)
+            t_loop[k] = time.perf_counter() - t0
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
     print(f"\n## 6. End to end, {n} subjects x 200 trials from one CSV (load "
@@ -369,8 +381,10 @@ def end_to_end(n):
     print(f"| calibrate, repeat | {t_repeat:.2f} | |")
     print(f"| plain scipy script (scipy_share_fit.py, whole process) | {t_script:.2f} | "
           f"{t_script / t_repeat:.2f}x calibrate's time |")
-    print(f"| scipy loop of section 3 (in process, gazeshare.model's exact model) | "
-          f"{t_loop:.2f} | {t_loop / t_repeat:.2f}x calibrate's time (target >= 10) |")
+    for k, what in ((1, "one start"), (3, "3 starts, the best kept")):
+        print(f"| scipy loop of section 3, {what} (in process, gazeshare.model's exact "
+              f"model) | {t_loop[k]:.2f} | {t_loop[k] / t_repeat:.2f}x calibrate's time "
+              "(target >= 10) |")
 
 
 def main():
