@@ -33,9 +33,11 @@ that must cross a kink get there without every row paying for their steps. A row
 pass accepted no step stops there: the next pass would start from the same point with
 the same damping and reject the same steps."""
 
-ROWS_PER_CALL = 8
+ROWS_PER_CALL = 16
 """Refit rows per compiled call: every call has this shape (one compile per trial count),
-the last padded with copies."""
+the last padded with copies. A call runs until its slowest row stops, which favours small
+calls; each call also costs its dispatch and transfers, which favours large ones; at a few
+thousand rows a round, 16 wastes the least."""
 
 
 def _refit_one(raw0, data, free, fixed, opts: S.Program, steps: int):
