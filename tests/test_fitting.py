@@ -608,3 +608,32 @@ def test_a_yaw_only_design_holds_the_pitch_breakpoints_before_any_solve():
     assert all(f"fewer than {2 * MIN_TRIALS_SIDE} measured trials shift in pitch" in r
                for r in reasons[i0, c])
     assert free[i0, :4].all()  # the yaw breakpoints stay free
+
+
+def test_a_warm_refit_row_that_accepted_no_step_is_not_run_again(monkeypatch):
+    """A row short of the stopping rule goes on in a next pass only where its pass accepted
+    a step: from the same point with the same damping it would reject the same steps."""
+    from gazeshare.fitting import SolverOptions
+    from gazeshare.fitting._batch_solver import BatchSolver
+    from gazeshare.fitting._units import UnitData
+
+    u, n = 4, 8
+    units = UnitData(ids=list("abcd"), yaw=np.zeros((u, n)), pitch=np.zeros((u, n)),
+                     importance=np.ones((u, n)), obs=np.zeros((u, n, 7)),
+                     n_trials=np.full(u, n), group=[""] * u, subjects=[["s"]] * u)
+    solver = BatchSolver(units, SolverOptions(), np.zeros((u, 16, 8)))
+    calls = []
+
+    def one_pass(self, free, fixed, inv_sigma, mu, prior_isd, start, steps):
+        first = not calls
+        calls.append([str(i) for i in self.units.ids])
+        moved = np.array([[i in "ac"] for i in self.units.ids]) & first
+        return {"theta": np.array(start, dtype=float), "loss": np.zeros(moved.shape),
+                "steps": np.full(moved.shape, steps), "done": np.zeros(moved.shape, bool),
+                "moved": moved}
+
+    monkeypatch.setattr(BatchSolver, "_warm_pass", one_pass)
+    z = np.zeros((u, 1, 8))
+    out = solver.warm_refit(z.astype(bool), z, np.ones((u, 7)), z[:, 0], z[:, 0], z)
+    assert calls == [list("abcd"), ["a", "c"]]  # b and d stopped; a and c stopped moving
+    assert out["steps"][:, 0].tolist() == [6, 3, 6, 3]
