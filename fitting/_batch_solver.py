@@ -63,13 +63,13 @@ def _call_slices(arrs, u, step) -> list:
 
 
 def fit_padding(units: UnitData) -> UnitData:
-    """``units`` as every solve of a fit of them pads them: a fit of more than 8 units pads
-    its subsets (a few units' holds, refits and profiles) to the chunk too (units.subset
-    keeps pad_units); a smaller fit's single-unit subsets stay at 1, whose arithmetic (XLA
-    does not vectorise a batch of 1) differs from a padded batch's in the last bits."""
-    if len(units.ids) > 8:
-        return dataclasses.replace(units, pad_units=max(units.pad_units, CHUNK_UNITS))
-    return units
+    """``units`` as every solve of a fit of them pads them: at least the fit's own call
+    shape (:func:`unit_bucket`, at most a chunk), which ``units.subset`` keeps. So a solve
+    of some of the units (a few units' holds, refits and profiles) runs the fit's compiled
+    shape, and each unit's arithmetic is the same to the last bit as in a solve of them all
+    (XLA does not vectorise a batch of 1 as it does a batch of 8)."""
+    shape = min(unit_bucket(len(units.ids)), CHUNK_UNITS)
+    return dataclasses.replace(units, pad_units=max(units.pad_units, shape))
 
 
 @dataclass(frozen=True)
@@ -88,15 +88,9 @@ class BatchSolver:
         units = fit_padding(units)
         return cls(units, opts, np.broadcast_to(theta, (len(units.ids),) + theta.shape))
 
-    def subset(self, idx, same_shape: bool = False) -> "BatchSolver":
-        """The solver of the units ``idx`` (positions, repeats allowed). ``same_shape``: its
-        solves run the compiled shape of this solver's, so each unit's arithmetic is the
-        same to the last bit as in a solve of them all (a fit of at most 8 units pads a
-        single unit to 1, not 8)."""
-        units = self.units.subset(idx)
-        if same_shape:
-            units = dataclasses.replace(units, pad_units=self._padded_units())
-        return dataclasses.replace(self, units=units, starts=self.starts[idx])
+    def subset(self, idx) -> "BatchSolver":
+        """The solver of the units ``idx`` (positions, repeats allowed)."""
+        return dataclasses.replace(self, units=self.units.subset(idx), starts=self.starts[idx])
 
     def warm(self, theta) -> np.ndarray:
         """Starts with ``theta`` (U, P) first, then the unit's own (one compiled shape)."""

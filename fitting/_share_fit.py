@@ -335,7 +335,7 @@ def hold_unidentified(solver: BatchSolver, design: Design, stage: Stage) -> Stag
         if not len(idx):
             break
         free = (stage.free & stage.ident)[idx]
-        sub = solver.subset(idx, same_shape=True)
+        sub = solver.subset(idx)
         out = sub.solve(free, stage.prior[idx], 1.0 / stage.sigma[idx], design.zeros[idx],
                         design.zeros[idx],
                         sub.warm(np.where(free, stage.theta[idx], stage.prior[idx])))
