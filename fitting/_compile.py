@@ -412,7 +412,20 @@ def _export(key, name, fn, static, args):
         # the persistent compilation cache (a fresh export lowers with other metadata)
         exp = export.deserialize(blob)
         _keep(path, blob)
-    return jax.jit(exp.call), how
+    return jax.jit(_named_call(exp, key)), how
+
+
+def _named_call(exp, key):
+    """``exp.call`` under a name of ``key``. The name is the compiled module's, which JAX's
+    compilation cache hashes: a new key (another gazeshare source, the same program) then
+    misses that cache and compiles, and a program compiled, unlike one that cache gives
+    back, can be kept as an executable (:class:`_Program`). Without it, a program whose
+    sources changed only in their comments would take the cache-hit path on every run."""
+    def call(*args):
+        return exp.call(*args)
+
+    call.__name__ = call.__qualname__ = key.replace("-", "_")
+    return call
 
 
 def call(name, fn, args, *, static=None, per_device=None):

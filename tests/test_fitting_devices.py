@@ -92,3 +92,43 @@ def test_two_host_devices_give_the_one_device_fit_and_the_cache_keeps_it(tmp_pat
     _same(first["one"], third["one"])
     left = os.listdir(tmp_path / "cache" / "exported")
     assert not [f for f in kept if f in left]
+
+
+_ONE_VERSION = """
+    from gazeshare.fitting._api import enable_compile_cache
+    enable_compile_cache(sys.argv[-1])
+    _compile._SOURCE_HASH = sys.argv[-2]  # the gazeshare version whose program this is
+    r = fit_share(table, info=info, by="subject", pooling="none", intervals="wald",
+                  goodness=False)
+    print(json.dumps({"how": dict(_compile.export_counts),
+                      "theta": np.asarray(r.theta, float).tolist()}))
+"""
+
+
+def test_a_new_version_of_an_unchanged_program_is_compiled_once_and_kept(tmp_path):
+    """Another gazeshare source (an edited comment) exports the same program under a new
+    key. It must not come back from JAX's compilation cache, which holds the old key's
+    compile: an executable given back by that cache cannot be kept, so every later run
+    would load the program the slow way. It is compiled and kept as an executable."""
+    cache = str(tmp_path / "cache")
+    env = dict(os.environ, GAZESHARE_CACHE_DIR="off")
+    env.pop("XLA_FLAGS", None)
+
+    def run(version):
+        out = subprocess.run([sys.executable, "-c", _FIT + textwrap.dedent(_ONE_VERSION),
+                              version, cache], env=env, capture_output=True, text=True,
+                             timeout=600)
+        assert out.returncode == 0, out.stderr[-3000:]
+        return json.loads(out.stdout.strip().splitlines()[-1])
+
+    def kept():
+        return {f for f in os.listdir(tmp_path / "cache" / "exported") if f.endswith(".jaxexec")}
+
+    first = run("version-one")
+    assert first["how"]["miss"] and not first["how"]["off"]
+    old = kept()
+    assert old
+    second = run("version-two")
+    assert second["how"]["miss"]  # a new key: traced again
+    assert kept() - old  # compiled, not given back by JAX's cache, so kept
+    np.testing.assert_array_equal(np.array(first["theta"]), np.array(second["theta"]))
