@@ -25,6 +25,9 @@ from ._exact import exact_channels
 from ._units import UnitData
 
 CHUNK_UNITS = 32
+REFIT_MIN_CHUNK = 8
+"""The smallest call of :meth:`BatchSolver.refit`: a fit of one unit (pooled) refits its
+grid rows in calls of 8, the shape of a fit of 2-8 units, rather than one row a call."""
 
 
 def unit_bucket(u: int) -> int:
@@ -103,15 +106,24 @@ class BatchSolver:
         ``start`` (R, P) with its own ``free``/``fixed``, on the profile's schedule
         (:func:`._profile.profile_opts`: one temperature, the exact polish). ``keep``
         (R, N) bool: the trials each row is fitted on (a cross-validation's training
-        part; default all)."""
-        from ._profile import CHUNK_ROWS, profile_opts
+        part; default all). The rows go in calls of the fit's own shape
+        (:meth:`refit_chunk`), so they run a program the fit has compiled already."""
+        from ._profile import profile_opts
 
         solver = self.subset(rows)
         if keep is not None:
             solver = dataclasses.replace(solver, units=solver.units.masked(keep))
         return solver.solve(free, fixed, inv_sigma, mu, prior_isd,
                             np.asarray(start)[:, None, :],
-                            opts=profile_opts(self.opts), chunk_units=CHUNK_ROWS)
+                            opts=profile_opts(self.opts), chunk_units=self.refit_chunk())
+
+    def refit_chunk(self) -> int:
+        """Rows per compiled call of :meth:`refit`: the fit's call shape (:func:`fit_padding`),
+        at least :data:`REFIT_MIN_CHUNK`. Which units need a refit (a held posterior's grid,
+        a lower optimum the profile found) depends on the data, so a call shape of their own
+        would compile a program on the first cohort that needs one, and not on a smaller
+        cohort that warmed the cache (a first run at a new unit count would compile)."""
+        return min(max(self.units.pad_units, REFIT_MIN_CHUNK), CHUNK_UNITS)
 
     def _padded_units(self) -> int:
         """The padded unit axis (:func:`unit_bucket`), at least the fit's own

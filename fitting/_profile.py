@@ -92,13 +92,6 @@ stays that of a fit of this many units (10,000 subjects x 8 parameters x 10 grid
 one solve would need ~80x the fit's memory)."""
 
 
-CHUNK_ROWS = 8
-"""Profile fits per compiled solver call. Most refits stop after a few steps and a few
-need the step cap; a vmapped solve runs until its slowest row stops, so small calls
-waste less (8 x 300 trials, 648 refits: 1.09 s in calls of 8, 1.35 s in calls of 32,
-2.11 s in calls of 128; identical results)."""
-
-
 def profile_intervals(solver, theta, std, free, shown, prior_theta, inv_sigma, mu,
                       prior_isd, out, n_valid, n_off, crit=None) -> Profile:
     """Profile intervals of every ``shown`` (U, 8) parameter.

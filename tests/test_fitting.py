@@ -495,6 +495,39 @@ def test_a_breakpoint_pair_with_no_trial_in_its_ramp_is_not_identified():
     assert ident[0, 4], reasons[0, 4]
 
 
+def test_a_refit_runs_in_calls_of_the_fits_own_shape(monkeypatch):
+    """BatchSolver.refit (a held parameter's grid, a lower optimum) calls the solver in
+    chunks of the fit's call shape (8 units up to 8, else the 32 of a large fit), so a
+    cohort whose data need a refit compiles no program a smaller cohort did not."""
+    import dataclasses
+
+    from gazeshare.fitting import SolverOptions
+    from gazeshare.fitting._batch_solver import CHUNK_UNITS, BatchSolver, fit_padding
+
+    seen = []
+
+    def spy(self, *args, chunk_units=None, **kwargs):
+        seen.append((len(self.units.ids), chunk_units))
+        return {}
+
+    monkeypatch.setattr(BatchSolver, "solve", spy)
+    truth = draw_truth(np.random.default_rng(23), 2)
+    from gazeshare.fitting._share_fit import share_input
+
+    clean, info = check_table(make_table(truth, seed=23, noise_deg=1.0), "test", csv=False)
+    units = share_input(clean, info=info).units
+    z = np.zeros((2, 8))
+    for n_fit, chunk in ((1, 8), (2, 8), (8, 8), (9, CHUNK_UNITS), (1000, CHUNK_UNITS)):
+        fitted = fit_padding(dataclasses.replace(units, pad_units=0,
+                                                 ids=[f"u{i}" for i in range(n_fit)]))
+        solver = BatchSolver.of(dataclasses.replace(units, pad_units=fitted.pad_units),
+                                SolverOptions())
+        seen.clear()
+        solver.refit(np.array([0, 1, 1]), z[[0, 1, 1]].astype(bool), z[[0, 1, 1]],
+                     np.ones((3, 7)), z[[0, 1, 1]], z[[0, 1, 1]], z[[0, 1, 1]])
+        assert seen == [(3, chunk)], (n_fit, seen)
+
+
 def test_an_estimate_in_a_local_optimum_is_refitted_from_the_lower_one():
     """refit_better replaces a unit's solve by the refit from a lower point its profile
     found, and leaves a unit alone where that point is not lower."""
