@@ -46,6 +46,7 @@ _PROGRAMS: dict = {}  # key -> its compiled :class:`_Program` on the default dev
 _DEVICES = None  # None: all of jax.devices()
 _SOURCE_HASH = None
 _TRACE_LOCK = threading.Lock()  # one thread traces and exports a program; the others wait
+_KEY_LOCKS: dict = {}  # key -> the lock of its program's loading and first compile
 _POOL = None  # the threads of call_all (created on first use)
 last_call = {}
 """What the latest :func:`call` did: ``{"name", "devices", "export"}``, export one of
@@ -219,12 +220,23 @@ def _exported(name, fn, static, args, default_device):
     prog = _PROGRAMS.get(key)
     if prog is not None:
         return prog, "memory"
-    loaded = _load_executable(key)  # several threads load their programs at once
-    how = "disk" if loaded is not None else _exported_call(key, name, fn, static, args)[1]
-    prog = _Program(key, _specs(args), loaded,
-                    lambda: _exported_call(key, name, fn, static, args)[0])
-    _PROGRAMS[key] = prog
-    return prog, how
+    # one thread makes each program; threads that want others load theirs at the same time
+    with _key_lock(key):
+        prog = _PROGRAMS.get(key)
+        if prog is not None:
+            return prog, "memory"
+        loaded = _load_executable(key)
+        how = "disk" if loaded is not None else _exported_call(key, name, fn, static, args)[1]
+        prog = _Program(key, _specs(args), loaded,
+                        lambda: _exported_call(key, name, fn, static, args)[0])
+        _PROGRAMS[key] = prog
+        return prog, how
+
+
+def _key_lock(key) -> threading.Lock:
+    """The lock of one program's key (made on first use)."""
+    with _TRACE_LOCK:
+        return _KEY_LOCKS.setdefault(key, threading.Lock())
 
 
 def _specs(args):
@@ -235,8 +247,8 @@ def _specs(args):
 
 class _Program:
     """A compiled executable of an exported program, called as the jitted call it comes
-    from. Loaded from disk, or compiled on the first call (outside the trace lock, so two
-    threads compile two programs at once) and then kept on disk. An argument of another
+    from. Loaded from disk, or compiled on the first call (under its key's lock, not the
+    trace lock, so two threads compile two programs at once) and then kept on disk. An argument of another
     type than it was compiled for goes to the jitted call instead."""
 
     def __init__(self, key, specs, compiled, jitted):
@@ -245,17 +257,23 @@ class _Program:
 
     def __call__(self, *args):
         if self._compiled is None:
-            hits = _cache_hits()
-            compiled = self._jit().lower(*self._specs).compile()
-            if _cache_hits() == hits:
-                # only an executable compiled now: one JAX's compilation cache gave back
-                # serialises without its kernels (its next load fails when it runs)
-                _save_executable(self._key, compiled)
-            self._compiled = compiled
+            with _key_lock(self._key):  # two threads' first calls compile it once
+                if self._compiled is None:
+                    self._compiled = self._compile()
         try:
             return self._compiled(*args)
         except TypeError:  # e.g. a weakly typed scalar: the jitted call takes it
             return self._jit()(*args)
+
+
+    def _compile(self):
+        hits = _cache_hits()
+        compiled = self._jit().lower(*self._specs).compile()
+        if _cache_hits() == hits:
+            # only an executable compiled now: one JAX's compilation cache gave back
+            # serialises without its kernels (its next load fails when it runs)
+            _save_executable(self._key, compiled)
+        return compiled
 
 
 def _executable_path(key) -> Path:
