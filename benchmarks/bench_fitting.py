@@ -7,7 +7,7 @@ measured in this one run on the same data and printed as tables:
    1.5 deg on every channel, 300 trials per subject over +-150 deg yaw):
    median absolute breakpoint and weight errors, 95% interval coverage;
 2. speed after compilation: one subject, and 1,000 subjects x 200 trials in
-   one batched solve (chunks of 32 units, one compile); compile time
+   one batched solve (chunks of units, one compile); compile time
    separately; the solver (optimistix.least_squares with ShareLM,
    fitting/_optx_lm.py) against the hand-written Levenberg-Marquardt loop it
    replaced (benchmarks/_old_lm.py, kept here only for this comparison) on the

@@ -24,19 +24,32 @@ from . import _solver as S
 from ._exact import exact_channels
 from ._units import UnitData
 
-CHUNK_UNITS = 32
+CHUNK_UNITS = 8
+"""Units per compiled call on a CPU. A vmapped solve runs until its slowest unit stops, so a
+small chunk wastes fewer steps, and the calls go to one thread per core."""
+ACCELERATOR_CHUNK_UNITS = 32
+"""Units per compiled call on an accelerator (a GPU), where a wider batch costs little more."""
 REFIT_MIN_CHUNK = 8
 """The smallest call of :meth:`BatchSolver.refit`: a fit of one unit (pooled) refits its
 grid rows in calls of 8, the shape of a fit of 2-8 units, rather than one row a call."""
 
 
+def units_per_call() -> int:
+    """Units per compiled call: :data:`CHUNK_UNITS` on a CPU, else
+    :data:`ACCELERATOR_CHUNK_UNITS`."""
+    import jax
+
+    return CHUNK_UNITS if jax.default_backend() == "cpu" else ACCELERATOR_CHUNK_UNITS
+
+
 def unit_bucket(u: int) -> int:
-    """The padded unit axis of a solve of ``u`` units: 1, 8 or whole chunks of
-    :data:`CHUNK_UNITS`. Each compiled program then has three unit shapes, and a fit of
-    more than 8 units pads every one of its solves (its holds and refits of a few units
-    too) to the chunk (:meth:`BatchSolver.of`), so one cohort size warms the compile cache
-    for every larger one."""
-    return 1 if u <= 1 else 8 if u <= 8 else -(-u // CHUNK_UNITS) * CHUNK_UNITS
+    """The padded unit axis of a solve of ``u`` units: 1, 8 or whole chunks
+    (:func:`units_per_call`). A fit of more than one unit pads every one of its solves (its
+    holds and refits of a few units too) to its call shape (:func:`fit_padding`), so the
+    programs have one unit shape beside that of a single unit, and one cohort warms the
+    compile cache for every size."""
+    c = units_per_call()
+    return 1 if u <= 1 else 8 if u <= 8 else -(-u // c) * c
 
 
 def _pad_units(arrs, u_pad):
@@ -71,7 +84,7 @@ def fit_padding(units: UnitData) -> UnitData:
     of some of the units (a few units' holds, refits and profiles) runs the fit's compiled
     shape, and each unit's arithmetic is the same to the last bit as in a solve of them all
     (XLA does not vectorise a batch of 1 as it does a batch of 8)."""
-    shape = min(unit_bucket(len(units.ids)), CHUNK_UNITS)
+    shape = min(unit_bucket(len(units.ids)), units_per_call())
     return dataclasses.replace(units, pad_units=max(units.pad_units, shape))
 
 
@@ -118,12 +131,12 @@ class BatchSolver:
                             opts=profile_opts(self.opts), chunk_units=self.refit_chunk())
 
     def refit_chunk(self) -> int:
-        """Rows per compiled call of :meth:`refit`: the fit's call shape (:func:`fit_padding`),
-        at least :data:`REFIT_MIN_CHUNK`. Which units need a refit (a held posterior's grid,
+        """Rows per compiled call of :meth:`refit`: the fit's call shape (:func:`fit_padding`:
+        8 units, or a chunk of :func:`units_per_call`), at least :data:`REFIT_MIN_CHUNK`. Which units need a refit (a held posterior's grid,
         a lower optimum the profile found) depends on the data, so a call shape of their own
         would compile a program on the first cohort that needs one, and not on a smaller
         cohort that warmed the cache (a first run at a new unit count would compile)."""
-        return min(max(self.units.pad_units, REFIT_MIN_CHUNK), CHUNK_UNITS)
+        return min(max(self.units.pad_units, REFIT_MIN_CHUNK), units_per_call())
 
     def _padded_units(self) -> int:
         """The padded unit axis (:func:`unit_bucket`), at least the fit's own
@@ -185,7 +198,7 @@ class BatchSolver:
         ``prior_theta`` (U, P), ``inv_sigma`` (U, C), the pooling prior ``mu`` and
         ``prior_isd`` (U, P), ``starts_theta`` (U, K, P) natural (default: the solver's
         starts). Returns the solver's outputs (:func:`._solver.unpack`) for the real units.
-        ``chunk_units``: units per compiled call (default :data:`CHUNK_UNITS`)."""
+        ``chunk_units``: units per compiled call (default :func:`units_per_call`)."""
         units = self.units
         opts = opts or self.opts
         starts_theta = self.starts if starts_theta is None else starts_theta
@@ -200,10 +213,10 @@ class BatchSolver:
         k_pad = S.start_count(starts.shape[1])
         starts = np.pad(starts, [(0, 0), (0, k_pad - starts.shape[1]), (0, 0)], mode="edge")
         arrs = self._data_arrays(inv_sigma, mu, prior_isd) + [free, fixed, starts]
-        # Large fits go in chunks of CHUNK_UNITS units (one compiled shape for any cohort
+        # Large fits go in chunks of units_per_call() units (one compiled shape for any cohort
         # size; a unit that needs many steps only holds up its own chunk). With several JAX
         # devices, one call takes one chunk per device (gazeshare.fitting._compile).
-        chunk = min(u_pad, chunk_units or CHUNK_UNITS)
+        chunk = min(u_pad, chunk_units or units_per_call())
         step = chunk * (_compile.unit_multiple() if u_pad > chunk else 1)
         calls = [(sl[12], S.SolveData(*sl[:10]), sl[10], sl[11], sched)
                  for sl in _call_slices(arrs, u, step)]

@@ -5,7 +5,7 @@ cohort. Units are padded to a common trial count with zero weights, so every
 unit of a fit (and every start of every unit) goes through ONE compiled
 ``vmap`` of the whole pipeline (grid, annealed stages, noise re-estimation,
 covariance); nothing loops over subjects in Python except over fixed-size
-chunks of units (``_batch_solver.CHUNK_UNITS``), which reuse one compile.
+chunks of units (``_batch_solver.units_per_call``), which reuse one compile.
 
 One program for every solve of a study: the stages of a solve (the annealing
 temperatures, the polish, the exact polish) are one Levenberg-Marquardt body traced

@@ -497,12 +497,12 @@ def test_a_breakpoint_pair_with_no_trial_in_its_ramp_is_not_identified():
 
 def test_a_refit_runs_in_calls_of_the_fits_own_shape(monkeypatch):
     """BatchSolver.refit (a held parameter's grid, a lower optimum) calls the solver in
-    chunks of the fit's call shape (8 units up to 8, else the 32 of a large fit), so a
+    chunks of the fit's call shape (8 units up to 8, else a large fit's chunk), so a
     cohort whose data need a refit compiles no program a smaller cohort did not."""
     import dataclasses
 
     from gazeshare.fitting import SolverOptions
-    from gazeshare.fitting._batch_solver import CHUNK_UNITS, BatchSolver, fit_padding
+    from gazeshare.fitting._batch_solver import BatchSolver, fit_padding, units_per_call
 
     seen = []
 
@@ -517,7 +517,7 @@ def test_a_refit_runs_in_calls_of_the_fits_own_shape(monkeypatch):
     clean, info = check_table(make_table(truth, seed=23, noise_deg=1.0), "test", csv=False)
     units = share_input(clean, info=info).units
     z = np.zeros((2, 8))
-    for n_fit, chunk in ((1, 8), (2, 8), (8, 8), (9, CHUNK_UNITS), (1000, CHUNK_UNITS)):
+    for n_fit, chunk in ((1, 8), (2, 8), (8, 8), (9, units_per_call()), (1000, units_per_call())):
         fitted = fit_padding(dataclasses.replace(units, pad_units=0,
                                                  ids=[f"u{i}" for i in range(n_fit)]))
         solver = BatchSolver.of(dataclasses.replace(units, pad_units=fitted.pad_units),
