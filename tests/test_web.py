@@ -68,10 +68,33 @@ def test_golden_traces_regenerated_by_the_python_cli(tmp_path):
     assert len(cases) >= 8
     for case in cases:
         for name in ("trace.csv.gz", "full.csv.gz"):
-            fresh = gzip.decompress((case / name).read_bytes())
-            old = gzip.decompress((committed / case.name / name).read_bytes())
-            assert fresh == old, (f"web/test/golden/cases/{case.name}/{name} is stale: rerun "
-                                  "python web/test/golden/make_golden.py")
+            fresh = gzip.decompress((case / name).read_bytes()).decode()
+            old = gzip.decompress((committed / case.name / name).read_bytes()).decode()
+            assert _same_trace(fresh, old), (f"web/test/golden/cases/{case.name}/{name} is "
+                                             "stale: rerun python web/test/golden/make_golden.py")
+
+
+def _same_trace(a: str, b: str, tol: float = 1e-9) -> bool:
+    """Two CSV traces with the same rows, the same text in every field and numbers within
+    ``tol`` (relative above 1). numpy's sin, cos, exp and arctan2 take other code paths on
+    CPUs with AVX-512, so a trace written on another machine can differ in its last bits."""
+    ra, rb = a.splitlines(), b.splitlines()
+    if len(ra) != len(rb):
+        return False
+    for la, lb in zip(ra, rb):
+        fa, fb = la.split(","), lb.split(",")
+        if len(fa) != len(fb):
+            return False
+        for x, y in zip(fa, fb):
+            if x == y:
+                continue
+            try:
+                u, v = float(x), float(y)
+            except ValueError:
+                return False
+            if not abs(u - v) <= tol * max(1.0, abs(u)):
+                return False
+    return True
 
 
 def _summary(text):
