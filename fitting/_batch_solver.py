@@ -6,8 +6,9 @@ pooling, the held posteriors' grids, the profile refits, the bootstrap) asks it:
 :meth:`BatchSolver.solve` pads the unit axis, goes through the one compiled program of
 :func:`._solver.solve_scheduled` in chunks (:mod:`._compile` keys, caches and shards it)
 and returns numpy arrays for the real units; :meth:`BatchSolver.refit` runs rows of
-(repeated) units with one start each on the profile's schedule; :meth:`BatchSolver.subset`
-is the solver of some of the units.
+(repeated) units with one start each on the profile's schedule, and
+:meth:`BatchSolver.warm_refit` a few exact steps from warm starts, both on the same
+program; :meth:`BatchSolver.subset` is the solver of some of the units.
 """
 
 from __future__ import annotations
@@ -154,20 +155,22 @@ class BatchSolver:
 
     def warm_refit(self, free, fixed, inv_sigma, mu, prior_isd, start, *,
                    steps=None) -> dict:
-        """Refit rows of every unit from warm starts (:func:`._refit.refit_program`: a few
-        Levenberg-Marquardt steps on the exact model, the given noise weights): ``free``,
-        ``fixed``, ``start`` (U, G, P) natural, G rows per unit; ``inv_sigma`` (U, C),
-        ``mu`` and ``prior_isd`` (U, P) per unit. ``steps``: the step bound (default
-        :data:`._refit.REFIT_STEPS` a pass; rows still short of the stopping rule go on, up to
-        :data:`._refit.REFIT_PASSES` passes; one that accepted no step in a pass stops).
-        Returns ``theta`` (U, G, P), ``loss``, ``steps``, ``done`` and ``moved`` (U, G)."""
+        """Refit every unit from a warm start: a few Levenberg-Marquardt steps on the exact
+        model at the given noise weights (:func:`._solver.warm_schedule`), in the fit's
+        compiled program and call shape (:meth:`refit_chunk`). ``free``, ``fixed``,
+        ``start`` (U, P) natural; ``inv_sigma`` (U, C), ``mu`` and ``prior_isd`` (U, P).
+        ``steps``: the step bound of a pass (default :data:`._refit.REFIT_STEPS`); units
+        still short of the stopping rule go on, up to :data:`._refit.REFIT_PASSES` passes,
+        and one that accepted no step in a pass stops. Returns ``theta`` (U, P), ``loss``,
+        ``steps``, ``done`` (the stopping rule fired) and ``moved`` (a step was accepted),
+        each (U,)."""
         from . import _refit
 
         steps = int(_refit.REFIT_STEPS if steps is None else steps)
         fixed = np.asarray(fixed, dtype=float)
         out = self._warm_pass(free, fixed, inv_sigma, mu, prior_isd, start, steps)
         for _ in range(_refit.REFIT_PASSES - 1):
-            more = np.nonzero((~out["done"] & out["moved"]).any(axis=1))[0]
+            more = np.nonzero(~out["done"] & out["moved"])[0]
             if not len(more):
                 break
             part = self.subset(more)._warm_pass(free[more], fixed[more], inv_sigma[more],
@@ -180,25 +183,24 @@ class BatchSolver:
 
     def _warm_pass(self, free, fixed, inv_sigma, mu, prior_isd, start, steps) -> dict:
         """One pass of :meth:`warm_refit`: at most ``steps`` steps from ``start``."""
-        from . import _refit
+        from ._profile import profile_opts
 
-        u, g = np.shape(start)[:2]
-        raw = S.raw_from_theta(start, free, fixed)
-        chunk = max(_refit.ROWS_PER_CALL // g, 1)
-        arrs = self._data_arrays(inv_sigma, mu, prior_isd) + [free, fixed, raw]
-        calls = [(sl[12], S.SolveData(*sl[:10]), sl[10], sl[11])
-                 for sl in _call_slices(arrs, u, chunk)]
-        outs = _compile.call_all("refit_rows", _refit.refit_program, calls,
-                                 static={"opts": S.program(self.opts), "steps": steps})
-        return {k: np.concatenate([np.asarray(o[k]) for o in outs])[:u].copy() for k in outs[0]}
+        start = np.asarray(start, dtype=float)
+        out = self.solve(free, fixed, inv_sigma, mu, prior_isd, start[:, None, :],
+                         opts=profile_opts(self.opts), chunk_units=self.refit_chunk(),
+                         sched=S.warm_schedule(self.opts, steps))
+        raw0 = np.where(free, S.raw_from_theta(start, free, fixed), 0.0)
+        return dict(theta=out["theta"], loss=out["loss"], steps=out["steps"],
+                    done=out["solver_ok"], moved=(out["raw"] != raw0).any(axis=1))
 
     def solve(self, free, prior_theta, inv_sigma, mu, prior_isd, starts_theta=None, *,
-              opts=None, chunk_units=None) -> dict:
+              opts=None, chunk_units=None, sched=None) -> dict:
         """One batched solve of every unit: ``free`` (U, P), the held values
         ``prior_theta`` (U, P), ``inv_sigma`` (U, C), the pooling prior ``mu`` and
         ``prior_isd`` (U, P), ``starts_theta`` (U, K, P) natural (default: the solver's
         starts). Returns the solver's outputs (:func:`._solver.unpack`) for the real units.
-        ``chunk_units``: units per compiled call (default :func:`units_per_call`)."""
+        ``chunk_units``: units per compiled call (default :func:`units_per_call`);
+        ``sched``: the run-time schedule (default :func:`._solver.schedule` of ``opts``)."""
         units = self.units
         opts = opts or self.opts
         starts_theta = self.starts if starts_theta is None else starts_theta
@@ -209,7 +211,9 @@ class BatchSolver:
         # One start (a warm start, a profile refit) is annealed as it is; several are ranked
         # first. The start axis is padded (repeating the last: the ranking keeps the first of
         # equal losses) to the fit's count, so both run one compiled program (_solver.schedule).
-        sched = _compile.host_arrays(S.schedule(opts, grid=starts.shape[1] > 1))
+        if sched is None:
+            sched = S.schedule(opts, grid=starts.shape[1] > 1)
+        sched = _compile.host_arrays(sched)
         k_pad = S.start_count(starts.shape[1])
         starts = np.pad(starts, [(0, 0), (0, k_pad - starts.shape[1]), (0, 0)], mode="edge")
         arrs = self._data_arrays(inv_sigma, mu, prior_isd) + [free, fixed, starts]

@@ -513,9 +513,8 @@ def heldout_residuals(units, trials, des: Designs, fits: dict) -> dict:
         zeros = np.zeros(free.shape)
         solver = BatchSolver.of(units.subset(rows).masked(keep), _candidate_opts(),
                                 candidate_starts("eye_range"))
-        out = solver.warm_refit(free[:, None], des.fixed[rows][:, None], 1.0 / sigma[rows],
-                                zeros, zeros, start[:, None])
-        resid = _offset_residuals(units.subset(rows), out["theta"][:, 0], keep)
+        out = solver.warm_refit(free, des.fixed[rows], 1.0 / sigma[rows], zeros, zeros, start)
+        resid = _offset_residuals(units.subset(rows), out["theta"], keep)
         for r, (i, k, m) in enumerate(block):
             test = folds[i] == k
             held[m][i, test] = resid[r, test]

@@ -353,13 +353,13 @@ def _refit_sides(solver, todo, theta, free, prior_theta, inv_sigma, mu, prior_is
         start = np.concatenate([start, theta])
         free_r = np.concatenate([free_r, free])
         fixed_r = np.concatenate([fixed_r, prior_theta])
-    o = solver.subset(rows).warm_refit(free_r[:, None], fixed_r[:, None], inv_sigma[rows],
-                                       mu[rows], prior_isd[rows], start[:, None])
-    got = np.asarray(o["loss"], dtype=float)[:, 0]
+    o = solver.subset(rows).warm_refit(free_r, fixed_r, inv_sigma[rows], mu[rows],
+                                       prior_isd[rows], start)
+    got = np.asarray(o["loss"], dtype=float)
     loss = np.full((u, p, 2), np.nan)
     th = np.full((u, p, 2, p), np.nan)
     loss[ui, ki, si] = got[:len(ui)]
-    th[ui, ki, si] = np.asarray(o["theta"], dtype=float)[:len(ui), 0]
+    th[ui, ki, si] = np.asarray(o["theta"], dtype=float)[:len(ui)]
     return loss, (got[len(ui):] if with_ref else None), th
 
 

@@ -621,21 +621,43 @@ def schedule(opts: SolverOptions, grid: bool = True) -> dict:
 
     ``temp``, ``exact``, ``cap``, ``tol``, ``sigma``, ``active`` (1, S): per stage its
     temperature, model, step cap, gap tolerance, whether the noise sigmas are
-    re-estimated after it, and whether it runs (S at least :data:`MIN_STAGES`);
+    re-estimated after it, and whether it runs (S: :func:`stage_count`);
     ``grid`` (1,): rank the starts (else the first is annealed: one start);
     ``grid_temp``, ``final_temp`` (1,): the temperature of the ranking and of the
-    reported fit."""
-    st = _stages(opts)
-    n = max(MIN_STAGES, len(opts.temperatures_deg) + 2)
-    pad = [(float(opts.temperatures_deg[-1]), False, 0, 0.5 * GAP_TOL, False)] * (n - len(st))
-    rows = st + pad
+    reported fit; ``summary`` (1,): the reported fit's Jacobians, covariance terms and
+    convergence gap are computed (else only its loss: :func:`warm_schedule`)."""
+    return _schedule(_stages(opts), opts, grid=grid, summary=True)
+
+
+def warm_schedule(opts: SolverOptions, steps: int) -> dict:
+    """The run-time settings of a warm refit for a fit with ``opts`` (the profile's and the
+    cross-validation's refits): from one start, at most ``steps`` Levenberg-Marquardt steps
+    on the exact model at the given noise weights, the stopping rule of the exact polish,
+    and only the result's loss. The same program as the fit's solves runs it; its
+    ``solver_ok`` says the stopping rule fired within the steps, and ``converged``,
+    ``gap`` and the Jacobian terms are zero."""
+    stage = (float(opts.temperatures_deg[-1]), True, int(steps), 0.5 * GAP_TOL, False)
+    return _schedule([stage], opts, grid=False, summary=False)
+
+
+def stage_count(opts: SolverOptions) -> int:
+    """Stages in the schedule of a fit with ``opts``: its own (:func:`_stages`), at least
+    :data:`MIN_STAGES`; its profile's refits and warm refits pad theirs to the same."""
+    return max(MIN_STAGES, len(opts.temperatures_deg) + 2)
+
+
+def _schedule(stages, opts: SolverOptions, *, grid: bool, summary: bool) -> dict:
+    n = stage_count(opts)
+    pad = [(float(opts.temperatures_deg[-1]), False, 0, 0.5 * GAP_TOL, False)] * (n - len(stages))
+    rows = list(stages) + pad
     col = lambda j, dt: np.array([[r[j] for r in rows]], dtype=dt)  # noqa: E731
     return dict(temp=col(0, np.float64), exact=col(1, bool), cap=col(2, np.int32),
                 tol=col(3, np.float64), sigma=col(4, bool),
-                active=np.array([[True] * len(st) + [False] * (n - len(st))]),
+                active=np.array([[True] * len(stages) + [False] * (n - len(stages))]),
                 grid=np.array([bool(grid)]),
                 grid_temp=np.array([float(opts.temperatures_deg[0])]),
-                final_temp=np.array([float(opts.temperatures_deg[-1])]))
+                final_temp=np.array([float(opts.temperatures_deg[-1])]),
+                summary=np.array([bool(summary)]))
 
 
 def start_count(k: int) -> int:
@@ -680,10 +702,35 @@ def _solve_unit(starts_raw, data, free, fixed, sched, opts: Program):
     stages = {k: sched[k] for k in ("temp", "exact", "cap", "tol", "sigma", "active")}
     init = (starts_raw[best], data.inv_sigma, jnp.asarray(0), jnp.asarray(True))
     (raw, inv_sigma, steps, ok), _ = jax.lax.scan(body, init, stages)
-    exact = opts.exact_final
     data = _with_inv_sigma(data, inv_sigma)
-    t_final = sched["final_temp"]
     theta = theta_from_raw(raw, free, fixed)
+    t_final = sched["final_temp"]
+    # a warm refit (warm_schedule) needs only its loss: the Jacobians are skipped by an
+    # unbatched branch, so the refits run this program at the cost of their steps
+    out = jax.lax.cond(sched["summary"], lambda: _summary(theta, data, free, fixed, t_final, opts),
+                       lambda: _loss_only(theta, data, t_final, opts))
+    return dict(out, raw=raw, theta=theta, steps=steps, solver_ok=ok, start=best,
+                sigma=1.0 / inv_sigma)
+
+
+def _loss_only(theta, data, t_final, opts: Program) -> dict:
+    """The outputs of :func:`_summary` with only the losses computed (the rest zero)."""
+    res = _unit_residuals(theta, data, t_final, opts, opts.exact_final)
+    p = theta.shape[-1]
+    zero = {k: jnp.zeros(shape, theta.dtype) for k, shape in _float_out(p) if k in _SUMMARY}
+    return dict(zero, rss=jnp.sum(res ** 2), loss=0.5 * jnp.sum(res ** 2),
+                converged=jnp.asarray(False))
+
+
+_SUMMARY = ("jtj", "jtj_data", "prior_info", "psi2", "dpsi_mean", "rss_data", "rss", "loss",
+            "gap")
+"""The float outputs of :func:`_summary` (the rest of a solve's come from its stages)."""
+
+
+def _summary(theta, data, free, fixed, t_final, opts: Program) -> dict:
+    """The reported fit at ``theta``: the Jacobian terms of the covariance, the losses
+    and the convergence gap, on the exact model when ``opts.exact_final``."""
+    exact = opts.exact_final
     res = _unit_residuals(theta, data, t_final, opts, exact)
     jac = jax.jacfwd(lambda th: _unit_residuals(th, data, t_final, opts, exact))(theta)
     n_data = data.yaw.shape[0] * N_CHANNELS
@@ -724,11 +771,9 @@ def _solve_unit(starts_raw, data, free, fixed, sched, opts: Program):
                                    _loss_at(feasible(theta + 0.5 * step, free, fixed)))
     realised = jnp.where(jnp.isfinite(realised), jnp.maximum(realised, 0.0), gap_pred)
     gap = jnp.minimum(gap_pred, realised)
-    return dict(raw=raw, theta=theta, jtj=jac.T @ jac, jtj_data=jac_w.T @ jac_w,
-                prior_info=prior_isd ** 2, psi2=psi2, dpsi_mean=dpsi_mean, rss_data=rss_data,
-                rss=jnp.sum(res ** 2), loss=0.5 * jnp.sum(res ** 2), steps=steps,
-                converged=gap < GAP_TOL, solver_ok=ok, gap=gap, start=best,
-                sigma=1.0 / inv_sigma)
+    return dict(jtj=jac.T @ jac, jtj_data=jac_w.T @ jac_w, prior_info=prior_isd ** 2,
+                psi2=psi2, dpsi_mean=dpsi_mean, rss_data=rss_data, rss=jnp.sum(res ** 2),
+                loss=loss0, converged=gap < GAP_TOL, gap=gap)
 
 
 def _float_out(p: int) -> tuple:

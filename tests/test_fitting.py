@@ -660,13 +660,13 @@ def test_a_warm_refit_row_that_accepted_no_step_is_not_run_again(monkeypatch):
     def one_pass(self, free, fixed, inv_sigma, mu, prior_isd, start, steps):
         first = not calls
         calls.append([str(i) for i in self.units.ids])
-        moved = np.array([[i in "ac"] for i in self.units.ids]) & first
+        moved = np.array([i in "ac" for i in self.units.ids]) & first
         return {"theta": np.array(start, dtype=float), "loss": np.zeros(moved.shape),
                 "steps": np.full(moved.shape, steps), "done": np.zeros(moved.shape, bool),
                 "moved": moved}
 
     monkeypatch.setattr(BatchSolver, "_warm_pass", one_pass)
-    z = np.zeros((u, 1, 8))
-    out = solver.warm_refit(z.astype(bool), z, np.ones((u, 7)), z[:, 0], z[:, 0], z)
+    z = np.zeros((u, 8))
+    out = solver.warm_refit(z.astype(bool), z, np.ones((u, 7)), z, z, z)
     assert calls == [list("abcd"), ["a", "c"]]  # b and d stopped; a and c stopped moving
-    assert out["steps"][:, 0].tolist() == [6, 3, 6, 3]
+    assert out["steps"].tolist() == [6, 3, 6, 3]
