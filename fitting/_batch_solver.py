@@ -189,7 +189,9 @@ class BatchSolver:
         out = self.solve(free, fixed, inv_sigma, mu, prior_isd, start[:, None, :],
                          opts=profile_opts(self.opts), chunk_units=self.refit_chunk(),
                          sched=S.warm_schedule(self.opts, steps))
-        raw0 = np.where(free, S.raw_from_theta(start, free, fixed), 0.0)
+        # the start as the program saw it: in its dtype (float32 unless x64), or every row
+        # would look moved and run its next pass from the same point
+        raw0 = np.where(free, S.raw_from_theta(start, free, fixed), 0.0).astype(out["raw"].dtype)
         return dict(theta=out["theta"], loss=out["loss"], steps=out["steps"],
                     done=out["solver_ok"], moved=(out["raw"] != raw0).any(axis=1))
 
