@@ -132,9 +132,10 @@ class BatchSolver:
                             opts=profile_opts(self.opts), chunk_units=self.refit_chunk())
 
     def refit_chunk(self) -> int:
-        """Rows per compiled call of :meth:`refit`: the fit's call shape (:func:`fit_padding`:
-        8 units, or a chunk of :func:`units_per_call`), at least :data:`REFIT_MIN_CHUNK`. Which units need a refit (a held posterior's grid,
-        a lower optimum the profile found) depends on the data, so a call shape of their own
+        """Rows per compiled call of :meth:`refit` and :meth:`warm_refit`: the fit's call
+        shape (:func:`fit_padding`: 8 units, or a chunk of :func:`units_per_call`), at least
+        :data:`REFIT_MIN_CHUNK`. Which units need a full refit (a held posterior's grid, a
+        lower optimum the profile found) depends on the data, so a call shape of their own
         would compile a program on the first cohort that needs one, and not on a smaller
         cohort that warmed the cache (a first run at a new unit count would compile)."""
         return min(max(self.units.pad_units, REFIT_MIN_CHUNK), units_per_call())
@@ -189,11 +190,8 @@ class BatchSolver:
         out = self.solve(free, fixed, inv_sigma, mu, prior_isd, start[:, None, :],
                          opts=profile_opts(self.opts), chunk_units=self.refit_chunk(),
                          sched=S.warm_schedule(self.opts, steps))
-        # the start as the program saw it: in its dtype (float32 unless x64), or every row
-        # would look moved and run its next pass from the same point
-        raw0 = np.where(free, S.raw_from_theta(start, free, fixed), 0.0).astype(out["raw"].dtype)
         return dict(theta=out["theta"], loss=out["loss"], steps=out["steps"],
-                    done=out["solver_ok"], moved=(out["raw"] != raw0).any(axis=1))
+                    done=out["solver_ok"], moved=out["moved"])
 
     def solve(self, free, prior_theta, inv_sigma, mu, prior_isd, starts_theta=None, *,
               opts=None, chunk_units=None, sched=None) -> dict:

@@ -248,8 +248,8 @@ def _specs(args):
 class _Program:
     """A compiled executable of an exported program, called as the jitted call it comes
     from. Loaded from disk, or compiled on the first call (under its key's lock, not the
-    trace lock, so two threads compile two programs at once) and then kept on disk. An argument of another
-    type than it was compiled for goes to the jitted call instead."""
+    trace lock, so two threads compile two programs at once) and then kept on disk. An
+    argument of another type than it was compiled for goes to the jitted call instead."""
 
     def __init__(self, key, specs, compiled, jitted):
         """``jitted``: gives the exported program's jitted call (kept in memory once made)."""
@@ -264,7 +264,6 @@ class _Program:
             return self._compiled(*args)
         except TypeError:  # e.g. a weakly typed scalar: the jitted call takes it
             return self._jit()(*args)
-
 
     def _compile(self):
         hits = _cache_hits()

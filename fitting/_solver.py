@@ -707,24 +707,26 @@ def _solve_unit(starts_raw, data, free, fixed, sched, opts: Program):
     t_final = sched["final_temp"]
     # a warm refit (warm_schedule) needs only its loss: the Jacobians are skipped by an
     # unbatched branch, so the refits run this program at the cost of their steps
-    out = jax.lax.cond(sched["summary"], lambda: _summary(theta, data, free, fixed, t_final, opts),
+    out = jax.lax.cond(sched["summary"],
+                       lambda: _summary(theta, data, free, fixed, t_final, opts),
                        lambda: _loss_only(theta, data, t_final, opts))
+    # moved: a step was accepted (a warm refit that moved nothing stops: its next pass would
+    # start from the same point and reject the same steps)
     return dict(out, raw=raw, theta=theta, steps=steps, solver_ok=ok, start=best,
-                sigma=1.0 / inv_sigma)
+                moved=jnp.any(raw != starts_raw[best]), sigma=1.0 / inv_sigma)
 
 
 def _loss_only(theta, data, t_final, opts: Program) -> dict:
     """The outputs of :func:`_summary` with only the losses computed (the rest zero)."""
     res = _unit_residuals(theta, data, t_final, opts, opts.exact_final)
-    p = theta.shape[-1]
-    zero = {k: jnp.zeros(shape, theta.dtype) for k, shape in _float_out(p) if k in _SUMMARY}
+    zero = {k: jnp.zeros(shape, theta.dtype) for k, shape in _float_out(theta.shape[-1])
+            if k not in _STAGE_OUT}
     return dict(zero, rss=jnp.sum(res ** 2), loss=0.5 * jnp.sum(res ** 2),
                 converged=jnp.asarray(False))
 
 
-_SUMMARY = ("jtj", "jtj_data", "prior_info", "psi2", "dpsi_mean", "rss_data", "rss", "loss",
-            "gap")
-"""The float outputs of :func:`_summary` (the rest of a solve's come from its stages)."""
+_STAGE_OUT = ("raw", "theta", "sigma")
+"""The float outputs of a solve that its stages give (the rest are :func:`_summary`'s)."""
 
 
 def _summary(theta, data, free, fixed, t_final, opts: Program) -> dict:
@@ -783,7 +785,8 @@ def _float_out(p: int) -> tuple:
             ("rss", ()), ("loss", ()), ("gap", ()), ("sigma", (N_CHANNELS,)))
 
 
-_INT_OUT = (("steps", False), ("start", False), ("converged", True), ("solver_ok", True))
+_INT_OUT = (("steps", False), ("start", False), ("converged", True), ("solver_ok", True),
+            ("moved", True))
 """The outputs of a unit's solve, as :func:`solve_scheduled` packs them: floats in one
 (U, F) array, counts and flags in one (U, I) int32 array (two transfers to the host per
 call instead of sixteen: with a profile's many small calls the per-array cost of

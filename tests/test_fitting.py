@@ -643,32 +643,32 @@ def test_a_yaw_only_design_holds_the_pitch_breakpoints_before_any_solve():
     assert free[i0, :4].all()  # the yaw breakpoints stay free
 
 
-def test_a_warm_refit_row_is_moved_only_where_the_program_moved_it(monkeypatch):
-    """A warm pass compares the program's result with the start in the program's dtype:
-    in float32 (the CLI's) a start that the solve returns untouched is not 'moved'."""
+def test_a_warm_refit_row_is_moved_only_where_the_program_moved_it():
+    """In float32 (the CLI's) a warm refit from the optimum is not 'moved' (its next pass
+    would reject the same steps), and one from a perturbed start is."""
+    import jax
+
     from gazeshare.fitting import SolverOptions
-    from gazeshare.fitting import _solver as S
     from gazeshare.fitting._batch_solver import BatchSolver
+    from gazeshare.fitting._exact import exact_channels
+    from gazeshare.fitting._layout import paper_theta
     from gazeshare.fitting._units import UnitData
 
-    u, n = 2, 8
-    units = UnitData(ids=list("ab"), yaw=np.zeros((u, n)), pitch=np.zeros((u, n)),
-                     importance=np.ones((u, n)), obs=np.zeros((u, n, 7)),
+    u, n = 2, 40
+    theta = np.tile(paper_theta(), (u, 1))
+    yaw = np.tile(np.linspace(-150.0, 150.0, n), (u, 1))
+    pitch = np.tile(np.linspace(-40.0, 40.0, n), (u, 1))
+    imp = np.ones((u, n))
+    obs = exact_channels(theta, yaw, pitch, imp)
+    units = UnitData(ids=list("ab"), yaw=yaw, pitch=pitch, importance=imp, obs=obs,
                      n_trials=np.full(u, n), group=[""] * u, subjects=[["s"]] * u)
-    solver = BatchSolver(units, SolverOptions(), np.zeros((u, 16, 8)))
-    start = np.tile(np.array(S.DEFAULT_STARTS[0], dtype=float), (u, 1)) + 0.1 / 3
-    free = np.ones((u, 8), bool)
-
-    def solve(self, free, fixed, inv_sigma, mu, prior_isd, starts, **kw):
-        raw = S.raw_from_theta(starts[:, 0], free, fixed).astype(np.float32)
-        raw[1, 0] += 0.5  # b accepted a step, a did not
-        return {"raw": raw, "theta": starts[:, 0].astype(np.float32),
-                "loss": np.zeros(u, np.float32), "steps": np.array([0, 1]),
-                "solver_ok": np.array([False, False])}
-
-    monkeypatch.setattr(BatchSolver, "solve", solve)
-    out = solver._warm_pass(free, np.zeros((u, 8)), np.ones((u, 7)), np.zeros((u, 8)),
-                            np.zeros((u, 8)), start, 3)
+    start = theta.copy()
+    start[1, 0] += 2.0  # b1 two degrees off
+    z = np.zeros((u, 8))
+    with jax.enable_x64(False):
+        solver = BatchSolver.of(units, SolverOptions())
+        out = solver._warm_pass(np.ones((u, 8), bool), theta, np.ones((u, 7)), z, z,
+                                start, 3)
     assert out["moved"].tolist() == [False, True]
 
 
