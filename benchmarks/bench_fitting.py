@@ -459,8 +459,10 @@ def main():
         rb, t_big = cmp[0]["new"], cmp[0]["t_new"]
         t_big_w = cmp[1]["t_new"]
     big_err = np.abs(rb.theta - truth_matrix(cb, rb.ids))
+    from gazeshare.fitting._batch_solver import units_per_call
+
     print("\n## 2. Speed (after compilation; fit_share = batched solve in chunks of "
-          "32 units + covariance)")
+          f"{units_per_call()} units + covariance)")
     print("| case | seconds | target |")
     print("|---|---|---|")
     print(f"| compile + first fit, {n_subj} subjects x 300 | {t_compile:.2f} | compile <= 20 |")
