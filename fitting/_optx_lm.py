@@ -152,6 +152,71 @@ def gauss_newton_info(fn, y, args, free):
     return optx.FunctionInfo.EvalGradHessian(0.5 * (r @ r), (jac.T @ r).astype(y.dtype), h), aux
 
 
+def separable_info(n_shared):
+    """A Gauss-Newton model for residuals whose parameters after the first ``n_shared``
+    act each on its own block of rows: ``r`` reshapes to ``(n_blocks, rows)`` and
+    parameter ``n_shared + b`` moves block ``b`` only (a nuisance per trial, such as its
+    onset). The Jacobian takes ``n_shared + 1`` tangents instead of one per parameter:
+    one tangent moving every block parameter at once gives each block's own column,
+    since no block sees another's parameter. Returns a function like
+    :func:`gauss_newton_info`; :func:`separable_blocks` gives the per-block pieces."""
+    def info(fn, y, args, free):
+        (r, aux), h, g = separable_normal(fn, y, args, free, n_shared)
+        h = lx.MatrixLinearOperator(h.astype(y.dtype), lx.positive_semidefinite_tag)
+        return optx.FunctionInfo.EvalGradHessian(0.5 * (r @ r), g.astype(y.dtype), h), aux
+
+    return info
+
+
+def _separable_jacobian(fn, y, args, free, n_shared):
+    """``(r, aux)``, the shared columns ``(n_blocks, rows, n_shared)`` and each block's own
+    column ``(n_blocks, rows)``, zero where not ``free``."""
+    n_blocks = y.shape[-1] - n_shared
+    tangents = jnp.concatenate([jnp.eye(n_shared, y.shape[-1], dtype=y.dtype),
+                                jnp.concatenate([jnp.zeros((1, n_shared), y.dtype),
+                                                 jnp.ones((1, n_blocks), y.dtype)], 1)])
+    tangents = tangents * free
+
+    def f(z):
+        r, aux = fn(z, args)
+        return r, aux
+
+    (r, aux), jvp = jax.vmap(lambda t: jax.jvp(f, (y,), (t,)), out_axes=((None, None), 0))(
+        tangents)
+    jvp = jvp[0].reshape(n_shared + 1, n_blocks, -1)
+    return (r, aux), jnp.moveaxis(jvp[:n_shared], 0, -1), jvp[n_shared]
+
+
+def separable_normal(fn, y, args, free, n_shared):
+    """``((r, aux), J'J, J'r)`` of a separable model (:func:`separable_info`), from
+    ``n_shared + 1`` tangents; zero in the rows and columns not ``free``."""
+    (r, aux), shared, own = _separable_jacobian(fn, y, args, free, n_shared)
+    rb = r.reshape(own.shape)
+    a = jnp.einsum("brp,brq->pq", shared, shared)
+    b = jnp.einsum("br,brp->bp", own, shared)
+    d = jnp.sum(own * own, axis=1)
+    h = jnp.block([[a, b.T], [b, jnp.diag(d)]])
+    g = jnp.concatenate([jnp.einsum("brp,br->p", shared, rb), jnp.sum(own * rb, axis=1)])
+    return (r, aux), h, g
+
+
+def separable_blocks(fn, y, args, free, n_shared):
+    """Per block ``b`` of a separable model (see :func:`separable_info`): its
+    Gauss-Newton information on the shared parameters with its own parameter profiled
+    out, ``(n_blocks, n_shared, n_shared)``, and its score ``J'r`` on them, likewise
+    profiled, ``(n_blocks, n_shared)``. They sum to the profiled information and score of
+    every block together: the pieces a variance clustered by block is made of."""
+    (r, _), shared, own = _separable_jacobian(fn, y, args, free, n_shared)
+    rb = r.reshape(own.shape)
+    a = jnp.einsum("brp,brq->bpq", shared, shared)
+    b = jnp.einsum("br,brp->bp", own, shared)
+    d = jnp.sum(own * own, axis=1)
+    inv_d = jnp.where(d > 0, 1.0 / jnp.where(d > 0, d, 1.0), 0.0)
+    info = a - jnp.einsum("bp,bq,b->bpq", b, b, inv_d)
+    score = jnp.einsum("brp,br->bp", shared, rb) - b * (inv_d * jnp.sum(own * rb, axis=1))[:, None]
+    return info, score
+
+
 class _ShareLMState(NamedTuple):
     first_step: jax.Array  # bool: the next evaluation is the starting point's
     y_eval: jax.Array  # the point the next step evaluates
@@ -177,8 +242,10 @@ class ShareLM(optx.AbstractLeastSquaresSolver):
     search: GainRatioSearch
     gap_tol: float
     step_cap: object  # None, or a (traced) count of trial steps: a run-time max_steps
+    info: object  # (fn, y, args, free) -> (EvalGradHessian, aux): the Gauss-Newton model
 
-    def __init__(self, free, gap_tol, *, max_step=3.0, linear_solver=None, step_cap=None):
+    def __init__(self, free, gap_tol, *, max_step=3.0, linear_solver=None, step_cap=None,
+                 info=None):
         self.rtol = self.atol = 0.0  # unused: terminate() is the statistical rule
         self.norm = optx.max_norm
         self.descent = MarquardtDescent(free, max_step,
@@ -186,6 +253,7 @@ class ShareLM(optx.AbstractLeastSquaresSolver):
         self.search = GainRatioSearch()
         self.gap_tol = gap_tol
         self.step_cap = step_cap
+        self.info = gauss_newton_info if info is None else info
 
     def init(self, fn, y, args, options, f_struct, aux_struct, tags):
         del fn, args, options, f_struct, tags
@@ -202,7 +270,7 @@ class ShareLM(optx.AbstractLeastSquaresSolver):
 
     def step(self, fn, y, args, options, state, tags):
         del options, tags
-        f_eval_info, aux_eval = gauss_newton_info(fn, state.y_eval, args, self.descent.free)
+        f_eval_info, aux_eval = self.info(fn, state.y_eval, args, self.descent.free)
         step_size, accept, search_result, search_state = self.search.step(
             state.first_step, y, state.y_eval, state.f_info, f_eval_info, state.search_state)
         # The evaluated point's model is priced every step (8 x 8: cheap) and selected, not
@@ -238,7 +306,7 @@ class ShareLM(optx.AbstractLeastSquaresSolver):
 
 
 def solve(fn, y0, args, free, gap_tol, max_steps, *, max_step=3.0, linear_solver=None,
-          cap=None):
+          cap=None, info=None):
     """One solve of ``fn`` (residuals of raw parameters) from ``y0``.
 
     ``max_steps`` (static) bounds the loop; ``cap`` (a traced count, at most
@@ -248,11 +316,12 @@ def solve(fn, y0, args, free, gap_tol, max_steps, *, max_step=3.0, linear_solver
     result.
     """
     solver = ShareLM(free, gap_tol, max_step=max_step, linear_solver=linear_solver,
-                     step_cap=cap)
+                     step_cap=cap, info=info)
     sol = optx.least_squares(fn, solver, y0, args=args, max_steps=max_steps + 1, throw=False)
     steps = jnp.maximum(sol.stats["num_steps"] - 1, 0)
     return sol.value, steps, sol.result == optx.RESULTS.successful
 
 
 __all__ = ["GainRatioSearch", "MarquardtDescent", "ShareLM", "gauss_newton_info",
-           "newton_gap", "solve"]
+           "newton_gap", "separable_blocks", "separable_info", "separable_normal",
+           "solve"]

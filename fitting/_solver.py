@@ -473,16 +473,6 @@ def _raw_residuals(y, args, opts):
     return _unit_residuals(theta_from_raw(y, free, fixed), data, temperature, opts, exact)
 
 
-def _linear_solver(name):
-    """lineax solver for ``optimistix.LevenbergMarquardt`` (the timing fit, ``_timing.py``)."""
-    import lineax as lx
-
-    # Normal equations (8 x 8 Cholesky) instead of a QR of the tall (n + 8) x 8
-    # damped Jacobian: the damping keeps them well conditioned, and they are
-    # several times cheaper per step for thousands of residuals.
-    return {"normal_cholesky": lambda: lx.Normal(lx.Cholesky()), "qr": lx.QR}[name]()
-
-
 def _step_solver(name):
     """lineax solver of the damped 8 x 8 normal equations of a step."""
     import lineax as lx

@@ -6,9 +6,11 @@ model (:func:`gazeshare.model.transition_trajectories`, smooth at
 ``temperature_deg``, annealed to 0.01 deg: nearly the exact model) is fitted to every
 measured sample of a subset of trials (``max_trials`` per unit, spread over the
 amplitudes) by a robust (Huber), masked
-least-squares fit, all units in one ``vmap``: optimistix's stock
-``LevenbergMarquardt`` (not the share fit's ``ShareLM``: the timing loss has no kinks
-to anneal through, and its stopping rule is the step size), one solve per temperature.
+least-squares fit, all units in one ``vmap``, by the share fit's Levenberg-Marquardt
+(:class:`._optx_lm.ShareLM`: its damping, step cap and statistical stopping rule), one
+solve per temperature. Each trial's onset moves that trial's samples only, so each step's
+Jacobian takes one tangent per timing field and one for every onset together
+(:func:`._optx_lm.separable_info`).
 
 - Baseline: each trial's channels are referenced to their median before the
   target onset (``time_s < 0``), which removes tracker offsets and drift.
@@ -26,9 +28,10 @@ to anneal through, and its stopping rule is the step size), one solve per temper
 - Fitted fields: :data:`TIMING_FIELDS` (positive through ``softplus``).
   Torso fields need torso columns and trials beyond b3; ``eye_max_deg`` needs
   eye columns and shifts larger than it.
-- Uncertainty: Gauss-Newton as for the shares, inflated by ``(1 + r)/(1 - r)``
-  with ``r`` the lag-1 autocorrelation of the residuals (samples of a time
-  series are not independent; this is the AR(1) effective sample size).
+- Uncertainty: clustered by trial, the samples of one trial being far from independent
+  (a drift, a lag or a wrong duration shows in hundreds of them at once): the
+  delete-one-trial jackknife, with each trial's onset profiled out, plus the variance the
+  share parameters' own uncertainty passes on to the timing (:func:`_timing_std`).
 """
 
 from __future__ import annotations
@@ -45,6 +48,7 @@ from gazeshare.model import CHANNELS, N_CHANNELS, TransitionParams, channel_inde
 
 from . import _solver as S
 from ._layout import INDEX, Z95
+from ._uncertainty import critical_value
 from ._units import bucket as _bucket
 from ._validate import _verdict
 
@@ -282,33 +286,55 @@ def _timing_residuals(raw, data, temperature, opts: TimingOptions):
 def _solve_timing_unit(raw0, data, opts: TimingOptions):
     import jax
     import jax.numpy as jnp
-    import optimistix as optx
+
+    from . import _optx_lm
 
     free = data[-1]
     fn = functools.partial(_timing_residuals_args, opts=opts)
-    solver = optx.LevenbergMarquardt(rtol=1e-5, atol=1e-5,
-                                     linear_solver=S._linear_solver("normal_cholesky"))
+    info = _optx_lm.separable_info(N_TIMING)  # one tangent for every trial's onset
 
     def body(carry, t):  # one traced solver for every temperature (one compile)
-        raw, steps, _ = carry
-        sol = optx.least_squares(fn, solver, raw, args=(data, t), max_steps=opts.max_steps,
-                                 throw=False)
-        raw = jnp.where(free, sol.value, raw0)
-        return (raw, steps + sol.stats["num_steps"], sol.result == optx.RESULTS.successful), None
+        raw, steps, ok = carry
+        y, n, done = _optx_lm.solve(fn, raw, (data, t), free, 0.5 * S.GAP_TOL, opts.max_steps,
+                                    info=info)
+        return (jnp.where(free, y, raw0), steps + n, ok & done), None
 
     (raw, steps, ok), _ = jax.lax.scan(body, (raw0, jnp.asarray(0), jnp.asarray(True)),
                                        jnp.asarray(opts.temperatures_deg))
-    t_final = opts.temperatures_deg[-1]
-    res = _timing_residuals(raw, data, t_final, opts)
-    jac = jax.jacfwd(lambda r: _timing_residuals(r, data, t_final, opts))(raw)
-    # Chain rule to natural units: d value / d raw = scale * sigmoid(raw).
-    n_on = raw.shape[0] - N_TIMING
-    dv = jnp.concatenate([jnp.asarray(_SCALES) * jax.nn.sigmoid(raw[:N_TIMING]),
-                          jnp.full((n_on,), _ONSET_SCALE_S)])
-    jac_nat = jac / dv[None, :]
+    info_b, score_b, cross = _trial_pieces(fn, raw, data, opts.temperatures_deg[-1])
     return dict(raw=raw, values=_values_from_raw(raw),
-                shift=_ONSET_SCALE_S * raw[N_TIMING:] * free[N_TIMING:],
-                jtj=jac_nat.T @ jac_nat, rss=jnp.sum(res ** 2), steps=steps, converged=ok)
+                shift=_ONSET_SCALE_S * raw[N_TIMING:] * free[N_TIMING:], steps=steps,
+                converged=ok,
+                trial_info=info_b, trial_score=score_b, share_cross=cross)
+
+
+def _trial_pieces(fn, raw, data, temperature):
+    """At the optimum, in natural units, with each trial's onset profiled out: each
+    trial's information ``(M, F, F)`` and score ``(M, F)`` on the timing fields, and the
+    information between the timing fields and the share parameters ``(F, P)`` the fit
+    holds (:func:`_timing_std` makes the variance of them)."""
+    import jax
+    import jax.numpy as jnp
+
+    from . import _optx_lm
+
+    free, theta = data[-1], data[-2]
+    n_p = theta.shape[0]
+
+    def resid(z, args):  # z: timing raw, share theta (natural units), onsets raw
+        d = (*data[:-2], z[N_TIMING:N_TIMING + n_p], free)
+        return fn(jnp.concatenate([z[:N_TIMING], z[N_TIMING + n_p:]]), (d, temperature)), None
+
+    z = jnp.concatenate([raw[:N_TIMING], theta, raw[N_TIMING:]])
+    zfree = jnp.concatenate([free[:N_TIMING], jnp.ones(n_p, bool), free[N_TIMING:]])
+    info, score = _optx_lm.separable_blocks(resid, z, None, zfree, N_TIMING + n_p)
+    # chain rule to natural units: d value / d raw = scale * sigmoid(raw)
+    dv = jnp.concatenate([jnp.asarray(_SCALES) * jax.nn.sigmoid(raw[:N_TIMING]),
+                          jnp.ones(n_p)])
+    info = info / jnp.outer(dv, dv)
+    score = score / dv
+    t = slice(0, N_TIMING)
+    return info[:, t, t], score[:, t], jnp.sum(info[:, t, N_TIMING:], axis=0)
 
 
 def _timing_residuals_args(raw, args, opts):
@@ -402,18 +428,16 @@ def fit_timing(share_result, recordings: pd.DataFrame | None = None, *,
     u = len(ids)
     raw0 = np.concatenate([np.tile(_raw_from_values(base_vals), (u, 1)), np.zeros((u, m))], 1)
     out, resid, inv_sigma = _solve_rounds(raw0, data_np, theta, free, w_obs, opts)
-    std = _timing_std(out, free, w_obs, resid, inv_sigma)
+    std_v, dof = _timing_std(out, free, share_result.std)
     values = out["values"]
-    std_v = std[:, :N_TIMING]
     ident = free[:, :N_TIMING] & np.isfinite(std_v) & (std_v <= _IDENT_REL_STD * np.abs(values))
     for i, k in zip(*np.nonzero(free[:, :N_TIMING] & ~ident)):
-        reasons[i, k] = (f"the data do not pin it: standard error {std_v[i, k]:.3g} is above "
-                         f"half the fitted {values[i, k]:.3g}" if np.isfinite(std_v[i, k])
-                         else "the data do not pin it: no curvature at the optimum")
+        reasons[i, k] = _not_pinned(std_v[i, k], values[i, k])
     values = np.where(ident, values, base_vals)
     std_v = np.where(ident, std_v, np.nan)
-    lo = np.maximum(values - Z95 * std_v, 0.0)
-    hi = values + Z95 * std_v
+    crit = critical_value(dof)
+    lo = np.maximum(values - crit * std_v, 0.0)
+    hi = values + crit * std_v
     t0, t0_std = _t0(data_np[4] + out["shift"], has, eye_any)
     with np.errstate(all="ignore"):
         rms = np.sqrt(np.nanmean(np.where(w_obs, resid, np.nan) ** 2, axis=(1, 2, 3)))
@@ -424,6 +448,15 @@ def fit_timing(share_result, recordings: pd.DataFrame | None = None, *,
                         n_trials=has.sum(axis=1),
                         converged=np.asarray(out["converged"], bool), example=example,
                         reasons=reasons, goodness=_goodness(resid, data_np[0], onsets, w_obs))
+
+
+def _not_pinned(std, value) -> str:
+    if np.isposinf(std):
+        return "the data do not pin it: one trial alone informs it"
+    if not np.isfinite(std):
+        return "the data do not pin it: the trials used do not move it at the optimum"
+    return (f"the data do not pin it: standard error {std:.3g} is above half the fitted "
+            f"{value:.3g}")
 
 
 def _trial_arrays(rec, by, opts) -> dict:
@@ -544,26 +577,68 @@ def _solve_rounds(raw0, data_np, theta, free, w_obs, opts):
     return out, resid, inv_sigma
 
 
-def _timing_std(out, free, w_obs, resid, inv_sigma):
-    """Gauss-Newton standard errors (U, fields + trials), inflated by the lag-1
-    autocorrelation of the residuals (AR(1) effective sample size)."""
-    z = resid * inv_sigma[:, None, None, :]
-    with np.errstate(all="ignore"):
-        r1 = np.nanmean(z[:, :, 1:] * z[:, :, :-1], axis=(1, 2, 3)) / np.nanmean(z ** 2,
-                                                                                  axis=(1, 2, 3))
-    r1 = np.clip(np.nan_to_num(r1), 0.0, 0.95)
-    infl = (1 + r1) / (1 - r1)
-    std = np.full(free.shape, np.nan)
-    n_valid = w_obs.sum(axis=(1, 2, 3))
-    for i in range(len(free)):
-        f = free[i]
-        if not f.any():
+def _timing_std(out, free, share_std):
+    """Standard errors (U, N_TIMING) of the timing fields and their degrees of freedom:
+    the trials' jackknife, plus what the share parameters' own uncertainty moves them by.
+
+    The samples of one trial are not independent (a tracker's drift, a lag, a wrong
+    duration show in hundreds of samples at once), but the trials are: the variance is
+    clustered by trial, as the delete-one-trial jackknife (its one-step form, from each
+    trial's information and score with its onset profiled out; conservative with few
+    trials). A field that one trial alone informs has no jackknife (infinite). Its
+    degrees of freedom are the trials' effective number for that field: a root's timing
+    rests on the few shifts beyond b4, not on every trial. The fit holds the share
+    parameters at their estimates; their variance (``share_std``, (U, P), NaN where not
+    fitted) reaches the timing through the fields' sensitivity to them,
+    ``-I^-1 I_ts``, and is added (Welch-Satterthwaite for the sum's degrees of freedom)."""
+    u = len(free)
+    std = np.full((u, N_TIMING), np.nan)
+    dof = np.full((u, N_TIMING), np.inf)
+    for i in range(u):
+        f = np.flatnonzero(free[i, :N_TIMING])
+        trials = np.flatnonzero(free[i, N_TIMING:])
+        if not f.size or trials.size < 2:
             continue
-        h = out["jtj"][i][np.ix_(f, f)]
-        s2 = float(out["rss"][i]) / max(int(n_valid[i]) - int(f.sum()), 1) * infl[i]
-        cov = np.linalg.pinv(h) * s2
-        std[i, f] = np.sqrt(np.maximum(np.diag(cov), 0.0))
-    return std
+        info_m = out["trial_info"][i][trials][:, f][:, :, f]
+        score_m = out["trial_score"][i][trials][:, f]
+        info = info_m.sum(axis=0)
+        seen = np.diag(info) > 0  # a field with no information has no standard error
+        jack = np.diag(_jackknife(info, info_m, score_m))
+        sens = -np.linalg.pinv(info) @ out["share_cross"][i][f]
+        share = sens ** 2 @ np.nan_to_num(np.asarray(share_std[i], float) ** 2)
+        var = jack + share
+        with np.errstate(invalid="ignore", divide="ignore"):
+            dof_f = var ** 2 / (jack ** 2 / _trial_dof(info, info_m))
+        std[i, f] = np.where(seen & (var > 0), np.sqrt(np.where(var > 0, var, 1.0)), np.nan)
+        dof[i, f] = np.where(np.isfinite(dof_f), dof_f, np.inf)
+    return std, dof
+
+
+def _trial_dof(info, info_m):
+    """Per field, the effective number of trials behind its jackknife, less one: with
+    ``a_m`` trial ``m``'s expected share of the field's variance, ``(I^-1 I_m I^-1)_ff``,
+    ``(sum a)^2 / sum a^2 - 1`` (all trials alike: n - 1)."""
+    inv = np.linalg.pinv(info)
+    a = np.einsum("pq,mqr,rp->mp", inv, info_m, inv)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        n_eff = a.sum(0) ** 2 / (a ** 2).sum(0)
+    return np.maximum(np.nan_to_num(n_eff, nan=1.0) - 1.0, 1.0)
+
+
+def _jackknife(info, info_m, score_m):
+    """The one-step delete-one-cluster jackknife ``(n-1)/n sum_m D_m D_m'`` with
+    ``D_m = (I - I_m)^-1 s_m``; infinite in the fields a cluster alone informs."""
+    n = len(info_m)
+    cov = np.zeros_like(info)
+    alone = np.zeros(len(info), bool)
+    for im, sm in zip(info_m, score_m):
+        rest = info - im
+        alone |= np.diag(rest) <= 1e-9 * np.diag(info)
+        d = np.linalg.pinv(rest) @ sm
+        cov += np.outer(d, d)
+    cov *= (n - 1) / n
+    cov[alone, :] = cov[:, alone] = np.inf
+    return cov
 
 
 def _t0(onsets, has, eye_any):

@@ -93,3 +93,68 @@ def test_the_step_is_capped_and_the_damping_floored():
     st = _DescentState(jnp.array([0.4, 0.0, 0.0]), h, jnp.asarray(1.0))
     step, _ = d.step(jnp.asarray(1e3), st)
     assert np.isclose(float(step[0]), -0.4 / (4.0 * (1 + 1e-3)), rtol=1e-5)
+
+
+# A separable model: two shared parameters (a decay rate and a gain) and one offset per
+# block of rows, the shape of the timing fit (timing fields and one onset per trial).
+_BLOCKS, _ROWS = 5, 12
+_T = np.linspace(0.0, 2.0, _ROWS)
+_OBS = (2.0 * np.exp(-0.8 * _T)[None, :] + np.arange(_BLOCKS)[:, None] * 0.3
+        + np.random.default_rng(1).normal(0.0, 0.05, (_BLOCKS, _ROWS)))
+
+
+def _separable(y, args):
+    t, obs = args
+    fit = y[1] * jnp.exp(-y[0] * t)[None, :] + y[2:, None] ** 3  # each offset its block only
+    return ((fit - obs) / 0.05).reshape(-1), None  # whitened: noise sigma 1
+
+
+def test_the_separable_model_is_the_dense_one():
+    """One tangent for every block's own parameter gives the Jacobian, gradient and
+    Gauss-Newton Hessian of a tangent per parameter (exactly, columns held included)."""
+    from gazeshare.fitting import _optx_lm
+
+    args = (jnp.asarray(_T), jnp.asarray(_OBS))
+    y = jnp.asarray([0.7, 1.8, 0.1, 0.6, 0.9, 1.0, 1.2])
+    for free in (np.ones(7, bool), np.array([1, 0, 1, 1, 0, 1, 1], bool)):
+        dense, _ = _optx_lm.gauss_newton_info(_separable, y, args, jnp.asarray(free))
+        sep, _ = _optx_lm.separable_info(2)(_separable, y, args, jnp.asarray(free))
+        np.testing.assert_allclose(sep.grad, dense.grad, rtol=1e-12, atol=1e-12)
+        np.testing.assert_allclose(sep.hessian.as_matrix(), dense.hessian.as_matrix(),
+                                   rtol=1e-12, atol=1e-12)
+        assert float(sep.f) == pytest.approx(float(dense.f), rel=1e-14)
+
+
+def test_the_blocks_sum_to_the_profiled_information():
+    """Each block's information and score on the shared parameters, its own profiled out,
+    sum to the Schur complement of the whole Gauss-Newton Hessian and its score."""
+    from gazeshare.fitting import _optx_lm
+
+    args = (jnp.asarray(_T), jnp.asarray(_OBS))
+    y = jnp.asarray([0.7, 1.8, 0.1, 0.6, 0.9, 1.0, 1.2])
+    free = jnp.ones(7, bool)
+    info, score = _optx_lm.separable_blocks(_separable, y, args, free, 2)
+    (r, _), h, g = _optx_lm.separable_normal(_separable, y, args, free, 2)
+    h, g = np.asarray(h), np.asarray(g)
+    schur = h[:2, :2] - h[:2, 2:] @ np.linalg.solve(h[2:, 2:], h[2:, :2])
+    np.testing.assert_allclose(np.asarray(info).sum(0), schur, rtol=1e-10)
+    profiled = g[:2] - h[:2, 2:] @ np.linalg.solve(h[2:, 2:], g[2:])
+    np.testing.assert_allclose(np.asarray(score).sum(0), profiled, rtol=1e-10, atol=1e-12)
+
+
+def test_the_separable_solve_reaches_the_optimum():
+    from scipy.optimize import least_squares
+
+    from gazeshare.fitting import _optx_lm
+
+    args = (jnp.asarray(_T), jnp.asarray(_OBS))
+    y0 = jnp.asarray([1.0, 1.0, 0.5, 0.5, 0.5, 0.5, 0.5])
+    free = jnp.ones(7, bool)
+    y, _, ok = jax.jit(lambda y0: _optx_lm.solve(
+        lambda z, a: _separable(z, a)[0], y0, args, free, 1e-10, 60,
+        info=_optx_lm.separable_info(2)))(y0)
+    ref = least_squares(lambda z: np.asarray(_separable(z, args)[0]), np.asarray(y0),
+                        xtol=1e-15, ftol=1e-15, gtol=1e-15).x
+    assert bool(ok)
+    # the standard errors are 0.01-0.05: the stopping rule leaves under 1e-3 of one
+    np.testing.assert_allclose(np.asarray(y), ref, rtol=0, atol=1e-5)

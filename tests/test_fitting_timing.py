@@ -81,3 +81,50 @@ def test_t0_outside_model_range_is_not_identified(fitted, t0_s):
     u2 = ok.uncertainty(unit)["transition.t0_s"]
     assert u2["identified"] is True
     assert 0.0 <= u2["ci95_low"] <= 0.06 <= u2["ci95_high"]
+
+
+def test_the_trial_jackknife_is_the_exact_leave_one_trial_out_refit():
+    """For a linear model the one-step jackknife of the timing fit's standard errors is the
+    exact delete-one-trial jackknife: refit without each trial, spread of the refits."""
+    import numpy as np
+
+    from gazeshare.fitting._timing import _jackknife
+
+    rng = np.random.default_rng(3)
+    n_trials, rows, p = 9, 30, 3
+    x = rng.normal(size=(n_trials, rows, p))
+    # a shared error per trial: the samples of a trial are not independent
+    y = x @ np.array([1.0, -2.0, 0.5]) + rng.normal(size=(n_trials, 1)) \
+        + 0.3 * rng.normal(size=(n_trials, rows))
+    beta = np.linalg.lstsq(x.reshape(-1, p), y.reshape(-1), rcond=None)[0]
+    r = y - x @ beta
+    info_m = np.einsum("mrp,mrq->mpq", x, x)
+    score_m = np.einsum("mrp,mr->mp", x, r)
+    loo = np.array([np.linalg.lstsq(np.delete(x, m, 0).reshape(-1, p),
+                                    np.delete(y, m, 0).reshape(-1), rcond=None)[0]
+                    for m in range(n_trials)])
+    exact = (n_trials - 1) / n_trials * (loo - beta).T @ (loo - beta)
+    np.testing.assert_allclose(_jackknife(info_m.sum(0), info_m, score_m), exact, rtol=1e-9)
+
+
+def test_a_field_no_trial_moves_or_one_trial_alone_moves_is_not_identified():
+    """No information: no standard error (the estimate is wherever it started); one trial
+    alone informing it: no jackknife. Neither reads as identified."""
+    import numpy as np
+
+    from gazeshare.fitting._timing import N_TIMING, _not_pinned, _timing_std
+
+    m = 4
+    info = np.zeros((1, m, N_TIMING, N_TIMING))
+    info[0, :, np.arange(N_TIMING), np.arange(N_TIMING)] = 1.0
+    info[0, :, 1, 1] = 0.0  # eye_max_deg: no trial reaches the eye's range
+    info[0, 1:, 3, 3] = 0.0  # head_duration_base_s: trial 0 alone
+    out = {"trial_info": info, "trial_score": np.full((1, m, N_TIMING), 0.1),
+           "share_cross": np.zeros((1, N_TIMING, 8))}
+    free = np.ones((1, N_TIMING + m), bool)
+    std, dof = _timing_std(out, free, np.full((1, 8), np.nan))
+    assert np.allclose(dof[0, [0, 2]], m - 1)  # every trial alike: n - 1
+    assert np.isnan(std[0, 1]) and np.isposinf(std[0, 3])
+    assert np.all(np.isfinite(np.delete(std[0], [1, 3])))
+    assert "one trial alone" in _not_pinned(std[0, 3], 0.2)
+    assert "do not move it" in _not_pinned(std[0, 1], 45.0)
