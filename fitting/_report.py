@@ -619,7 +619,15 @@ def _timing_lines(result, figures) -> list:
     out = ["", "## Timing (transition model, sec. 3.3)",
            "Fitted on whole time series, with each trial's onset as a nuisance parameter. "
            "The paper gives no timing numbers: the reference values are literature defaults "
-           "(`TransitionParams`)."]
+           "(`TransitionParams`). Standard errors are clustered by trial (the samples of a "
+           "trial are not independent; the trials are), with the share parameters' own "
+           "uncertainty added."]
+    n_eye = _eye_range_units(result)
+    if n_eye:
+        out.append(f"The timing fit holds each unit's paper-model shares and takes each "
+                   f"shift from rest: for the {n_eye} unit(s) whose chosen share model is the "
+                   "eye-range one, the timing was not fitted against that model, and its "
+                   "verdict and values describe the paper-model split of their shifts.")
     if "timecourse.png" in figures:
         out += ["", "![timecourse](figures/timecourse.png)",
                 "Dots: measured; lines: the fitted model; dotted: the model's gaze."]

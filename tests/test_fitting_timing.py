@@ -128,3 +128,16 @@ def test_a_field_no_trial_moves_or_one_trial_alone_moves_is_not_identified():
     assert np.all(np.isfinite(np.delete(std[0], [1, 3])))
     assert "one trial alone" in _not_pinned(std[0, 3], 0.2)
     assert "do not move it" in _not_pinned(std[0, 1], 45.0)
+
+
+def test_the_report_says_the_timing_holds_the_paper_shares_where_a_unit_chose_eye_range():
+    from types import SimpleNamespace
+
+    from gazeshare.fitting._report import _timing_lines
+
+    chose = lambda *models: SimpleNamespace(selection=[SimpleNamespace(selected=m)  # noqa: E731
+                                                       for m in models])
+    text = "\n".join(_timing_lines(chose("paper", "eye_range", "eye_range"), ()))
+    assert "clustered by trial" in text
+    assert "for the 2 unit(s) whose chosen share model is the eye-range one" in text
+    assert "eye-range one" not in "\n".join(_timing_lines(chose("paper"), ()))
