@@ -597,7 +597,10 @@ def _timing_std(out, free, share_std):
     for i in range(u):
         f = np.flatnonzero(free[i, :N_TIMING])
         trials = np.flatnonzero(free[i, N_TIMING:])
-        if not f.size or trials.size < 2:
+        if not f.size:
+            continue
+        if trials.size < 2:  # one trial: nothing to cluster over
+            std[i, f] = np.inf
             continue
         info_m = out["trial_info"][i][trials][:, f][:, :, f]
         score_m = out["trial_score"][i][trials][:, f]

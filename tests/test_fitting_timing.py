@@ -128,6 +128,9 @@ def test_a_field_no_trial_moves_or_one_trial_alone_moves_is_not_identified():
     assert np.all(np.isfinite(np.delete(std[0], [1, 3])))
     assert "one trial alone" in _not_pinned(std[0, 3], 0.2)
     assert "do not move it" in _not_pinned(std[0, 1], 45.0)
+    one = {k: v[:, :1] if k != "share_cross" else v for k, v in out.items()}
+    std, _ = _timing_std(one, np.ones((1, N_TIMING + 1), bool), np.full((1, 8), np.nan))
+    assert np.all(np.isposinf(std))  # a unit with one trial used: no jackknife at all
 
 
 def test_the_report_says_the_timing_holds_the_paper_shares_where_a_unit_chose_eye_range():
