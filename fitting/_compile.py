@@ -92,7 +92,7 @@ def unit_multiple() -> int:
 _NOT_TRACED = {"_report.py", "_output.py", "_api.py", "_validate.py", "_tables.py", "_quantiles.py",
                "_draw.py", "_goodness.py", "_groups.py", "_numeric.py", "_identify.py",
                "_share_fit.py", "_uncertainty.py", "_pooling.py", "_population.py",
-               "_profile.py", "_units.py", "_batch_solver.py", "_starts.py", "_timing.py",
+               "_profile.py", "_units.py", "_batch_solver.py", "_starts.py",
                "_figures.py", "_transition_figure.py", "_paramfile.py", "_bvh.py",
                "_eye_range_fit.py", "_model_report.py", "_blinks.py", "_truth.py",
                "_compile.py"}

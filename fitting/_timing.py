@@ -1,12 +1,13 @@
 """Timing calibration: transition parameters from recorded time series.
 
 Per unit (subject, group or pooled, the same units as the share fit) and with
-the unit's fitted share parameters held fixed, the differentiable transition
+the unit's fitted paper-model shares (eq. 3-8) held fixed, the differentiable transition
 model (:func:`gazeshare.model.transition_trajectories`, smooth at
 ``temperature_deg``, annealed to 0.01 deg: nearly the exact model) is fitted to every
 measured sample of a subset of trials (``max_trials`` per unit, spread over the
 amplitudes) by a robust (Huber), masked
-least-squares fit, all units in one ``vmap``, by the share fit's Levenberg-Marquardt
+least-squares fit, vmapped over the units in calls of 8 (cached programs, as the share
+solver's: :func:`_run`), by the share fit's Levenberg-Marquardt
 (:class:`._optx_lm.ShareLM`: its damping, step cap and statistical stopping rule), one
 solve per temperature. Each trial's onset moves that trial's samples only, so each step's
 Jacobian takes one tangent per timing field and one for every onset together
@@ -18,7 +19,7 @@ Jacobian takes one tangent per timing field and one for every onset together
   detected (the first of two consecutive samples where the eye has moved
   ``onset_threshold_deg`` from its baseline), refined at the default timing
   by a grid search over +-``onset_search_s`` of that trial's model residual
-  (all shifts of all trials of all units in one vectorised pass, with a
+  (all shifts of all trials of a call's units in one vectorised pass, with a
   parabolic refinement), and then fitted jointly with the timing parameters
   in one Levenberg-Marquardt (fitting them alternately stalls in the valley
   where a later onset trades against a shorter head latency). ``t0_s`` is
@@ -49,6 +50,7 @@ from gazeshare.model import CHANNELS, N_CHANNELS, TransitionParams, channel_inde
 from . import _solver as S
 from ._layout import INDEX, Z95
 from ._uncertainty import critical_value
+from ._batch_solver import unit_bucket, units_per_call
 from ._units import bucket as _bucket
 from ._validate import _verdict
 
@@ -342,15 +344,17 @@ def _timing_residuals_args(raw, args, opts):
     return _timing_residuals(raw, data, t, opts)
 
 
-@functools.lru_cache(maxsize=None)
-def _compiled(opts: TimingOptions):
+def _solve_batch(raw0, data, *, opts: TimingOptions):
+    """Every unit's solve (:func:`_solve_timing_unit`), vmapped; the program
+    :func:`_run` compiles and caches."""
     import jax
 
-    return jax.jit(jax.vmap(lambda r, d: _solve_timing_unit(r, d, opts)))
+    return jax.vmap(lambda r, d: _solve_timing_unit(r, d, opts))(raw0, data)
 
 
-@functools.lru_cache(maxsize=None)
-def _refine_fn(opts: TimingOptions):
+def _refine_batch(raw, data, *, opts: TimingOptions):
+    """Every trial's onset refined by a grid search over +-``onset_search_s`` of its
+    residual at ``raw``, with a parabola through the best three points."""
     import jax
     import jax.numpy as jnp
 
@@ -373,7 +377,54 @@ def _refine_fn(opts: TimingOptions):
         step = grid[1] - grid[0]
         return onset + grid[k] + jnp.clip(frac, -1.0, 1.0) * step
 
-    return jax.jit(jax.vmap(one))
+    return jax.vmap(one)(raw, data)
+
+
+def _pred_batch(raw, data, *, opts: TimingOptions):
+    """Every unit's model prediction (T, 7) of each trial at ``raw``."""
+    import jax
+
+    def one(raw, data):
+        r = _timing_residuals(raw, data, opts.temperatures_deg[-1],
+                              dataclasses.replace(opts, loss_scale=1e9))
+        # residual / inv_sigma * w + obs = pred (where w = 1)
+        obs, inv_sigma = data[5], data[7]
+        return r.reshape(obs.shape) / inv_sigma + obs
+
+    return jax.vmap(one)(raw, data)
+
+
+@functools.lru_cache(maxsize=None)
+def _jitted(fn):
+    import jax
+
+    return jax.jit(fn, static_argnames=("opts",))
+
+
+def _run(fn, raw, data, opts: TimingOptions):
+    """``fn(raw, data, opts=opts)`` over every unit, as the share fit runs its solves
+    (:func:`._compile.call_all`): the units in calls of :func:`units_per_call` (the
+    program cached on disk, the calls on a thread per core), a smaller set padded to the
+    share fit's unit shape with copies of its last unit that fit nothing (``free``
+    False). Returns numpy outputs for the real units."""
+    from . import _compile
+
+    u = raw.shape[0]
+    shape = min(unit_bucket(u), units_per_call())
+    n_calls = -(-u // shape)
+    pad = np.concatenate([np.arange(u), np.full(n_calls * shape - u, u - 1)])
+    held = np.arange(pad.size) >= u
+    raw = np.asarray(raw)[pad]
+    data = [np.asarray(a)[pad] for a in data]
+    data[-1] = data[-1] & ~held[:, None]  # ``free``: the padding fits nothing
+    calls = [tuple(_compile.host_arrays([raw[k:k + shape]])) + (
+        tuple(_compile.host_arrays([a[k:k + shape] for a in data])),)
+        for k in range(0, pad.size, shape)]
+    outs = _compile.call_all(f"timing{fn.__name__}", _jitted(fn), calls,
+                             static={"opts": opts})
+    if isinstance(outs[0], dict):
+        return {k: np.concatenate([o[k] for o in outs])[:u] for k in outs[0]}
+    return np.concatenate(outs)[:u]
 
 
 def _onsets(times, eye, head, valid_eye, threshold):
@@ -555,17 +606,11 @@ def _solve_rounds(raw0, data_np, theta, free, w_obs, opts):
     """Onsets from the grid at the default timing, then everything jointly, whitened by
     the residual sigma after the first round. Returns ``(out, resid, inv_sigma)``;
     ``data_np[4]`` (the onsets) is refined in place."""
-    import jax.numpy as jnp
-
-    solve = _compiled(opts)
-    refine = _refine_fn(opts)
     inv_sigma = np.ones((len(theta), N_CHANNELS))
-    data = tuple(jnp.asarray(a) for a in (*data_np, inv_sigma, theta, free))
-    data_np[4] = np.asarray(refine(jnp.asarray(raw0), data))
+    data_np[4] = _run(_refine_batch, raw0, (*data_np, inv_sigma, theta, free), opts)
     out = resid = None
     for _ in range(max(opts.rounds, 1)):
-        data = tuple(jnp.asarray(a) for a in (*data_np, inv_sigma, theta, free))
-        out = {k: np.asarray(v) for k, v in solve(jnp.asarray(raw0), data).items()}
+        out = _run(_solve_batch, raw0, (*data_np, inv_sigma, theta, free), opts)
         resid = _timing_pred(out, data_np, theta, free, opts) - data_np[5]
         resid = np.where(w_obs, resid, np.nan)
         with np.errstate(all="ignore"), warnings.catch_warnings():
@@ -684,26 +729,8 @@ def _trimmed_mean(x, cut=0.1):
     return float(core.mean()), float(se)
 
 
-@functools.lru_cache(maxsize=None)
-def _pred_fn(opts: TimingOptions):
-    import jax
-    import jax.numpy as jnp
-
-    def one(raw, data):
-        r = _timing_residuals(raw, data, opts.temperatures_deg[-1],
-                              dataclasses.replace(opts, loss_scale=1e9))
-        # residual / inv_sigma * w + obs = pred (where w = 1)
-        times, yaw, pitch, imp, onset, obs, w, inv_sigma, theta, free = data
-        return r.reshape(obs.shape) / inv_sigma + obs
-
-    return jax.jit(jax.vmap(one))
-
-
 def _timing_pred(out, data_np, theta, free, opts):
-    import jax.numpy as jnp
-
     u = theta.shape[0]
     ones = np.ones_like(data_np[6])
-    data = tuple(jnp.asarray(a) for a in (*data_np[:6], ones, np.ones((u, N_CHANNELS)),
-                                          theta, free))
-    return np.asarray(_pred_fn(opts)(jnp.asarray(out["raw"]), data))
+    return _run(_pred_batch, out["raw"],
+                (*data_np[:6], ones, np.ones((u, N_CHANNELS)), theta, free), opts)

@@ -144,3 +144,52 @@ def test_the_report_says_the_timing_holds_the_paper_shares_where_a_unit_chose_ey
     assert "clustered by trial" in text
     assert "for the 2 unit(s) whose chosen share model is the eye-range one" in text
     assert "eye-range one" not in "\n".join(_timing_lines(chose("paper"), ()))
+
+
+_CACHED_TIMING = """
+import json, sys
+import numpy as np
+from gazeshare.data_synthetic import NoiseModel, sample_cohort
+from gazeshare.fitting import TimingOptions, check_table, fit_share, fit_timing
+from gazeshare.fitting import _compile
+from gazeshare.fitting._api import enable_compile_cache
+
+enable_compile_cache(sys.argv[-1])
+cohort = sample_cohort(11, 2, 30, rate_hz=60.0, duration_s=2.0,
+                       yaw_range_deg=(-150.0, 150.0), noise=NoiseModel().scaled(0.5))
+rec, info = check_table(cohort.recordings, "rec", csv=False)
+share = fit_share(rec, info=info, by="subject", pooling="none", intervals="wald",
+                  goodness=False)
+traced = []
+export = _compile._export
+_compile._export = lambda key, name, *a: traced.append(name) or export(key, name, *a)
+t = fit_timing(share, options=TimingOptions(max_trials=16))
+print(json.dumps({"traced": traced, "values": t.values.tolist(), "std": t.std.tolist()}))
+"""
+
+
+def test_the_timing_programs_come_from_the_cache_in_a_later_process(tmp_path):
+    """The timing fit's programs are kept like the share solver's: a second process
+    traces none of them and fits the same values and standard errors."""
+    import json
+    import os
+    import subprocess
+    import sys
+
+    import numpy as np
+
+    env = dict(os.environ, GAZESHARE_CACHE_DIR="off")
+    env.pop("XLA_FLAGS", None)
+
+    def run():
+        out = subprocess.run([sys.executable, "-c", _CACHED_TIMING, str(tmp_path / "c")],
+                             env=env, capture_output=True, text=True, timeout=600)
+        assert out.returncode == 0, out.stderr[-3000:]
+        return json.loads(out.stdout.strip().splitlines()[-1])
+
+    first, second = run(), run()
+    assert sorted(first["traced"]) == ["timing_pred_batch", "timing_refine_batch",
+                                       "timing_solve_batch"]
+    assert second["traced"] == []
+    np.testing.assert_array_equal(np.array(first["values"]), np.array(second["values"]))
+    np.testing.assert_array_equal(np.array(first["std"], float), np.array(second["std"], float))

@@ -80,10 +80,12 @@ def default_calibration(tmp_path_factory):
 def test_every_solve_of_a_model_runs_one_program(default_calibration):
     """The first solves, holds, pooling, profile refits and cross-validation refits of each
     share model (the paper's, the eye-range) all run one compiled program: a first run
-    compiles two."""
+    compiles two. The timing fit's onset search, solve and prediction run one program
+    each, cached like the share solver's."""
     programs = default_calibration[1]
-    assert {name for name, _, _ in programs} == {"solve_units"}
-    assert len(programs) == 2, sorted(programs)
+    names = sorted(name for name, _, _ in programs)
+    assert names == ["solve_units", "solve_units", "timing_pred_batch", "timing_refine_batch",
+                     "timing_solve_batch"], sorted(programs)
 
 
 @pytest.mark.parametrize("name", ["validation.csv", "estimates.csv", "groups.csv"])
