@@ -634,8 +634,9 @@ def _timing_std(out, free, share_std):
     degrees of freedom are the trials' effective number for that field: a root's timing
     rests on the few shifts beyond b4, not on every trial. The fit holds the share
     parameters at their estimates; their variance (``share_std``, (U, P), NaN where not
-    fitted) reaches the timing through the fields' sensitivity to them,
-    ``-I^-1 I_ts``, and is added (Welch-Satterthwaite for the sum's degrees of freedom)."""
+    fitted; their correlations are not carried) reaches the timing through the fields'
+    sensitivity to them, ``-I^-1 I_ts``, and is added (Welch-Satterthwaite for the sum's
+    degrees of freedom)."""
     u = len(free)
     std = np.full((u, N_TIMING), np.nan)
     dof = np.full((u, N_TIMING), np.inf)
