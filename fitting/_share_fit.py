@@ -277,7 +277,8 @@ def _endpoints(table, info):
             from gazeshare.errors import InputError
 
             raise InputError(f"{info.source}: no trial settles within its recording "
-                             "(the last 0.3 s still moves faster than 10 deg/s)")
+                             "(the last 0.3 s still moves faster than 10 deg/s, or its "
+                             "time_s does not span that window)")
     return table, info, recordings
 
 

@@ -552,10 +552,17 @@ def settled_endpoints(recordings: pd.DataFrame, *, window_s: float = 0.3,
     win["_half"] = (win["time_s"].to_numpy() >= t_end_w - window_s / 2).astype(np.int8)
     chans = list(CHANNELS)
     med = win.groupby(keys + ["_half"], sort=False)[chans].median()
-    first = med.xs(0, level="_half")
-    second = med.xs(1, level="_half").reindex(first.index)
+    trials = win.groupby(keys, sort=False).size().index
+    # a trial with samples in only one half of its window (one time stamp repeated, or a
+    # trial shorter than half the window) cannot show that it settled: counted as moving
+    rows = win.groupby(keys + ["_half"], sort=False).size()
+    first, second = (med.xs(h, level="_half").reindex(trials)
+                     if h in rows.index.get_level_values("_half")
+                     else pd.DataFrame(np.nan, index=trials, columns=chans) for h in (0, 1))
+    one_half = (rows.unstack("_half").reindex(index=trials, columns=[0, 1]).isna()
+                .any(axis=1).to_numpy())
     tol = velocity_threshold_deg_s * window_s / 2
-    moving = (np.abs(second.to_numpy() - first.to_numpy()) > tol).any(axis=1)
+    moving = (np.abs(second.to_numpy() - first.to_numpy()) > tol).any(axis=1) | one_half
     pose = win.groupby(keys, sort=False)[chans].median().reindex(first.index)
     # Referenced to the rest pose: the median before the target onset, where recorded.
     pre = rec.loc[t < 0]

@@ -383,6 +383,25 @@ def test_settled_pose_from_recordings():
 # ---------------------------------------------------------------------------
 # Solver pieces.
 
+
+def test_settled_pose_of_a_trial_without_samples_over_its_window():
+    # a trial whose samples share one time stamp has no first half of the settling window:
+    # counted as unsettled (was a KeyError from pandas when no trial had one)
+    from gazeshare.data_synthetic import NoiseModel, sample_cohort
+
+    c = sample_cohort(5, 2, 6, rate_hz=60.0, duration_s=2.0, noise=NoiseModel.off(),
+                      yaw_range_deg=(-150, 150))
+    rec, _ = check_table(c.recordings, "rec", csv=False)
+    good, _ = settled_endpoints(rec)
+    one = rec.copy()
+    first = (one["subject"] == one["subject"].iloc[0]) & (one["trial"] == one["trial"].iloc[0])
+    one.loc[first, "time_s"] = 1.0
+    ends, unsettled = settled_endpoints(one)
+    assert unsettled == 1 and len(ends) == len(good) - 1
+    pd.testing.assert_frame_equal(ends, good.iloc[1:].reset_index(drop=True))
+    ends, unsettled = settled_endpoints(rec.assign(time_s=0.0))
+    assert unsettled == 12 and len(ends) == 0
+
 def test_exact_jax_model_matches_the_numpy_model():
     import jax.numpy as jnp
 
