@@ -701,13 +701,6 @@ def read_mapped(path, cmap: ColumnMap | str | Path, *, subject=None):
             raise InputError(f"{path}: map key 'time_s': trial {k + 1}: "
                              + ("fewer than 2 samples" if len(t) < 2 else "a time is missing"))
         _check_time_unit(path, t, t_src, k)
-        order = np.argsort(t, kind="stable") if (np.diff(t) < 0).any() else None
-        if order is not None:
-            d = np.diff(t)
-            i = int(np.argmax(d < 0)) + 1
-            raise InputError(f"{path}: map key 'time_s': "
-                             f"{'line ' + str(i + table.first_line) if kind == 'csv' else 'sample ' + str(i + 1)}: "
-                             f"time goes backwards ({t[i - 1]!r} then {t[i]!r})")
         head_ref = "torso" if any(c.startswith("torso") for c in angles) else "world"
         extra = {}
         for col in ("target_yaw_deg", "target_pitch_deg", "trial"):
@@ -717,6 +710,7 @@ def read_mapped(path, cmap: ColumnMap | str | Path, *, subject=None):
                 if n_tr > 1 and len(get_trials(src)) == 1 and len(v) == n_tr:
                     v = v[k : k + 1]  # one vector with a value per trial
                 extra[col] = v
+        _check_time_order(path, t, extra.get("trial") if n_tr == 1 else None, kind, table)
         recs.append((t, angles, head_ref, extra))
     notes_w = sorted(set(wrapped))
     if notes_w:
@@ -748,6 +742,19 @@ def read_mapped(path, cmap: ColumnMap | str | Path, *, subject=None):
                         format=f"columns:{kind}")
         return [(rec, None, {})], None, notes
     return out, None, notes
+
+
+def _check_time_order(path, t, ids, kind, table):
+    """Refuses a time that goes backwards; with a flat file's trial column (``ids``) only
+    within a run of equal ids, since each trial may count its time from its own onset."""
+    back = np.diff(t) < 0
+    if ids is not None and len(ids) == len(t):
+        back &= ids[1:] == ids[:-1]
+    if back.any():
+        i = int(np.argmax(back)) + 1
+        where = f"line {i + table.first_line}" if kind == "csv" else f"sample {i + 1}"
+        raise InputError(f"{path}: map key 'time_s': {where}: time goes backwards "
+                         f"({float(t[i - 1])!r} then {float(t[i])!r})")
 
 
 def _one(path, subj, t, angles, head_ref, extra, trial, *, per_sample):

@@ -130,6 +130,29 @@ def test_cell_array_and_scale_unit(tmp_path):
     np.testing.assert_allclose(e["target_yaw_deg"], [t["amp"] for t in trials], atol=1.0)
 
 
+def test_csv_trial_column_with_time_from_each_onset(tmp_path, capsys):
+    """A flat CSV whose trial column cuts it into trials, each trial's time_s counted from
+    its own onset: time restarts at each new trial id (only a step back within a trial is
+    refused, with the two times as plain numbers)."""
+    trials = _trials(n=4)
+    df = pd.concat([pd.DataFrame({"t": tr["time"], "eye": tr["eye"], "head": tr["head"],
+                                  "tr": k}) for k, tr in enumerate(trials)])
+    df.to_csv(tmp_path / "s.csv", index=False)
+    m = _write_map(tmp_path / "map.json", {"format": "gazeshare.columns", "time_s": "t",
+                                           "eye_yaw_deg": "eye", "head_yaw_deg": "head",
+                                           "trial": "tr"})
+    _, e, _ = read_recordings(tmp_path / "s.csv", columns=m)
+    assert sorted(e["trial"]) == [0, 1, 2, 3]
+    np.testing.assert_allclose(e["target_yaw_deg"], [tr["amp"] for tr in trials], atol=1.0)
+    df.iloc[10, 0] = -1.0  # back in time inside trial 0 (CSV line 12)
+    df.to_csv(tmp_path / "s.csv", index=False)
+    code = main(["import", str(tmp_path / "s.csv"), "--columns", str(m), "-o",
+                 str(tmp_path / "o.csv"), "--quiet"])
+    err = capsys.readouterr().err
+    assert code == 1 and len(err.strip().splitlines()) == 1
+    assert "line 12: time goes backwards (" in err and "np.float64" not in err
+
+
 def test_hdf5_continuous_and_parquet(tmp_path):
     import h5py
 
