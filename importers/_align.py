@@ -140,6 +140,26 @@ def estimate_lag_s(a, b, rate_hz, *, max_lag_s=0.3, mask=None):
     return float((lags[j] + frac) / rate_hz), float(corr[j])
 
 
+MAX_RATE_HZ = 100_000.0
+"""Fastest sample rate a stream may have: beyond any eye tracker or motion capture, so a
+faster one is a time column in another unit than seconds."""
+MAX_UPSAMPLING = 20
+"""How many times more samples than its densest stream the common grid may have."""
+
+
+def _check_rates(shifted, source) -> None:
+    """Refuses a stream whose median sample interval means more than MAX_RATE_HZ (its
+    time is not in seconds; resampling or smoothing over it would allocate without end)."""
+    for s, t in shifted:
+        dt = np.diff(t)
+        dt = dt[dt > 0]
+        if dt.size and 1.0 / np.median(dt) > MAX_RATE_HZ:
+            raise InputError(
+                f"{s.source or source}: stream {s.name!r}: samples {np.median(dt):.3g} s "
+                f"apart ({1.0 / np.median(dt):.3g} Hz, beyond {MAX_RATE_HZ:g} Hz): its time "
+                "is not in seconds (a missing or wrong scale?)")
+
+
 def align_streams(
     recording: Recording,
     *,
@@ -175,10 +195,16 @@ def align_streams(
         raise InputError(
             f"{recording.source}: the streams do not overlap in time ({spans}); check --offset-s"
         )
+    _check_rates(shifted, recording.source)
     rate = float(rate_hz) if rate_hz else float(max(rates.values()))
     if not rate > 0:
         raise InputError(f"{recording.source}: cannot tell the sample rate; give rate_hz")
     n = int(np.floor((end - start) * rate + 1e-9)) + 1
+    measured = max(t.size for _, t in shifted)
+    if n > MAX_UPSAMPLING * measured + 10_000:
+        raise InputError(f"{recording.source}: a common rate of {rate:g} Hz (--rate) makes "
+                         f"{n:.3g} samples over {end - start:.3g} s, where the densest stream has "
+                         f"{measured}: more than {MAX_UPSAMPLING} times as many")
     grid = np.minimum(
         start + np.arange(n) / rate, end
     )  # float round-off must not lose the last sample

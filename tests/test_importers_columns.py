@@ -153,6 +153,26 @@ def test_csv_trial_column_with_time_from_each_onset(tmp_path, capsys):
     assert "line 12: time goes backwards (" in err and "np.float64" not in err
 
 
+@pytest.mark.parametrize("time_scale, extra, message", [
+    (1e-9, [], "samples 4e-12 s apart (2.5e+11 Hz, beyond 100000 Hz)"),
+    (1.0, ["--rate", "1e12"], "a common rate of 1e+12 Hz (--rate) makes"),
+], ids=["time-in-ns-read-as-s", "rate-beyond-the-samples"])
+def test_absurd_sample_rates_are_one_line(tmp_path, capsys, time_scale, extra, message):
+    """A time column whose samples are picoseconds apart, or a --rate far beyond the
+    recording's samples: one line (was a numpy MemoryError traceback: the smoothing window
+    or the common grid had billions of samples)."""
+    tr = _trials(n=1)[0]
+    pd.DataFrame({"t": tr["time"] * time_scale, "eye": tr["eye"], "head": tr["head"]}).to_csv(
+        tmp_path / "s.csv", index=False)
+    m = _write_map(tmp_path / "map.json", {"format": "gazeshare.columns", "time_s": "t",
+                                           "eye_yaw_deg": "eye", "head_yaw_deg": "head"})
+    code = main(["import", str(tmp_path / "s.csv"), "--columns", str(m), "-o",
+                 str(tmp_path / "o.csv"), "--quiet", *extra])
+    err = capsys.readouterr().err
+    assert code == 1 and message in err and "Traceback" not in err
+    assert len(err.strip().splitlines()) == 1 and not (tmp_path / "o.csv").exists()
+
+
 def test_hdf5_continuous_and_parquet(tmp_path):
     import h5py
 
