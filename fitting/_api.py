@@ -178,6 +178,9 @@ def load_measurements(paths, *, format: str = "auto", recordings: bool = False,
     paths = [(_table_in_folder(p, recordings) or p) if p.is_dir() else p for p in paths]
     if not paths:
         raise InputError("no input files given")
+    from gazeshare._io import distinct_inputs
+
+    distinct_inputs(paths)
     exclude = parse_flags(exclude_flags)
     frames = []
     raw = []

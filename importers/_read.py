@@ -12,7 +12,7 @@ import numpy as np
 import pandas as pd
 
 from gazeshare.errors import InputError
-from gazeshare._io import atomic_path, atomic_write_text
+from gazeshare._io import atomic_path, atomic_write_text, distinct_inputs
 
 from ._align import align_streams
 from ._bvh import read_bvh
@@ -259,6 +259,7 @@ def read_recordings(
     paths = list(paths)
     if not paths:
         raise InputError("no input files")
+    distinct_inputs(paths)
     if format != "auto" and format not in FORMATS:
         raise InputError(f"unknown --format {format!r} (known: auto, {', '.join(FORMATS)})")
     if segment is False:

@@ -159,6 +159,21 @@ def test_bad_tables_exit_1_with_one_line(cohort_csv, tmp_path, capsys, mutate, c
     assert not out.exists() and not _leftovers(tmp_path)
 
 
+def test_a_table_given_twice_is_refused(cohort_csv, tmp_path, capsys):
+    """The same table twice (or once more through a link) would be fitted as two blocks of
+    the same subjects, every trial counted twice: refused in one line, nothing written."""
+    link = tmp_path / "again.csv"
+    link.symlink_to(cohort_csv)
+    for second, said in ((cohort_csv, "given twice; give each input once"),
+                         (link, f"given twice (the same file as {cohort_csv})")):
+        out = tmp_path / "out"
+        assert main(["calibrate", str(cohort_csv), str(second), "-o", str(out),
+                     "--quiet"]) == 1
+        err = capsys.readouterr().err.strip()
+        assert said in err and err.count("\n") == 0 and "Traceback" not in err
+        assert not out.exists()
+
+
 def test_usage_and_output_folder_errors(cohort_csv, tmp_path, capsys):
     with pytest.raises(SystemExit) as exc:
         main(["calibrate", str(cohort_csv), "--by", "everyone"])

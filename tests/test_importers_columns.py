@@ -173,6 +173,20 @@ def test_absurd_sample_rates_are_one_line(tmp_path, capsys, time_scale, extra, m
     assert len(err.strip().splitlines()) == 1 and not (tmp_path / "o.csv").exists()
 
 
+def test_a_recording_given_twice_is_refused(tmp_path, capsys):
+    """One file twice: its trials would become two blocks of one subject."""
+    tr = _trials(n=1)[0]
+    pd.DataFrame({"t": tr["time"], "eye": tr["eye"], "head": tr["head"]}).to_csv(
+        tmp_path / "s.csv", index=False)
+    m = _write_map(tmp_path / "map.json", {"format": "gazeshare.columns", "time_s": "t",
+                                           "eye_yaw_deg": "eye", "head_yaw_deg": "head"})
+    code = main(["import", str(tmp_path / "s.csv"), str(tmp_path / "s.csv"), "--columns",
+                 str(m), "--subject", "s1", "-o", str(tmp_path / "o.csv"), "--quiet"])
+    err = capsys.readouterr().err
+    assert code == 1 and "s.csv: given twice" in err and len(err.strip().splitlines()) == 1
+    assert not (tmp_path / "o.csv").exists()
+
+
 def test_hdf5_continuous_and_parquet(tmp_path):
     import h5py
 

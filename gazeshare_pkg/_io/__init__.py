@@ -22,6 +22,7 @@ from ._strict import (
     describe as describe,
     open_input as open_input,
     check_input as check_input,
+    distinct_inputs as distinct_inputs,
     read_input_bytes as read_input_bytes,
     decode_utf8 as decode_utf8,
     read_input_text as read_input_text,

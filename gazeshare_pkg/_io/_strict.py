@@ -167,6 +167,22 @@ def check_input(path, *, what: str = "an input file", max_bytes: int | None = No
     open_input(path, what=what, max_bytes=max_bytes).close()
 
 
+def distinct_inputs(paths) -> None:
+    """Refuses a file or folder given twice (also under another name or through a link):
+    its trials would be read twice, as another block of the same subject."""
+    seen = {}
+    for p in paths:
+        try:
+            st = os.stat(p)
+        except OSError:
+            continue  # the reader names a missing or unreadable input
+        key = (st.st_dev, st.st_ino)
+        if key in seen:
+            same = "" if str(seen[key]) == str(p) else f" (the same file as {seen[key]})"
+            raise InputError(f"{p}: given twice{same}; give each input once")
+        seen[key] = p
+
+
 def read_input_bytes(path, *, what: str = "an input file", max_bytes: int = MAX_JSON_BYTES) \
         -> bytes:
     """The whole file, at most ``max_bytes`` (a file that grows past it is refused)."""
