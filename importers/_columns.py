@@ -93,6 +93,8 @@ def _source(chk, value, key, *, angle):
     chk.obj(value, key, required=("column",), optional=allowed[1:])
     col = chk.string(value["column"], f"{key}.column", nonempty=True)
     scale = chk.number(value.get("scale", 1.0), f"{key}.scale")
+    if scale == 0:  # every value would be the offset: a constant, not a measurement
+        chk.fail(f"{key}.scale", f"must not be 0, got {value['scale']!r}")
     offset = chk.number(value.get("offset", 0.0), f"{key}.offset")
     unit = value.get("unit", "deg")
     if unit not in ("deg", "rad"):
@@ -185,10 +187,32 @@ def parse_column_map(doc, source: str) -> ColumnMap:
                 chk.fail(k, "is read only from a map without time_s (one row per trial); for "
                          "a recording give --subject (one file per subject) and add the "
                          "others to the tables it writes")
+    _one_channel_per_column(chk, columns, eye_dir, euler)
     has_angle = any(k in columns for k in _ANGLE_KEYS) or eye_dir or euler
     if not has_angle:
         chk.fail("", "maps no angle (eye_*, head_*, torso_*, eye_direction, head_euler_deg ...)")
     return ColumnMap(source, columns, delim, header_rows, data_row, eye_dir, euler)
+
+
+def _one_channel_per_column(chk, columns, eye_dir, euler) -> None:
+    """Refuses one column of the file mapped to two measured channels (eye and head, an
+    angle and the time): one of the two keys names the wrong column."""
+    measured = [s for k, s in columns.items() if k == "time_s" or (
+        k in _ANGLE_KEYS and not k.startswith("target_"))]
+    measured += [eye_dir[a] for a in "xyz"] if eye_dir else []
+    for e in euler.values():
+        measured += [e[a] for a in ("yaw", "pitch", "roll") if e.get(a) is not None]
+    seen = {}
+    for s in measured:
+        if s.column in seen:
+            chk.fail(s.key, f"reads the column {s.column!r} that {seen[s.column]} reads; "
+                     "map each measured channel to its own column")
+        seen[s.column] = s.key
+
+
+MAX_MAPPED_DEG = 1e5
+"""Largest angle a mapped column may give after its scale and offset (some 280 turns):
+beyond it the scale or the unit is wrong."""
 
 
 # ---------------------------------------------------------------------------
@@ -527,6 +551,18 @@ def _degrees(x, src: Source):
     return np.degrees(v) if src.unit == "rad" else v
 
 
+def _check_degrees(v, src: Source, table):
+    """Refuses an angle beyond :data:`MAX_MAPPED_DEG` after the map's conversion."""
+    out = (v > MAX_MAPPED_DEG) | (v < -MAX_MAPPED_DEG)  # no float copy of a long column
+    if out.any():
+        i = int(np.argmax(out))
+        where = f"line {i + table.first_line}" if table.kind == "csv" else f"sample {i + 1}"
+        raise InputError(f"{table.path}: {where}: map key {src.key!r}: column "
+                         f"{src.column!r} gives {float(v[i]):.3g} deg, not an angle "
+                         f"(|angle| <= {MAX_MAPPED_DEG:g}; check its scale and unit)")
+    return v
+
+
 def _wrap_360(v):
     """Angles given in 0..360 (some values above 180, none below 0) to +-180."""
     f = v[np.isfinite(v)]
@@ -631,7 +667,7 @@ def read_mapped(path, cmap: ColumnMap | str | Path, *, subject=None):
         if not angle:
             a = a.astype(float, copy=False)
             return a if (src.scale == 1.0 and src.offset == 0.0) else a * src.scale + src.offset
-        return _degrees(a, src)
+        return _check_degrees(_degrees(a, src), src, table)
 
     # without time_s: the map describes an endpoint table, one row per trial
     if "time_s" not in cmap.columns:

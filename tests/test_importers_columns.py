@@ -306,7 +306,14 @@ def test_optitrack_csv_two_rigid_bodies(tmp_path):
     (lambda m: m.update(head_yaw="x"), "head_yaw: unknown key (did you mean head_yaw_deg?)"),
     (lambda m: m.update(eye_yaw_deg={"column": "trials.eye", "unit": "grad"}), "eye_yaw_deg.unit"),
     (lambda m: m.update(head_euler_deg={"yaw": "a", "pitch": "b", "order": "ZXZ"}), "head_euler_deg.order"),
-], ids=["missing-variable", "format", "unknown-key", "unit", "order"])
+    (lambda m: m.update(eye_yaw_deg={"column": "trials.eye", "scale": 0}),
+     "eye_yaw_deg.scale: must not be 0"),
+    (lambda m: m.update(head_yaw_deg="trials.eye"),
+     "head_yaw_deg: reads the column 'trials.eye' that eye_yaw_deg reads"),
+    (lambda m: m.update(eye_yaw_deg={"column": "trials.eye", "scale": 1e300}),
+     "map key 'eye_yaw_deg': column 'trials.eye' gives"),
+], ids=["missing-variable", "format", "unknown-key", "unit", "order", "scale-zero",
+        "one-column-two-channels", "scale-beyond-angles"])
 def test_map_errors_name_file_and_key(tmp_path, mutate, message, capsys):
     import scipy.io
 
@@ -544,3 +551,11 @@ def test_text_angles_in_a_mat_are_refused(tmp_path, capsys):
                  str(tmp_path / "o.csv"), "--quiet"]) == 1
     assert "'head' holds text (a MATLAB char array), expected numbers" in \
         capsys.readouterr().err
+
+
+def test_an_infinite_value_is_named_as_a_plain_number():
+    """The message shows ``inf``, not numpy's ``np.float64(inf)``."""
+    from gazeshare._io import numeric_values
+
+    with pytest.raises(InputError, match=r"^x: value 2 is -inf, expected finite numbers$"):
+        numeric_values(np.array([1.0, -np.inf]), "x")

@@ -114,7 +114,7 @@ def numeric_values(values, where: str, *, lost_ok: bool = True, what: str = "num
         bad = np.isinf(a) if lost_ok else ~np.isfinite(a)
         if bad.any():
             i = int(np.argmax(bad.ravel()))
-            raise InputError(f"{where}: value {i + 1} is {a.ravel()[i]!r}, expected finite "
+            raise InputError(f"{where}: value {i + 1} is {float(a.ravel()[i])!r}, expected finite "
                              f"{what}")
     return a
 
