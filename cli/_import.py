@@ -35,6 +35,16 @@ def _positive(text):
     return value
 
 
+def _subject_id(text):
+    # an id goes into every row of the tables and into file names of the calibration
+    if not text.strip():
+        raise argparse.ArgumentTypeError("must not be empty")
+    if any(not c.isprintable() for c in text):
+        raise argparse.ArgumentTypeError(f"must be printable text (no line breaks or control "
+                                         f"characters), got {text!r}")
+    return text
+
+
 def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "files",
@@ -78,7 +88,7 @@ def configure(parser: argparse.ArgumentParser) -> None:
         help="common time base (default: the fastest stream's rate)",
     )
     parser.add_argument(
-        "--subject", metavar="ID", help="subject id for all files (default: file or folder name)"
+        "--subject", metavar="ID", type=_subject_id, help="subject id for all files (default: file or folder name)"
     )
     parser.add_argument(
         "--endpoints",

@@ -147,6 +147,19 @@ def test_errors_are_one_line_and_leave_nothing(tmp_path, capsys):
     assert not out.exists()
 
 
+@pytest.mark.parametrize("subject, said", [("", "must not be empty"), ("  ", "must not be empty"),
+                                            ("a\nb", "must be printable text")])
+def test_subject_id_must_be_printable_text(tmp_path, capsys, subject, said):
+    """An empty --subject was dropped for the file name without a word, and one with a line
+    break was written into every row: refused as a usage error."""
+    out = tmp_path / "o.csv"
+    with pytest.raises(SystemExit) as exit_info:
+        main(["import", str(DYN), "--subject", subject, "-o", str(out)])
+    err = capsys.readouterr().err
+    assert exit_info.value.code == 2 and f"argument --subject: {said}" in err
+    assert not out.exists()
+
+
 def test_existing_output_survives_a_failed_import(tmp_path):
     out = tmp_path / "t.csv"
     assert main(["import", str(DYN), "--quiet", "-o", str(out)]) == 0
