@@ -208,6 +208,7 @@ def check_table(df: pd.DataFrame, source: str = "table", *, csv: bool = True):
     kind = "recordings" if "time_s" in cols else "endpoints"
     _numbers(df, cols, source, csv)
     _check_angle_range(df, cols, source, csv)
+    _check_ages(df, cols, source, csv)
     nonfinite = _infinities_as_lost(df, cols)
     measured = _measured_joints(df, cols, source)
     _unmeasured_as_nan(df, cols, measured)
@@ -282,6 +283,20 @@ def _check_angle_range(df: pd.DataFrame, cols: list, source: str, csv: bool) -> 
                 i = int(np.flatnonzero(out)[0])
                 raise InputError(f"{source}: {_line(df, i, csv)}: column {c}: {v[i]:g} is not "
                                  f"an angle in degrees (|angle| <= {MAX_ABS_ANGLE_DEG:g})")
+
+
+def _check_ages(df: pd.DataFrame, cols: list, source: str, csv: bool) -> None:
+    """Refuses an ``age_years`` that is infinite or outside the age bands (blank: unknown)."""
+    # an age of -1e300 or inf falls in no band and would silently leave the subject ungrouped
+    if "age_years" not in cols:
+        return
+    lo, hi = AGE_BANDS[0][1], AGE_BANDS[-1][2]
+    v = df["age_years"].to_numpy()
+    out = ~np.isnan(v) & ~((v >= lo) & (v < hi))
+    if out.any():
+        i = int(np.flatnonzero(out)[0])
+        raise InputError(f"{source}: {_line(df, i, csv)}: column age_years: {v[i]:g} is not an "
+                         f"age in years ({lo:g} <= age < {hi:g})")
 
 
 def _infinities_as_lost(df: pd.DataFrame, cols: list) -> int:

@@ -349,6 +349,10 @@ def _base():
     pytest.param(lambda d: pd.concat([d, d.iloc[:1]]), "appears twice", id="duplicate-trial"),
     pytest.param(lambda d: d.drop(columns=[c for c in d.columns if c.startswith(("eye_", "torso_"))]),
                  "measured joints: head", id="head-only"),
+    pytest.param(lambda d: d.assign(age_years=np.inf), "line 2: column age_years: inf is not an "
+                 "age in years (0 <= age < 200)", id="infinite-age"),
+    pytest.param(lambda d: d.assign(age_years=-1e300), "column age_years: -1e+300 is not an age",
+                 id="negative-age"),
 ])
 def test_bad_tables_are_one_line_errors(mutate, message):
     with pytest.raises(InputError) as exc:
