@@ -569,18 +569,52 @@ def _load_onsets(src, rec, alignment):
         raise InputError(
             f"{where}: no onset column (onset_s, onset_timestamp_ns or onset_gaze_timestamp_ns)"
         )
+    _unique_onsets(where, t, "onset time")
     out = {"time_s": t - alignment.start_s}
     if "trial" in cols:
-        out["trial"] = (
-            pd.to_numeric(df[cols["trial"]], errors="coerce")
-            .astype("Int64")
-            .to_numpy(dtype=np.int64)
-        )
+        out["trial"] = _onset_trials(where, df[cols["trial"]])
     if "target_yaw_deg" in cols and "target_pitch_deg" in cols:
-        out["target_yaw_deg"] = df[cols["target_yaw_deg"]].to_numpy(dtype=float)
-        out["target_pitch_deg"] = df[cols["target_pitch_deg"]].to_numpy(dtype=float)
+        for c, limit in (("target_yaw_deg", 180.0), ("target_pitch_deg", 90.0)):
+            out[c] = _onset_numbers(where, df[cols[c]], c, limit)
     order = np.argsort(out["time_s"], kind="stable")
     return {k: np.asarray(v)[order] for k, v in out.items()}
+
+
+def _onset_numbers(where, col, name, limit):
+    """An onset file's column as finite floats within +-``limit``; refuses any other cell."""
+    v = pd.to_numeric(col, errors="coerce").to_numpy(dtype=float)
+    bad = ~(np.abs(v) <= limit)  # NaN, text and infinities too
+    if bad.any():
+        i = int(np.argmax(bad))
+        raise InputError(f"{where}: line {i + 2}: column {name!r}: {str(col.iloc[i])[:30]!r} "
+                         f"is not a number within +-{limit:g}")
+    return v
+
+
+def _onset_trials(where, col):
+    """An onset file's trial ids: integers, each once (a trial has one onset)."""
+    v = _onset_numbers(where, col, "trial", 2.0 ** 53)
+    frac = v != np.round(v)
+    if frac.any():
+        i = int(np.argmax(frac))
+        raise InputError(f"{where}: line {i + 2}: column 'trial': {str(col.iloc[i])[:30]!r} "
+                         "is not an integer")
+    _unique_onsets(where, v, "trial")
+    return v.astype(np.int64)
+
+
+def _unique_onsets(where, v, what):
+    """Refuses an onset file that gives one onset time (or trial id) twice, or a time
+    that is infinite: each would cut the same trial twice."""
+    if what == "onset time" and np.isinf(v).any():
+        i = int(np.argmax(np.isinf(v)))
+        raise InputError(f"{where}: line {i + 2}: column 'onset_s': {v[i]:g} is not a time")
+    _, first, counts = np.unique(v, return_index=True, return_counts=True)
+    if (counts > 1).any():
+        dup = v[first[counts > 1][0]]
+        lines = np.flatnonzero(v == dup)[:2] + 2
+        raise InputError(f"{where}: lines {lines[0]} and {lines[1]}: the same {what} "
+                         f"({dup:g}) twice; each trial has one onset")
 
 
 def _offsets(rec, offset_s):

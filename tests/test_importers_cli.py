@@ -104,6 +104,30 @@ def test_synthetic_lab_folder_with_known_onsets(synthetic_lab):
     assert (rec.groupby("trial")["time_s"].min() < 0).all()  # time from the target onset
 
 
+@pytest.mark.parametrize("body, needle", [
+    ("onset_s\n1\n1\n", "lines 2 and 3: the same onset time (1) twice"),
+    ("onset_s,trial\n1,0\n2,0\n", "lines 2 and 3: the same trial (0) twice"),
+    ("onset_s,trial\n1,x\n", "line 2: column 'trial': 'x' is not a number"),
+    ("onset_s,trial\n1,1.5\n", "line 2: column 'trial': '1.5' is not an integer"),
+    ("onset_s,target_yaw_deg,target_pitch_deg\n1,abc,0\n",
+     "line 2: column 'target_yaw_deg': 'abc' is not a number within +-180"),
+    ("onset_s,target_yaw_deg,target_pitch_deg\n1,0,inf\n",
+     "line 2: column 'target_pitch_deg': 'inf' is not a number within +-90"),
+], ids=["same-time", "same-trial", "text-trial", "fractional-trial", "text-target",
+        "infinite-target"])
+def test_bad_onset_files_are_one_line(synthetic_lab, tmp_path, capsys, body, needle):
+    """--onsets: one onset per trial, trial ids integers, targets angles (before: two
+    trials cut at one onset, exit 0; a text or fractional trial id a pandas traceback)."""
+    onsets = tmp_path / "on.csv"
+    onsets.write_text(body)
+    out = tmp_path / "o.csv"
+    code = main(["import", str(synthetic_lab / "lab" / "s0000"), "--onsets", str(onsets),
+                 "-o", str(out), "--quiet"])
+    err = capsys.readouterr().err
+    assert code == 1 and needle in err and str(onsets) in err and "Traceback" not in err
+    assert len(err.strip().splitlines()) == 1 and not out.exists()
+
+
 def test_synthetic_lab_folder_detected_shifts(synthetic_lab):
     lab = synthetic_lab / "lab" / "s0000"
     rec, end, info = read_recordings([lab], use_trials_file=False)
