@@ -26,6 +26,7 @@ from __future__ import annotations
 
 import dataclasses
 import re
+from collections import Counter
 from pathlib import Path
 
 import numpy as np
@@ -292,13 +293,13 @@ class _Flat(_Table):
                 header = [("/".join(x for x in (a, b) if x)) for a, b in zip(
                     header + [""] * (n - len(header)), filled + [""] * (n - len(filled)))]
         self.header = header
-        dup = {h for h in header if header.count(h) > 1}
+        counts = Counter(header)  # one pass: a header line may hold millions of cells
         for s in cmap.sources():
-            if s.column not in header:
+            if s.column not in counts:
                 self.missing(s, header)
-            if s.column in dup:
+            if counts[s.column] > 1:
                 raise InputError(f"{path}: map key {s.key!r}: column {s.column!r} appears "
-                                 f"{header.count(s.column)} times in the header (give more "
+                                 f"{counts[s.column]} times in the header (give more "
                                  "'header_rows' to tell them apart)")
         use = [i for i, h in enumerate(header) if h in wanted]
         skip = (cmap.data_row or cmap.header_rows[-1] + 1) - 1
@@ -638,6 +639,10 @@ def read_mapped(path, cmap: ColumnMap | str | Path, *, subject=None):
     if path.is_dir():
         raise InputError(f"{path}: is a folder: a column map reads one file (give the file)")
     if not path.is_file():
+        from gazeshare._io import check_input
+
+        # a FIFO, a device or a dangling link: named for what it is, nothing read
+        check_input(path, what="a recording (read through a column map)")
         raise InputError(f"{path}: no such file")
     table, kind = _open(path, cmap)
     cache = {}

@@ -559,3 +559,33 @@ def test_an_infinite_value_is_named_as_a_plain_number():
 
     with pytest.raises(InputError, match=r"^x: value 2 is -inf, expected finite numbers$"):
         numeric_values(np.array([1.0, -np.inf]), "x")
+
+
+def test_a_header_of_millions_of_cells_is_read_in_linear_time(tmp_path, capsys):
+    """A header line of 2 million cells (was quadratic: a hang of hours)."""
+    import time
+
+    (tmp_path / "r.csv").write_text("t,e,h" + ",x" * 2_000_000 + "\n0,1,2\n")
+    m = _write_map(tmp_path / "map.json", {"format": "gazeshare.columns", "time_s": "t",
+                                           "eye_yaw_deg": "e", "head_yaw_deg": "h"})
+    t0 = time.monotonic()
+    code = main(["import", str(tmp_path / "r.csv"), "--columns", str(m), "-o",
+                 str(tmp_path / "o.csv"), "--quiet"])
+    assert time.monotonic() - t0 < 30
+    err = capsys.readouterr().err
+    assert code == 1 and "fewer than 2 samples" in err and len(err.strip().splitlines()) == 1
+
+
+@pytest.mark.parametrize("special", ["fifo", "device"])
+def test_a_special_file_read_through_a_map_is_named_for_what_it_is(tmp_path, capsys, special):
+    import os
+
+    target = tmp_path / "r.csv"
+    os.mkfifo(target) if special == "fifo" else target.symlink_to("/dev/zero")
+    m = _write_map(tmp_path / "map.json", {"format": "gazeshare.columns", "time_s": "t",
+                                           "eye_yaw_deg": "e", "head_yaw_deg": "h"})
+    code = main(["import", str(target), "--columns", str(m), "-o", str(tmp_path / "o.csv"),
+                 "--quiet"])
+    err = capsys.readouterr().err
+    said = "a FIFO (named pipe)" if special == "fifo" else "a character device"
+    assert code == 1 and f"r.csv: cannot read: is {said}" in err and "no such file" not in err
