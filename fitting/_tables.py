@@ -217,6 +217,7 @@ def check_table(df: pd.DataFrame, source: str = "table", *, csv: bool = True):
     _trials(df, source, csv)
     _importance(df, cols, source, csv)
     _groups_and_blocks(df, cols)
+    _one_group_per_subject(df, cols, source, csv)
     if kind == "endpoints":
         _check_no_repeated_trial(df, source, csv)
     usable = _usable_rows(df, kind, measured, source)
@@ -426,6 +427,21 @@ def _groups_and_blocks(df: pd.DataFrame, cols: list) -> None:
     if "block" in cols:
         b = df["block"].astype(object)
         df["block"] = b.where(b.notna(), "").astype(str).str.strip()
+
+
+def _one_group_per_subject(df: pd.DataFrame, cols: list, source: str, csv: bool) -> None:
+    """Refuses a subject in two groups (a per-subject fit pools it toward one of them, a
+    per-group fit would split its trials between the two)."""
+    first = df.groupby("subject", sort=False)["group"].transform("first")
+    other = (df["group"] != first).to_numpy()
+    if other.any():
+        i = int(np.flatnonzero(other)[0])
+        s = df["subject"].iloc[i]
+        j = int(np.flatnonzero((df["subject"] == s).to_numpy())[0])
+        how = "" if "group" in cols else " (groups from the age_years bands)"
+        raise InputError(f"{source}: {_line(df, i, csv)}: subject {s!r} is in group "
+                         f"{df['group'].iloc[i]!r} but in {df['group'].iloc[j]!r} on "
+                         f"{_line(df, j, csv)}{how}: a subject belongs to one group")
 
 
 def _check_no_repeated_trial(df: pd.DataFrame, source: str, csv: bool) -> None:

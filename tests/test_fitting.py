@@ -353,6 +353,12 @@ def _base():
                  "age in years (0 <= age < 200)", id="infinite-age"),
     pytest.param(lambda d: d.assign(age_years=-1e300), "column age_years: -1e+300 is not an age",
                  id="negative-age"),
+    pytest.param(lambda d: d.assign(group=np.where(np.arange(len(d)) % 2, "a", "b")),
+                 "line 3: subject 's00' is in group 'a' but in 'b' on line 2: a subject belongs "
+                 "to one group", id="subject-in-two-groups"),
+    pytest.param(lambda d: d.drop(columns=["group"], errors="ignore").assign(
+        age_years=np.where(np.arange(len(d)) % 2, 17.0, 30.0)),
+                 "(groups from the age_years bands): a subject belongs", id="age-in-two-bands"),
 ])
 def test_bad_tables_are_one_line_errors(mutate, message):
     with pytest.raises(InputError) as exc:
