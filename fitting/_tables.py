@@ -220,6 +220,8 @@ def check_table(df: pd.DataFrame, source: str = "table", *, csv: bool = True):
     _one_group_per_subject(df, cols, source, csv)
     if kind == "endpoints":
         _check_no_repeated_trial(df, source, csv)
+    else:
+        _one_target_per_trial(df, source, csv)
     usable = _usable_rows(df, kind, measured, source)
     clean = unique_trials(df.loc[usable].reset_index(drop=True))
     info = TableInfo(
@@ -442,6 +444,21 @@ def _one_group_per_subject(df: pd.DataFrame, cols: list, source: str, csv: bool)
         raise InputError(f"{source}: {_line(df, i, csv)}: subject {s!r} is in group "
                          f"{df['group'].iloc[i]!r} but in {df['group'].iloc[j]!r} on "
                          f"{_line(df, j, csv)}{how}: a subject belongs to one group")
+
+
+def _one_target_per_trial(df: pd.DataFrame, source: str, csv: bool) -> None:
+    """Refuses a recorded trial whose rows give two target directions (the settled pose is
+    compared with one target; two trials numbered alike look like this too)."""
+    key = trial_key(df)
+    for c in ("target_yaw_deg", "target_pitch_deg"):
+        first = df.groupby(key, sort=False)[c].transform("first")  # first finite value
+        v = df[c].to_numpy()
+        other = np.isfinite(v) & (v != first.to_numpy())
+        if other.any():
+            i = int(np.flatnonzero(other)[0])
+            raise InputError(f"{source}: {_line(df, i, csv)}: column {c}: {v[i]:g}, but "
+                             f"{first.iloc[i]:g} earlier in trial {df['trial'].iloc[i]} of "
+                             f"subject {df['subject'].iloc[i]!r}: a trial has one target")
 
 
 def _check_no_repeated_trial(df: pd.DataFrame, source: str, csv: bool) -> None:

@@ -394,6 +394,17 @@ def test_settled_pose_from_recordings():
 # Solver pieces.
 
 
+def test_a_recorded_trial_with_two_targets_is_refused():
+    from gazeshare.data_synthetic import NoiseModel, sample_cohort
+
+    rec = sample_cohort(5, 1, 3, rate_hz=60.0, duration_s=1.0, noise=NoiseModel.off()).recordings
+    check_table(rec, "rec.csv")  # one target per trial
+    rec.loc[rec.index[5], "target_pitch_deg"] += 1.0
+    with pytest.raises(InputError, match=r"^rec.csv: line 7: column target_pitch_deg: .* earlier "
+                       r"in trial 0 of subject 's0000': a trial has one target$"):
+        check_table(rec, "rec.csv")
+
+
 def test_settled_pose_of_a_trial_without_samples_over_its_window():
     # a trial whose samples share one time stamp has no first half of the settling window:
     # counted as unsettled (was a KeyError from pandas when no trial had one)
