@@ -464,7 +464,7 @@ def _trial_arrays(rec, by, opts) -> dict:
     referenced to each channel's median before the target onset, the trial's ``unit``,
     target ``yaw``, ``pitch``, ``imp`` (importance scale) and detected eye ``onset``."""
     rec = rec.sort_values(["subject", "trial", "time_s"], kind="stable")
-    unit_col = (np.zeros(len(rec), dtype=object) + "pooled" if by == "pooled"
+    unit_col = (np.full(len(rec), "pooled", dtype=object) if by == "pooled"
                 else rec[by].astype(str).to_numpy())
     trials = rec.groupby(["subject", "trial"], sort=False).ngroup().to_numpy()
     n_tr = trials.max() + 1

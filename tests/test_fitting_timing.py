@@ -128,3 +128,14 @@ def test_a_field_no_trial_moves_or_one_trial_alone_moves_is_not_identified():
     assert np.all(np.isfinite(np.delete(std[0], [1, 3])))
     assert "one trial alone" in _not_pinned(std[0, 3], 0.2)
     assert "do not move it" in _not_pinned(std[0, 1], 45.0)
+
+
+def test_trial_arrays_of_a_pooled_fit_name_one_unit():
+    """--by pooled: every trial in the unit 'pooled' (was a TypeError: object zeros + str,
+    the traceback of 'gazeshare calibrate RECORDINGS --by pooled')."""
+    from gazeshare.fitting._timing import _trial_arrays
+
+    cohort = sample_cohort(3, 2, 4, rate_hz=60.0, duration_s=1.0, noise=NoiseModel.off())
+    rec, _ = check_table(cohort.recordings, "rec", csv=False)
+    tr = _trial_arrays(rec, "pooled", TimingOptions())
+    assert set(tr["unit"]) == {"pooled"} and len(tr["unit"]) == 8
