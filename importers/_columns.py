@@ -766,6 +766,7 @@ def read_mapped(path, cmap: ColumnMap | str | Path, *, subject=None):
         ids = extra.pop("trial")
         starts = np.flatnonzero(np.r_[True, ids[1:] != ids[:-1]])
         ends = np.r_[starts[1:], len(ids)]
+        _one_run_per_trial(path, ids, starts, table)
         for s, e in zip(starts, ends):
             ex = {c: v[s:e] for c, v in extra.items()}
             out.append(_one(path, subj, t[s:e], {c: v[s:e] for c, v in angles.items()},
@@ -783,6 +784,20 @@ def read_mapped(path, cmap: ColumnMap | str | Path, *, subject=None):
                         format=f"columns:{kind}")
         return [(rec, None, {})], None, notes
     return out, None, notes
+
+
+def _one_run_per_trial(path, ids, starts, table):
+    """Refuses a trial id whose rows come in two runs (ids 0, 1, 0): each run is cut as a
+    trial, so the id would name two trials."""
+    _, first, counts = np.unique(ids[starts], return_index=True, return_counts=True)
+    if (counts > 1).any():
+        tid = ids[starts][first[counts > 1][0]]
+        a, b = starts[np.flatnonzero(ids[starts] == tid)[:2]]
+        where = (f"lines {a + table.first_line} and {b + table.first_line}"
+                 if table.kind == "csv" else f"samples {a + 1} and {b + 1}")
+        raise InputError(f"{path}: map key 'trial': {where}: trial {float(tid):g} starts "
+                         "twice (its rows are not together); each trial's rows must be in "
+                         "one run")
 
 
 def _check_time_order(path, t, ids, kind, table):

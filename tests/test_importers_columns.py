@@ -589,3 +589,22 @@ def test_a_special_file_read_through_a_map_is_named_for_what_it_is(tmp_path, cap
     err = capsys.readouterr().err
     said = "a FIFO (named pipe)" if special == "fifo" else "a character device"
     assert code == 1 and f"r.csv: cannot read: is {said}" in err and "no such file" not in err
+
+
+def test_a_trial_id_in_two_runs_is_refused(tmp_path, capsys):
+    """Trial ids 0, 1, 0 in a flat CSV: each run is cut as a trial, so trial 0 was
+    written twice to the endpoint table (exit 0)."""
+    trials = _trials(n=3)
+    df = pd.concat([pd.DataFrame({"t": tr["time"], "eye": tr["eye"], "head": tr["head"],
+                                  "tr": k % 2}) for k, tr in enumerate(trials)])
+    df.to_csv(tmp_path / "s.csv", index=False)
+    m = _write_map(tmp_path / "map.json", {"format": "gazeshare.columns", "time_s": "t",
+                                           "eye_yaw_deg": "eye", "head_yaw_deg": "head",
+                                           "trial": "tr"})
+    code = main(["import", str(tmp_path / "s.csv"), "--columns", str(m), "-o",
+                 str(tmp_path / "o.csv"), "--quiet"])
+    err = capsys.readouterr().err
+    n = len(trials[0]["time"])
+    assert code == 1 and len(err.strip().splitlines()) == 1
+    assert f"map key 'trial': lines 2 and {2 + 2 * n}: trial 0 starts twice" in err
+    assert not (tmp_path / "o.csv").exists()
