@@ -139,6 +139,21 @@ def _table_in_folder(folder: Path, recordings: bool):
     return None
 
 
+def _detected_table(path: Path) -> bool:
+    """True where the importers' detector calls ``path`` a measurement table that
+    :func:`looks_like_table` did not (a padded header, a Parquet file named .csv): read
+    as a table, its own checks name what is wrong (the importers would only say it is a
+    table and send it back to calibrate)."""
+    if not path.is_file():
+        return False
+    from gazeshare.importers import detect_format
+
+    try:
+        return detect_format(path)[0] == "table"
+    except (InputError, OSError):
+        return False
+
+
 def load_measurements(paths, *, format: str = "auto", recordings: bool = False,
                       exclude_flags=EXCLUDE_FLAGS, all_starts: bool = True,
                       max_start_deg: float = MAX_START_DEG, timing_courses: bool = False,
@@ -187,7 +202,7 @@ def load_measurements(paths, *, format: str = "auto", recordings: bool = False,
     for p in paths:
         if not p.exists():
             raise InputError(f"{p}: no such file or folder")
-        if format in ("auto", "table") and looks_like_table(p):
+        if format in ("auto", "table") and (looks_like_table(p) or _detected_table(p)):
             frames.append((p, read_table(p)))
         elif format == "table":
             raise InputError(f"{p}: not a measurement table (needs subject, trial, "

@@ -118,6 +118,7 @@ def read_table(path) -> pd.DataFrame:
             return pd.read_parquet(path)
         import csv
 
+        _refuse_nul_bytes(path)
         with open(path, encoding="utf-8-sig", errors="replace", newline="") as fh:
             unique_names(next(csv.reader([fh.readline(1 << 20)]), []),
                          f"{one_line(path)}: line 1")
@@ -129,6 +130,17 @@ def read_table(path) -> pd.DataFrame:
     except Exception as exc:  # noqa: BLE001 - any reader failure is bad input here
         msg = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
         raise InputError(f"{path}: cannot read as a table: {msg}") from None
+
+
+def _refuse_nul_bytes(path: Path) -> None:
+    """A CSV whose first 64 KB hold NUL bytes is UTF-16 without a byte order mark or a
+    binary file: refused by name (pandas would read it as one garbled column)."""
+    with open(path, "rb") as fh:
+        head = fh.read(65536)
+    if b"\x00" in head:
+        line = head[:head.index(b"\x00")].count(b"\n") + 1
+        raise InputError(f"{path}: line {line}: holds NUL bytes: not UTF-8 text (UTF-16, or "
+                         "a binary file?); gazeshare reads UTF-8 CSV")
 
 
 def _check_last_row(path: Path, n_columns: int) -> None:

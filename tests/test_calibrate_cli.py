@@ -174,6 +174,25 @@ def test_a_table_given_twice_is_refused(cohort_csv, tmp_path, capsys):
         assert not out.exists()
 
 
+@pytest.mark.parametrize("make, text", [
+    (lambda d, p: d.rename(columns=lambda c: c if c == "subject" else " " + c).to_csv(
+        p, index=False), "missing column 'trial'"),
+    (lambda d, p: p.write_bytes(d.to_csv(index=False).encode("utf-16-le")),
+     "line 1: holds NUL bytes: not UTF-8 text"),
+], ids=["padded-header", "utf16-without-bom"])
+def test_a_table_the_detector_knows_gets_the_table_checks(cohort_csv, tmp_path, capsys, make,
+                                                         text):
+    """A table that only the importers' detector recognises (a header padded with spaces,
+    UTF-16 without a byte order mark) was refused as 'already a gazeshare measurement
+    table: nothing to import; pass it to gazeshare calibrate directly' - by calibrate."""
+    bad = tmp_path / "bad.csv"
+    make(pd.read_csv(cohort_csv), bad)
+    assert main(["calibrate", str(bad), "-o", str(tmp_path / "out"), "--quiet"]) == 1
+    err = capsys.readouterr().err.strip()
+    assert text in err and str(bad) in err and "pass it to" not in err
+    assert err.count("\n") == 0 and not (tmp_path / "out").exists()
+
+
 def test_usage_and_output_folder_errors(cohort_csv, tmp_path, capsys):
     with pytest.raises(SystemExit) as exc:
         main(["calibrate", str(cohort_csv), "--by", "everyone"])
