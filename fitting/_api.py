@@ -275,8 +275,11 @@ def load_measurements(paths, *, format: str = "auto", recordings: bool = False,
             if dup.any():
                 row = table[dup].iloc[0]
                 blk = f" of block {row['block']!r}" if "block" in table.columns else ""
-                raise InputError(f"trial {row['trial']}{blk} of subject {row['subject']!r} "
-                                 "appears in more than one input table")
+                found = [i.source for c, i in checked if _has_trial(c, row)] or ["a table"]
+                a, b = (found * 2)[:2]
+                raise InputError(f"{b}: trial {row['trial']}{blk} of subject "
+                                 f"{row['subject']!r} is already in {a}: a trial appears "
+                                 "in one input table only")
         table = unique_trials(table)
         info = dataclasses.replace(
             info, source=", ".join(i.source for _, i in checked), n_rows=len(table),
@@ -302,6 +305,17 @@ def load_measurements(paths, *, format: str = "auto", recordings: bool = False,
                 inputs.extend(str(c) for c in sorted(p.iterdir())
                               if c.is_file() and c.suffix.lower() == ".csv")
     return table, info, inputs, timing_rec
+
+
+def _has_trial(df, row) -> bool:
+    """Whether the checked table ``df`` holds the trial (subject, block, trial) of ``row``."""
+    key = trial_key(df)
+    trial = df["block_trial"] if "block_trial" in df.columns else df["trial"]
+    hit = trial == row["trial"]
+    for k in key:
+        if k != "trial":
+            hit &= df[k] == row[k]
+    return bool(hit.any())
 
 
 def _share_source(kind: str, raw: bool, several: bool) -> str:

@@ -439,7 +439,13 @@ def _groups_and_blocks(df: pd.DataFrame, cols: list) -> None:
     if "age_years" not in cols:
         df["age_years"] = np.nan
     if "block" in cols:
-        b = df["block"].astype(object)
+        b = df["block"]
+        f = b.dropna().to_numpy() if b.dtype.kind == "f" else None
+        if f is not None and (np.abs(f) < 2.0 ** 53).all() and (f == np.round(f)).all():
+            # integer block numbers read as floats (a blank cell makes pandas read the
+            # column as float): "1", as in a file without blanks, not "1.0"
+            b = b.astype("Int64")
+        b = b.astype(object)
         df["block"] = b.where(b.notna(), "").astype(str).str.strip()
 
 

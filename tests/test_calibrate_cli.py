@@ -193,6 +193,21 @@ def test_a_table_the_detector_knows_gets_the_table_checks(cohort_csv, tmp_path, 
     assert err.count("\n") == 0 and not (tmp_path / "out").exists()
 
 
+def test_a_trial_in_two_tables_is_named_with_both_files(cohort_csv, tmp_path, capsys):
+    """Two tables with a block column whose numbers one file reads as integers and the
+    other as floats (a blank cell): block 1 is block 1.0, so the trials are the same and
+    the message names both files (before: two blocks '1' and '1.0', every trial fitted
+    twice, exit 0)."""
+    d = pd.read_csv(cohort_csv).assign(block=1)
+    d.to_csv(tmp_path / "a.csv", index=False)
+    d.assign(block=[np.nan] + [1.0] * (len(d) - 1)).to_csv(tmp_path / "b.csv", index=False)
+    assert main(["calibrate", str(tmp_path / "a.csv"), str(tmp_path / "b.csv"), "-o",
+                 str(tmp_path / "out"), "--quiet"]) == 1
+    err = capsys.readouterr().err.strip()
+    assert f"b.csv: trial 1 of block '1' of subject 's0000' is already in {tmp_path / 'a.csv'}" \
+        in err and err.count("\n") == 0 and not (tmp_path / "out").exists()
+
+
 def test_usage_and_output_folder_errors(cohort_csv, tmp_path, capsys):
     with pytest.raises(SystemExit) as exc:
         main(["calibrate", str(cohort_csv), "--by", "everyone"])
