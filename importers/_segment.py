@@ -598,6 +598,7 @@ def segment_gaze_shifts(
         on_t = np.asarray(onsets["time_s"], dtype=float)
         ids = onsets["trial"] if "trial" in onsets else np.arange(len(on_t)) + first_trial
         starts_t = np.array([t[a] for a, _ in shifts]) if shifts else np.zeros(0)
+        taken = set()  # a shift answers one onset: the window reaches 50 ms before each
         for n, t_on in enumerate(on_t):
             t_next = on_t[n + 1] if n + 1 < len(on_t) else np.inf
             cand = np.flatnonzero(
@@ -607,6 +608,8 @@ def segment_gaze_shifts(
             if "target_yaw_deg" in onsets:
                 target = (float(onsets["target_yaw_deg"][n]), float(onsets["target_pitch_deg"][n]))
             for k in cand:  # the first detected shift after the target onset that is usable
+                if int(k) in taken:
+                    continue
                 out = one_trial(
                     int(k),
                     int(ids[n]),
@@ -616,6 +619,7 @@ def segment_gaze_shifts(
                 )
                 if not isinstance(out, str):
                     take(out)
+                    taken.add(int(k))
                     break
     start_cols = [start_column(c) for c in order]
     cols_rec = [

@@ -128,6 +128,19 @@ def test_bad_onset_files_are_one_line(synthetic_lab, tmp_path, capsys, body, nee
     assert len(err.strip().splitlines()) == 1 and not out.exists()
 
 
+def test_one_gaze_shift_answers_one_onset(synthetic_lab, tmp_path):
+    """Onsets 10 ms apart: each shift is the trial of the first onset it answers only (before,
+    a shift starting within 50 ms of several onsets was written as each one's trial; 200,000
+    onsets 0.1 ms apart made an endpoint table of 18,539 copies of a few shifts)."""
+    lab = synthetic_lab / "lab" / "s0000"
+    onset = pd.read_csv(lab / "trials.csv")["onset_session_s"].to_numpy()
+    _, once, _ = read_recordings([lab], onsets=pd.DataFrame({"onset_s": onset}))
+    dense = np.sort(np.concatenate([onset, onset + 0.01, onset + 0.02]))
+    _, end, _ = read_recordings([lab], onsets=pd.DataFrame({"onset_s": dense}))
+    assert not end.duplicated(["onset_s"]).any()  # no shift written twice
+    assert set(once["onset_s"]) <= set(end["onset_s"])  # later onsets take later shifts
+
+
 def test_synthetic_lab_folder_detected_shifts(synthetic_lab):
     lab = synthetic_lab / "lab" / "s0000"
     rec, end, info = read_recordings([lab], use_trials_file=False)
