@@ -200,6 +200,10 @@ def align_streams(
     if not rate > 0:
         raise InputError(f"{recording.source}: cannot tell the sample rate; give rate_hz")
     n = int(np.floor((end - start) * rate + 1e-9)) + 1
+    if n < 2:
+        raise InputError(f"{recording.source}: a common rate of {rate:g} Hz (--rate) gives "
+                         f"{n} sample over the {end - start:.3g} s the streams share: too "
+                         "slow to resample onto")
     measured = max(t.size for _, t in shifted)
     if n > MAX_UPSAMPLING * measured + 10_000:
         raise InputError(f"{recording.source}: a common rate of {rate:g} Hz (--rate) makes "

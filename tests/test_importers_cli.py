@@ -197,6 +197,16 @@ def test_subject_id_must_be_printable_text(tmp_path, capsys, subject, said):
     assert not out.exists()
 
 
+def test_a_common_rate_too_slow_for_two_samples_is_one_line(tmp_path, capsys):
+    """--rate 1e-9: a grid of one sample (was a numpy ValueError traceback from
+    np.gradient in the head-motion context)."""
+    out = tmp_path / "o.csv"
+    assert main(["import", str(DYN), "--rate", "1e-9", "-o", str(out), "--quiet"]) == 1
+    err = capsys.readouterr().err.strip()
+    assert "a common rate of 1e-09 Hz (--rate) gives 1 sample over the" in err
+    assert err.count("\n") == 0 and "Traceback" not in err and not out.exists()
+
+
 def test_existing_output_survives_a_failed_import(tmp_path):
     out = tmp_path / "t.csv"
     assert main(["import", str(DYN), "--quiet", "-o", str(out)]) == 0
