@@ -11,6 +11,18 @@ import argparse
 import sys
 
 
+MAX_BOOTSTRAP = 100_000
+"""Most bootstrap refits: far more than intervals need (1,000-10,000); a larger N is a typo
+that would run for days."""
+
+
+def _refits(text):
+    value = _count(text)
+    if value > MAX_BOOTSTRAP:
+        raise argparse.ArgumentTypeError(f"must be <= {MAX_BOOTSTRAP:,}, got {value:,}")
+    return value
+
+
 def _count(text):
     try:
         value = int(text)
@@ -67,7 +79,7 @@ def configure(parser: argparse.ArgumentParser) -> None:
                         "(default: timing is fitted whenever the input has time courses)")
     timing.add_argument("--no-timing", action="store_true",
                         help="skip the timing fit")
-    parser.add_argument("--bootstrap", type=_count, default=0, metavar="N",
+    parser.add_argument("--bootstrap", type=_refits, default=0, metavar="N",
                         help="parametric bootstrap with N refits for the intervals (default: "
                         "profile-likelihood intervals, widened by what the held parameters "
                         "leave uncertain)")

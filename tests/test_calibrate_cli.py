@@ -208,6 +208,16 @@ def test_a_trial_in_two_tables_is_named_with_both_files(cohort_csv, tmp_path, ca
         in err and err.count("\n") == 0 and not (tmp_path / "out").exists()
 
 
+def test_bootstrap_count_is_bounded(cohort_csv, tmp_path, capsys):
+    """--bootstrap 1000000000000 ran until killed (a hang); refused as a usage error."""
+    with pytest.raises(SystemExit) as exc:
+        main(["calibrate", str(cohort_csv), "--bootstrap", "1000000000000", "-o",
+              str(tmp_path / "out")])
+    err = capsys.readouterr().err
+    assert exc.value.code == 2 and "argument --bootstrap: must be <= 100,000" in err
+    assert not (tmp_path / "out").exists()
+
+
 def test_usage_and_output_folder_errors(cohort_csv, tmp_path, capsys):
     with pytest.raises(SystemExit) as exc:
         main(["calibrate", str(cohort_csv), "--by", "everyone"])
