@@ -55,6 +55,17 @@ def test_timing_needs_recordings():
         fit_timing(share)
 
 
+def test_trial_arrays_of_a_pooled_fit_name_one_unit():
+    """--by pooled: every trial in the unit 'pooled' (was a TypeError: object zeros + str,
+    the traceback of 'gazeshare calibrate RECORDINGS --by pooled')."""
+    from gazeshare.fitting._timing import _trial_arrays
+
+    cohort = sample_cohort(3, 2, 4, rate_hz=60.0, duration_s=1.0, noise=NoiseModel.off())
+    rec, _ = check_table(cohort.recordings, "rec", csv=False)
+    tr = _trial_arrays(rec, "pooled", TimingOptions())
+    assert set(tr["unit"]) == {"pooled"} and len(tr["unit"]) == 8
+
+
 @pytest.mark.parametrize("t0_s", [-0.04, 0.0, 1.5])
 def test_t0_outside_model_range_is_not_identified(fitted, t0_s):
     # an onset estimate outside [t0_min_s, t0_max_s] (e.g. negative: the eye moved before
@@ -129,13 +140,3 @@ def test_a_field_no_trial_moves_or_one_trial_alone_moves_is_not_identified():
     assert "one trial alone" in _not_pinned(std[0, 3], 0.2)
     assert "do not move it" in _not_pinned(std[0, 1], 45.0)
 
-
-def test_trial_arrays_of_a_pooled_fit_name_one_unit():
-    """--by pooled: every trial in the unit 'pooled' (was a TypeError: object zeros + str,
-    the traceback of 'gazeshare calibrate RECORDINGS --by pooled')."""
-    from gazeshare.fitting._timing import _trial_arrays
-
-    cohort = sample_cohort(3, 2, 4, rate_hz=60.0, duration_s=1.0, noise=NoiseModel.off())
-    rec, _ = check_table(cohort.recordings, "rec", csv=False)
-    tr = _trial_arrays(rec, "pooled", TimingOptions())
-    assert set(tr["unit"]) == {"pooled"} and len(tr["unit"]) == 8
