@@ -139,6 +139,21 @@ def _table_in_folder(folder: Path, recordings: bool):
     return None
 
 
+def _detected_table(path: Path) -> bool:
+    """True where the importers' detector calls ``path`` a measurement table that
+    :func:`looks_like_table` did not (a padded header, a Parquet file named .csv): read
+    as a table, its own checks name what is wrong (the importers would only say it is a
+    table and send it back to calibrate)."""
+    if not path.is_file():
+        return False
+    from gazeshare.importers import detect_format
+
+    try:
+        return detect_format(path)[0] == "table"
+    except (InputError, OSError):
+        return False
+
+
 def load_measurements(paths, *, format: str = "auto", recordings: bool = False,
                       exclude_flags=EXCLUDE_FLAGS, all_starts: bool = True,
                       max_start_deg: float = MAX_START_DEG, timing_courses: bool = False,
@@ -178,13 +193,16 @@ def load_measurements(paths, *, format: str = "auto", recordings: bool = False,
     paths = [(_table_in_folder(p, recordings) or p) if p.is_dir() else p for p in paths]
     if not paths:
         raise InputError("no input files given")
+    from gazeshare._io import distinct_inputs
+
+    distinct_inputs(paths)
     exclude = parse_flags(exclude_flags)
     frames = []
     raw = []
     for p in paths:
         if not p.exists():
             raise InputError(f"{p}: no such file or folder")
-        if format in ("auto", "table") and looks_like_table(p):
+        if format in ("auto", "table") and (looks_like_table(p) or _detected_table(p)):
             frames.append((p, read_table(p)))
         elif format == "table":
             raise InputError(f"{p}: not a measurement table (needs subject, trial, "
@@ -257,8 +275,11 @@ def load_measurements(paths, *, format: str = "auto", recordings: bool = False,
             if dup.any():
                 row = table[dup].iloc[0]
                 blk = f" of block {row['block']!r}" if "block" in table.columns else ""
-                raise InputError(f"trial {row['trial']}{blk} of subject {row['subject']!r} "
-                                 "appears in more than one input table")
+                found = [i.source for c, i in checked if _has_trial(c, row)] or ["a table"]
+                a, b = (found * 2)[:2]
+                raise InputError(f"{b}: trial {row['trial']}{blk} of subject "
+                                 f"{row['subject']!r} is already in {a}: a trial appears "
+                                 "in one input table only")
         table = unique_trials(table)
         info = dataclasses.replace(
             info, source=", ".join(i.source for _, i in checked), n_rows=len(table),
@@ -284,6 +305,17 @@ def load_measurements(paths, *, format: str = "auto", recordings: bool = False,
                 inputs.extend(str(c) for c in sorted(p.iterdir())
                               if c.is_file() and c.suffix.lower() == ".csv")
     return table, info, inputs, timing_rec
+
+
+def _has_trial(df, row) -> bool:
+    """Whether the checked table ``df`` holds the trial (subject, block, trial) of ``row``."""
+    key = trial_key(df)
+    trial = df["block_trial"] if "block_trial" in df.columns else df["trial"]
+    hit = trial == row["trial"]
+    for k in key:
+        if k != "trial":
+            hit &= df[k] == row[k]
+    return bool(hit.any())
 
 
 def _share_source(kind: str, raw: bool, several: bool) -> str:

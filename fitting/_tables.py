@@ -118,6 +118,7 @@ def read_table(path) -> pd.DataFrame:
             return pd.read_parquet(path)
         import csv
 
+        _refuse_nul_bytes(path)
         with open(path, encoding="utf-8-sig", errors="replace", newline="") as fh:
             unique_names(next(csv.reader([fh.readline(1 << 20)]), []),
                          f"{one_line(path)}: line 1")
@@ -129,6 +130,17 @@ def read_table(path) -> pd.DataFrame:
     except Exception as exc:  # noqa: BLE001 - any reader failure is bad input here
         msg = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
         raise InputError(f"{path}: cannot read as a table: {msg}") from None
+
+
+def _refuse_nul_bytes(path: Path) -> None:
+    """A CSV whose first 64 KB hold NUL bytes is UTF-16 without a byte order mark or a
+    binary file: refused by name (pandas would read it as one garbled column)."""
+    with open(path, "rb") as fh:
+        head = fh.read(65536)
+    if b"\x00" in head:
+        line = head[:head.index(b"\x00")].count(b"\n") + 1
+        raise InputError(f"{path}: line {line}: holds NUL bytes: not UTF-8 text (UTF-16, or "
+                         "a binary file?); gazeshare reads UTF-8 CSV")
 
 
 def _check_last_row(path: Path, n_columns: int) -> None:
@@ -208,6 +220,7 @@ def check_table(df: pd.DataFrame, source: str = "table", *, csv: bool = True):
     kind = "recordings" if "time_s" in cols else "endpoints"
     _numbers(df, cols, source, csv)
     _check_angle_range(df, cols, source, csv)
+    _check_ages(df, cols, source, csv)
     nonfinite = _infinities_as_lost(df, cols)
     measured = _measured_joints(df, cols, source)
     _unmeasured_as_nan(df, cols, measured)
@@ -216,8 +229,11 @@ def check_table(df: pd.DataFrame, source: str = "table", *, csv: bool = True):
     _trials(df, source, csv)
     _importance(df, cols, source, csv)
     _groups_and_blocks(df, cols)
+    _one_group_per_subject(df, cols, source, csv)
     if kind == "endpoints":
         _check_no_repeated_trial(df, source, csv)
+    else:
+        _one_target_per_trial(df, source, csv)
     usable = _usable_rows(df, kind, measured, source)
     clean = unique_trials(df.loc[usable].reset_index(drop=True))
     info = TableInfo(
@@ -282,6 +298,20 @@ def _check_angle_range(df: pd.DataFrame, cols: list, source: str, csv: bool) -> 
                 i = int(np.flatnonzero(out)[0])
                 raise InputError(f"{source}: {_line(df, i, csv)}: column {c}: {v[i]:g} is not "
                                  f"an angle in degrees (|angle| <= {MAX_ABS_ANGLE_DEG:g})")
+
+
+def _check_ages(df: pd.DataFrame, cols: list, source: str, csv: bool) -> None:
+    """Refuses an ``age_years`` that is infinite or outside the age bands (blank: unknown)."""
+    # an age of -1e300 or inf falls in no band and would silently leave the subject ungrouped
+    if "age_years" not in cols:
+        return
+    lo, hi = AGE_BANDS[0][1], AGE_BANDS[-1][2]
+    v = df["age_years"].to_numpy()
+    out = ~np.isnan(v) & ~((v >= lo) & (v < hi))
+    if out.any():
+        i = int(np.flatnonzero(out)[0])
+        raise InputError(f"{source}: {_line(df, i, csv)}: column age_years: {v[i]:g} is not an "
+                         f"age in years ({lo:g} <= age < {hi:g})")
 
 
 def _infinities_as_lost(df: pd.DataFrame, cols: list) -> int:
@@ -409,8 +439,44 @@ def _groups_and_blocks(df: pd.DataFrame, cols: list) -> None:
     if "age_years" not in cols:
         df["age_years"] = np.nan
     if "block" in cols:
-        b = df["block"].astype(object)
+        b = df["block"]
+        f = b.dropna().to_numpy() if b.dtype.kind == "f" else None
+        if f is not None and (np.abs(f) < 2.0 ** 53).all() and (f == np.round(f)).all():
+            # integer block numbers read as floats (a blank cell makes pandas read the
+            # column as float): "1", as in a file without blanks, not "1.0"
+            b = b.astype("Int64")
+        b = b.astype(object)
         df["block"] = b.where(b.notna(), "").astype(str).str.strip()
+
+
+def _one_group_per_subject(df: pd.DataFrame, cols: list, source: str, csv: bool) -> None:
+    """Refuses a subject in two groups (a per-subject fit pools it toward one of them, a
+    per-group fit would split its trials between the two)."""
+    first = df.groupby("subject", sort=False)["group"].transform("first")
+    other = (df["group"] != first).to_numpy()
+    if other.any():
+        i = int(np.flatnonzero(other)[0])
+        s = df["subject"].iloc[i]
+        j = int(np.flatnonzero((df["subject"] == s).to_numpy())[0])
+        how = "" if "group" in cols else " (groups from the age_years bands)"
+        raise InputError(f"{source}: {_line(df, i, csv)}: subject {s!r} is in group "
+                         f"{df['group'].iloc[i]!r} but in {df['group'].iloc[j]!r} on "
+                         f"{_line(df, j, csv)}{how}: a subject belongs to one group")
+
+
+def _one_target_per_trial(df: pd.DataFrame, source: str, csv: bool) -> None:
+    """Refuses a recorded trial whose rows give two target directions (the settled pose is
+    compared with one target; two trials numbered alike look like this too)."""
+    key = trial_key(df)
+    for c in ("target_yaw_deg", "target_pitch_deg"):
+        first = df.groupby(key, sort=False)[c].transform("first")  # first finite value
+        v = df[c].to_numpy()
+        other = np.isfinite(v) & (v != first.to_numpy())
+        if other.any():
+            i = int(np.flatnonzero(other)[0])
+            raise InputError(f"{source}: {_line(df, i, csv)}: column {c}: {v[i]:g}, but "
+                             f"{first.iloc[i]:g} earlier in trial {df['trial'].iloc[i]} of "
+                             f"subject {df['subject'].iloc[i]!r}: a trial has one target")
 
 
 def _check_no_repeated_trial(df: pd.DataFrame, source: str, csv: bool) -> None:
@@ -552,10 +618,17 @@ def settled_endpoints(recordings: pd.DataFrame, *, window_s: float = 0.3,
     win["_half"] = (win["time_s"].to_numpy() >= t_end_w - window_s / 2).astype(np.int8)
     chans = list(CHANNELS)
     med = win.groupby(keys + ["_half"], sort=False)[chans].median()
-    first = med.xs(0, level="_half")
-    second = med.xs(1, level="_half").reindex(first.index)
+    trials = win.groupby(keys, sort=False).size().index
+    # a trial with samples in only one half of its window (one time stamp repeated, or a
+    # trial shorter than half the window) cannot show that it settled: counted as moving
+    rows = win.groupby(keys + ["_half"], sort=False).size()
+    first, second = (med.xs(h, level="_half").reindex(trials)
+                     if h in rows.index.get_level_values("_half")
+                     else pd.DataFrame(np.nan, index=trials, columns=chans) for h in (0, 1))
+    one_half = (rows.unstack("_half").reindex(index=trials, columns=[0, 1]).isna()
+                .any(axis=1).to_numpy())
     tol = velocity_threshold_deg_s * window_s / 2
-    moving = (np.abs(second.to_numpy() - first.to_numpy()) > tol).any(axis=1)
+    moving = (np.abs(second.to_numpy() - first.to_numpy()) > tol).any(axis=1) | one_half
     pose = win.groupby(keys, sort=False)[chans].median().reindex(first.index)
     # Referenced to the rest pose: the median before the target onset, where recorded.
     pre = rec.loc[t < 0]

@@ -26,6 +26,7 @@ from __future__ import annotations
 
 import dataclasses
 import re
+from collections import Counter
 from pathlib import Path
 
 import numpy as np
@@ -93,6 +94,8 @@ def _source(chk, value, key, *, angle):
     chk.obj(value, key, required=("column",), optional=allowed[1:])
     col = chk.string(value["column"], f"{key}.column", nonempty=True)
     scale = chk.number(value.get("scale", 1.0), f"{key}.scale")
+    if scale == 0:  # every value would be the offset: a constant, not a measurement
+        chk.fail(f"{key}.scale", f"must not be 0, got {value['scale']!r}")
     offset = chk.number(value.get("offset", 0.0), f"{key}.offset")
     unit = value.get("unit", "deg")
     if unit not in ("deg", "rad"):
@@ -185,10 +188,32 @@ def parse_column_map(doc, source: str) -> ColumnMap:
                 chk.fail(k, "is read only from a map without time_s (one row per trial); for "
                          "a recording give --subject (one file per subject) and add the "
                          "others to the tables it writes")
+    _one_channel_per_column(chk, columns, eye_dir, euler)
     has_angle = any(k in columns for k in _ANGLE_KEYS) or eye_dir or euler
     if not has_angle:
         chk.fail("", "maps no angle (eye_*, head_*, torso_*, eye_direction, head_euler_deg ...)")
     return ColumnMap(source, columns, delim, header_rows, data_row, eye_dir, euler)
+
+
+def _one_channel_per_column(chk, columns, eye_dir, euler) -> None:
+    """Refuses one column of the file mapped to two measured channels (eye and head, an
+    angle and the time): one of the two keys names the wrong column."""
+    measured = [s for k, s in columns.items() if k == "time_s" or (
+        k in _ANGLE_KEYS and not k.startswith("target_"))]
+    measured += [eye_dir[a] for a in "xyz"] if eye_dir else []
+    for e in euler.values():
+        measured += [e[a] for a in ("yaw", "pitch", "roll") if e.get(a) is not None]
+    seen = {}
+    for s in measured:
+        if s.column in seen:
+            chk.fail(s.key, f"reads the column {s.column!r} that {seen[s.column]} reads; "
+                     "map each measured channel to its own column")
+        seen[s.column] = s.key
+
+
+MAX_MAPPED_DEG = 1e5
+"""Largest angle a mapped column may give after its scale and offset (some 280 turns):
+beyond it the scale or the unit is wrong."""
 
 
 # ---------------------------------------------------------------------------
@@ -268,13 +293,13 @@ class _Flat(_Table):
                 header = [("/".join(x for x in (a, b) if x)) for a, b in zip(
                     header + [""] * (n - len(header)), filled + [""] * (n - len(filled)))]
         self.header = header
-        dup = {h for h in header if header.count(h) > 1}
+        counts = Counter(header)  # one pass: a header line may hold millions of cells
         for s in cmap.sources():
-            if s.column not in header:
+            if s.column not in counts:
                 self.missing(s, header)
-            if s.column in dup:
+            if counts[s.column] > 1:
                 raise InputError(f"{path}: map key {s.key!r}: column {s.column!r} appears "
-                                 f"{header.count(s.column)} times in the header (give more "
+                                 f"{counts[s.column]} times in the header (give more "
                                  "'header_rows' to tell them apart)")
         use = [i for i, h in enumerate(header) if h in wanted]
         skip = (cmap.data_row or cmap.header_rows[-1] + 1) - 1
@@ -527,6 +552,18 @@ def _degrees(x, src: Source):
     return np.degrees(v) if src.unit == "rad" else v
 
 
+def _check_degrees(v, src: Source, table):
+    """Refuses an angle beyond :data:`MAX_MAPPED_DEG` after the map's conversion."""
+    out = (v > MAX_MAPPED_DEG) | (v < -MAX_MAPPED_DEG)  # no float copy of a long column
+    if out.any():
+        i = int(np.argmax(out))
+        where = f"line {i + table.first_line}" if table.kind == "csv" else f"sample {i + 1}"
+        raise InputError(f"{table.path}: {where}: map key {src.key!r}: column "
+                         f"{src.column!r} gives {float(v[i]):.3g} deg, not an angle "
+                         f"(|angle| <= {MAX_MAPPED_DEG:g}; check its scale and unit)")
+    return v
+
+
 def _wrap_360(v):
     """Angles given in 0..360 (some values above 180, none below 0) to +-180."""
     f = v[np.isfinite(v)]
@@ -602,6 +639,10 @@ def read_mapped(path, cmap: ColumnMap | str | Path, *, subject=None):
     if path.is_dir():
         raise InputError(f"{path}: is a folder: a column map reads one file (give the file)")
     if not path.is_file():
+        from gazeshare._io import check_input
+
+        # a FIFO, a device or a dangling link: named for what it is, nothing read
+        check_input(path, what="a recording (read through a column map)")
         raise InputError(f"{path}: no such file")
     table, kind = _open(path, cmap)
     cache = {}
@@ -631,7 +672,7 @@ def read_mapped(path, cmap: ColumnMap | str | Path, *, subject=None):
         if not angle:
             a = a.astype(float, copy=False)
             return a if (src.scale == 1.0 and src.offset == 0.0) else a * src.scale + src.offset
-        return _degrees(a, src)
+        return _check_degrees(_degrees(a, src), src, table)
 
     # without time_s: the map describes an endpoint table, one row per trial
     if "time_s" not in cmap.columns:
@@ -701,13 +742,6 @@ def read_mapped(path, cmap: ColumnMap | str | Path, *, subject=None):
             raise InputError(f"{path}: map key 'time_s': trial {k + 1}: "
                              + ("fewer than 2 samples" if len(t) < 2 else "a time is missing"))
         _check_time_unit(path, t, t_src, k)
-        order = np.argsort(t, kind="stable") if (np.diff(t) < 0).any() else None
-        if order is not None:
-            d = np.diff(t)
-            i = int(np.argmax(d < 0)) + 1
-            raise InputError(f"{path}: map key 'time_s': "
-                             f"{'line ' + str(i + table.first_line) if kind == 'csv' else 'sample ' + str(i + 1)}: "
-                             f"time goes backwards ({t[i - 1]!r} then {t[i]!r})")
         head_ref = "torso" if any(c.startswith("torso") for c in angles) else "world"
         extra = {}
         for col in ("target_yaw_deg", "target_pitch_deg", "trial"):
@@ -717,6 +751,7 @@ def read_mapped(path, cmap: ColumnMap | str | Path, *, subject=None):
                 if n_tr > 1 and len(get_trials(src)) == 1 and len(v) == n_tr:
                     v = v[k : k + 1]  # one vector with a value per trial
                 extra[col] = v
+        _check_time_order(path, t, extra.get("trial") if n_tr == 1 else None, kind, table)
         recs.append((t, angles, head_ref, extra))
     notes_w = sorted(set(wrapped))
     if notes_w:
@@ -731,6 +766,7 @@ def read_mapped(path, cmap: ColumnMap | str | Path, *, subject=None):
         ids = extra.pop("trial")
         starts = np.flatnonzero(np.r_[True, ids[1:] != ids[:-1]])
         ends = np.r_[starts[1:], len(ids)]
+        _one_run_per_trial(path, ids, starts, table)
         for s, e in zip(starts, ends):
             ex = {c: v[s:e] for c, v in extra.items()}
             out.append(_one(path, subj, t[s:e], {c: v[s:e] for c, v in angles.items()},
@@ -748,6 +784,33 @@ def read_mapped(path, cmap: ColumnMap | str | Path, *, subject=None):
                         format=f"columns:{kind}")
         return [(rec, None, {})], None, notes
     return out, None, notes
+
+
+def _one_run_per_trial(path, ids, starts, table):
+    """Refuses a trial id whose rows come in two runs (ids 0, 1, 0): each run is cut as a
+    trial, so the id would name two trials."""
+    _, first, counts = np.unique(ids[starts], return_index=True, return_counts=True)
+    if (counts > 1).any():
+        tid = ids[starts][first[counts > 1][0]]
+        a, b = starts[np.flatnonzero(ids[starts] == tid)[:2]]
+        where = (f"lines {a + table.first_line} and {b + table.first_line}"
+                 if table.kind == "csv" else f"samples {a + 1} and {b + 1}")
+        raise InputError(f"{path}: map key 'trial': {where}: trial {float(tid):g} starts "
+                         "twice (its rows are not together); each trial's rows must be in "
+                         "one run")
+
+
+def _check_time_order(path, t, ids, kind, table):
+    """Refuses a time that goes backwards; with a flat file's trial column (``ids``) only
+    within a run of equal ids, since each trial may count its time from its own onset."""
+    back = np.diff(t) < 0
+    if ids is not None and len(ids) == len(t):
+        back &= ids[1:] == ids[:-1]
+    if back.any():
+        i = int(np.argmax(back)) + 1
+        where = f"line {i + table.first_line}" if kind == "csv" else f"sample {i + 1}"
+        raise InputError(f"{path}: map key 'time_s': {where}: time goes backwards "
+                         f"({float(t[i - 1])!r} then {float(t[i])!r})")
 
 
 def _one(path, subj, t, angles, head_ref, extra, trial, *, per_sample):

@@ -159,6 +159,65 @@ def test_bad_tables_exit_1_with_one_line(cohort_csv, tmp_path, capsys, mutate, c
     assert not out.exists() and not _leftovers(tmp_path)
 
 
+def test_a_table_given_twice_is_refused(cohort_csv, tmp_path, capsys):
+    """The same table twice (or once more through a link) would be fitted as two blocks of
+    the same subjects, every trial counted twice: refused in one line, nothing written."""
+    link = tmp_path / "again.csv"
+    link.symlink_to(cohort_csv)
+    for second, said in ((cohort_csv, "given twice; give each input once"),
+                         (link, f"given twice (the same file as {cohort_csv})")):
+        out = tmp_path / "out"
+        assert main(["calibrate", str(cohort_csv), str(second), "-o", str(out),
+                     "--quiet"]) == 1
+        err = capsys.readouterr().err.strip()
+        assert said in err and err.count("\n") == 0 and "Traceback" not in err
+        assert not out.exists()
+
+
+@pytest.mark.parametrize("make, text", [
+    (lambda d, p: d.rename(columns=lambda c: c if c == "subject" else " " + c).to_csv(
+        p, index=False), "missing column 'trial'"),
+    (lambda d, p: p.write_bytes(d.to_csv(index=False).encode("utf-16-le")),
+     "line 1: holds NUL bytes: not UTF-8 text"),
+], ids=["padded-header", "utf16-without-bom"])
+def test_a_table_the_detector_knows_gets_the_table_checks(cohort_csv, tmp_path, capsys, make,
+                                                         text):
+    """A table that only the importers' detector recognises (a header padded with spaces,
+    UTF-16 without a byte order mark) was refused as 'already a gazeshare measurement
+    table: nothing to import; pass it to gazeshare calibrate directly' - by calibrate."""
+    bad = tmp_path / "bad.csv"
+    make(pd.read_csv(cohort_csv), bad)
+    assert main(["calibrate", str(bad), "-o", str(tmp_path / "out"), "--quiet"]) == 1
+    err = capsys.readouterr().err.strip()
+    assert text in err and str(bad) in err and "pass it to" not in err
+    assert err.count("\n") == 0 and not (tmp_path / "out").exists()
+
+
+def test_a_trial_in_two_tables_is_named_with_both_files(cohort_csv, tmp_path, capsys):
+    """Two tables with a block column whose numbers one file reads as integers and the
+    other as floats (a blank cell): block 1 is block 1.0, so the trials are the same and
+    the message names both files (before: two blocks '1' and '1.0', every trial fitted
+    twice, exit 0)."""
+    d = pd.read_csv(cohort_csv).assign(block=1)
+    d.to_csv(tmp_path / "a.csv", index=False)
+    d.assign(block=[np.nan] + [1.0] * (len(d) - 1)).to_csv(tmp_path / "b.csv", index=False)
+    assert main(["calibrate", str(tmp_path / "a.csv"), str(tmp_path / "b.csv"), "-o",
+                 str(tmp_path / "out"), "--quiet"]) == 1
+    err = capsys.readouterr().err.strip()
+    assert f"b.csv: trial 1 of block '1' of subject 's0000' is already in {tmp_path / 'a.csv'}" \
+        in err and err.count("\n") == 0 and not (tmp_path / "out").exists()
+
+
+def test_bootstrap_count_is_bounded(cohort_csv, tmp_path, capsys):
+    """--bootstrap 1000000000000 ran until killed (a hang); refused as a usage error."""
+    with pytest.raises(SystemExit) as exc:
+        main(["calibrate", str(cohort_csv), "--bootstrap", "1000000000000", "-o",
+              str(tmp_path / "out")])
+    err = capsys.readouterr().err
+    assert exc.value.code == 2 and "argument --bootstrap: must be <= 100,000" in err
+    assert not (tmp_path / "out").exists()
+
+
 def test_usage_and_output_folder_errors(cohort_csv, tmp_path, capsys):
     with pytest.raises(SystemExit) as exc:
         main(["calibrate", str(cohort_csv), "--by", "everyone"])

@@ -349,6 +349,16 @@ def _base():
     pytest.param(lambda d: pd.concat([d, d.iloc[:1]]), "appears twice", id="duplicate-trial"),
     pytest.param(lambda d: d.drop(columns=[c for c in d.columns if c.startswith(("eye_", "torso_"))]),
                  "measured joints: head", id="head-only"),
+    pytest.param(lambda d: d.assign(age_years=np.inf), "line 2: column age_years: inf is not an "
+                 "age in years (0 <= age < 200)", id="infinite-age"),
+    pytest.param(lambda d: d.assign(age_years=-1e300), "column age_years: -1e+300 is not an age",
+                 id="negative-age"),
+    pytest.param(lambda d: d.assign(group=np.where(np.arange(len(d)) % 2, "a", "b")),
+                 "line 3: subject 's00' is in group 'a' but in 'b' on line 2: a subject belongs "
+                 "to one group", id="subject-in-two-groups"),
+    pytest.param(lambda d: d.drop(columns=["group"], errors="ignore").assign(
+        age_years=np.where(np.arange(len(d)) % 2, 17.0, 30.0)),
+                 "(groups from the age_years bands): a subject belongs", id="age-in-two-bands"),
 ])
 def test_bad_tables_are_one_line_errors(mutate, message):
     with pytest.raises(InputError) as exc:
@@ -382,6 +392,36 @@ def test_settled_pose_from_recordings():
 
 # ---------------------------------------------------------------------------
 # Solver pieces.
+
+
+def test_a_recorded_trial_with_two_targets_is_refused():
+    from gazeshare.data_synthetic import NoiseModel, sample_cohort
+
+    rec = sample_cohort(5, 1, 3, rate_hz=60.0, duration_s=1.0, noise=NoiseModel.off()).recordings
+    check_table(rec, "rec.csv")  # one target per trial
+    rec.loc[rec.index[5], "target_pitch_deg"] += 1.0
+    with pytest.raises(InputError, match=r"^rec.csv: line 7: column target_pitch_deg: .* earlier "
+                       r"in trial 0 of subject 's0000': a trial has one target$"):
+        check_table(rec, "rec.csv")
+
+
+def test_settled_pose_of_a_trial_without_samples_over_its_window():
+    # a trial whose samples share one time stamp has no first half of the settling window:
+    # counted as unsettled (was a KeyError from pandas when no trial had one)
+    from gazeshare.data_synthetic import NoiseModel, sample_cohort
+
+    c = sample_cohort(5, 2, 6, rate_hz=60.0, duration_s=2.0, noise=NoiseModel.off(),
+                      yaw_range_deg=(-150, 150))
+    rec, _ = check_table(c.recordings, "rec", csv=False)
+    good, _ = settled_endpoints(rec)
+    one = rec.copy()
+    first = (one["subject"] == one["subject"].iloc[0]) & (one["trial"] == one["trial"].iloc[0])
+    one.loc[first, "time_s"] = 1.0
+    ends, unsettled = settled_endpoints(one)
+    assert unsettled == 1 and len(ends) == len(good) - 1
+    pd.testing.assert_frame_equal(ends, good.iloc[1:].reset_index(drop=True))
+    ends, unsettled = settled_endpoints(rec.assign(time_s=0.0))
+    assert unsettled == 12 and len(ends) == 0
 
 def test_exact_jax_model_matches_the_numpy_model():
     import jax.numpy as jnp

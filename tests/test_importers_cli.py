@@ -104,6 +104,43 @@ def test_synthetic_lab_folder_with_known_onsets(synthetic_lab):
     assert (rec.groupby("trial")["time_s"].min() < 0).all()  # time from the target onset
 
 
+@pytest.mark.parametrize("body, needle", [
+    ("onset_s\n1\n1\n", "lines 2 and 3: the same onset time (1) twice"),
+    ("onset_s,trial\n1,0\n2,0\n", "lines 2 and 3: the same trial (0) twice"),
+    ("onset_s,trial\n1,x\n", "line 2: column 'trial': 'x' is not a number"),
+    ("onset_s,trial\n1,1.5\n", "line 2: column 'trial': '1.5' is not an integer"),
+    ("onset_s,target_yaw_deg,target_pitch_deg\n1,abc,0\n",
+     "line 2: column 'target_yaw_deg': 'abc' is not a number within +-180"),
+    ("onset_s,target_yaw_deg,target_pitch_deg\n1,0,inf\n",
+     "line 2: column 'target_pitch_deg': 'inf' is not a number within +-90"),
+], ids=["same-time", "same-trial", "text-trial", "fractional-trial", "text-target",
+        "infinite-target"])
+def test_bad_onset_files_are_one_line(synthetic_lab, tmp_path, capsys, body, needle):
+    """--onsets: one onset per trial, trial ids integers, targets angles (before: two
+    trials cut at one onset, exit 0; a text or fractional trial id a pandas traceback)."""
+    onsets = tmp_path / "on.csv"
+    onsets.write_text(body)
+    out = tmp_path / "o.csv"
+    code = main(["import", str(synthetic_lab / "lab" / "s0000"), "--onsets", str(onsets),
+                 "-o", str(out), "--quiet"])
+    err = capsys.readouterr().err
+    assert code == 1 and needle in err and str(onsets) in err and "Traceback" not in err
+    assert len(err.strip().splitlines()) == 1 and not out.exists()
+
+
+def test_one_gaze_shift_answers_one_onset(synthetic_lab, tmp_path):
+    """Onsets 10 ms apart: each shift is the trial of the first onset it answers only (before,
+    a shift starting within 50 ms of several onsets was written as each one's trial; 200,000
+    onsets 0.1 ms apart made an endpoint table of 18,539 copies of a few shifts)."""
+    lab = synthetic_lab / "lab" / "s0000"
+    onset = pd.read_csv(lab / "trials.csv")["onset_session_s"].to_numpy()
+    _, once, _ = read_recordings([lab], onsets=pd.DataFrame({"onset_s": onset}))
+    dense = np.sort(np.concatenate([onset, onset + 0.01, onset + 0.02]))
+    _, end, _ = read_recordings([lab], onsets=pd.DataFrame({"onset_s": dense}))
+    assert not end.duplicated(["onset_s"]).any()  # no shift written twice
+    assert set(once["onset_s"]) <= set(end["onset_s"])  # later onsets take later shifts
+
+
 def test_synthetic_lab_folder_detected_shifts(synthetic_lab):
     lab = synthetic_lab / "lab" / "s0000"
     rec, end, info = read_recordings([lab], use_trials_file=False)
@@ -145,6 +182,29 @@ def test_errors_are_one_line_and_leave_nothing(tmp_path, capsys):
     assert main(["import", str(DATA / "bvh" / "cmu_12_01_walk.bvh"), "-o", str(out)]) == 1
     assert "no gaze shifts found" in capsys.readouterr().err
     assert not out.exists()
+
+
+@pytest.mark.parametrize("subject, said", [("", "must not be empty"), ("  ", "must not be empty"),
+                                            ("a\nb", "must be printable text")])
+def test_subject_id_must_be_printable_text(tmp_path, capsys, subject, said):
+    """An empty --subject was dropped for the file name without a word, and one with a line
+    break was written into every row: refused as a usage error."""
+    out = tmp_path / "o.csv"
+    with pytest.raises(SystemExit) as exit_info:
+        main(["import", str(DYN), "--subject", subject, "-o", str(out)])
+    err = capsys.readouterr().err
+    assert exit_info.value.code == 2 and f"argument --subject: {said}" in err
+    assert not out.exists()
+
+
+def test_a_common_rate_too_slow_for_two_samples_is_one_line(tmp_path, capsys):
+    """--rate 1e-9: a grid of one sample (was a numpy ValueError traceback from
+    np.gradient in the head-motion context)."""
+    out = tmp_path / "o.csv"
+    assert main(["import", str(DYN), "--rate", "1e-9", "-o", str(out), "--quiet"]) == 1
+    err = capsys.readouterr().err.strip()
+    assert "a common rate of 1e-09 Hz (--rate) gives 1 sample over the" in err
+    assert err.count("\n") == 0 and "Traceback" not in err and not out.exists()
 
 
 def test_existing_output_survives_a_failed_import(tmp_path):

@@ -130,6 +130,63 @@ def test_cell_array_and_scale_unit(tmp_path):
     np.testing.assert_allclose(e["target_yaw_deg"], [t["amp"] for t in trials], atol=1.0)
 
 
+def test_csv_trial_column_with_time_from_each_onset(tmp_path, capsys):
+    """A flat CSV whose trial column cuts it into trials, each trial's time_s counted from
+    its own onset: time restarts at each new trial id (only a step back within a trial is
+    refused, with the two times as plain numbers)."""
+    trials = _trials(n=4)
+    df = pd.concat([pd.DataFrame({"t": tr["time"], "eye": tr["eye"], "head": tr["head"],
+                                  "tr": k}) for k, tr in enumerate(trials)])
+    df.to_csv(tmp_path / "s.csv", index=False)
+    m = _write_map(tmp_path / "map.json", {"format": "gazeshare.columns", "time_s": "t",
+                                           "eye_yaw_deg": "eye", "head_yaw_deg": "head",
+                                           "trial": "tr"})
+    _, e, _ = read_recordings(tmp_path / "s.csv", columns=m)
+    assert sorted(e["trial"]) == [0, 1, 2, 3]
+    np.testing.assert_allclose(e["target_yaw_deg"], [tr["amp"] for tr in trials], atol=1.0)
+    df.iloc[10, 0] = -1.0  # back in time inside trial 0 (CSV line 12)
+    df.to_csv(tmp_path / "s.csv", index=False)
+    code = main(["import", str(tmp_path / "s.csv"), "--columns", str(m), "-o",
+                 str(tmp_path / "o.csv"), "--quiet"])
+    err = capsys.readouterr().err
+    assert code == 1 and len(err.strip().splitlines()) == 1
+    assert "line 12: time goes backwards (" in err and "np.float64" not in err
+
+
+@pytest.mark.parametrize("time_scale, extra, message", [
+    (1e-9, [], "samples 4e-12 s apart (2.5e+11 Hz, beyond 100000 Hz)"),
+    (1.0, ["--rate", "1e12"], "a common rate of 1e+12 Hz (--rate) makes"),
+], ids=["time-in-ns-read-as-s", "rate-beyond-the-samples"])
+def test_absurd_sample_rates_are_one_line(tmp_path, capsys, time_scale, extra, message):
+    """A time column whose samples are picoseconds apart, or a --rate far beyond the
+    recording's samples: one line (was a numpy MemoryError traceback: the smoothing window
+    or the common grid had billions of samples)."""
+    tr = _trials(n=1)[0]
+    pd.DataFrame({"t": tr["time"] * time_scale, "eye": tr["eye"], "head": tr["head"]}).to_csv(
+        tmp_path / "s.csv", index=False)
+    m = _write_map(tmp_path / "map.json", {"format": "gazeshare.columns", "time_s": "t",
+                                           "eye_yaw_deg": "eye", "head_yaw_deg": "head"})
+    code = main(["import", str(tmp_path / "s.csv"), "--columns", str(m), "-o",
+                 str(tmp_path / "o.csv"), "--quiet", *extra])
+    err = capsys.readouterr().err
+    assert code == 1 and message in err and "Traceback" not in err
+    assert len(err.strip().splitlines()) == 1 and not (tmp_path / "o.csv").exists()
+
+
+def test_a_recording_given_twice_is_refused(tmp_path, capsys):
+    """One file twice: its trials would become two blocks of one subject."""
+    tr = _trials(n=1)[0]
+    pd.DataFrame({"t": tr["time"], "eye": tr["eye"], "head": tr["head"]}).to_csv(
+        tmp_path / "s.csv", index=False)
+    m = _write_map(tmp_path / "map.json", {"format": "gazeshare.columns", "time_s": "t",
+                                           "eye_yaw_deg": "eye", "head_yaw_deg": "head"})
+    code = main(["import", str(tmp_path / "s.csv"), str(tmp_path / "s.csv"), "--columns",
+                 str(m), "--subject", "s1", "-o", str(tmp_path / "o.csv"), "--quiet"])
+    err = capsys.readouterr().err
+    assert code == 1 and "s.csv: given twice" in err and len(err.strip().splitlines()) == 1
+    assert not (tmp_path / "o.csv").exists()
+
+
 def test_hdf5_continuous_and_parquet(tmp_path):
     import h5py
 
@@ -249,7 +306,14 @@ def test_optitrack_csv_two_rigid_bodies(tmp_path):
     (lambda m: m.update(head_yaw="x"), "head_yaw: unknown key (did you mean head_yaw_deg?)"),
     (lambda m: m.update(eye_yaw_deg={"column": "trials.eye", "unit": "grad"}), "eye_yaw_deg.unit"),
     (lambda m: m.update(head_euler_deg={"yaw": "a", "pitch": "b", "order": "ZXZ"}), "head_euler_deg.order"),
-], ids=["missing-variable", "format", "unknown-key", "unit", "order"])
+    (lambda m: m.update(eye_yaw_deg={"column": "trials.eye", "scale": 0}),
+     "eye_yaw_deg.scale: must not be 0"),
+    (lambda m: m.update(head_yaw_deg="trials.eye"),
+     "head_yaw_deg: reads the column 'trials.eye' that eye_yaw_deg reads"),
+    (lambda m: m.update(eye_yaw_deg={"column": "trials.eye", "scale": 1e300}),
+     "map key 'eye_yaw_deg': column 'trials.eye' gives"),
+], ids=["missing-variable", "format", "unknown-key", "unit", "order", "scale-zero",
+        "one-column-two-channels", "scale-beyond-angles"])
 def test_map_errors_name_file_and_key(tmp_path, mutate, message, capsys):
     import scipy.io
 
@@ -487,3 +551,60 @@ def test_text_angles_in_a_mat_are_refused(tmp_path, capsys):
                  str(tmp_path / "o.csv"), "--quiet"]) == 1
     assert "'head' holds text (a MATLAB char array), expected numbers" in \
         capsys.readouterr().err
+
+
+def test_an_infinite_value_is_named_as_a_plain_number():
+    """The message shows ``inf``, not numpy's ``np.float64(inf)``."""
+    from gazeshare._io import numeric_values
+
+    with pytest.raises(InputError, match=r"^x: value 2 is -inf, expected finite numbers$"):
+        numeric_values(np.array([1.0, -np.inf]), "x")
+
+
+def test_a_header_of_millions_of_cells_is_read_in_linear_time(tmp_path, capsys):
+    """A header line of 2 million cells (was quadratic: a hang of hours)."""
+    import time
+
+    (tmp_path / "r.csv").write_text("t,e,h" + ",x" * 2_000_000 + "\n0,1,2\n")
+    m = _write_map(tmp_path / "map.json", {"format": "gazeshare.columns", "time_s": "t",
+                                           "eye_yaw_deg": "e", "head_yaw_deg": "h"})
+    t0 = time.monotonic()
+    code = main(["import", str(tmp_path / "r.csv"), "--columns", str(m), "-o",
+                 str(tmp_path / "o.csv"), "--quiet"])
+    assert time.monotonic() - t0 < 30
+    err = capsys.readouterr().err
+    assert code == 1 and "fewer than 2 samples" in err and len(err.strip().splitlines()) == 1
+
+
+@pytest.mark.parametrize("special", ["fifo", "device"])
+def test_a_special_file_read_through_a_map_is_named_for_what_it_is(tmp_path, capsys, special):
+    import os
+
+    target = tmp_path / "r.csv"
+    os.mkfifo(target) if special == "fifo" else target.symlink_to("/dev/zero")
+    m = _write_map(tmp_path / "map.json", {"format": "gazeshare.columns", "time_s": "t",
+                                           "eye_yaw_deg": "e", "head_yaw_deg": "h"})
+    code = main(["import", str(target), "--columns", str(m), "-o", str(tmp_path / "o.csv"),
+                 "--quiet"])
+    err = capsys.readouterr().err
+    said = "a FIFO (named pipe)" if special == "fifo" else "a character device"
+    assert code == 1 and f"r.csv: cannot read: is {said}" in err and "no such file" not in err
+
+
+def test_a_trial_id_in_two_runs_is_refused(tmp_path, capsys):
+    """Trial ids 0, 1, 0 in a flat CSV: each run is cut as a trial, so trial 0 was
+    written twice to the endpoint table (exit 0)."""
+    trials = _trials(n=3)
+    df = pd.concat([pd.DataFrame({"t": tr["time"], "eye": tr["eye"], "head": tr["head"],
+                                  "tr": k % 2}) for k, tr in enumerate(trials)])
+    df.to_csv(tmp_path / "s.csv", index=False)
+    m = _write_map(tmp_path / "map.json", {"format": "gazeshare.columns", "time_s": "t",
+                                           "eye_yaw_deg": "eye", "head_yaw_deg": "head",
+                                           "trial": "tr"})
+    code = main(["import", str(tmp_path / "s.csv"), "--columns", str(m), "-o",
+                 str(tmp_path / "o.csv"), "--quiet"])
+    err = capsys.readouterr().err
+    n = len(trials[0]["time"])
+    assert code == 1 and len(err.strip().splitlines()) == 1
+    assert f"map key 'trial': lines 2 and {2 + 2 * n}: trial 0 starts twice" in err
+    assert not (tmp_path / "o.csv").exists()
