@@ -160,6 +160,12 @@ def _check_rates(shifted, source) -> None:
                 "is not in seconds (a missing or wrong scale?)")
 
 
+def _secs(t) -> str:
+    """A time for a message: milliseconds, or 3 digits where an offset made it huge."""
+    return f"{t:.3f}" if abs(t) < 1e9 else f"{t:.3g}"
+
+
+
 def align_streams(
     recording: Recording,
     *,
@@ -191,7 +197,7 @@ def align_streams(
     start = max(t[0] for _, t in shifted)
     end = min(t[-1] for _, t in shifted)
     if not end > start:
-        spans = "; ".join(f"{s.name} {t[0]:.3f}..{t[-1]:.3f} s" for s, t in shifted)
+        spans = "; ".join(f"{s.name} {_secs(t[0])}..{_secs(t[-1])} s" for s, t in shifted)
         raise InputError(
             f"{recording.source}: the streams do not overlap in time ({spans}); check --offset-s"
         )

@@ -573,7 +573,12 @@ def _load_onsets(src, rec, alignment):
     out = {"time_s": t - alignment.start_s}
     if "trial" in cols:
         out["trial"] = _onset_trials(where, df[cols["trial"]])
-    if "target_yaw_deg" in cols and "target_pitch_deg" in cols:
+    given = [c for c in ("target_yaw_deg", "target_pitch_deg") if c in cols]
+    if len(given) == 1:  # half a direction: refused rather than left out unread
+        other = ({"target_yaw_deg", "target_pitch_deg"} - set(given)).pop()
+        raise InputError(f"{where}: column {given[0]!r} without {other!r}: a target "
+                         "direction needs both")
+    if given:
         for c, limit in (("target_yaw_deg", 180.0), ("target_pitch_deg", 90.0)):
             out[c] = _onset_numbers(where, df[cols[c]], c, limit)
     order = np.argsort(out["time_s"], kind="stable")

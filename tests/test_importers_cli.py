@@ -113,8 +113,10 @@ def test_synthetic_lab_folder_with_known_onsets(synthetic_lab):
      "line 2: column 'target_yaw_deg': 'abc' is not a number within +-180"),
     ("onset_s,target_yaw_deg,target_pitch_deg\n1,0,inf\n",
      "line 2: column 'target_pitch_deg': 'inf' is not a number within +-90"),
+    ("onset_s,target_yaw_deg\n1,30\n",
+     "column 'target_yaw_deg' without 'target_pitch_deg': a target direction needs both"),
 ], ids=["same-time", "same-trial", "text-trial", "fractional-trial", "text-target",
-        "infinite-target"])
+        "infinite-target", "yaw-without-pitch"])
 def test_bad_onset_files_are_one_line(synthetic_lab, tmp_path, capsys, body, needle):
     """--onsets: one onset per trial, trial ids integers, targets angles (before: two
     trials cut at one onset, exit 0; a text or fractional trial id a pandas traceback)."""
@@ -272,3 +274,22 @@ def test_import_says_usable_and_reads_clocks_json(synthetic_lab, tmp_path, capsy
                  .sum())
     assert f"{len(end)} shifts ({usable} usable by calibrate, " in err
     assert "clock offset from clocks.json" in err and "clock offset unknown" not in err
+
+
+def test_a_huge_offset_is_named_in_a_short_message(synthetic_lab, tmp_path, capsys):
+    """--offset-s 1e300: the streams do not overlap, said in a line that prints the time
+    in three digits (before: a 300-digit number)."""
+    code = main(["import", str(synthetic_lab / "lab" / "s0000"), "--offset-s", "1e300",
+                 "-o", str(tmp_path / "o.csv"), "--quiet"])
+    err = capsys.readouterr().err
+    assert code == 1 and "do not overlap in time" in err and "1e+300..1e+300 s" in err
+    assert len(err.strip().splitlines()) == 1 and len(err) < 400
+
+
+def test_an_output_under_a_file_is_named_for_what_it_is(synthetic_lab, tmp_path, capsys):
+    (tmp_path / "f").write_text("x")
+    code = main(["import", str(synthetic_lab / "lab" / "s0000"),
+                 "-o", str(tmp_path / "f" / "o.csv"), "--quiet"])
+    err = capsys.readouterr().err
+    assert code == 1 and f"{tmp_path / 'f'}: a file, where a folder of the output's path" in err
+    assert (tmp_path / "f").read_text() == "x"

@@ -5,6 +5,7 @@ imports the other at module level)."""
 from __future__ import annotations
 
 import errno
+import os
 
 TEMP_MARK = ".gz-tmp"
 """In the name of every temporary file or folder gazeshare writes; never read as input."""
@@ -28,6 +29,9 @@ def os_error_line(exc: OSError, source=None) -> str:
     reason = exc.strerror or str(exc) or type(exc).__name__
     if exc.errno == errno.ELOOP:
         reason = "a loop of symbolic links (or too many levels of them)"
+    elif exc.errno == errno.EEXIST and name is not None and os.path.isfile(name):
+        # mkdir of an output's folder where a file of that name stands
+        reason = "a file, where a folder of the output's path should be"
     reason = one_line(reason)
     if exc.filename2 is not None:
         return f"{one_line(name)} -> {one_line(exc.filename2)}: {reason}"
