@@ -293,3 +293,26 @@ def test_the_lock_is_held_by_one_process_at_a_time(tmp_path):
     assert all(p.returncode == 0 for p in procs)
     assert sum(h for h, _ in counts) > 50 and sum(o for _, o in counts) == 0, counts
     assert sorted(p.name for p in tmp_path.iterdir()) == []  # the lock file goes with its holder
+
+
+def test_ctrl_c_while_a_folder_lock_is_taken_leaves_no_lock_file(tmp_path, monkeypatch):
+    """A Ctrl-C after the lock file is made and held but before the process has it on its
+    list (writing the holder's line) removes the file: nothing at exit would (before, an
+    interrupted `gazeshare synth` could leave `.gazeshare-lock` behind)."""
+    import os
+
+    import pytest
+
+    from gazeshare._io import _lock
+
+    def interrupted(*a):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(_lock.os, "pwrite", interrupted)
+    with pytest.raises(KeyboardInterrupt):
+        _lock.lock_folder(tmp_path, "gazeshare synth, pid 1")
+    assert not (tmp_path / _lock.LOCK).exists()
+    monkeypatch.undo()
+    assert _lock.lock_folder(tmp_path, "gazeshare synth, pid 1")  # free: taken again
+    _lock.unlock_folder(tmp_path)
+    assert not (tmp_path / _lock.LOCK).exists()

@@ -73,21 +73,44 @@ def lock_folder(folder, holder: str) -> bool:
     :data:`BRIEF_WAIT_S` for a holder whose line starts with :data:`BRIEF`), OSError when
     the lock file cannot be created (a read-only folder).
     """
-    import fcntl
-
     key = _key(folder)
     if key in _HELD:
         return False
     path = os.path.join(key, LOCK)
+    fd = None
+    try:
+        fd = _open_locked(path, key)
+        os.ftruncate(fd, 0)
+        os.pwrite(fd, (holder.rstrip("\n") + "\n").encode("utf-8", "replace"), 0)
+        if not _HELD and not _AT_EXIT:
+            import atexit
+
+            atexit.register(unlock_all)  # a lock a process forgot still goes with its file
+            _AT_EXIT.append(unlock_all)
+        _HELD[key] = (fd, os.getpid())
+    except BaseException:
+        # Ctrl-C (or an error) after the file was opened but before the lock was held in
+        # _HELD: nothing would remove the file at exit, so drop it here
+        if fd is not None and key not in _HELD:
+            _drop(fd, path)
+        raise
+    return True
+
+
+def _open_locked(path: str, key: str) -> int:
+    """The lock file's descriptor, held (flock) by this process; see :func:`lock_folder`."""
+    import fcntl
+
     deadline = None
     while True:
         fd = os.open(path, os.O_RDWR | os.O_CREAT | getattr(os, "O_CLOEXEC", 0), 0o666)
         try:
             fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
-        except OSError as exc:
-            line = _holder(fd)
+        except BaseException as exc:
+            line = _holder(fd) if isinstance(exc, OSError) else ""
             os.close(fd)
-            if exc.errno not in (errno.EWOULDBLOCK, errno.EAGAIN, errno.EACCES):
+            if not isinstance(exc, OSError) or exc.errno not in (
+                    errno.EWOULDBLOCK, errno.EAGAIN, errno.EACCES):
                 raise
             if deadline is None:
                 deadline = time.monotonic() + BRIEF_WAIT_S
@@ -95,18 +118,22 @@ def lock_folder(folder, holder: str) -> bool:
                 raise FolderBusy(key, line) from None
             time.sleep(0.02)
             continue
-        if _same_file(fd, path):
-            break
+        try:
+            if _same_file(fd, path):
+                return fd
+        except BaseException:
+            _drop(fd, path)
+            raise
         os.close(fd)  # a releaser removed this file after we opened it: take the new one
-    os.ftruncate(fd, 0)
-    os.pwrite(fd, (holder.rstrip("\n") + "\n").encode("utf-8", "replace"), 0)
-    if not _HELD and not _AT_EXIT:
-        import atexit
 
-        atexit.register(unlock_all)  # a lock a process forgot still goes with its file
-        _AT_EXIT.append(unlock_all)
-    _HELD[key] = (fd, os.getpid())
-    return True
+
+def _drop(fd: int, path: str) -> None:
+    """Remove the lock file this process holds (flock) but never registered, and close it."""
+    with contextlib.suppress(OSError):
+        if _same_file(fd, path):
+            os.unlink(path)
+    with contextlib.suppress(OSError):
+        os.close(fd)
 
 
 def unlock_folder(folder) -> None:
