@@ -3,8 +3,8 @@
 :class:`ShareLM` is an :class:`optimistix.AbstractLeastSquaresSolver` run by
 :func:`optimistix.least_squares`, which owns the loop, ``max_steps``, ``throw=False``
 and the adjoint. Each step evaluates the residuals and their Jacobian once (forward
-mode, 8 tangents), forms the Gauss-Newton model ``f = |r|^2 / 2``, ``g = J'r``,
-``H = J'J`` (an ``optimistix.FunctionInfo.EvalGradHessian``), and hands it to its
+mode: one tangent per parameter, or see below), forms the Gauss-Newton model
+``f = |r|^2 / 2``, ``g = J'r``, ``H = J'J`` (an ``optimistix.FunctionInfo.EvalGradHessian``), and hands it to its
 two parts, an optimistix descent and search (the pattern of
 ``optimistix.LevenbergMarquardt``):
 
@@ -34,6 +34,11 @@ search's prediction and materialises it for the descent, every step; under ``vma
 the loop selects all of that for every row on every step. The profile refits, which
 are tens of thousands of short solves, ran 1.3-1.4x the time of the hand-written loop
 (``benchmarks/README.md``, 2026-12-18 night). This state holds the 8 x 8 model only.
+
+The Jacobian's tangents are the solver's ``info`` (:func:`gauss_newton_info`, one per
+parameter, by default): :func:`separable_info` serves residuals whose trailing parameters
+each move their own block of rows (the timing fit's trial onsets) with one tangent for
+all of them.
 
 ``optimistix.least_squares`` counts the first evaluation as a step; :func:`solve`
 passes ``max_steps + 1`` and reports the trial steps (``num_steps - 1``).
@@ -169,35 +174,28 @@ def separable_info(n_shared):
 
 
 def _separable_jacobian(fn, y, args, free, n_shared):
-    """``(r, aux)``, the shared columns ``(n_blocks, rows, n_shared)`` and each block's own
-    column ``(n_blocks, rows)``, zero where not ``free``."""
+    """``(r, aux)``, the shared columns ``(n_blocks, rows, n_shared)``, each block's own
+    column ``(n_blocks, rows)`` and the residuals by block, zero where not ``free``."""
     n_blocks = y.shape[-1] - n_shared
     tangents = jnp.concatenate([jnp.eye(n_shared, y.shape[-1], dtype=y.dtype),
                                 jnp.concatenate([jnp.zeros((1, n_shared), y.dtype),
                                                  jnp.ones((1, n_blocks), y.dtype)], 1)])
-    tangents = tangents * free
-
-    def f(z):
-        r, aux = fn(z, args)
-        return r, aux
-
-    (r, aux), jvp = jax.vmap(lambda t: jax.jvp(f, (y,), (t,)), out_axes=((None, None), 0))(
-        tangents)
+    (r, aux), jvp = jax.vmap(lambda t: jax.jvp(lambda z: fn(z, args), (y,), (t,)),
+                             out_axes=((None, None), 0))(tangents * free)
     jvp = jvp[0].reshape(n_shared + 1, n_blocks, -1)
-    return (r, aux), jnp.moveaxis(jvp[:n_shared], 0, -1), jvp[n_shared]
+    own = jvp[n_shared]
+    return (r, aux), jnp.moveaxis(jvp[:n_shared], 0, -1), own, r.reshape(own.shape)
 
 
 def separable_normal(fn, y, args, free, n_shared):
     """``((r, aux), J'J, J'r)`` of a separable model (:func:`separable_info`), from
     ``n_shared + 1`` tangents; zero in the rows and columns not ``free``."""
-    (r, aux), shared, own = _separable_jacobian(fn, y, args, free, n_shared)
-    rb = r.reshape(own.shape)
+    ra, shared, own, rb = _separable_jacobian(fn, y, args, free, n_shared)
     a = jnp.einsum("brp,brq->pq", shared, shared)
     b = jnp.einsum("br,brp->bp", own, shared)
-    d = jnp.sum(own * own, axis=1)
-    h = jnp.block([[a, b.T], [b, jnp.diag(d)]])
+    h = jnp.block([[a, b.T], [b, jnp.diag(jnp.sum(own * own, axis=1))]])
     g = jnp.concatenate([jnp.einsum("brp,br->p", shared, rb), jnp.sum(own * rb, axis=1)])
-    return (r, aux), h, g
+    return ra, h, g
 
 
 def separable_blocks(fn, y, args, free, n_shared):
@@ -206,8 +204,7 @@ def separable_blocks(fn, y, args, free, n_shared):
     out, ``(n_blocks, n_shared, n_shared)``, and its score ``J'r`` on them, likewise
     profiled, ``(n_blocks, n_shared)``. They sum to the profiled information and score of
     every block together: the pieces a variance clustered by block is made of."""
-    (r, _), shared, own = _separable_jacobian(fn, y, args, free, n_shared)
-    rb = r.reshape(own.shape)
+    _, shared, own, rb = _separable_jacobian(fn, y, args, free, n_shared)
     a = jnp.einsum("brp,brq->bpq", shared, shared)
     b = jnp.einsum("br,brp->bp", own, shared)
     d = jnp.sum(own * own, axis=1)

@@ -478,7 +478,7 @@ def fit_timing(share_result, recordings: pd.DataFrame | None = None, *,
     base_vals = np.array([getattr(TransitionParams(), f) for f in TIMING_FIELDS])
     u = len(ids)
     raw0 = np.concatenate([np.tile(_raw_from_values(base_vals), (u, 1)), np.zeros((u, m))], 1)
-    out, resid, inv_sigma = _solve_rounds(raw0, data_np, theta, free, w_obs, opts)
+    out, pred, resid = _solve_rounds(raw0, data_np, theta, free, w_obs, opts)
     std_v, dof = _timing_std(out, free, share_result.std)
     values = out["values"]
     ident = free[:, :N_TIMING] & np.isfinite(std_v) & (std_v <= _IDENT_REL_STD * np.abs(values))
@@ -492,7 +492,7 @@ def fit_timing(share_result, recordings: pd.DataFrame | None = None, *,
     t0, t0_std = _t0(data_np[4] + out["shift"], has, eye_any)
     with np.errstate(all="ignore"):
         rms = np.sqrt(np.nanmean(np.where(w_obs, resid, np.nan) ** 2, axis=(1, 2, 3)))
-    example = _examples(ids, out, data_np, theta, free, has, w_obs, opts)
+    example = _examples(ids, pred, data_np, has, w_obs)
     onsets = np.where(has, data_np[4] + out["shift"], np.nan)
     return TimingResult(ids=ids, values=values, std=std_v, ci_low=lo, ci_high=hi,
                         identified=ident, t0_s=t0, t0_std=t0_std, onset_s=onsets, rms_deg=rms,
@@ -604,22 +604,23 @@ def _free_timing(w_obs, big, theta, has):
 
 def _solve_rounds(raw0, data_np, theta, free, w_obs, opts):
     """Onsets from the grid at the default timing, then everything jointly, whitened by
-    the residual sigma after the first round. Returns ``(out, resid, inv_sigma)``;
+    the residual sigma after the first round. Returns ``(out, pred, resid)`` (``pred``:
+    the model at ``out``, every channel and sample slot);
     ``data_np[4]`` (the onsets) is refined in place."""
     inv_sigma = np.ones((len(theta), N_CHANNELS))
     data_np[4] = _run(_refine_batch, raw0, (*data_np, inv_sigma, theta, free), opts)
-    out = resid = None
+    out = pred = resid = None
     for _ in range(max(opts.rounds, 1)):
         out = _run(_solve_batch, raw0, (*data_np, inv_sigma, theta, free), opts)
-        resid = _timing_pred(out, data_np, theta, free, opts) - data_np[5]
-        resid = np.where(w_obs, resid, np.nan)
+        pred = _timing_pred(out, data_np, theta, free, opts)
+        resid = np.where(w_obs, pred - data_np[5], np.nan)
         with np.errstate(all="ignore"), warnings.catch_warnings():
             warnings.simplefilter("ignore", RuntimeWarning)  # a channel with no sample
             mad = 1.4826 * np.nanmedian(np.abs(resid), axis=(1, 2))
         sig = np.where(np.isfinite(mad), np.maximum(mad, 0.05), 1.0)
         inv_sigma = 1.0 / sig
         raw0 = out["raw"]
-    return out, resid, inv_sigma
+    return out, pred, resid
 
 
 def _timing_std(out, free, share_std):
@@ -705,9 +706,8 @@ def _t0(onsets, has, eye_any):
     return t0, t0_std
 
 
-def _examples(ids, out, data_np, theta, free, has, w_obs, opts):
+def _examples(ids, pred, data_np, has, w_obs):
     """An example trial per unit for the report (largest yaw): times, measured, model."""
-    pred = _timing_pred(out, data_np, theta, free, opts)
     example = {}
     for i, unit in enumerate(ids):
         if has[i].any():
