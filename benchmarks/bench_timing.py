@@ -12,6 +12,14 @@ same units, compiled).
 
 Cells: ``default`` (80 trials), ``40`` (40 trials), ``200`` (200 trials), ``noise2``
 (every noise level doubled), ``60hz`` (recordings at 60 Hz).
+
+Two-target cells (:func:`gazeshare.data_synthetic.sample_two_target` with its time courses
+at 200 Hz, six blocks of 40 shifts, every shift from where the last one ended, drawn from
+the eye-range model; the truth's timing drawn around the synthetic population's):
+``2t`` (eye and head in the world, a seated subject whose trunk does not turn), ``2t-torso``
+(head on torso and torso measured, the trunk turning), ``2t-trunk`` (the head in the world
+while the trunk turns: the head's timing then absorbs the torso's, and this cell measures
+by how much).
 """
 
 from __future__ import annotations
@@ -28,6 +36,8 @@ import pandas as pd
 
 CELLS = {"default": [], "40": ["--trials", "40"], "200": ["--trials", "200"],
          "noise2": ["--noise-scale", "2"], "60hz": ["--rate", "60"]}
+TWO_TARGET = {"2t": dict(torso=False), "2t-torso": dict(torso=True),
+              "2t-trunk": dict(torso=False, trunk_turns=True)}
 
 
 def _args():
@@ -44,6 +54,19 @@ def _cohort(folder: Path, cell: str, subjects: int, seed: int):
     subprocess.run([sys.executable, "-m", "gazeshare", "synth", "-o", str(folder),
                     "--subjects", str(subjects), "--seed", str(seed), "--quiet",
                     "--no-lab-formats", "--format", "parquet", *trials, *extra], check=True)
+
+
+def _two_target(cell: str, subjects: int, seed: int):
+    """``(calibration, truth table)`` of a two-target cell, fitted in this process."""
+    from gazeshare.data_synthetic import TwoTargetDesign, sample_two_target
+    from gazeshare.fitting import TIMING_FIELDS, calibrate
+
+    cohort = sample_two_target(seed, subjects, TwoTargetDesign(**TWO_TARGET[cell]),
+                               recordings=True)
+    truth = pd.DataFrame([{"subject": u, **{f: getattr(p.transition, f)
+                                            for f in TIMING_FIELDS}}
+                          for u, p in cohort.truth.items()])
+    return calibrate(cohort.recordings), truth
 
 
 def _rows(timing, truth):
@@ -69,14 +92,20 @@ def main() -> int:
 
     args = _args()
     for cell in args.cells.split(","):
-        with tempfile.TemporaryDirectory() as tmp:
-            folder = Path(tmp) / "cohort"
-            _cohort(folder, cell, args.subjects, args.seed)
-            calib = calibrate([folder])
+        if cell in TWO_TARGET:
+            calib, truth = _two_target(cell, args.subjects, args.seed)
             t0 = time.perf_counter()
-            fit_timing(calib.share, calib.recordings)
+            fit_timing(calib.share, calib.recordings, selection=calib.selection)
             secs = time.perf_counter() - t0
-            truth = pd.read_csv(folder / "truth" / "cohort.csv")
+        else:
+            with tempfile.TemporaryDirectory() as tmp:
+                folder = Path(tmp) / "cohort"
+                _cohort(folder, cell, args.subjects, args.seed)
+                calib = calibrate([folder])
+                t0 = time.perf_counter()
+                fit_timing(calib.share, calib.recordings)
+                secs = time.perf_counter() - t0
+                truth = pd.read_csv(folder / "truth" / "cohort.csv")
         table = _rows(calib.timing, truth)
         inside = table["coverage"].between(0.92, 0.98)
         print(f"\n### cell {cell}: {args.subjects} subjects, seed {args.seed}; timing fit "

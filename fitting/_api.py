@@ -540,8 +540,8 @@ def calibrate(data=None, *, by: str = "subject", pooling: str | None = None,
     if timing:
         from ._timing import fit_timing
 
-        calib = dataclasses.replace(calib, timing=fit_timing(result, calib.recordings,
-                                                             options=timing_options))
+        calib = dataclasses.replace(calib, timing=fit_timing(
+            result, calib.recordings, options=timing_options, selection=calib.selection))
         step("timing")
     from ._validate import validate_against_paper
 

@@ -624,10 +624,13 @@ def _timing_lines(result, figures) -> list:
            "uncertainty added."]
     n_eye = _eye_range_units(result)
     if n_eye:
-        out.append(f"The timing fit holds each unit's paper-model shares and takes each "
-                   f"shift from rest: for the {n_eye} unit(s) whose chosen share model is the "
-                   "eye-range one, the timing was not fitted against that model, and its "
-                   "verdict and values describe the paper-model split of their shifts.")
+        out.append(f"Each unit's timing holds the share model the data chose for it: the "
+                   f"eye-range model for {n_eye} unit(s), with each trial from its recorded "
+                   "start pose.")
+    if getattr(result.share, "fold_torso", False):
+        out.append("The head is measured in the world and no torso column: the head and the "
+                   "torso are timed as one joint, so the head's fields are those of the head "
+                   "in the world and the torso's are not fitted.")
     if "timecourse.png" in figures:
         out += ["", "![timecourse](figures/timecourse.png)",
                 "Dots: measured; lines: the fitted model; dotted: the model's gaze."]

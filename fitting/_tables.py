@@ -33,6 +33,7 @@ import pandas as pd
 
 from gazeshare.errors import InputError
 from gazeshare.model import CHANNELS, IMPORTANCE_SCALE
+from ._starts import START_COLUMNS
 
 JOINTS = ("eye", "head", "torso")
 AXES = ("yaw", "pitch")
@@ -638,8 +639,11 @@ def settled_endpoints(recordings: pd.DataFrame, *, window_s: float = 0.3,
         base = base.where(n_pre >= 2).reindex(first.index).fillna(0.0)
         pose = pose - base
     settled_idx = first.index[~moving]
+    # the start pose repeats on every sample of a trial (the importer's layout): the
+    # eye-range model's input travels with the endpoint
     meta_cols = [c for c in ("target_yaw_deg", "target_pitch_deg", "age_years", "group",
-                             "importance", "importance_scale") if c in rec.columns]
+                             "importance", "importance_scale", "block", *START_COLUMNS)
+                 if c in rec.columns]
     meta = rec.groupby(keys, sort=False)[meta_cols].first()
     out = pd.concat([meta.loc[settled_idx], pose.loc[settled_idx]], axis=1).reset_index()
     return out, int(moving.sum())

@@ -41,14 +41,17 @@ import dataclasses
 import warnings
 import functools
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 import pandas as pd
 
-from gazeshare.model import CHANNELS, N_CHANNELS, TransitionParams, channel_index, stack_channels
+from gazeshare.model import (CHANNELS, N_CHANNELS, ShareAngles, TransitionParams, channel_index,
+                             stack_channels)
 
 from . import _solver as S
 from ._layout import INDEX, Z95
+from ._starts import START_COLUMNS
 from ._uncertainty import critical_value
 from ._batch_solver import unit_bucket, units_per_call
 from ._units import bucket as _bucket
@@ -77,6 +80,23 @@ class TimingOptions:
     rounds: int = 2
     loss_scale: float = 2.5
     fold_torso: bool = False
+
+
+class TimingData(NamedTuple):
+    """One unit's arrays for the solver (:func:`_run` stacks the units on a first axis)."""
+
+    times: object  # (M, T) s from the target onset
+    yaw: object  # (M,) the shift's amplitude (deg)
+    pitch: object  # (M,)
+    imp: object  # (M,) importance scale
+    onset: object  # (M,) the eye onset (s)
+    start: object  # (M, 3) eye-in-head yaw, pitch, head-on-torso yaw at onset (deg); None:
+    # the table records no start, every trial starts from rest
+    obs: object  # (M, T, 7) each channel's change from its pre-onset median
+    w: object  # (M, T, 7) 1 where measured
+    inv_sigma: object  # (7,) each channel's residual weight
+    theta: object  # (P,) the unit's share parameters; P names the model
+    free: object  # (F + M,) the fitted timing fields and trial onsets
 
 
 @dataclass
@@ -264,25 +284,36 @@ def _raw_from_values(values):
     return v + np.log(-np.expm1(-v))
 
 
-def _timing_residuals(raw, data, temperature, opts: TimingOptions):
+def _timing_residuals(raw, data: TimingData, temperature, opts: TimingOptions):
     import jax.numpy as jnp
 
     from gazeshare.model import Params, transition_trajectories
 
-    times, yaw, pitch, imp, onset, obs, w, inv_sigma, theta, free = data
     vals = _values_from_raw(raw)
     base = TransitionParams()
-    vals = jnp.where(free[:N_TIMING], vals,
+    vals = jnp.where(data.free[:N_TIMING], vals,
                      jnp.asarray([getattr(base, f) for f in TIMING_FIELDS]))
-    shift = _ONSET_SCALE_S * raw[N_TIMING:] * free[N_TIMING:]
+    shift = _ONSET_SCALE_S * raw[N_TIMING:] * data.free[N_TIMING:]
     tp = dataclasses.replace(base, **{f: vals[k] for k, f in enumerate(TIMING_FIELDS)})
-    params = Params(share=S.share_params_from_theta(theta), transition=tp)
-    traj = transition_trajectories(times, yaw[:, None], pitch[:, None], params,
-                                   onset_s=(onset + shift)[:, None], importance=imp[:, None],
-                                   temperature_deg=temperature)
+    params = Params(share=S.share_params_from_theta(data.theta), transition=tp)
+    # Each trial starts from its recorded pose: the eye-range split takes it as input, and
+    # the eye's clip at its range is on the eye's position, not its change. The target
+    # is the start's gaze plus the shift; the model's change from the start is compared
+    # with the measured change.
+    pose, yaw, pitch = None, data.yaw[:, None], data.pitch[:, None]
+    if data.start is not None:
+        e0, p0, h0 = (data.start[:, k, None] for k in range(3))
+        zero = jnp.zeros_like(e0)
+        pose = ShareAngles(e0, p0, h0, zero, zero, zero, zero)
+        yaw, pitch = e0 + h0 + yaw, p0 + pitch
+    traj = transition_trajectories(data.times, yaw, pitch, params, start=pose,
+                                   onset_s=(data.onset + shift)[:, None],
+                                   importance=data.imp[:, None], temperature_deg=temperature)
+    if pose is not None:
+        traj = ShareAngles(*(a - b for a, b in zip(traj, pose)))
     pred = stack_channels(jnp, traj, 1.0 if opts.fold_torso else 0.0)
-    r = (pred - obs) * inv_sigma
-    return (S._robust(r, "huber", opts.loss_scale) * w).reshape(-1)
+    r = (pred - data.obs) * data.inv_sigma
+    return (S._robust(r, "huber", opts.loss_scale) * data.w).reshape(-1)
 
 
 def _solve_timing_unit(raw0, data, opts: TimingOptions):
@@ -291,7 +322,7 @@ def _solve_timing_unit(raw0, data, opts: TimingOptions):
 
     from . import _optx_lm
 
-    free = data[-1]
+    free = data.free
     fn = functools.partial(_timing_residuals_args, opts=opts)
     info = _optx_lm.separable_info(N_TIMING)  # one tangent for every trial's onset
 
@@ -320,11 +351,11 @@ def _trial_pieces(fn, raw, data, temperature):
 
     from . import _optx_lm
 
-    free, theta = data[-1], data[-2]
+    free, theta = data.free, data.theta
     n_p = theta.shape[0]
 
     def resid(z, args):  # z: timing raw, share theta (natural units), onsets raw
-        d = (*data[:-2], z[N_TIMING:N_TIMING + n_p], free)
+        d = data._replace(theta=z[N_TIMING:N_TIMING + n_p])
         return fn(jnp.concatenate([z[:N_TIMING], z[N_TIMING + n_p:]]), (d, temperature)), None
 
     z = jnp.concatenate([raw[:N_TIMING], theta, raw[N_TIMING:]])
@@ -349,7 +380,7 @@ def _solve_batch(raw0, data, *, opts: TimingOptions):
     :func:`_run` compiles and caches."""
     import jax
 
-    return jax.vmap(lambda r, d: _solve_timing_unit(r, d, opts))(raw0, data)
+    return jax.vmap(lambda r, d: _solve_timing_unit(r, TimingData(*d), opts))(raw0, data)
 
 
 def _refine_batch(raw, data, *, opts: TimingOptions):
@@ -361,12 +392,12 @@ def _refine_batch(raw, data, *, opts: TimingOptions):
     grid = jnp.linspace(-opts.onset_search_s, opts.onset_search_s, opts.onset_grid)
 
     def one(raw, data):
-        times, yaw, pitch, imp, onset = data[:5]
+        data = TimingData(*data)
 
         def sse(g):
-            d = (times, yaw, pitch, imp, onset + g, *data[5:])
-            r = _timing_residuals(raw, d, opts.temperatures_deg[-1], opts)
-            return jnp.sum(r.reshape(times.shape + (-1,)) ** 2, axis=(1, 2))
+            r = _timing_residuals(raw, data._replace(onset=data.onset + g),
+                                  opts.temperatures_deg[-1], opts)
+            return jnp.sum(r.reshape(data.times.shape + (-1,)) ** 2, axis=(1, 2))
 
         e = jax.vmap(sse)(grid)  # (G, M)
         k = jnp.clip(jnp.argmin(e, axis=0), 1, opts.onset_grid - 2)
@@ -375,7 +406,7 @@ def _refine_batch(raw, data, *, opts: TimingOptions):
         den = e0 - 2 * e1 + e2
         frac = jnp.where(den > 0, 0.5 * (e0 - e2) / jnp.where(den > 0, den, 1.0), 0.0)
         step = grid[1] - grid[0]
-        return onset + grid[k] + jnp.clip(frac, -1.0, 1.0) * step
+        return data.onset + grid[k] + jnp.clip(frac, -1.0, 1.0) * step
 
     return jax.vmap(one)(raw, data)
 
@@ -385,11 +416,11 @@ def _pred_batch(raw, data, *, opts: TimingOptions):
     import jax
 
     def one(raw, data):
+        data = TimingData(*data)
         r = _timing_residuals(raw, data, opts.temperatures_deg[-1],
                               dataclasses.replace(opts, loss_scale=1e9))
         # residual / inv_sigma * w + obs = pred (where w = 1)
-        obs, inv_sigma = data[5], data[7]
-        return r.reshape(obs.shape) / inv_sigma + obs
+        return r.reshape(data.obs.shape) / data.inv_sigma + data.obs
 
     return jax.vmap(one)(raw, data)
 
@@ -401,7 +432,7 @@ def _jitted(fn):
     return jax.jit(fn, static_argnames=("opts",))
 
 
-def _run(fn, raw, data, opts: TimingOptions):
+def _run(fn, raw, data: TimingData, opts: TimingOptions):
     """``fn(raw, data, opts=opts)`` over every unit, as the share fit runs its solves
     (:func:`._compile.call_all`): the units in calls of :func:`units_per_call` (the
     program cached on disk, the calls on a thread per core), a smaller set padded to the
@@ -415,10 +446,10 @@ def _run(fn, raw, data, opts: TimingOptions):
     pad = np.concatenate([np.arange(u), np.full(n_calls * shape - u, u - 1)])
     held = np.arange(pad.size) >= u
     raw = np.asarray(raw)[pad]
-    data = [np.asarray(a)[pad] for a in data]
-    data[-1] = data[-1] & ~held[:, None]  # ``free``: the padding fits nothing
-    calls = [tuple(_compile.host_arrays([raw[k:k + shape]])) + (
-        tuple(_compile.host_arrays([a[k:k + shape] for a in data])),)
+    data = TimingData(*(None if a is None else np.asarray(a)[pad] for a in data))
+    data = data._replace(free=data.free & ~held[:, None])  # the padding fits nothing
+    calls = [tuple(_compile.host_arrays([raw[k:k + shape]])) + (tuple(
+        None if a is None else _compile.host_arrays([a[k:k + shape]])[0] for a in data),)
         for k in range(0, pad.size, shape)]
     outs = _compile.call_all(f"timing{fn.__name__}", _jitted(fn), calls,
                              static={"opts": opts})
@@ -444,13 +475,18 @@ def _onsets(times, eye, head, valid_eye, threshold):
 
 
 def fit_timing(share_result, recordings: pd.DataFrame | None = None, *,
-               options: TimingOptions | None = None) -> TimingResult:
+               options: TimingOptions | None = None, selection=None) -> TimingResult:
     """Fit transition timing per unit of ``share_result`` from its recordings.
 
     ``recordings``: a checked recording table (default: the one the share fit
-    extracted its endpoints from). Returns a :class:`TimingResult`; a
-    :class:`gazeshare.fitting.Calibration` carries it beside the share fit
-    (``Calibration(share_result, timing=result)``) to have it written and reported.
+    extracted its endpoints from). ``selection``: the share model chosen per unit
+    (:attr:`Calibration.selection`); a unit whose chosen model is the eye-range one has
+    its timing fitted against that model's split (the values its parameter file holds),
+    every other unit against its paper-model fit. Either way each trial starts from its
+    recorded start pose (rest where the table records none). Returns a
+    :class:`TimingResult`; a :class:`gazeshare.fitting.Calibration` carries it beside the
+    share fit (``Calibration(share_result, timing=result)``) to have it written and
+    reported.
     """
     from gazeshare.errors import InputError
 
@@ -462,24 +498,57 @@ def fit_timing(share_result, recordings: pd.DataFrame | None = None, *,
     opts = dataclasses.replace(opts, fold_torso=bool(share_result.fold_torso))
     tr = _trial_arrays(rec, share_result.level, opts)
     ids = list(share_result.ids)
-    m = opts.max_trials
-    sel = _select_trials(ids, tr, m, share_result.theta)
-    has = sel >= 0
-    if not has.any():
+    theta, share_std = _unit_shares(share_result, selection)
+    sel = _select_trials(ids, tr, opts.max_trials, theta)
+    if not (sel >= 0).any():
         raise InputError("timing calibration: no trial has a detectable movement onset")
+    parts = []
+    for n_p in sorted({len(t) for t in theta}):  # one solve program per share model
+        idx = [i for i, t in enumerate(theta) if len(t) == n_p]
+        parts.append((idx, _fit_units([ids[i] for i in idx], tr, sel[idx],
+                                      np.stack([theta[i] for i in idx]),
+                                      np.stack([share_std[i] for i in idx]), opts)))
+    return parts[0][1] if len(parts) == 1 else _merged(ids, parts)
+
+
+def _unit_shares(share_result, selection) -> tuple:
+    """Per unit, the share parameters the timing fit holds and their standard errors
+    (NaN where not fitted): the eye-range fit's, as its parameter file holds them,
+    where the data chose that model; the paper-model fit's otherwise."""
+    from ._eye_range_fit import reported
+
+    theta = [np.asarray(t, float) for t in share_result.theta]
+    std = [np.asarray(s, float) for s in share_result.std]
+    for i, sel in enumerate(selection or ()):
+        if sel is not None and sel.selected == "eye_range":
+            theta[i] = reported(sel.eye_range.theta)
+            std[i] = np.where(sel.eye_range.free, np.asarray(sel.eye_range.std, float), np.nan)
+    return theta, std
+
+
+def _fit_units(ids, tr, sel, theta, share_std, opts) -> TimingResult:
+    """The timing fit of the units ``ids`` of one share model (``theta`` (U, P)), from
+    their trials ``sel`` (U, m) of ``tr`` (:func:`_trial_arrays`)."""
+    has = sel >= 0
     s = np.where(has, sel, 0)
-    times, obs, onset = tr["times"], tr["obs"], tr["onset"]
-    w_obs = np.isfinite(obs[s]) & np.isfinite(times[s])[..., None] & has[..., None, None]
-    data_np = [np.nan_to_num(times[s], nan=0.0), tr["yaw"][s], tr["pitch"][s], tr["imp"][s],
-               np.nan_to_num(onset[s]), np.where(w_obs, obs[s], 0.0), w_obs.astype(float)]
-    theta = share_result.theta
-    big = np.abs(tr["yaw"][s]) * has
-    free, eye_any, reasons = _free_timing(w_obs, big, theta, has)
-    base_vals = np.array([getattr(TransitionParams(), f) for f in TIMING_FIELDS])
+    times, obs = tr["times"][s], tr["obs"][s]
+    w_obs = np.isfinite(obs) & np.isfinite(times)[..., None] & has[..., None, None]
     u = len(ids)
-    raw0 = np.concatenate([np.tile(_raw_from_values(base_vals), (u, 1)), np.zeros((u, m))], 1)
-    out, pred, resid = _solve_rounds(raw0, data_np, theta, free, w_obs, opts)
-    std_v, dof = _timing_std(out, free, share_result.std)
+    root_any = w_obs[..., CHANNELS.index("root_yaw_deg")].any()
+    if opts.fold_torso and not root_any:
+        theta, share_std = _head_in_world(theta, share_std)
+    free, eye_any, reasons = _free_timing(w_obs, np.abs(tr["yaw"][s]) * has, theta, has)
+    data = TimingData(times=np.nan_to_num(times, nan=0.0), yaw=tr["yaw"][s],
+                      pitch=tr["pitch"][s], imp=tr["imp"][s],
+                      onset=np.nan_to_num(tr["onset"][s]),
+                      start=None if tr["start"] is None else tr["start"][s],
+                      obs=np.where(w_obs, obs, 0.0), w=w_obs.astype(float),
+                      inv_sigma=np.ones((u, N_CHANNELS)), theta=theta, free=free)
+    base_vals = np.array([getattr(TransitionParams(), f) for f in TIMING_FIELDS])
+    raw0 = np.concatenate([np.tile(_raw_from_values(base_vals), (u, 1)),
+                           np.zeros((u, sel.shape[1]))], 1)
+    out, pred, resid, data = _solve_rounds(raw0, data, w_obs, opts)
+    std_v, dof = _timing_std(out, free, share_std)
     values = out["values"]
     ident = free[:, :N_TIMING] & np.isfinite(std_v) & (std_v <= _IDENT_REL_STD * np.abs(values))
     for i, k in zip(*np.nonzero(free[:, :N_TIMING] & ~ident)):
@@ -489,16 +558,57 @@ def fit_timing(share_result, recordings: pd.DataFrame | None = None, *,
     crit = critical_value(dof)
     lo = np.maximum(values - crit * std_v, 0.0)
     hi = values + crit * std_v
-    t0, t0_std = _t0(data_np[4] + out["shift"], has, eye_any)
+    onsets = np.where(has, data.onset + out["shift"], np.nan)
+    t0, t0_std = _t0(data.onset + out["shift"], has, eye_any)
     with np.errstate(all="ignore"):
         rms = np.sqrt(np.nanmean(np.where(w_obs, resid, np.nan) ** 2, axis=(1, 2, 3)))
-    example = _examples(ids, pred, data_np, has, w_obs)
-    onsets = np.where(has, data_np[4] + out["shift"], np.nan)
-    return TimingResult(ids=ids, values=values, std=std_v, ci_low=lo, ci_high=hi,
+    return TimingResult(ids=list(ids), values=values, std=std_v, ci_low=lo, ci_high=hi,
                         identified=ident, t0_s=t0, t0_std=t0_std, onset_s=onsets, rms_deg=rms,
                         n_trials=has.sum(axis=1),
-                        converged=np.asarray(out["converged"], bool), example=example,
-                        reasons=reasons, goodness=_goodness(resid, data_np[0], onsets, w_obs))
+                        converged=np.asarray(out["converged"], bool),
+                        example=_examples(ids, pred, data, has, w_obs), reasons=reasons,
+                        goodness=_goodness(resid, data.times, onsets, w_obs))
+
+
+_BEYOND_ANY_SHIFT_DEG = 1000.0
+
+
+def _head_in_world(theta, share_std):
+    """The shares a head-in-world table is timed with: the head takes all the eye leaves
+    (beta 1, b3 and b4 beyond any shift), so the head in the world moves as one joint.
+
+    Such a table measures the head and the torso together: their sum is the share fit's
+    head, but not how it divides between them (b3 and beta are not identified), and a
+    torso timed apart from the head would move the head's and the eye's timing with the
+    held values. So the head's timing fields are those of the head in the world, and the
+    torso's are not fitted (no torso column). Without a root turn only: b4 stays where
+    a root column measures it."""
+    theta, std = np.array(theta, float), np.array(share_std, float)
+    b3, b4, beta = INDEX["b3_deg"], INDEX["b4_deg"], INDEX["beta"]
+    theta[:, b3], theta[:, b4], theta[:, beta] = (_BEYOND_ANY_SHIFT_DEG,
+                                                  _BEYOND_ANY_SHIFT_DEG + 1.0, 1.0)
+    std[:, [b3, b4, beta]] = np.nan
+    return theta, std
+
+
+def _merged(ids, parts) -> TimingResult:
+    """One :class:`TimingResult` over ``ids`` from ``parts``, each ``(unit indices, the
+    result of those units)``."""
+    order = np.argsort(np.concatenate([idx for idx, _ in parts]), kind="stable")
+    results = [r for _, r in parts]
+    fields = {}
+    for f in dataclasses.fields(TimingResult):
+        vals = [getattr(r, f.name) for r in results]
+        if f.name == "ids":
+            fields[f.name] = list(ids)
+        elif f.name == "example":
+            fields[f.name] = {k: v for r in vals for k, v in r.items()}
+        elif f.name == "goodness":
+            flat = [g for r in vals for g in r]
+            fields[f.name] = [flat[k] for k in order]
+        else:
+            fields[f.name] = np.concatenate(vals)[order]
+    return TimingResult(**fields)
 
 
 def _not_pinned(std, value) -> str:
@@ -513,7 +623,8 @@ def _not_pinned(std, value) -> str:
 def _trial_arrays(rec, by, opts) -> dict:
     """Every trial of the recordings as padded arrays: ``times`` (M, T), ``obs`` (M, T, C)
     referenced to each channel's median before the target onset, the trial's ``unit``,
-    target ``yaw``, ``pitch``, ``imp`` (importance scale) and detected eye ``onset``."""
+    target ``yaw``, ``pitch``, ``imp`` (importance scale), ``start`` (M, 3) and detected
+    eye ``onset``."""
     rec = rec.sort_values(["subject", "trial", "time_s"], kind="stable")
     unit_col = (np.full(len(rec), "pooled", dtype=object) if by == "pooled"
                 else rec[by].astype(str).to_numpy())
@@ -541,7 +652,13 @@ def _trial_arrays(rec, by, opts) -> dict:
     valid_eye = np.isfinite(obs[..., eye]).any(axis=(1, 2))
     onset = _onsets(np.nan_to_num(times, nan=-1.0), obs[..., eye], obs[..., head],
                     valid_eye, opts.onset_threshold_deg)
-    return dict(times=times, obs=obs, unit=unit_col[first_row], onset=onset,
+    # the start pose at onset where the table records it (the importer's columns, repeated
+    # on each sample), rest where it does not (a missing value: the start is not known)
+    start = None
+    if any(c in meta for c in START_COLUMNS):
+        start = np.nan_to_num(np.stack([meta[c].to_numpy(dtype=float) if c in meta
+                                        else np.zeros(n_tr) for c in START_COLUMNS], axis=-1))
+    return dict(times=times, obs=obs, unit=unit_col[first_row], onset=onset, start=start,
                 yaw=meta["target_yaw_deg"].to_numpy(dtype=float),
                 pitch=meta["target_pitch_deg"].to_numpy(dtype=float),
                 imp=(meta["importance_scale"].to_numpy(dtype=float)
@@ -557,7 +674,7 @@ def _select_trials(ids, tr, m, theta):
         idx = np.flatnonzero((tr["unit"] == unit) & np.isfinite(tr["onset"]))
         if idx.size:
             take = _amplitude_spread(np.abs(tr["yaw"][idx]), m,
-                                     float(theta[i, b4]) + _ROOT_MARGIN_DEG)
+                                     float(theta[i][b4]) + _ROOT_MARGIN_DEG)
             sel[i, :take.size] = idx[take]
     return sel
 
@@ -602,25 +719,24 @@ def _free_timing(w_obs, big, theta, has):
     return free, eye_any, reasons
 
 
-def _solve_rounds(raw0, data_np, theta, free, w_obs, opts):
+def _solve_rounds(raw0, data: TimingData, w_obs, opts):
     """Onsets from the grid at the default timing, then everything jointly, whitened by
-    the residual sigma after the first round. Returns ``(out, pred, resid)`` (``pred``:
-    the model at ``out``, every channel and sample slot);
-    ``data_np[4]`` (the onsets) is refined in place."""
-    inv_sigma = np.ones((len(theta), N_CHANNELS))
-    data_np[4] = _run(_refine_batch, raw0, (*data_np, inv_sigma, theta, free), opts)
+    the residual sigma after the first round. Returns ``(out, pred, resid, data)``
+    (``pred``: the model at ``out``, every channel and sample slot; ``data`` with the
+    refined onsets and the last round's weights)."""
+    data = data._replace(onset=_run(_refine_batch, raw0, data, opts))
     out = pred = resid = None
     for _ in range(max(opts.rounds, 1)):
-        out = _run(_solve_batch, raw0, (*data_np, inv_sigma, theta, free), opts)
-        pred = _timing_pred(out, data_np, theta, free, opts)
-        resid = np.where(w_obs, pred - data_np[5], np.nan)
+        out = _run(_solve_batch, raw0, data, opts)
+        pred = _timing_pred(out, data, opts)
+        resid = np.where(w_obs, pred - data.obs, np.nan)
         with np.errstate(all="ignore"), warnings.catch_warnings():
             warnings.simplefilter("ignore", RuntimeWarning)  # a channel with no sample
             mad = 1.4826 * np.nanmedian(np.abs(resid), axis=(1, 2))
         sig = np.where(np.isfinite(mad), np.maximum(mad, 0.05), 1.0)
-        inv_sigma = 1.0 / sig
+        data = data._replace(inv_sigma=1.0 / sig)
         raw0 = out["raw"]
-    return out, pred, resid
+    return out, pred, resid, data
 
 
 def _timing_std(out, free, share_std):
@@ -706,17 +822,17 @@ def _t0(onsets, has, eye_any):
     return t0, t0_std
 
 
-def _examples(ids, pred, data_np, has, w_obs):
+def _examples(ids, pred, data: TimingData, has, w_obs):
     """An example trial per unit for the report (largest yaw): times, measured, model."""
     example = {}
     for i, unit in enumerate(ids):
         if has[i].any():
-            j = int(np.argmax(np.where(has[i], np.abs(data_np[1][i]), -1)))
+            j = int(np.argmax(np.where(has[i], np.abs(data.yaw[i]), -1)))
             keep = w_obs[i, j].any(axis=-1)
-            example[unit] = dict(times=data_np[0][i, j][keep],
-                                 measured=np.where(w_obs[i, j], data_np[5][i, j], np.nan)[keep],
-                                 model=pred[i, j][keep], target=(float(data_np[1][i, j]),
-                                                                 float(data_np[2][i, j])))
+            example[unit] = dict(times=data.times[i, j][keep],
+                                 measured=np.where(w_obs[i, j], data.obs[i, j], np.nan)[keep],
+                                 model=pred[i, j][keep], target=(float(data.yaw[i, j]),
+                                                                 float(data.pitch[i, j])))
     return example
 
 
@@ -730,8 +846,8 @@ def _trimmed_mean(x, cut=0.1):
     return float(core.mean()), float(se)
 
 
-def _timing_pred(out, data_np, theta, free, opts):
-    u = theta.shape[0]
-    ones = np.ones_like(data_np[6])
+def _timing_pred(out, data: TimingData, opts):
+    """The model (U, M, T, 7) at ``out``: every sample slot, unweighted."""
     return _run(_pred_batch, out["raw"],
-                (*data_np[:6], ones, np.ones((u, N_CHANNELS)), theta, free), opts)
+                data._replace(w=np.ones_like(data.w), inv_sigma=np.ones_like(data.inv_sigma)),
+                opts)

@@ -1,0 +1,71 @@
+"""The timing fit of two-target recordings: each trial from its recorded start pose, each
+unit against the share model the data chose for it."""
+
+import numpy as np
+import pytest
+
+from gazeshare.data_synthetic import TwoTargetDesign, sample_two_target
+from gazeshare.fitting import TIMING_FIELDS, calibrate
+
+_DESIGN = TwoTargetDesign(amplitudes_deg=(20.0, 60.0, 120.0, 150.0), trials_per_block=30)
+
+
+@pytest.fixture(scope="module")
+def lab():
+    cohort = sample_two_target(3, 2, _DESIGN, recordings=True)
+    return cohort, calibrate(cohort.recordings)
+
+
+def test_the_recordings_settle_where_the_endpoints_do():
+    cohort = sample_two_target(3, 2, _DESIGN, recordings=True)
+    plain = sample_two_target(3, 2, _DESIGN)
+    assert cohort.endpoints.equals(plain.endpoints)  # the same table with or without courses
+    assert plain.recordings is None
+    rec = cohort.recordings
+    late = rec[rec["time_s"] > 1.45].groupby(["subject", "trial"])[
+        ["eye_yaw_deg", "head_yaw_deg"]].median()
+    ends = cohort.endpoints.set_index(["subject", "trial"])[["eye_yaw_deg", "head_yaw_deg"]]
+    # the endpoints carry 1 deg of noise and rare 12-deg outliers; the courses 0.3-0.5 deg
+    assert float(np.median(np.abs(late.to_numpy() - ends.to_numpy()))) < 1.2
+    first = rec.groupby(["subject", "trial"]).first()
+    assert np.allclose(first["eye_start_yaw_deg"], ends.index.map(
+        cohort.endpoints.set_index(["subject", "trial"])["eye_start_yaw_deg"]))
+
+
+def test_a_recording_table_passes_its_starts_to_the_share_fit():
+    from gazeshare.fitting import check_table
+    from gazeshare.fitting._tables import settled_endpoints
+
+    cohort = sample_two_target(3, 1, _DESIGN, recordings=True)
+    rec, _ = check_table(cohort.recordings, "recordings", csv=False)
+    ends, _ = settled_endpoints(rec)
+    want = cohort.endpoints.set_index(["subject", "trial"])["eye_start_yaw_deg"]
+    got = ends.set_index(["subject", "trial"])["eye_start_yaw_deg"]
+    assert np.allclose(got, want.loc[got.index])
+
+
+def test_eye_range_units_are_timed_against_their_model_from_their_starts(lab):
+    cohort, calib = lab
+    assert [s.selected for s in calib.selection] == ["eye_range", "eye_range"]
+    tm = calib.timing
+    for i, unit in enumerate(tm.ids):
+        truth = cohort.truth[unit].transition
+        fitted = [k for k in range(len(TIMING_FIELDS)) if tm.identified[i, k]]
+        assert {"eye_peak_velocity_deg_s", "head_duration_base_s"} <= {
+            TIMING_FIELDS[k] for k in fitted}
+        for k in fitted:
+            z = (tm.values[i, k] - getattr(truth, TIMING_FIELDS[k])) / tm.std[i, k]
+            assert abs(z) < 4.5, (unit, TIMING_FIELDS[k], z)
+        # the samples' noise is 0.5 deg (eye) and 0.3 deg (head): the model leaves no more;
+        # timed with the paper's shares from rest it left 10-14 deg
+        assert tm.rms_deg[i] < 0.6
+        assert tm.verdict(i)["verdict"] == "adequate"
+        assert abs(tm.t0_s[i] - truth.t0_s) < 0.03
+
+
+def test_a_head_in_world_table_times_the_head_as_one_joint(lab):
+    _, calib = lab
+    tm = calib.timing
+    torso = [k for k, f in enumerate(TIMING_FIELDS) if f.startswith("torso_")]
+    assert not tm.identified[:, torso].any()
+    assert all("no torso columns" in tm.reason(0, k) for k in torso)
