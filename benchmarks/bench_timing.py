@@ -19,7 +19,8 @@ the eye-range model; the truth's timing drawn around the synthetic population's)
 ``2t`` (eye and head in the world, a seated subject whose trunk does not turn), ``2t-torso``
 (head on torso and torso measured, the trunk turning), ``2t-trunk`` (the head in the world
 while the trunk turns: the head's timing then absorbs the torso's, and this cell measures
-by how much).
+by how much), ``2t-paper`` (as ``2t-torso``, drawn from the paper's model: the units the
+data leave with it are timed against it, from their starts).
 """
 
 from __future__ import annotations
@@ -37,7 +38,8 @@ import pandas as pd
 CELLS = {"default": [], "40": ["--trials", "40"], "200": ["--trials", "200"],
          "noise2": ["--noise-scale", "2"], "60hz": ["--rate", "60"]}
 TWO_TARGET = {"2t": dict(torso=False), "2t-torso": dict(torso=True),
-              "2t-trunk": dict(torso=False, trunk_turns=True)}
+              "2t-trunk": dict(torso=False, trunk_turns=True),
+              "2t-paper": dict(torso=True, model="paper")}
 
 
 def _args():
@@ -58,15 +60,21 @@ def _cohort(folder: Path, cell: str, subjects: int, seed: int):
 
 def _two_target(cell: str, subjects: int, seed: int):
     """``(calibration, truth table)`` of a two-target cell, fitted in this process."""
-    from gazeshare.data_synthetic import TwoTargetDesign, sample_two_target
+    from gazeshare.data_synthetic import EyeRangePopulation, TwoTargetDesign, sample_two_target
     from gazeshare.fitting import TIMING_FIELDS, calibrate
 
-    cohort = sample_two_target(seed, subjects, TwoTargetDesign(**TWO_TARGET[cell]),
+    spec = dict(TWO_TARGET[cell])
+    population = EyeRangePopulation(model=spec.pop("model", "eye_range"))
+    cohort = sample_two_target(seed, subjects, TwoTargetDesign(**spec), population,
                                recordings=True)
     truth = pd.DataFrame([{"subject": u, **{f: getattr(p.transition, f)
                                             for f in TIMING_FIELDS}}
                           for u, p in cohort.truth.items()])
-    return calibrate(cohort.recordings), truth
+    calib = calibrate(cohort.recordings)
+    chosen = [s.selected for s in calib.selection]
+    print(f"\n{cell}: share model chosen: "
+          + ", ".join(f"{m} {chosen.count(m)}" for m in sorted(set(chosen))))
+    return calib, truth
 
 
 def _rows(timing, truth):

@@ -191,6 +191,9 @@ def _time_courses(rng, params: Params, poses: np.ndarray, rows: list,
     times = np.arange(round(lo * design.rate_hz), round(hi * design.rate_hz)) / design.rate_hz
     onset = np.maximum(rng.normal(float(params.transition.t0_s), _ONSET_SD_S,
                                   (len(poses), 1)), 0.05)
+    # the paper's model as the endpoints read it: eq. 3-8 of the shift, added to the start
+    # (the eye-range model at its paper point), not of the target's direction from rest
+    params = params.replace(share=dataclasses.replace(params.share, model="eye_range"))
     traj = transition_trajectories_np(times[None, :], eye0 + head0 + torso0 + shift, zero,
                                       params, start=start, onset_s=onset)
     d_eye = traj.eye_yaw_deg - eye0

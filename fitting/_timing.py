@@ -1,8 +1,9 @@
 """Timing calibration: transition parameters from recorded time series.
 
 Per unit (subject, group or pooled, the same units as the share fit) and with
-the unit's fitted paper-model shares (eq. 3-8) held fixed, the differentiable transition
-model (:func:`gazeshare.model.transition_trajectories`, smooth at
+the unit's fitted shares held fixed (the share model the data chose for it:
+:func:`_unit_shares`), each trial from its recorded start pose, the differentiable
+transition model (:func:`gazeshare.model.transition_trajectories`, smooth at
 ``temperature_deg``, annealed to 0.01 deg: nearly the exact model) is fitted to every
 measured sample of a subset of trials (``max_trials`` per unit, spread over the
 amplitudes) by a robust (Huber), masked
@@ -14,7 +15,9 @@ Jacobian takes one tangent per timing field and one for every onset together
 (:func:`._optx_lm.separable_info`).
 
 - Baseline: each trial's channels are referenced to their median before the
-  target onset (``time_s < 0``), which removes tracker offsets and drift.
+  target onset (``time_s < 0``), which removes tracker offsets and drift; the model's
+  change from the trial's start is fitted to them.
+- A head-in-world table (no torso column) is timed as one joint (:func:`_head_in_world`).
 - Onsets: the eye onset of each trial is a nuisance parameter. It is first
   detected (the first of two consecutive samples where the eye has moved
   ``onset_threshold_deg`` from its baseline), refined at the default timing
@@ -49,6 +52,7 @@ import pandas as pd
 from gazeshare.model import (CHANNELS, N_CHANNELS, ShareAngles, TransitionParams, channel_index,
                              stack_channels)
 
+from . import _layout as L
 from . import _solver as S
 from ._layout import INDEX, Z95
 from ._starts import START_COLUMNS
@@ -498,7 +502,7 @@ def fit_timing(share_result, recordings: pd.DataFrame | None = None, *,
     opts = dataclasses.replace(opts, fold_torso=bool(share_result.fold_torso))
     tr = _trial_arrays(rec, share_result.level, opts)
     ids = list(share_result.ids)
-    theta, share_std = _unit_shares(share_result, selection)
+    theta, share_std = _unit_shares(share_result, selection, tr["start"] is not None)
     sel = _select_trials(ids, tr, opts.max_trials, theta)
     if not (sel >= 0).any():
         raise InputError("timing calibration: no trial has a detectable movement onset")
@@ -511,18 +515,28 @@ def fit_timing(share_result, recordings: pd.DataFrame | None = None, *,
     return parts[0][1] if len(parts) == 1 else _merged(ids, parts)
 
 
-def _unit_shares(share_result, selection) -> tuple:
+def _unit_shares(share_result, selection, starts: bool) -> tuple:
     """Per unit, the share parameters the timing fit holds and their standard errors
     (NaN where not fitted): the eye-range fit's, as its parameter file holds them,
-    where the data chose that model; the paper-model fit's otherwise."""
+    where the data chose that model; the paper-model fit's otherwise.
+
+    With recorded ``starts`` a paper-model unit is timed as the eye-range model at its
+    paper point: eq. 3-8 of each shift's amplitude, added to the start, as the share fit
+    reads it (the paper's split of the target's direction from rest would put a shift
+    from an eccentric start somewhere else)."""
     from ._eye_range_fit import reported
 
     theta = [np.asarray(t, float) for t in share_result.theta]
     std = [np.asarray(s, float) for s in share_result.std]
-    for i, sel in enumerate(selection or ()):
+    extra = L.EYE_RANGE_PAPER_POINT[L.N_PARAMS:]
+    for i in range(len(theta)):
+        sel = selection[i] if selection else None
         if sel is not None and sel.selected == "eye_range":
             theta[i] = reported(sel.eye_range.theta)
             std[i] = np.where(sel.eye_range.free, np.asarray(sel.eye_range.std, float), np.nan)
+        elif starts:
+            theta[i] = np.concatenate([theta[i], extra])
+            std[i] = np.concatenate([std[i], np.full(extra.size, np.nan)])
     return theta, std
 
 

@@ -160,12 +160,16 @@ def test_bad_tables_exit_1_with_one_line(cohort_csv, tmp_path, capsys, mutate, c
 
 
 def test_a_table_given_twice_is_refused(cohort_csv, tmp_path, capsys):
-    """The same table twice (or once more through a link) would be fitted as two blocks of
-    the same subjects, every trial counted twice: refused in one line, nothing written."""
+    """The same table twice (or once more through a link, or a copy of it) would be fitted
+    as two blocks of the same subjects, every trial counted twice: refused in one line,
+    nothing written."""
     link = tmp_path / "again.csv"
     link.symlink_to(cohort_csv)
+    copy = tmp_path / "copy.csv"
+    copy.write_bytes(cohort_csv.read_bytes())
     for second, said in ((cohort_csv, "given twice; give each input once"),
-                         (link, f"given twice (the same file as {cohort_csv})")):
+                         (link, f"given twice (the same file as {cohort_csv})"),
+                         (copy, f"copy.csv: the same bytes as {cohort_csv} (a copy)")):
         out = tmp_path / "out"
         assert main(["calibrate", str(cohort_csv), str(second), "-o", str(out),
                      "--quiet"]) == 1

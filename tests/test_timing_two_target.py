@@ -69,3 +69,23 @@ def test_a_head_in_world_table_times_the_head_as_one_joint(lab):
     torso = [k for k, f in enumerate(TIMING_FIELDS) if f.startswith("torso_")]
     assert not tm.identified[:, torso].any()
     assert all("no torso columns" in tm.reason(0, k) for k in torso)
+
+
+def test_paper_units_with_starts_are_timed_on_each_shift_from_its_start():
+    """A paper-model person in a two-target lab: eq. 3-8 of each shift, added to its start
+    (as the share fit reads the endpoints); the data keep the paper's model, and its timing
+    is recovered. Timed with the paper's split of each target's direction from rest, the
+    goals of the shifts from eccentric starts were elsewhere."""
+    from gazeshare.data_synthetic import EyeRangePopulation
+
+    cohort = sample_two_target(4, 2, _DESIGN, EyeRangePopulation(model="paper"),
+                               recordings=True)
+    calib = calibrate(cohort.recordings)
+    assert [s.selected for s in calib.selection] == ["paper", "paper"]
+    tm = calib.timing
+    for i, unit in enumerate(tm.ids):
+        truth = cohort.truth[unit].transition
+        for k in np.flatnonzero(tm.identified[i]):
+            z = (tm.values[i, k] - getattr(truth, TIMING_FIELDS[k])) / tm.std[i, k]
+            assert abs(z) < 4.5, (unit, TIMING_FIELDS[k], z)
+        assert tm.rms_deg[i] < 0.6

@@ -25,6 +25,7 @@ from __future__ import annotations
 
 import difflib
 import errno
+import hashlib
 import json
 import math
 import os
@@ -168,9 +169,10 @@ def check_input(path, *, what: str = "an input file", max_bytes: int | None = No
 
 
 def distinct_inputs(paths) -> None:
-    """Refuses a file or folder given twice (also under another name or through a link):
-    its trials would be read twice, as another block of the same subject."""
-    seen = {}
+    """Refuses a file or folder given twice (also under another name, through a link, or
+    as a copy with the same bytes): its trials would be read twice, as another block of
+    the same subject."""
+    seen, sizes = {}, {}
     for p in paths:
         try:
             st = os.stat(p)
@@ -181,6 +183,30 @@ def distinct_inputs(paths) -> None:
             same = "" if str(seen[key]) == str(p) else f" (the same file as {seen[key]})"
             raise InputError(f"{p}: given twice{same}; give each input once")
         seen[key] = p
+        if stat.S_ISREG(st.st_mode) and st.st_size:
+            sizes.setdefault(st.st_size, []).append(p)
+    for same_size in sizes.values():  # two recordings of the same length are rare: hash them
+        digests = {}
+        for p in same_size if len(same_size) > 1 else ():
+            d = _digest(p)
+            if d is not None and d in digests:
+                raise InputError(f"{one_line(os.fspath(p))}: the same bytes as "
+                                 f"{one_line(os.fspath(digests[d]))} (a copy); give each "
+                                 "recording once")
+            digests.setdefault(d, p)
+
+
+def _digest(path) -> bytes | None:
+    """The BLAKE2 digest of a file's bytes (None when it cannot be read: the reader says
+    why)."""
+    h = hashlib.blake2b(digest_size=20)
+    try:
+        with open(path, "rb") as fh:
+            for block in iter(lambda: fh.read(1 << 20), b""):
+                h.update(block)
+    except OSError:
+        return None
+    return h.digest()
 
 
 def read_input_bytes(path, *, what: str = "an input file", max_bytes: int = MAX_JSON_BYTES) \
