@@ -144,17 +144,21 @@ def test_a_field_no_trial_moves_or_one_trial_alone_moves_is_not_identified():
     assert np.all(np.isposinf(std))  # a unit with one trial used: no jackknife at all
 
 
-def test_the_report_says_the_timing_holds_the_paper_shares_where_a_unit_chose_eye_range():
+def test_the_report_says_which_shares_the_timing_holds():
     from types import SimpleNamespace
 
     from gazeshare.fitting._report import _timing_lines
 
-    chose = lambda *models: SimpleNamespace(selection=[SimpleNamespace(selected=m)  # noqa: E731
-                                                       for m in models])
+    def chose(*models, fold=False):
+        return SimpleNamespace(selection=[SimpleNamespace(selected=m) for m in models],
+                               share=SimpleNamespace(fold_torso=fold))
+
     text = "\n".join(_timing_lines(chose("paper", "eye_range", "eye_range"), ()))
     assert "clustered by trial" in text
-    assert "for the 2 unit(s) whose chosen share model is the eye-range one" in text
-    assert "eye-range one" not in "\n".join(_timing_lines(chose("paper"), ()))
+    assert "the eye-range model for 2 unit(s), with each trial from its recorded start" in text
+    assert "one joint" not in text
+    assert "eye-range" not in "\n".join(_timing_lines(chose("paper"), ()))
+    assert "timed as one joint" in "\n".join(_timing_lines(chose("paper", fold=True), ()))
 
 
 _CACHED_TIMING = """
