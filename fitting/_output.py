@@ -127,7 +127,10 @@ def _provenance(result, unit, i, inputs, samples):
                                      result.sigma_deg[i])},
              "timing_fitted": bool(result.timing is not None and unit in result.timing.ids)}
     if extra["timing_fitted"]:
-        extra["timing_goodness_of_fit"] = result.timing.verdict(result.timing.ids.index(unit))
+        j = result.timing.ids.index(unit)
+        extra["timing_goodness_of_fit"] = result.timing.verdict(j)
+        if result.timing.basis is not None:
+            extra["timing_held"] = result.timing.basis[j]
     sel = selected(result, i)
     rms = float(np.nan_to_num(result.rms_deg[i]))
     if sel is None:

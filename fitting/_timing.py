@@ -122,6 +122,7 @@ class TimingResult:
     example: dict  # unit -> dict(times, measured (T, 7), model (T, 7), target) for the report
     reasons: np.ndarray | None = None  # (U, N_TIMING) why a field is not identified, or ""
     goodness: list | None = None  # per unit: {"verdict", "reason", "channels": {...}}
+    basis: list | None = None  # per unit: what the fit held (:func:`_basis`)
 
     def transition_params(self, unit) -> TransitionParams:
         i = self.ids.index(unit)
@@ -512,7 +513,21 @@ def fit_timing(share_result, recordings: pd.DataFrame | None = None, *,
         parts.append((idx, _fit_units([ids[i] for i in idx], tr, sel[idx],
                                       np.stack([theta[i] for i in idx]),
                                       np.stack([share_std[i] for i in idx]), opts)))
-    return parts[0][1] if len(parts) == 1 else _merged(ids, parts)
+    result = parts[0][1] if len(parts) == 1 else _merged(ids, parts)
+    return dataclasses.replace(result, basis=_basis(share_result, selection, tr, opts))
+
+
+def _basis(share_result, selection, tr, opts) -> list:
+    """Per unit, what its timing fit held (the parameter file's provenance): the share
+    model, where each trial started, and what the head's fields time."""
+    head = ("the head in the world: head and torso timed as one joint"
+            if opts.fold_torso and not np.isfinite(tr["obs"][..., CHANNELS.index(
+                "root_yaw_deg")]).any() else "the head" if not opts.fold_torso
+            else "the head in the world")
+    starts = "recorded" if tr["start"] is not None else "rest"
+    return [{"share_model": ("eye_range" if selection and selection[i] is not None
+                             and selection[i].selected == "eye_range" else "paper"),
+             "starts": starts, "head_fields": head} for i in range(len(share_result.ids))]
 
 
 def _unit_shares(share_result, selection, starts: bool) -> tuple:
@@ -615,6 +630,8 @@ def _merged(ids, parts) -> TimingResult:
         vals = [getattr(r, f.name) for r in results]
         if f.name == "ids":
             fields[f.name] = list(ids)
+        elif f.name == "basis":
+            fields[f.name] = None
         elif f.name == "example":
             fields[f.name] = {k: v for r in vals for k, v in r.items()}
         elif f.name == "goodness":

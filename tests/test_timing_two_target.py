@@ -69,6 +69,20 @@ def test_a_head_in_world_table_times_the_head_as_one_joint(lab):
     torso = [k for k, f in enumerate(TIMING_FIELDS) if f.startswith("torso_")]
     assert not tm.identified[:, torso].any()
     assert all("no torso columns" in tm.reason(0, k) for k in torso)
+    assert tm.basis[0] == {"share_model": "eye_range", "starts": "recorded",
+                           "head_fields": "the head in the world: head and torso timed as "
+                                          "one joint"}
+
+
+def test_the_parameter_file_says_what_the_timing_held(lab, tmp_path):
+    from gazeshare.fitting import write_calibration
+    from gazeshare.model import load_params
+
+    _, calib = lab
+    write_calibration(calib, tmp_path / "out", figures=False)
+    pf = load_params(next((tmp_path / "out" / "params").glob("*.json")))
+    assert pf.provenance["extra"]["timing_held"]["share_model"] == "eye_range"
+    assert pf.provenance["extra"]["timing_held"]["starts"] == "recorded"
 
 
 def test_paper_units_with_starts_are_timed_on_each_shift_from_its_start():
