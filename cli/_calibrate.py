@@ -11,12 +11,9 @@ import argparse
 import sys
 
 
-MAX_BOOTSTRAP = 100_000
-"""Most bootstrap refits: far more than intervals need (1,000-10,000); a larger N is a typo
-that would run for days."""
-
-
 def _refits(text):
+    from gazeshare.fitting import MAX_BOOTSTRAP
+
     value = _count(text)
     if value > MAX_BOOTSTRAP:
         raise argparse.ArgumentTypeError(f"must be <= {MAX_BOOTSTRAP:,}, got {value:,}")

@@ -22,6 +22,7 @@ _LAZY = {
     "DEFAULT_COHORT": "._api",
     "fit_share": "._share_fit",
     "FitResult": "._share_fit",
+    "MAX_BOOTSTRAP": "._share_fit",
     "PARAM_LABELS": "._layout",
     "PARAMETERS": "._layout",
     "build_units": "._units",

@@ -475,8 +475,9 @@ def calibrate(data=None, *, by: str = "subject", pooling: str | None = None,
     :func:`write_calibration`, which hands it the others. None: nothing is drawn here (the
     figures are drawn when they are written).
     """
-    from ._share_fit import fit_share
+    from ._share_fit import check_bootstrap, fit_share
 
+    check_bootstrap(bootstrap)  # before the data are read
     step = progress or (lambda name: None)
     inputs = []
     timing_rec = None

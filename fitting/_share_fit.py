@@ -194,6 +194,21 @@ def share_input(table, *, by: str = "subject", info=None, pad_trials: int | None
     return ShareInput(table, info, recordings, fit_padding(units), by)
 
 
+MAX_BOOTSTRAP = 100_000
+"""Most bootstrap refits: far more than intervals need (1,000-10,000); a larger N is a typo
+that would run for days."""
+
+
+def check_bootstrap(bootstrap) -> None:
+    """Refuses a bootstrap count that is not a whole number in [0, :data:`MAX_BOOTSTRAP`]."""
+    import numbers
+
+    if isinstance(bootstrap, bool) or not isinstance(bootstrap, numbers.Integral) or not (
+            0 <= bootstrap <= MAX_BOOTSTRAP):
+        raise ValueError(f"bootstrap must be a whole number of refits in 0..{MAX_BOOTSTRAP:,}, "
+                         f"got {bootstrap!r}")
+
+
 def fit_share(table, *, by: str = "subject", pooling: str | None = None, info=None,
               options: S.SolverOptions | None = None, starts=None, bootstrap: int = 0,
               seed: int = 0, pad_trials: int | None = None,
@@ -220,6 +235,7 @@ def fit_share(table, *, by: str = "subject", pooling: str | None = None, info=No
     check; what the group statistics read), from the same solves up to the pooling step,
     or None where the fit itself is unpooled.
     """
+    check_bootstrap(bootstrap)
     inp = table if isinstance(table, ShareInput) else share_input(
         table, by=by, info=info, pad_trials=pad_trials, pad_units=pad_units)
     table, info, recordings, units, by = inp.table, inp.info, inp.recordings, inp.units, inp.by

@@ -739,3 +739,13 @@ def test_a_warm_refit_row_that_accepted_no_step_is_not_run_again(monkeypatch):
     out = solver.warm_refit(z.astype(bool), z, np.ones((u, 7)), z, z, z)
     assert calls == [list("abcd"), ["a", "c"]]  # b and d stopped; a and c stopped moving
     assert out["steps"].tolist() == [6, 3, 6, 3]
+
+
+@pytest.mark.parametrize("n", [-1, 2.5, True, "100", 100_001])
+def test_a_bootstrap_count_out_of_range_is_refused_by_the_library(n):
+    """The CLI's bound holds for the library too: a count of refits that is not a whole
+    number in 0..100,000 would run for days or fail deep inside the fit."""
+    from gazeshare.fitting import calibrate
+
+    with pytest.raises(ValueError, match="bootstrap must be a whole number"):
+        calibrate(pd.DataFrame(), bootstrap=n)
