@@ -105,7 +105,8 @@ class TimingData(NamedTuple):
 
 @dataclass
 class TimingResult:
-    """Fitted transition parameters per unit (``values`` (U, 8) in :data:`TIMING_FIELDS`)."""
+    """Fitted transition parameters per unit (``values`` (U, N_TIMING) in
+    :data:`TIMING_FIELDS`)."""
 
     ids: list
     values: np.ndarray
@@ -507,27 +508,29 @@ def fit_timing(share_result, recordings: pd.DataFrame | None = None, *,
     sel = _select_trials(ids, tr, opts.max_trials, theta)
     if not (sel >= 0).any():
         raise InputError("timing calibration: no trial has a detectable movement onset")
+    # a head-in-world table without a root turn: the head and the torso as one joint
+    one_joint = opts.fold_torso and not np.isfinite(
+        tr["obs"][..., CHANNELS.index("root_yaw_deg")]).any()
     parts = []
     for n_p in sorted({len(t) for t in theta}):  # one solve program per share model
         idx = [i for i, t in enumerate(theta) if len(t) == n_p]
-        parts.append((idx, _fit_units([ids[i] for i in idx], tr, sel[idx],
-                                      np.stack([theta[i] for i in idx]),
-                                      np.stack([share_std[i] for i in idx]), opts)))
+        shares = np.stack([theta[i] for i in idx]), np.stack([share_std[i] for i in idx])
+        if one_joint:
+            shares = _head_in_world(*shares)
+        parts.append((idx, _fit_units([ids[i] for i in idx], tr, sel[idx], *shares, opts)))
     result = parts[0][1] if len(parts) == 1 else _merged(ids, parts)
-    return dataclasses.replace(result, basis=_basis(share_result, selection, tr, opts))
+    return dataclasses.replace(result, basis=_basis(ids, selection, tr, opts, one_joint))
 
 
-def _basis(share_result, selection, tr, opts) -> list:
+def _basis(ids, selection, tr, opts, one_joint) -> list:
     """Per unit, what its timing fit held (the parameter file's provenance): the share
     model, where each trial started, and what the head's fields time."""
-    head = ("the head in the world: head and torso timed as one joint"
-            if opts.fold_torso and not np.isfinite(tr["obs"][..., CHANNELS.index(
-                "root_yaw_deg")]).any() else "the head" if not opts.fold_torso
-            else "the head in the world")
+    head = ("the head" if not opts.fold_torso else "the head in the world: head and torso "
+            "timed as one joint" if one_joint else "the head in the world")
     starts = "recorded" if tr["start"] is not None else "rest"
     return [{"share_model": ("eye_range" if selection and selection[i] is not None
                              and selection[i].selected == "eye_range" else "paper"),
-             "starts": starts, "head_fields": head} for i in range(len(share_result.ids))]
+             "starts": starts, "head_fields": head} for i in range(len(ids))]
 
 
 def _unit_shares(share_result, selection, starts: bool) -> tuple:
@@ -563,9 +566,6 @@ def _fit_units(ids, tr, sel, theta, share_std, opts) -> TimingResult:
     times, obs = tr["times"][s], tr["obs"][s]
     w_obs = np.isfinite(obs) & np.isfinite(times)[..., None] & has[..., None, None]
     u = len(ids)
-    root_any = w_obs[..., CHANNELS.index("root_yaw_deg")].any()
-    if opts.fold_torso and not root_any:
-        theta, share_std = _head_in_world(theta, share_std)
     free, eye_any, reasons = _free_timing(w_obs, np.abs(tr["yaw"][s]) * has, theta, has)
     data = TimingData(times=np.nan_to_num(times, nan=0.0), yaw=tr["yaw"][s],
                       pitch=tr["pitch"][s], imp=tr["imp"][s],
