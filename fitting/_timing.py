@@ -504,57 +504,49 @@ def fit_timing(share_result, recordings: pd.DataFrame | None = None, *,
     opts = dataclasses.replace(opts, fold_torso=bool(share_result.fold_torso))
     tr = _trial_arrays(rec, share_result.level, opts)
     ids = list(share_result.ids)
-    theta, share_std = _unit_shares(share_result, selection, tr["start"] is not None)
+    models = [("eye_range" if selection and selection[i] is not None
+               and selection[i].selected == "eye_range" else "paper") for i in range(len(ids))]
+    theta, share_std = _unit_shares(share_result, selection, models, tr["start"] is not None)
     sel = _select_trials(ids, tr, opts.max_trials, theta)
     if not (sel >= 0).any():
         raise InputError("timing calibration: no trial has a detectable movement onset")
     # a head-in-world table without a root turn: the head and the torso as one joint
     one_joint = opts.fold_torso and not np.isfinite(
         tr["obs"][..., CHANNELS.index("root_yaw_deg")]).any()
-    parts = []
-    for n_p in sorted({len(t) for t in theta}):  # one solve program per share model
-        idx = [i for i, t in enumerate(theta) if len(t) == n_p]
-        shares = np.stack([theta[i] for i in idx]), np.stack([share_std[i] for i in idx])
-        if one_joint:
-            shares = _head_in_world(*shares)
-        parts.append((idx, _fit_units([ids[i] for i in idx], tr, sel[idx], *shares, opts)))
-    result = parts[0][1] if len(parts) == 1 else _merged(ids, parts)
-    return dataclasses.replace(result, basis=_basis(ids, selection, tr, opts, one_joint))
-
-
-def _basis(ids, selection, tr, opts, one_joint) -> list:
-    """Per unit, what its timing fit held (the parameter file's provenance): the share
-    model, where each trial started, and what the head's fields time."""
+    if one_joint:
+        theta, share_std = _head_in_world(theta, share_std)
+    result = _fit_units(ids, tr, sel, theta, share_std, opts)
     head = ("the head" if not opts.fold_torso else "the head in the world: head and torso "
             "timed as one joint" if one_joint else "the head in the world")
     starts = "recorded" if tr["start"] is not None else "rest"
-    return [{"share_model": ("eye_range" if selection and selection[i] is not None
-                             and selection[i].selected == "eye_range" else "paper"),
-             "starts": starts, "head_fields": head} for i in range(len(ids))]
+    return dataclasses.replace(result, basis=[  # what the fit held, for the provenance
+        {"share_model": m, "starts": starts, "head_fields": head} for m in models])
 
 
-def _unit_shares(share_result, selection, starts: bool) -> tuple:
-    """Per unit, the share parameters the timing fit holds and their standard errors
-    (NaN where not fitted): the eye-range fit's, as its parameter file holds them,
-    where the data chose that model; the paper-model fit's otherwise.
+def _unit_shares(share_result, selection, models, starts: bool) -> tuple:
+    """``(theta (U, P), std (U, P))``: the share parameters the timing fit holds per unit
+    and their standard errors (NaN where not fitted): the eye-range fit's, as its
+    parameter file holds them, where the data chose that model (``models``); the
+    paper-model fit's otherwise.
 
-    With recorded ``starts`` a paper-model unit is timed as the eye-range model at its
-    paper point: eq. 3-8 of each shift's amplitude, added to the start, as the share fit
-    reads it (the paper's split of the target's direction from rest would put a shift
-    from an eccentric start somewhere else)."""
+    A paper-model unit is timed as the eye-range model at its paper point (eq. 3-8 of
+    each shift's amplitude, added to the start, as the share fit reads it) where the
+    table records ``starts`` (the paper's split of the target's direction from rest would
+    put a shift from an eccentric start somewhere else), and where other units chose the
+    eye-range model (one solve program for all; from rest the two are the same split)."""
     from ._eye_range_fit import reported
 
-    theta = [np.asarray(t, float) for t in share_result.theta]
-    std = [np.asarray(s, float) for s in share_result.std]
-    extra = L.EYE_RANGE_PAPER_POINT[L.N_PARAMS:]
-    for i in range(len(theta)):
-        sel = selection[i] if selection else None
-        if sel is not None and sel.selected == "eye_range":
-            theta[i] = reported(sel.eye_range.theta)
-            std[i] = np.where(sel.eye_range.free, np.asarray(sel.eye_range.std, float), np.nan)
-        elif starts:
-            theta[i] = np.concatenate([theta[i], extra])
-            std[i] = np.concatenate([std[i], np.full(extra.size, np.nan)])
+    if not starts and "eye_range" not in models:
+        return np.asarray(share_result.theta, float), np.asarray(share_result.std, float)
+    theta = np.concatenate([np.asarray(share_result.theta, float),
+                            np.tile(L.EYE_RANGE_PAPER_POINT[L.N_PARAMS:], (len(models), 1))], 1)
+    std = np.concatenate([np.asarray(share_result.std, float),
+                          np.full((len(models), theta.shape[1] - L.N_PARAMS), np.nan)], 1)
+    for i, m in enumerate(models):
+        if m == "eye_range":
+            fit = selection[i].eye_range
+            theta[i] = reported(fit.theta)
+            std[i] = np.where(fit.free, np.asarray(fit.std, float), np.nan)
     return theta, std
 
 
@@ -620,28 +612,6 @@ def _head_in_world(theta, share_std):
     return theta, std
 
 
-def _merged(ids, parts) -> TimingResult:
-    """One :class:`TimingResult` over ``ids`` from ``parts``, each ``(unit indices, the
-    result of those units)``."""
-    order = np.argsort(np.concatenate([idx for idx, _ in parts]), kind="stable")
-    results = [r for _, r in parts]
-    fields = {}
-    for f in dataclasses.fields(TimingResult):
-        vals = [getattr(r, f.name) for r in results]
-        if f.name == "ids":
-            fields[f.name] = list(ids)
-        elif f.name == "basis":
-            fields[f.name] = None
-        elif f.name == "example":
-            fields[f.name] = {k: v for r in vals for k, v in r.items()}
-        elif f.name == "goodness":
-            flat = [g for r in vals for g in r]
-            fields[f.name] = [flat[k] for k in order]
-        else:
-            fields[f.name] = np.concatenate(vals)[order]
-    return TimingResult(**fields)
-
-
 def _not_pinned(std, value) -> str:
     if np.isposinf(std):
         return "the data do not pin it: one trial alone informs it"
@@ -705,7 +675,7 @@ def _select_trials(ids, tr, m, theta):
         idx = np.flatnonzero((tr["unit"] == unit) & np.isfinite(tr["onset"]))
         if idx.size:
             take = _amplitude_spread(np.abs(tr["yaw"][idx]), m,
-                                     float(theta[i][b4]) + _ROOT_MARGIN_DEG)
+                                     float(theta[i, b4]) + _ROOT_MARGIN_DEG)
             sel[i, :take.size] = idx[take]
     return sel
 

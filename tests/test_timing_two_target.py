@@ -103,3 +103,26 @@ def test_paper_units_with_starts_are_timed_on_each_shift_from_its_start():
             z = (tm.values[i, k] - getattr(truth, TIMING_FIELDS[k])) / tm.std[i, k]
             assert abs(z) < 4.5, (unit, TIMING_FIELDS[k], z)
         assert tm.rms_deg[i] < 0.6
+
+
+def test_one_share_layout_for_every_unit_of_a_timing_fit():
+    """Paper-model units beside eye-range ones (or with recorded starts) are timed as the
+    eye-range model at its paper point, so one solve program serves the whole fit; a fit
+    of paper-model units from rest keeps the paper's eight parameters."""
+    from types import SimpleNamespace
+
+    from gazeshare.fitting._layout import EYE_RANGE_PAPER_POINT, PAPER_THETA
+    from gazeshare.fitting._timing import _unit_shares
+
+    theta12 = np.concatenate([PAPER_THETA, [0.4, 0.7, 45.0, 0.1]])  # inside the reported ranges
+    fit = SimpleNamespace(theta=theta12, free=np.ones(12, bool), std=np.full(12, 0.1))
+    share = SimpleNamespace(theta=np.stack([PAPER_THETA] * 2), std=np.full((2, 8), 0.2))
+    sel = (SimpleNamespace(selected="paper"), SimpleNamespace(selected="eye_range",
+                                                              eye_range=fit))
+    theta, std = _unit_shares(share, sel, ["paper", "eye_range"], starts=False)
+    assert theta.shape == (2, 12)
+    assert np.array_equal(theta[0], EYE_RANGE_PAPER_POINT)
+    assert np.isnan(std[0, 8:]).all() and (std[0, :8] == 0.2).all()
+    assert np.allclose(theta[1, 8:], theta12[8:]) and (std[1] == 0.1).all()
+    theta, _ = _unit_shares(share, None, ["paper", "paper"], starts=False)
+    assert theta.shape == (2, 8)

@@ -185,9 +185,10 @@ def distinct_inputs(paths) -> None:
         seen[key] = p
         if stat.S_ISREG(st.st_mode) and st.st_size:
             sizes.setdefault(st.st_size, []).append(p)
-    for same_size in sizes.values():  # two recordings of the same length are rare: hash them
+    # two recordings of the same length are rare: only those are hashed
+    for same_size in (ps for ps in sizes.values() if len(ps) > 1):
         digests = {}
-        for p in same_size if len(same_size) > 1 else ():
+        for p in same_size:
             d = _digest(p)
             if d is not None and d in digests:
                 raise InputError(f"{one_line(os.fspath(p))}: the same bytes as "
@@ -197,16 +198,12 @@ def distinct_inputs(paths) -> None:
 
 
 def _digest(path) -> bytes | None:
-    """The BLAKE2 digest of a file's bytes (None when it cannot be read: the reader says
-    why)."""
-    h = hashlib.blake2b(digest_size=20)
+    """The SHA-256 of a file's bytes (None when it cannot be read: the reader says why)."""
     try:
         with open(path, "rb") as fh:
-            for block in iter(lambda: fh.read(1 << 20), b""):
-                h.update(block)
+            return hashlib.file_digest(fh, "sha256").digest()
     except OSError:
         return None
-    return h.digest()
 
 
 def read_input_bytes(path, *, what: str = "an input file", max_bytes: int = MAX_JSON_BYTES) \
