@@ -31,7 +31,6 @@ naming the holder.
 
 from __future__ import annotations
 
-import hashlib
 import json
 import os
 from pathlib import Path
@@ -40,7 +39,6 @@ RECORD = ".gazeshare-written.json"
 VERB = "?"  # the verb running (set by the command line), named in a lock's holder line
 FORMAT = "gazeshare.written"
 SCHEMA_VERSION = 1
-_CHUNK = 1 << 20
 
 
 def add_force(parser, what: str = "outputs") -> None:
@@ -65,12 +63,10 @@ def _identity(st) -> tuple:
 
 
 def _hash(fh) -> dict:
-    h = hashlib.sha256()
-    size = 0
-    while chunk := fh.read(_CHUNK):
-        h.update(chunk)
-        size += len(chunk)
-    return {"size": size, "sha256": h.hexdigest()}
+    from gazeshare._io import sha256_of
+
+    digest, size = sha256_of(fh)
+    return {"size": size, "sha256": digest}
 
 
 def _digest(path: Path) -> dict:

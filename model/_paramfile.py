@@ -19,7 +19,6 @@ from collections.abc import Mapping
 import datetime as _dt
 import difflib
 import functools
-import hashlib
 import json
 import math
 import numbers
@@ -32,7 +31,7 @@ from typing import Any
 
 import numpy as np
 
-from gazeshare._io import fsync_dir, atomic_write_bytes, new_temp_file
+from gazeshare._io import fsync_dir, atomic_write_bytes, new_temp_file, sha256_of
 from gazeshare.errors import InputError
 from gazeshare._io import (
     Checker,
@@ -843,17 +842,13 @@ def make_provenance(inputs=(), *, counts=None, residual_rms_deg=None, solver=Non
 
 def file_record(path) -> dict:
     """``{"path", "sha256", "bytes"}`` of a file, hashing it in chunks."""
-    digest = hashlib.sha256()
-    size = 0
     try:
         with open(path, "rb") as fh:
-            while chunk := fh.read(1 << 20):
-                digest.update(chunk)
-                size += len(chunk)
+            digest, size = sha256_of(fh)
     except OSError as exc:
         raise InputError(f"{_one_line(str(path))}: cannot read input file: "
                          f"{exc.strerror or exc}") from None
-    return {"path": str(path), "sha256": digest.hexdigest(), "bytes": size}
+    return {"path": str(path), "sha256": digest, "bytes": size}
 
 
 # ---------------------------------------------------------------------------

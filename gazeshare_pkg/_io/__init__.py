@@ -23,6 +23,7 @@ from ._strict import (
     open_input as open_input,
     check_input as check_input,
     distinct_inputs as distinct_inputs,
+    sha256_of as sha256_of,
     read_input_bytes as read_input_bytes,
     decode_utf8 as decode_utf8,
     read_input_text as read_input_text,

@@ -197,13 +197,27 @@ def distinct_inputs(paths) -> None:
             digests.setdefault(d, p)
 
 
-def _digest(path) -> bytes | None:
+def _digest(path) -> str | None:
     """The SHA-256 of a file's bytes (None when it cannot be read: the reader says why)."""
     try:
         with open(path, "rb") as fh:
-            return hashlib.file_digest(fh, "sha256").digest()
+            return sha256_of(fh)[0]
     except OSError:
         return None
+
+
+_HASH_CHUNK = 1 << 20
+
+
+def sha256_of(fh) -> tuple[str, int]:
+    """``(hex SHA-256, byte count)`` of what is left to read in the binary file ``fh``,
+    read in chunks (a pipe too, whose size no stat knows)."""
+    digest = hashlib.sha256()
+    size = 0
+    while chunk := fh.read(_HASH_CHUNK):
+        digest.update(chunk)
+        size += len(chunk)
+    return digest.hexdigest(), size
 
 
 def read_input_bytes(path, *, what: str = "an input file", max_bytes: int = MAX_JSON_BYTES) \
