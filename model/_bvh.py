@@ -117,9 +117,11 @@ class BvhSkeleton:
         self.n_channels = column
 
     def _dfs(self, name, order):
-        order.append(name)
-        for child in self._children[name]:
-            self._dfs(child, order)
+        todo = [name]  # a stack, not recursion: a file may nest joints deeply
+        while todo:
+            n = todo.pop()
+            order.append(n)
+            todo.extend(reversed(self._children[n]))
 
     def joint(self, name) -> BvhJoint:
         return self._by_name[name]
@@ -295,7 +297,8 @@ def read_bvh_motion(path, *, max_bytes: int, check_units: bool = True,
     raw = read_input_bytes(path, what="a BVH file", max_bytes=max_bytes)
     if not raw.strip():
         raise InputError(f"{one_line(path)}: file is empty")
-    text = decode_utf8(raw, one_line(path))
+    # CRLF and old Mac CR line ends read as LF (line numbers stay those of the file)
+    text = decode_utf8(raw, one_line(path)).replace("\r\n", "\n").replace("\r", "\n")
     m = re.search(r"^\s*MOTION\s*$", text, flags=re.MULTILINE)
     if not text.lstrip().upper().startswith("HIERARCHY"):
         raise InputError(f"{path}: line 1: not a BVH file (expected 'HIERARCHY')")
@@ -308,7 +311,8 @@ def read_bvh_motion(path, *, max_bytes: int, check_units: bool = True,
     n_channels = skeleton.n_channels
     body = text[m.end() :]
     header_lines = head_text.count("\n") + 1
-    frames_m = re.match(r"\s*Frames:\s*(\S+)\s*\n\s*Frame\s+Time:\s*(\S+)[^\n]*\n?", body)
+    frames_m = re.match(r"\s*Frames:\s*(\S+)[ \t]*\n\s*Frame\s+Time:\s*(\S+)[ \t]*(?:\n|$)",
+                        body)
     if frames_m is None:
         raise InputError(
             f"{path}: line {header_lines + 1}: expected 'Frames: N' and 'Frame Time: T'"
@@ -329,6 +333,9 @@ def read_bvh_motion(path, *, max_bytes: int, check_units: bool = True,
         )
     data = body[frames_m.end() :]
     first_data_line = header_lines + 3
+    if n_channels == 0:
+        raise InputError(f"{src}: the hierarchy declares no channels (every joint has "
+                         "'CHANNELS 0'): there is no motion to read")
     # each value takes two bytes at least ("0 "): a count the file cannot hold is refused
     # before anything is allocated for it
     check_declared(n_frames * n_channels, 2, len(data) + 1, f"{src}: line {header_lines + 1}",
@@ -348,14 +355,44 @@ def read_bvh_motion(path, *, max_bytes: int, check_units: bool = True,
             values = np.fromstring(data, dtype=float, sep=" ") if data.strip() else np.zeros(0)
     except (ValueError, DeprecationWarning):
         values = None
-    if values is None or values.size != n_frames * n_channels:
+    if values is None or values.size != n_frames * n_channels or not _rows_whole(
+            data, n_frames, n_channels):
         _diagnose_motion(data, n_frames, n_channels, first_data_line, path)
+    _check_magnitudes(values, data, n_channels, first_data_line, src)
     if n_frames == 0:
         raise InputError(f"{path}: 'Frames: 0': no motion (empty stream)")
     motion = values.reshape(n_frames, n_channels)
     if check_units:
         check_degrees(skeleton, motion, path)
     return BvhMotion(skeleton=skeleton, frame_time_s=frame_time, motion=motion, path=str(path))
+
+
+MAX_BVH_DEPTH = 256
+"""The deepest nesting of joints read (a human skeleton is some tens deep)."""
+
+MAX_MOTION_VALUE = 1e9
+"""The largest magnitude of a motion value read (degrees or the file's length unit): beyond
+it a value is an overflow or a corrupt field, not motion capture."""
+
+
+def _rows_whole(data, n_frames, n_channels) -> bool:
+    """Every frame on a line of its own: ``n_frames`` lines of ``n_channels`` values each
+    (the total count alone passes two frames on one line, or a frame split over two)."""
+    rows = [line for line in data.split("\n") if line.strip()]
+    return len(rows) == n_frames and all(len(line.split()) == n_channels for line in rows)
+
+
+def _check_magnitudes(values, data, n_channels, first_line, src) -> None:
+    """Refuse a value that overflowed (``1e999`` reads as infinity) or lies beyond
+    :data:`MAX_MOTION_VALUE`, naming its line."""
+    bad = np.flatnonzero(~(np.abs(values) <= MAX_MOTION_VALUE))
+    if not len(bad):
+        return
+    frame, col = divmod(int(bad[0]), n_channels)
+    rows = [k for k, line in enumerate(data.split("\n")) if line.strip()]
+    token = data.split("\n")[rows[frame]].split()[col]
+    raise InputError(f"{src}: line {first_line + rows[frame]}: {quote(token)} is not a motion "
+                     f"value (beyond +-{MAX_MOTION_VALUE:g}: an overflow or a corrupt field)")
 
 
 def check_degrees(skeleton: BvhSkeleton, motion, path) -> None:
@@ -442,8 +479,20 @@ def _parse_hierarchy(text, path) -> BvhSkeleton:
                 err(i, f"{tok} without a name")
             name = " ".join(t for _, t in toks[i + 1 : k])
             parent = stack[-1] if stack else -1
+            if in_end:
+                err(i, f"{tok} {name} inside an End Site")
             if up == "JOINT" and parent < 0:
                 err(i, f"JOINT {name} outside a ROOT")
+            if up == "ROOT" and parent >= 0:
+                err(i, f"ROOT {name} inside joint {quote(joints[parent]['name'])}")
+            if parent >= 0 and joints[parent].get("end_line"):
+                err(i, f"joint {quote(joints[parent]['name'])} has an End Site (line "
+                       f"{joints[parent]['end_line']}) and a child joint: an End Site ends "
+                       "a joint without children")
+            if len(stack) >= MAX_BVH_DEPTH:
+                err(i, f"joints nested more than {MAX_BVH_DEPTH} deep (no skeleton is)")
+            if parent >= 0:
+                joints[parent]["children"] = joints[parent].get("children", 0) + 1
             if name in seen:
                 err(i, f"joint {quote(name)} is named twice (first on line {seen[name]}); "
                        "each joint of a skeleton is named once")
@@ -453,9 +502,18 @@ def _parse_hierarchy(text, path) -> BvhSkeleton:
             pending = {"name": name, "parent": parent, "offset": None, "channels": ()}
             i = k
         elif up == "END":
+            if i + 2 >= len(toks) or toks[i + 1][1].upper() != "SITE" or toks[i + 2][1] != "{":
+                err(i, "expected 'End Site {'")
+            joint = current(i, "End Site")
+            if in_end or joint.get("end_line"):
+                err(i, f"joint {quote(joint['name'])} has a second End Site")
+            if joint.get("children"):
+                err(i, f"joint {quote(joint['name'])} has child joints and an End Site: an "
+                       "End Site ends a joint without children")
+            joint["end_line"] = line
             in_end = True
             end_offset = None
-            i += 2  # End Site
+            i += 2  # End Site (its '{' below)
         elif tok == "{":
             if not in_end:
                 if pending is None:
@@ -467,9 +525,13 @@ def _parse_hierarchy(text, path) -> BvhSkeleton:
         elif tok == "}":
             if in_end:
                 in_end = False
-                if stack:
-                    joints[stack[-1]]["end_site"] = end_offset
+                if end_offset is None:
+                    err(i, f"the End Site of joint {quote(joints[stack[-1]]['name'])} has "
+                           "no OFFSET")
+                joints[stack[-1]]["end_site"] = end_offset
             elif stack:
+                if joints[stack[-1]]["offset"] is None:
+                    err(i, f"joint {quote(joints[stack[-1]]['name'])} has no OFFSET")
                 stack.pop()
             else:
                 err(i, "unbalanced '}'")
@@ -479,10 +541,14 @@ def _parse_hierarchy(text, path) -> BvhSkeleton:
                 vals = tuple(parse_number(toks[i + k][1], "OFFSET") for k in (1, 2, 3))
             except (InputError, IndexError):
                 err(i, "OFFSET needs three finite decimal numbers")
+            joint = current(i, "OFFSET")
+            if (end_offset if in_end else joint["offset"]) is not None:
+                where = "the End Site of joint" if in_end else "joint"
+                err(i, f"{where} {quote(joint['name'])} has a second OFFSET")
             if in_end:
                 end_offset = vals
             else:
-                current(i, "OFFSET")["offset"] = vals
+                joint["offset"] = vals
             i += 4
         elif up == "CHANNELS":
             try:
@@ -491,6 +557,13 @@ def _parse_hierarchy(text, path) -> BvhSkeleton:
             except (InputError, IndexError):
                 err(i, "CHANNELS needs a count and that many names")
             joint = current(i, "CHANNELS")
+            if in_end:
+                err(i, f"CHANNELS inside the End Site of joint {quote(joint['name'])} (an End "
+                       "Site has an OFFSET only)")
+            if joint.get("channels_line"):
+                err(i, f"joint {quote(joint['name'])} has a second CHANNELS line (the first on "
+                       f"line {joint['channels_line']})")
+            joint["channels_line"] = line
             for c in chans:
                 if c.lower() not in _BY_LOWER:
                     err(i, f"unknown channel {c.lower()!r} in joint {joint['name']}")

@@ -214,6 +214,13 @@ def _good_text():
     return CMU.read_text()
 
 
+def _join_lines(text, line):
+    """``text`` with line ``line`` (1-based) and the next one on one line."""
+    lines = text.split("\n")
+    lines[line - 1:line + 1] = [lines[line - 1] + " " + lines[line]]
+    return "\n".join(lines)
+
+
 def _to_radians(text):
     """The CMU file with every rotation value divided by 57.3 (positions kept)."""
     m = read_bvh_motion(CMU)
@@ -280,6 +287,72 @@ def _to_radians(text):
             "line 9: joint LHipJoint names a channel twice",
             id="channel-twice",
         ),
+        pytest.param(
+            lambda t: t.replace("0.0265 16.2134", "0.0265 1e999", 1),
+            r"line 188: '1e999' is not a motion value \(beyond",
+            id="overflow",
+        ),
+        pytest.param(
+            lambda t: _join_lines(t, 188),
+            r"line 188: frame has \d+ values, the hierarchy declares \d+ channels",
+            id="two-frames-on-a-line",
+        ),
+        pytest.param(
+            lambda t: t.replace("0.0265 16.2134", "0.0265\n16.2134", 1),
+            r"line 188: frame has 1 values, the hierarchy declares \d+ channels",
+            id="frame-split-over-two-lines",
+        ),
+        pytest.param(
+            lambda t: t.replace("\t\tCHANNELS 3 Zrotation Yrotation Xrotation\n",
+                                "\t\tCHANNELS 3 Zrotation Yrotation Xrotation\n"
+                                "\t\tCHANNELS 3 Xrotation Yrotation Zrotation\n", 1),
+            r"line 10: joint 'LHipJoint' has a second CHANNELS line \(the first on line 9\)",
+            id="channels-twice",
+        ),
+        pytest.param(
+            lambda t: t.replace("OFFSET 0.00000 -0.00000 1.01710",
+                                "OFFSET 0.00000 -0.00000 1.01710\nCHANNELS 1 Xrotation", 1),
+            r"CHANNELS inside the End Site of joint 'LeftToeBase'",
+            id="channels-in-end-site",
+        ),
+        pytest.param(
+            lambda t: t.replace("\t\tOFFSET 0 0 0\n", "\t\tOFFSET 0 0 0\n\t\tOFFSET 1 0 0\n", 1),
+            r"line 9: joint 'LHipJoint' has a second OFFSET",
+            id="offset-twice",
+        ),
+        pytest.param(
+            lambda t: t.replace("\t\tOFFSET 0 0 0\n", "", 1),
+            r"joint 'LHipJoint' has no OFFSET",
+            id="no-offset",
+        ),
+        pytest.param(lambda t: t.replace("End Site", "End Foo", 1), "expected 'End Site {'",
+                     id="end-foo"),
+        pytest.param(
+            lambda t: t.replace("\t\tJOINT LeftUpLeg", "\t\tEnd Site\n{\nOFFSET 0 0 1\n}\n"
+                                "\t\tJOINT LeftUpLeg", 1),
+            r"joint 'LHipJoint' has an End Site \(line 10\) and a child joint",
+            id="end-site-and-children",
+        ),
+        pytest.param(
+            lambda t: t.replace("Frame Time: .0083333", "Frame Time: .0083333 s"),
+            r"line 186: expected 'Frames: N' and 'Frame Time: T'",
+            id="frame-time-trailing-text",
+        ),
+        pytest.param(
+            lambda t: "HIERARCHY\nROOT J0\n{\nOFFSET 0 0 0\nCHANNELS 3 Zrotation Xrotation "
+            "Yrotation\n" + "".join(f"JOINT J{i}\n{{\nOFFSET 0 1 0\nCHANNELS 0\n"
+                                     for i in range(1, 300))
+            + "End Site\n{\nOFFSET 0 1 0\n}\n" + "}\n" * 300
+            + "MOTION\nFrames: 1\nFrame Time: 0.01\n0 0 0\n",
+            r"joints nested more than 256 deep",
+            id="nested-too-deep",
+        ),
+        pytest.param(
+            lambda t: "HIERARCHY\nROOT Hips\n{\nOFFSET 0 0 0\nCHANNELS 0\nEnd Site\n{\n"
+            "OFFSET 0 1 0\n}\n}\nMOTION\nFrames: 1000000000000\nFrame Time: 0.01\n",
+            r"the hierarchy declares no channels",
+            id="no-channels-many-frames",
+        ),
     ],
 )
 def test_malformed_bvh(tmp_path, mutate, message):
@@ -288,6 +361,14 @@ def test_malformed_bvh(tmp_path, mutate, message):
     with pytest.raises(InputError, match=message) as info:
         read_bvh(path)
     assert str(path) in str(info.value) and "\n" not in str(info.value)
+
+
+def test_old_mac_line_ends_read_as_the_file(tmp_path):
+    """A BVH with CR line ends (as old Mac tools wrote them) reads as its LF twin."""
+    path = tmp_path / "cr.bvh"
+    path.write_bytes(CMU.read_bytes().replace(b"\r\n", b"\n").replace(b"\n", b"\r"))
+    a, b = read_bvh_motion(path), read_bvh_motion(CMU)
+    assert a.skeleton.order == b.skeleton.order and np.array_equal(a.motion, b.motion)
 
 
 def test_a_written_skeleton_reads_back_as_itself(tmp_path):

@@ -398,7 +398,7 @@ def test_busy_port_bad_file_and_missing_browser_are_one_line(tmp_path):
     line = _one_error_line(_view([str(bad), "--serve", "127.0.0.1:0", "--seconds", "1"],
                                  tmp_path))
     assert "bad.csv: line 2: column 'eye_yaw_deg'" in line
-    (tmp_path / "x.bvh").write_text("HIERARCHY\nROOT Pelvis\n{\n}\nMOTION\n")
+    (tmp_path / "x.bvh").write_text("HIERARCHY\nROOT Pelvis\n{\nOFFSET 0 0 0\n}\nMOTION\n")
     line = _one_error_line(_view([str(tmp_path / "x.bvh"), "--seconds", "1"], tmp_path))
     assert "not a gazeshare recording" in line
     line = _one_error_line(_view([str(tmp_path / "nothing.csv"), "--seconds", "1"], tmp_path))
