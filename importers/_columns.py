@@ -35,7 +35,7 @@ import pandas as pd
 from gazeshare.errors import InputError
 from gazeshare._io import Checker, check_declared, numeric_values, quote, read_json
 
-from ._common import ANGLE_COLUMNS, RECORDING_MAX_BYTES, Recording, Stream, canon, \
+from ._common import ANGLE_COLUMNS, MAX_ANGLE_DEG, RECORDING_MAX_BYTES, Recording, Stream, canon, \
     clean_subject, library_read
 from ._rotation import unwrap_deg, wrap_deg
 
@@ -209,11 +209,6 @@ def _one_channel_per_column(chk, columns, eye_dir, euler) -> None:
             chk.fail(s.key, f"reads the column {s.column!r} that {seen[s.column]} reads; "
                      "map each measured channel to its own column")
         seen[s.column] = s.key
-
-
-MAX_MAPPED_DEG = 1e5
-"""Largest angle a mapped column may give after its scale and offset (some 280 turns):
-beyond it the scale or the unit is wrong."""
 
 
 # ---------------------------------------------------------------------------
@@ -553,14 +548,14 @@ def _degrees(x, src: Source):
 
 
 def _check_degrees(v, src: Source, table):
-    """Refuses an angle beyond :data:`MAX_MAPPED_DEG` after the map's conversion."""
-    out = (v > MAX_MAPPED_DEG) | (v < -MAX_MAPPED_DEG)  # no float copy of a long column
+    """Refuses an angle beyond :data:`MAX_ANGLE_DEG` after the map's conversion."""
+    out = (v > MAX_ANGLE_DEG) | (v < -MAX_ANGLE_DEG)  # no float copy of a long column
     if out.any():
         i = int(np.argmax(out))
         where = f"line {i + table.first_line}" if table.kind == "csv" else f"sample {i + 1}"
         raise InputError(f"{table.path}: {where}: map key {src.key!r}: column "
                          f"{src.column!r} gives {float(v[i]):.3g} deg, not an angle "
-                         f"(|angle| <= {MAX_MAPPED_DEG:g}; check its scale and unit)")
+                         f"(|angle| <= {MAX_ANGLE_DEG:g}; check its scale and unit)")
     return v
 
 

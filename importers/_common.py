@@ -18,6 +18,9 @@ from gazeshare._io import decode_utf8, one_line, quote, read_input_bytes, unique
 from gazeshare.model import CHANNELS
 
 RECORDING_MAX_BYTES = 4 << 30
+MAX_ANGLE_DEG = 1e5
+"""Largest angle read from a recording (some 280 turns): beyond it the value is an
+overflow, a corrupt field, or the scale or unit is wrong."""
 """Recordings larger than this are refused before they are read."""
 
 ANGLE_COLUMNS = CHANNELS

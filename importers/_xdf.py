@@ -23,9 +23,10 @@ from pathlib import Path
 import numpy as np
 
 from gazeshare.errors import InputError
-from gazeshare._io import check_declared, folded_warnings, open_input, unique_names
+from gazeshare._io import check_declared, folded_warnings, numeric_values, open_input, \
+    unique_names
 
-from ._common import (RECORDING_MAX_BYTES, Recording, Stream, check_degrees, clean_subject,
+from ._common import (MAX_ANGLE_DEG, RECORDING_MAX_BYTES, Recording, Stream, check_degrees, clean_subject,
                       library_read)
 
 _DEFAULT_PICK = {
@@ -117,6 +118,30 @@ def _samples_fit(content, at, count, row_bytes, where):
                          f"its {count} samples take: the file is damaged")
 
 
+FAST_CLOCK = 1.25
+"""A stream whose samples come this much faster than its nominal rate is refused (lost
+samples make a stream slower than nominal, never faster)."""
+MAX_RATE_HZ = 1e5
+"""The highest nominal sampling rate read (an eye tracker samples at 2 kHz at most)."""
+
+
+def _check_rate(xml, where) -> None:
+    """A stream's ``nominal_srate``: a number from 0 (irregular, as markers) to
+    :data:`MAX_RATE_HZ`."""
+    import math
+    import re
+
+    m = re.search(r"<nominal_srate>(.*?)</nominal_srate>", xml, flags=re.S)
+    text = m.group(1).strip() if m else ""
+    try:
+        rate = float(text)
+    except ValueError:
+        rate = math.nan
+    if not 0.0 <= rate <= MAX_RATE_HZ:
+        raise InputError(f"{where}: nominal_srate {text!r} is not a sampling rate (expected "
+                         f"0, irregular, to {MAX_RATE_HZ:g} Hz)")
+
+
 def scan_xdf(data: bytes, source: str) -> None:
     """Check an XDF file's structure before pyxdf allocates anything: every chunk's declared
     length fits the bytes after it (a file cut mid-chunk is refused, not read as a shorter
@@ -135,20 +160,34 @@ def scan_xdf(data: bytes, source: str) -> None:
         content = data[body + 2:body + length]
         if tag == 2 and len(content) >= 4:  # a stream header
             sid = int.from_bytes(content[:4], "little")
-            xml = content[4:].decode("utf-8", "replace")
+            if sid in channels:
+                raise InputError(f"{source}: byte {i}: a second header of stream {sid}: the "
+                                 "file is damaged")
+            # what an XML parser reads: comments are not part of the header
+            xml = re.sub(r"<!--.*?-->", "", content[4:].decode("utf-8", "replace"), flags=re.S)
             m = re.search(r"<channel_count>\s*(\d{1,9})\s*</channel_count>", xml)
             fmt = re.search(r"<channel_format>\s*(\w+)\s*</channel_format>", xml)
             n = int(m.group(1)) if m else 0
+            fmt = fmt.group(1) if fmt else "string"
+            if fmt not in _FORMAT_BYTES:
+                raise InputError(f"{source}: stream {sid}: channel_format {fmt!r} is not an XDF "
+                                 f"format ({', '.join(_FORMAT_BYTES)})")
+            _check_rate(xml, f"{source}: stream {sid}")
             labels = re.findall(r"<label>(.*?)</label>", xml)
             if labels and len(labels) != n:
                 raise InputError(f"{source}: stream {sid}: the header declares {n} channels "
                                  f"but names {len(labels)}")
-            unique_names(labels, f"{source}: stream {sid}", "channel")
-            channels[sid] = (n, _FORMAT_BYTES.get(fmt.group(1) if fmt else "string"))
+            # channels are matched without regard to case: two that differ only there clash
+            unique_names([lb.strip().lower() for lb in labels], f"{source}: stream {sid}",
+                         "channel")
+            channels[sid] = (n, _FORMAT_BYTES[fmt])
         elif tag == 3 and len(content) >= 4:  # samples
             sid = int.from_bytes(content[:4], "little")
             count, at = _varlen(content, 4, f"{source}: byte {body + 6}", "a sample count")
-            n, item = channels.get(sid, (0, None))
+            if sid not in channels:
+                raise InputError(f"{source}: byte {body}: samples of stream {sid}, which has no "
+                                 "header before them: the file is damaged")
+            n, item = channels[sid]
             where = f"{source}: byte {body}: stream {sid}"
             # each sample: a timestamp flag byte and its channels at least
             check_declared(count, 1 + n * (item or 1), len(content), where, "samples")
@@ -211,11 +250,26 @@ def _recording(streams, path, eye_stream, head_stream, body_stream, channel_map,
         data = np.asarray(s["time_series"])
         if ts.size == 0 or data.size == 0:
             raise InputError(f"{path}: stream {name!r} has no samples (empty stream)")
+        if not np.isfinite(ts).all():
+            raise InputError(f"{path}: stream {name!r}: timestamp "
+                             f"{int(np.argmax(~np.isfinite(ts))) + 1} is not finite")
         if ts.size > 1 and not np.ptp(ts) > 0:
             raise InputError(f"{path}: stream {name!r}: all {ts.size} timestamps are equal "
-                             f"({ts[0]!r}): no clock to place the samples on")
-        if not np.isfinite(ts).all():
-            raise InputError(f"{path}: stream {name!r}: a timestamp is not finite")
+                             f"({float(ts[0])!r}): no clock to place the samples on")
+        nominal = float(_first(s["info"], "nominal_srate", "0") or 0.0)
+        effective = (ts.size - 1) / np.ptp(ts) if ts.size > 1 else 0.0
+        if nominal > 0 and effective > FAST_CLOCK * nominal:
+            # pyxdf fits one line through each clock segment: a clock that went back gives
+            # ordered timestamps packed too tightly, not a backward step
+            raise InputError(f"{path}: stream {name!r}: {ts.size} samples in "
+                             f"{np.ptp(ts):.3f} s is {effective:.4g} Hz, beyond its nominal "
+                             f"{nominal:g} Hz: its clock went back, or the rate is wrong")
+        back = np.flatnonzero(np.diff(ts) < 0)
+        if len(back):
+            k = int(back[0])
+            raise InputError(f"{path}: stream {name!r}: the timestamps go backwards at sample "
+                             f"{k + 2} ({ts[k]:.6f} -> {ts[k + 1]:.6f} s): samples out of "
+                             "order (a clock reset or a damaged file)")
         if data.dtype.kind not in "fiu":
             raise InputError(
                 f"{path}: stream {name!r} holds {data.dtype} samples, expected numbers"
@@ -231,7 +285,11 @@ def _recording(streams, path, eye_stream, head_stream, body_stream, channel_map,
                 sign = -1.0 if a.startswith("-") else 1.0
                 key = a.lstrip("-+").lower()
                 if key in low:
-                    v = sign * data[:, low.index(key)]
+                    where = f"{path}: stream {name!r} channel {labels[low.index(key)]!r}"
+                    v = sign * numeric_values(data[:, low.index(key)], where, what="angles")
+                    if np.any(np.abs(v) > MAX_ANGLE_DEG):
+                        raise InputError(f"{where}: an angle beyond +-{MAX_ANGLE_DEG:g} deg "
+                                         "(an overflow, or not degrees)")
                     check_degrees(
                         v, f"{path}: stream {name!r}", labels[low.index(key)], enabled=check_units
                     )
@@ -247,10 +305,7 @@ def _recording(streams, path, eye_stream, head_stream, body_stream, channel_map,
                 f"{path}: stream {name!r} ({role}) has no recognised channels (labels: "
                 f"{', '.join(labels) or 'none'}); give channel_map / name them eye_yaw_deg ..."
             )
-        order = np.argsort(ts, kind="stable")
-        out.append(
-            Stream(role, ts[order], {k: v[order] for k, v in angles.items()}, f"{path}:{name}")
-        )
+        out.append(Stream(role, ts, angles, f"{path}:{name}"))
         notes.append(
             f"XDF stream {name!r} as {role}: {len(ts)} samples, channels {', '.join(angles)}"
         )

@@ -227,6 +227,58 @@ def test_xdf_bad_input(tmp_path):
         assert str(cut) in str(exc) and "\n" not in str(exc)
 
 
+def _gaze(te, **kw):
+    return dict({"name": "Gaze", "type": "Gaze", "labels": ["eye_yaw_deg", "eye_pitch_deg"],
+                 "rate": 250, "time_s": te,
+                 "data": np.c_[20 * np.sin(2 * np.pi * te), 5 * np.cos(2 * np.pi * te)]}, **kw)
+
+
+def _refused(path, message):
+    with pytest.raises(InputError, match=message) as info:
+        read_xdf(path)
+    assert str(path) in str(info.value) and "\n" not in str(info.value)
+
+
+def test_xdf_clocks_rates_and_values_that_lie(tmp_path):
+    """A clock that goes back (also once pyxdf has fitted a line through it), a rate that
+    is no sampling rate, a format XDF does not have, an infinite or overflowing angle, a
+    second header of one stream, samples of a stream without a header, and channel labels
+    that differ only in case: each one line, never a recording."""
+    te = np.arange(0, 6, 1 / 250)
+    back = te.copy()
+    back[700:] -= 2.0
+    _refused(write_xdf(tmp_path / "back.xdf", [_gaze(back)]),
+             r"stream 'Gaze': 1500 samples in .* beyond its nominal 250 Hz: its clock went back")
+    _refused(write_xdf(tmp_path / "rev.xdf", [_gaze(te[::-1].copy())]),
+             r"stream 'Gaze': the timestamps go backwards at sample 2")
+    for rate in (-250, "1e12", "nan", ""):
+        _refused(write_xdf(tmp_path / "rate.xdf", [_gaze(te, rate=rate)]),
+                 r"stream 1: nominal_srate '.*' is not a sampling rate")
+    data = _gaze(te)["data"]
+    for value, message in ((np.inf, "value 301 is inf"), (1e300, "an angle beyond")):
+        bad = data.copy()
+        bad[300, 0] = value
+        _refused(write_xdf(tmp_path / "val.xdf", [_gaze(te, data=bad)]),
+                 f"channel 'eye_yaw_deg': {message}")
+    _refused(write_xdf(tmp_path / "case.xdf", [_gaze(te, labels=["eye_yaw_deg", "EYE_YAW_DEG"])]),
+             r"stream 1: channel 'eye_yaw_deg' appears more than once")
+    good = write_xdf(tmp_path / "good.xdf", [_gaze(te)]).read_bytes()
+    f64 = tmp_path / "f64.xdf"
+    f64.write_bytes(good.replace(b"<channel_format>double64<", b"<channel_format>float64<"))
+    _refused(f64, r"stream 1: channel_format 'float64' is not an XDF format")
+    header = _chunk(2, struct.pack("<I", 1) + _stream_xml("Gaze", "Gaze", ["eye_yaw_deg",
+                                                                           "eye_pitch_deg"], 250))
+    twice = tmp_path / "twice.xdf"
+    twice.write_bytes(good.replace(header, header + header, 1))
+    _refused(twice, r"a second header of stream 1")
+    orphan = tmp_path / "orphan.xdf"
+    samples = _chunk(3, struct.pack("<I", 9) + struct.pack("<BI", 4, 1) + b"\x08"
+                     + struct.pack("<d", 0.0) + np.zeros(2).astype("<f8").tobytes())
+    orphan.write_bytes(good + samples)
+    _refused(orphan, r"samples of stream 9, which has no header")
+    assert len(read_xdf(tmp_path / "good.xdf").streams[0].time_s) == len(te)
+
+
 def test_read_recordings_on_xdf(tmp_path):
     te, eye, th, head = _signals(2, 10.0)
     # add gaze shifts: steps of the eye (with the head following a little later)
