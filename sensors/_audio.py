@@ -188,6 +188,14 @@ MIN_SOUND_RATE_HZ, MAX_SOUND_RATE_HZ = 4000, 384_000
 """Sample rates accepted from a sound file (a 1 Hz file is not a recording)."""
 
 
+def _check_rate(rate, source) -> None:
+    from gazeshare.errors import InputError
+
+    if not MIN_SOUND_RATE_HZ <= rate <= MAX_SOUND_RATE_HZ:
+        raise InputError(f"{source}: sample rate {rate} Hz is not a recording's "
+                         f"(expected {MIN_SOUND_RATE_HZ}..{MAX_SOUND_RATE_HZ} Hz)")
+
+
 def load_wav_mono(path, sample_rate_hz: int = SAMPLE_RATE_HZ) -> np.ndarray:
     """A sound file as float32 mono at ``sample_rate_hz`` (resampled if needed)."""
     from gazeshare._optional import require
@@ -199,11 +207,10 @@ def load_wav_mono(path, sample_rate_hz: int = SAMPLE_RATE_HZ) -> np.ndarray:
 
     source = one_line(str(path))
     check_input(path, what="a sound file", max_bytes=SOUND_FILE_MAX_BYTES)
+    check_wav_header(path, source)
     try:
         info = sf.info(str(path))
-        if not MIN_SOUND_RATE_HZ <= info.samplerate <= MAX_SOUND_RATE_HZ:
-            raise InputError(f"{source}: sample rate {info.samplerate} Hz is not a recording's "
-                             f"(expected {MIN_SOUND_RATE_HZ}..{MAX_SOUND_RATE_HZ} Hz)")
+        _check_rate(info.samplerate, source)
         if info.frames <= 0:
             raise InputError(f"{source}: holds no audio (a header and no samples)")
         data, rate = sf.read(str(path), dtype="float32", always_2d=True)
@@ -218,11 +225,83 @@ def load_wav_mono(path, sample_rate_hz: int = SAMPLE_RATE_HZ) -> np.ndarray:
         raise InputError(f"{source}: holds {bad} non-finite samples (NaN or infinity)")
     x = data.mean(axis=1)
     if rate != sample_rate_hz:
+        from fractions import Fraction
+
         from scipy.signal import resample_poly
 
-        g = math.gcd(int(rate), int(sample_rate_hz))
-        x = resample_poly(x, sample_rate_hz // g, int(rate) // g).astype(np.float32)
+        # the ratio in small terms: 16000/383987 in lowest terms would build a filter of
+        # millions of taps; within 1e-4 of it the sound is the same to the level detector
+        # and the recogniser
+        ratio = Fraction(int(sample_rate_hz), int(rate)).limit_denominator(MAX_RESAMPLE_TERM)
+        x = resample_poly(x, ratio.numerator, ratio.denominator).astype(np.float32)
     return x
+
+
+MAX_RESAMPLE_TERM = 1000
+"""The largest up or down factor of a resampling (its filter has some 20 taps per unit)."""
+
+_UNKNOWN_SIZE = (0, 0xFFFFFFFF)  # what a writer that streams puts before it knows the length
+
+
+def check_wav_header(path, source) -> None:
+    """Refuse a WAV file (RIFF/RIFX ``WAVE``) whose header contradicts itself or its bytes:
+    a format chunk whose byte rate or block size disagree with its rate, channels and
+    sample size, a sample size no decoder reads, a RIFF or data chunk longer than the file
+    (a copy cut short), a second data chunk, or an RF64 file without its ``ds64`` chunk.
+    Other sound files go to the decoder as they are."""
+    import struct
+
+    from gazeshare.errors import InputError
+
+    with open(path, "rb") as fh:
+        head = fh.read(12)
+        if len(head) < 12 or head[8:12] != b"WAVE" or head[:4] not in (b"RIFF", b"RIFX", b"RF64"):
+            return
+        end = "<" if head[:4] != b"RIFX" else ">"
+        size = fh.seek(0, 2)
+        riff = struct.unpack(end + "I", head[4:8])[0]
+        if head[:4] != b"RF64" and riff not in _UNKNOWN_SIZE and riff + 8 > size:
+            raise InputError(f"{source}: the RIFF header declares {riff + 8} bytes but the file "
+                             f"has {size}: the file is cut short")
+        at, fmt, data = 12, None, 0
+        while at + 8 <= size:
+            fh.seek(at)
+            tag, n = struct.unpack(end + "4sI", fh.read(8))
+            if tag == b"fmt " and n >= 16:
+                fmt = struct.unpack(end + "HHIIHH", fh.read(16))
+            elif tag == b"data":
+                data += 1
+                if data > 1:
+                    raise InputError(f"{source}: byte {at}: a second data chunk (a WAV file holds "
+                                     "one)")
+                if head[:4] != b"RF64" and n not in _UNKNOWN_SIZE and at + 8 + n > size:
+                    raise InputError(f"{source}: the data chunk declares {n} bytes of audio but "
+                                     f"{size - at - 8} follow: the file is cut short")
+                if n in _UNKNOWN_SIZE or head[:4] == b"RF64":
+                    break  # the audio runs to the end of the file
+            at += 8 + n + (n & 1)
+        if head[:4] == b"RF64" and not _has_ds64(fh, end):
+            raise InputError(f"{source}: an RF64 file without its ds64 chunk")
+    if fmt is None:
+        return  # the decoder names what is missing
+    code, channels, rate, byte_rate, align, bits = fmt
+    _check_rate(rate, source)
+    if code in (1, 3) and bits not in (8, 16, 24, 32, 64):
+        raise InputError(f"{source}: {bits} bits per sample is not a PCM or float sample size")
+    if code in (1, 3, 0xFFFE) and channels and bits and (
+            align != channels * ((bits + 7) // 8) or byte_rate != rate * align):
+        raise InputError(f"{source}: the format chunk contradicts itself: {channels} channel(s) "
+                         f"of {bits} bits at {rate} Hz take {channels * ((bits + 7) // 8)} "
+                         f"bytes a frame and {rate * channels * ((bits + 7) // 8)} a second, "
+                         f"it says {align} and {byte_rate}")
+
+
+def _has_ds64(fh, end) -> bool:
+    import struct
+
+    fh.seek(12)
+    tag = fh.read(8)
+    return len(tag) == 8 and struct.unpack(end + "4sI", tag)[0] == b"ds64"
 
 
 class _AudioFrontEnd(Worker):

@@ -57,6 +57,48 @@ def test_head_track_file_spec_and_errors(tmp_path):
         open_live_source(head_tracker=str(tmp_path / "bad.csv"))
 
 
+def _wav(path, *, rate=16000, byte_rate=None, align=2, bits=16, data_bytes=None, riff=None,
+         magic=b"RIFF", second_data=False, n=1600):
+    """A mono 16-bit PCM WAV of ``n`` samples whose header fields may be set to lie."""
+    import struct
+
+    pcm = (np.sin(np.arange(n) / 5) * 8000).astype("<i2").tobytes()
+    fmt = struct.pack("<HHIIHH", 1, 1, rate, rate * 2 if byte_rate is None else byte_rate,
+                      align, bits)
+    body = b"WAVE" + b"fmt " + struct.pack("<I", 16) + fmt + b"data" + struct.pack(
+        "<I", len(pcm) if data_bytes is None else data_bytes) + pcm
+    if second_data:
+        body += b"data" + struct.pack("<I", len(pcm)) + pcm
+    path.write_bytes(magic + struct.pack("<I", len(body) if riff is None else riff) + body)
+    return path
+
+
+@pytest.mark.parametrize("fields,message", [
+    (dict(data_bytes=16000), "the data chunk declares 16000 bytes of audio but 3200 follow"),
+    (dict(riff=0x7FFFFFFF), "the RIFF header declares 2147483655 bytes but the file has"),
+    (dict(byte_rate=1), "the format chunk contradicts itself"),
+    (dict(align=0), "the format chunk contradicts itself"),
+    (dict(bits=7), "7 bits per sample is not a PCM or float sample size"),
+    (dict(rate=0, byte_rate=0), "sample rate 0 Hz is not a recording's"),
+    (dict(second_data=True), "a second data chunk"),
+    (dict(magic=b"RF64"), "an RF64 file without its ds64 chunk"),
+])
+def test_a_wav_header_that_lies_is_refused(tmp_path, fields, message):
+    path = _wav(tmp_path / "lie.wav", **fields)
+    with pytest.raises(InputError, match=message) as info:
+        load_wav_mono(path)
+    assert str(path) in str(info.value) and "\n" not in str(info.value)
+
+
+def test_a_streamed_wav_and_an_odd_rate_read(tmp_path):
+    """A writer that streams leaves the sizes unknown (0xFFFFFFFF): the audio runs to the end
+    of the file. A rate with no small ratio to 16 kHz resamples with a bounded filter."""
+    x = load_wav_mono(_wav(tmp_path / "stream.wav", data_bytes=0xFFFFFFFF, riff=0xFFFFFFFF))
+    assert len(x) == 1600
+    y = load_wav_mono(_wav(tmp_path / "odd.wav", rate=383987, n=38399))
+    assert abs(len(y) - 1600) <= 2
+
+
 def test_speech_at_the_start_of_a_file_is_an_onset():
     """The shipped line starts in its first 10 ms block: a replay knows the file's floor up
     front (a microphone calibrates on its first blocks), so the first block is the onset."""
