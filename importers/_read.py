@@ -121,7 +121,37 @@ def load_clocks(path):
         if bvh.get("rate_hz") is not None:
             rate = check.number(bvh["rate_hz"], "bvh.rate_hz",
                                 Range(0.0, 100_000.0, low_open=True, meaning="a frame rate"))
+        if bvh.get("frames") is not None:
+            check.integer(bvh["frames"], "bvh.frames", minimum=1, maximum=(1 << 63) - 1)
+        if bvh.get("file") is not None and not isinstance(bvh["file"], str):
+            check.fail("bvh.file", "expected the BVH file's name (a string)")
     return doc, at0, rate
+
+
+RATE_ROUNDING = 0.01
+"""How far a sidecar's BVH rate may lie from the file's ``1 / Frame Time``: the Frame Time
+is written rounded (``0.0083`` for 120 Hz is 0.4% off); beyond it the two contradict."""
+
+
+def _check_clocks_against(side, clocks, rate, body_rec, bvh_path):
+    """The sidecar describes this BVH: its rate agrees with the Frame Time (within
+    :data:`RATE_ROUNDING`), its frame count and file name, where given, with the file."""
+    from gazeshare._io import one_line
+
+    src = one_line(str(side))
+    bvh = clocks.get("bvh") or {}
+    t = np.asarray(body_rec.streams[0].time_s, dtype=float)
+    frame_time = float(np.median(np.diff(t))) if len(t) > 1 else None
+    if rate is not None and frame_time and abs(rate * frame_time - 1.0) > RATE_ROUNDING:
+        raise InputError(f"{src}: bvh.rate_hz {rate:g} Hz contradicts the BVH file's Frame Time "
+                         f"({1.0 / frame_time:.6g} Hz): the sidecar is not this recording's")
+    if bvh.get("frames") is not None and int(bvh["frames"]) != len(t):
+        raise InputError(f"{src}: bvh.frames is {int(bvh['frames'])} but "
+                         f"{one_line(str(bvh_path))} has {len(t)} frames: the sidecar is not "
+                         "this recording's")
+    if bvh.get("file") is not None and Path(bvh["file"]).name != Path(bvh_path).name:
+        raise InputError(f"{src}: bvh.file is {bvh['file']!r} but the folder's BVH is "
+                         f"{Path(bvh_path).name!r}: the sidecar is not this recording's")
 
 
 def _combine(eye_rec, body_rec, folder, notes):
@@ -132,6 +162,7 @@ def _combine(eye_rec, body_rec, folder, notes):
     side = Path(folder) / "clocks.json"
     if os.path.lexists(side) and eye_rec.epoch_ns is not None:
         clocks, at0, rate = load_clocks(side)
+        _check_clocks_against(side, clocks, rate, body_rec, body_rec.source)
         offset = (at0 - eye_rec.epoch_ns) * 1e-9
         how = f"BVH frame 0 at {offset:+.4f} s on the gaze clock (clocks.json)"
     else:

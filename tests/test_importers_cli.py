@@ -276,6 +276,30 @@ def test_import_says_usable_and_reads_clocks_json(synthetic_lab, tmp_path, capsy
     assert "clock offset from clocks.json" in err and "clock offset unknown" not in err
 
 
+@pytest.mark.parametrize("field,value,message", [
+    ("rate_hz", 12.0, r"bvh.rate_hz 12 Hz contradicts the BVH file's Frame Time \(120 Hz\)"),
+    ("frames", 5, r"bvh.frames is 5 but .*mocap.bvh has \d+ frames"),
+    ("file", "other.bvh", r"bvh.file is 'other.bvh' but the folder's BVH is 'mocap.bvh'"),
+])
+def test_a_clocks_json_of_another_recording_is_refused(synthetic_lab, tmp_path, capsys, field,
+                                                       value, message):
+    """clocks.json describes the folder's BVH: a rate, frame count or file name that
+    contradicts it is one line (a rate of 12 Hz for a 120 Hz file stretched the body 10x)."""
+    import json
+    import re
+    import shutil
+
+    lab = tmp_path / "lab"
+    shutil.copytree(synthetic_lab / "lab" / "s0000", lab)
+    doc = json.loads((lab / "clocks.json").read_text())
+    doc["bvh"][field] = value
+    (lab / "clocks.json").write_text(json.dumps(doc))
+    assert main(["import", str(lab), "-o", str(tmp_path / "o.csv"), "--quiet"]) == 1
+    err = capsys.readouterr().err.strip()
+    assert "\n" not in err and "clocks.json" in err and re.search(message, err), err
+    assert not (tmp_path / "o.csv").exists()
+
+
 def test_a_huge_offset_is_named_in_a_short_message(synthetic_lab, tmp_path, capsys):
     """--offset-s 1e300: the streams do not overlap, said in a line that prints the time
     in three digits (before: a 300-digit number)."""
