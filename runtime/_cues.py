@@ -40,6 +40,15 @@ MAX_LINE_BYTES = 1 << 16
 """Longest cue line read; a longer one is a ``malformed_json`` bad cue (real ones: ~100 B)."""
 MAX_CUE_DEPTH = 8
 """Deepest nesting in a cue line (real cues nest 2 levels)."""
+MAX_SCENE_M = 1e4
+"""Largest coordinate of a ``scene_m`` point (metres): beyond it a value is corrupt."""
+MAX_PX = 1e6
+"""Largest coordinate of a ``screen_px`` or ``camera_px`` point (pixels)."""
+MAX_MOTION_AMOUNT = 1e3
+"""Largest motion ``amount`` (the image's share that moved, per second: the whole image a
+thousand times a second)."""
+MAX_DBFS = 6.0
+"""Loudest ``speech_level`` (dB re full scale; float audio may pass full scale a little)."""
 
 # which location keys each spatial cue type accepts
 _LOCATION_KEYS = {
@@ -75,9 +84,13 @@ def _point(obj, key, n):
     v = obj[key]
     if not isinstance(v, (list, tuple)) or len(v) != n:
         raise BadCue("bad_value", f"'{key}' must be a list of {n} numbers, got {describe(v)}")
+    bound = MAX_SCENE_M if key == "scene_m" else MAX_PX
     for x in v:
         if not _finite(x):
             raise BadCue("bad_value", f"'{key}' must hold finite numbers, got {describe(x)}")
+        if abs(x) > bound:
+            raise BadCue("bad_value", f"'{key}' must hold numbers within +-{bound:g}, got "
+                         f"{describe(x)}")
     return tuple(float(x) for x in v)
 
 
@@ -97,6 +110,9 @@ def cue_from_dict(obj, scene) -> Cue:
         raise BadCue("unknown_type", f"unknown cue type {describe(obj['type'])} "
                      f"(known: {', '.join(CUE_TYPES)})")
     t = float(t)
+    if t < 0:
+        raise BadCue("bad_value", f"'t' must be >= 0 (seconds from the session's start), "
+                     f"got {describe(obj['t'])}")
     point = None
     value = math.nan
     text = None
@@ -116,9 +132,9 @@ def cue_from_dict(obj, scene) -> Cue:
         if "amount" not in obj:
             raise BadCue("missing_field", "motion cue needs 'amount'")
         value = obj["amount"]
-        if not _finite(value) or value < 0:
-            raise BadCue("bad_value",
-                         f"'amount' must be a finite number >= 0, got {describe(value)}")
+        if not _finite(value) or not 0 <= value <= MAX_MOTION_AMOUNT:
+            raise BadCue("bad_value", f"'amount' must be a finite number from 0 to "
+                         f"{MAX_MOTION_AMOUNT:g}, got {describe(value)}")
     elif code == SPEECH_LEVEL:
         if "dbfs" not in obj:
             raise BadCue("missing_field", "speech_level cue needs 'dbfs'")
@@ -127,8 +143,9 @@ def cue_from_dict(obj, scene) -> Cue:
         if isinstance(value, NonFinite) and value.text == "-Infinity" or (
                 isinstance(value, float) and value == -math.inf):
             value = -200.0
-        if not _finite(value):
-            raise BadCue("bad_value", f"'dbfs' must be a number, got {describe(value)}")
+        if not _finite(value) or value > MAX_DBFS:
+            raise BadCue("bad_value", f"'dbfs' must be a number up to {MAX_DBFS:g} dBFS, got "
+                         f"{describe(value)}")
         # the sensor's utterance markers (relative to its measured noise floor); any other
         # value of the optional 'event' field is an extra field and ignored
         event = obj.get("event")

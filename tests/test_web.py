@@ -385,6 +385,26 @@ def test_cue_logs_same_cues_and_warnings(tmp_path):
             assert ours[2] == pytest.approx(theirs[2], abs=1e-12)
 
 
+def test_cue_values_beyond_their_range_same_refusals(tmp_path):
+    """A negative time, a motion amount, a level or a point beyond any real one: a bad
+    cue each, with one message in both runtimes."""
+    from gazeshare.runtime import CueParser, default_scene, iter_cue_file
+
+    for i, line in enumerate([
+            b'{"t": -1, "type": "asr", "text": "early"}',
+            b'{"t": 0.3, "type": "motion", "amount": 1e308, "camera_px": [1, 2]}',
+            b'{"t": 0.4, "type": "speech_level", "dbfs": 500}',
+            b'{"t": 0.5, "type": "user_face", "scene_m": [0, 1e5, 1]}',
+            b'{"t": 0.6, "type": "user_gaze", "screen_px": [1e7, 300]}']):
+        path = tmp_path / f"cues{i}.jsonl"
+        path.write_bytes(line + b"\n")
+        warnings = []
+        parser = CueParser(default_scene(), warn=warnings.append, source=str(path))
+        assert list(iter_cue_file(path, parser)) == [] and parser.bad["bad_value"] == 1
+        rec = json.loads(_node("web/test/tools/read-files.js", "cues", path).stdout)
+        assert rec["value"]["warnings"] == warnings and len(warnings) == 1
+
+
 @pytest.mark.parametrize("args", [
     ["--cues", "nowhere.jsonl"],
     ["--cues", "tests/data"],

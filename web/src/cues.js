@@ -15,6 +15,12 @@ export const MAX_CUE_GAP_S = 3600.0;
 export const MAX_SESSION_S = 3600.0;
 export const MAX_LINE_BYTES = 1 << 16;
 export const MAX_CUE_DEPTH = 8;
+/** Largest coordinate of a scene_m point (m), of a screen_px or camera_px point (px). */
+export const MAX_SCENE_M = 1e4, MAX_PX = 1e6;
+/** Largest motion amount (the image's share that moved, per second). */
+export const MAX_MOTION_AMOUNT = 1e3;
+/** Loudest speech_level (dB re full scale). */
+export const MAX_DBFS = 6.0;
 
 const LOCATION_KEYS = { [USER_FACE]: ["scene_m", "camera_px"], [USER_GAZE]: ["scene_m", "screen_px"], [MOTION]: ["scene_m", "camera_px"] };
 
@@ -44,7 +50,11 @@ const asMap = (obj) => (obj instanceof Map ? obj : obj && typeof obj === "object
 function point(obj, key, n) {
   const v = obj.get(key);
   if (!Array.isArray(v) || v.length !== n) throw new BadCue("bad_value", `'${key}' must be a list of ${n} numbers, got ${describe(v)}`);
-  for (const x of v) if (!finite(x)) throw new BadCue("bad_value", `'${key}' must hold finite numbers, got ${describe(x)}`);
+  const bound = key === "scene_m" ? MAX_SCENE_M : MAX_PX;
+  for (const x of v) {
+    if (!finite(x)) throw new BadCue("bad_value", `'${key}' must hold finite numbers, got ${describe(x)}`);
+    if (Math.abs(numValue(x)) > bound) throw new BadCue("bad_value", `'${key}' must hold numbers within +-${pyG(bound)}, got ${describe(x)}`);
+  }
   return v.map(numValue);
 }
 
@@ -64,6 +74,7 @@ export function cueFromObject(raw, scene) {
   const code = typeof type === "string" ? CUE_TYPES.indexOf(type) : -1;
   if (code < 0) throw new BadCue("unknown_type", `unknown cue type ${describe(type)} (known: ${CUE_TYPES.join(", ")})`);
   t = numValue(t);
+  if (t < 0) throw new BadCue("bad_value", `'t' must be >= 0 (seconds from the session's start), got ${describe(obj.get("t"))}`);
   let pt = null, value = NaN, text = null;
   const keys = LOCATION_KEYS[code];
   if (keys) {
@@ -77,12 +88,13 @@ export function cueFromObject(raw, scene) {
   if (code === MOTION) {
     if (!obj.has("amount")) throw new BadCue("missing_field", "motion cue needs 'amount'");
     value = obj.get("amount");
-    if (!finite(value) || numValue(value) < 0) throw new BadCue("bad_value", `'amount' must be a finite number >= 0, got ${describe(value)}`);
+    if (!finite(value) || !(0 <= numValue(value) && numValue(value) <= MAX_MOTION_AMOUNT))
+      throw new BadCue("bad_value", `'amount' must be a finite number from 0 to ${pyG(MAX_MOTION_AMOUNT)}, got ${describe(value)}`);
   } else if (code === SPEECH_LEVEL) {
     if (!obj.has("dbfs")) throw new BadCue("missing_field", "speech_level cue needs 'dbfs'");
     value = obj.get("dbfs");
     if ((value instanceof NonFinite && value.text === "-Infinity") || value === -Infinity) value = -200.0;
-    if (!finite(value)) throw new BadCue("bad_value", `'dbfs' must be a number, got ${describe(value)}`);
+    if (!finite(value) || numValue(value) > MAX_DBFS) throw new BadCue("bad_value", `'dbfs' must be a number up to ${pyG(MAX_DBFS)} dBFS, got ${describe(value)}`);
     const event = obj.get("event");
     if (event === "onset" || event === "offset") text = event;
   } else if (code === CHARACTER_SPEECH) {
