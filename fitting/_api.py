@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import contextlib
 import dataclasses
+import os
 from pathlib import Path
 
 import numpy as np
@@ -201,7 +202,9 @@ def load_measurements(paths, *, format: str = "auto", recordings: bool = False,
     raw = []
     for p in paths:
         if not p.exists():
-            raise InputError(f"{p}: no such file or folder")
+            why = "a loop of symbolic links" if p.is_symlink() and os.path.lexists(p) \
+                else "no such file or folder"
+            raise InputError(f"{p}: {why}")
         if format in ("auto", "table") and (looks_like_table(p) or _detected_table(p)):
             frames.append((p, read_table(p)))
         elif format == "table":

@@ -72,6 +72,10 @@ class TableInfo:
 
 MAX_ABS_ANGLE_DEG = 720.0
 """Largest angle accepted in a measurement table (two turns: unwrapped yaw may pass 360)."""
+MAX_ROOT_YAW_DEG = 1e5
+"""Largest whole-body yaw (some 280 turns: the body may turn many times in a session)."""
+MAX_ABS_TIME_S = 3600.0
+"""Largest ``time_s`` from a target's onset (a session is at most an hour)."""
 TABLE_MAX_BYTES = 8 << 30
 """Measurement tables larger than this are refused before they are read."""
 
@@ -125,9 +129,15 @@ def read_table(path) -> pd.DataFrame:
                          f"{one_line(path)}: line 1")
         df = pd.read_csv(path, low_memory=False)
         _check_last_row(path, len(df.columns))
+        _check_row_lengths(path, len(df.columns))
         return df
     except InputError:
         raise
+    except UnicodeDecodeError:
+        from gazeshare._io import decode_utf8
+
+        decode_utf8(path.read_bytes(), one_line(path))  # names the byte offset and the line
+        raise InputError(f"{path}: cannot read as a table: not UTF-8 text") from None
     except Exception as exc:  # noqa: BLE001 - any reader failure is bad input here
         msg = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
         raise InputError(f"{path}: cannot read as a table: {msg}") from None
@@ -162,6 +172,32 @@ def _check_last_row(path: Path, n_columns: int) -> None:
             lines += chunk.count(b"\n")
     raise InputError(f"{path}: line {lines + 1}: the last row has {last.count(b',') + 1} of "
                      f"{n_columns} fields and no line end: the file looks truncated")
+
+
+def _check_row_lengths(path: Path, n_columns: int) -> None:
+    """Every row has the header's fields: pandas fills a short row with NaN (lost
+    samples), so a row cut in the middle of a file would read as a trial with lost
+    channels. Blank lines are skipped, as pandas skips them."""
+    data = path.read_bytes()
+    if data.startswith(b"\xef\xbb\xbf"):
+        data = data[3:]
+    if b'"' not in data:  # no quoting: a row's fields are its commas plus one
+        for k, line in enumerate(data.split(b"\n")):
+            if line.strip() and line.count(b",") + 1 != n_columns:
+                _short_row(path, k + 1, line.count(b",") + 1, n_columns)
+        return
+    import csv
+    import io
+
+    rows = csv.reader(io.StringIO(data.decode("utf-8", errors="replace"), newline=""))
+    for row in rows:
+        if row and any(f.strip() for f in row) and len(row) != n_columns:
+            _short_row(path, rows.line_num, len(row), n_columns)
+
+
+def _short_row(path, line, n, n_columns):
+    raise InputError(f"{path}: line {line}: the row has {n} of the header's {n_columns} "
+                     "fields (a lost sample is an empty field between commas)")
 
 
 def looks_like_table(path) -> bool:
@@ -222,13 +258,13 @@ def check_table(df: pd.DataFrame, source: str = "table", *, csv: bool = True):
     _numbers(df, cols, source, csv)
     _check_angle_range(df, cols, source, csv)
     _check_ages(df, cols, source, csv)
-    nonfinite = _infinities_as_lost(df, cols)
     measured = _measured_joints(df, cols, source)
     _unmeasured_as_nan(df, cols, measured)
     _check_not_radians(df, source)
     _subjects(df, source, csv)
     _trials(df, source, csv)
     _importance(df, cols, source, csv)
+    _check_quality(df, cols, source, csv)
     _groups_and_blocks(df, cols)
     _one_group_per_subject(df, cols, source, csv)
     if kind == "endpoints":
@@ -242,7 +278,7 @@ def check_table(df: pd.DataFrame, source: str = "table", *, csv: bool = True):
         has_root=measured.has_root, fold_torso=measured.fold, n_rows=len(clean),
         n_subjects=len(pd.unique(df["subject"])),
         n_trials=int(clean.groupby(["subject", "trial"]).ngroups),
-        dropped_rows=int((~usable).sum()), notes=_notes(nonfinite, measured))
+        dropped_rows=int((~usable).sum()), notes=_notes(measured))
     return clean, info
 
 
@@ -273,7 +309,7 @@ def _numbers(df: pd.DataFrame, cols: list, source: str, csv: bool) -> None:
     """Makes the target, time, age and channel columns float in place; refuses a boolean
     or complex column and a cell that is not a number (blank cells become NaN)."""
     for c in ("target_yaw_deg", "target_pitch_deg", "time_s", "age_years",
-              *CHANNELS):
+              *CHANNELS, *START_COLUMNS):
         if c in cols:
             if df[c].dtype.kind in "bc":  # a Parquet boolean or complex column
                 raise InputError(f"{source}: column {c}: holds "
@@ -285,20 +321,45 @@ def _numbers(df: pd.DataFrame, cols: list, source: str, csv: bool) -> None:
                 i = int(np.flatnonzero(bad.to_numpy())[0])
                 raise InputError(f"{source}: {_line(df, i, csv)}: column {c}: "
                                  f"{str(df[c].iloc[i])[:30]!r} is not a number")
-            df[c] = vals.astype(float)
+            vals = vals.astype(float)
+            inf = np.isinf(vals.to_numpy())
+            if inf.any() and c != "age_years":  # an age has its own message
+                i = int(np.flatnonzero(inf)[0])
+                raise InputError(f"{source}: {_line(df, i, csv)}: column {c}: "
+                                 f"{str(df[c].iloc[i])[:30]!r} is not a measurement (infinite, "
+                                 "or beyond any float; a lost sample is an empty cell)")
+            df[c] = vals
+
+
+def _angle_bound(column: str) -> float:
+    """The largest magnitude a column's angle may have: a pitch lies within +-90 deg; a
+    yaw within :data:`MAX_ABS_ANGLE_DEG` (unwrapped), the whole body's within
+    :data:`MAX_ROOT_YAW_DEG`."""
+    if "pitch" in column:
+        return 90.0
+    return MAX_ROOT_YAW_DEG if column == "root_yaw_deg" else MAX_ABS_ANGLE_DEG
 
 
 def _check_angle_range(df: pd.DataFrame, cols: list, source: str, csv: bool) -> None:
-    """Refuses a finite target or joint angle beyond :data:`MAX_ABS_ANGLE_DEG`."""
-    # an angle beyond a full turn is not a measured angle (1e300 would poison the fit)
-    for c in ("target_yaw_deg", "target_pitch_deg", *CHANNELS):
-        if c in cols and c != "root_yaw_deg":  # the whole body may turn many times
+    """Refuses a finite target, joint or start angle beyond its :func:`_angle_bound`, and a
+    ``time_s`` beyond :data:`MAX_ABS_TIME_S`."""
+    # an angle beyond its range is not a measured angle (1e300 would poison the fit)
+    for c in ("target_yaw_deg", "target_pitch_deg", *CHANNELS, *START_COLUMNS):
+        if c in cols:
+            bound = _angle_bound(c)
             v = df[c].to_numpy()
-            out = np.isfinite(v) & (np.abs(v) > MAX_ABS_ANGLE_DEG)
+            out = np.isfinite(v) & (np.abs(v) > bound)
             if out.any():
                 i = int(np.flatnonzero(out)[0])
                 raise InputError(f"{source}: {_line(df, i, csv)}: column {c}: {v[i]:g} is not "
-                                 f"an angle in degrees (|angle| <= {MAX_ABS_ANGLE_DEG:g})")
+                                 f"an angle in degrees (|angle| <= {bound:g})")
+    if "time_s" in cols:
+        v = df["time_s"].to_numpy()
+        out = np.isfinite(v) & (np.abs(v) > MAX_ABS_TIME_S)
+        if out.any():
+            i = int(np.flatnonzero(out)[0])
+            raise InputError(f"{source}: {_line(df, i, csv)}: column time_s: {v[i]:g} is not a "
+                             f"time from the target's onset (|time_s| <= {MAX_ABS_TIME_S:g} s)")
 
 
 def _check_ages(df: pd.DataFrame, cols: list, source: str, csv: bool) -> None:
@@ -313,19 +374,6 @@ def _check_ages(df: pd.DataFrame, cols: list, source: str, csv: bool) -> None:
         i = int(np.flatnonzero(out)[0])
         raise InputError(f"{source}: {_line(df, i, csv)}: column age_years: {v[i]:g} is not an "
                          f"age in years ({lo:g} <= age < {hi:g})")
-
-
-def _infinities_as_lost(df: pd.DataFrame, cols: list) -> int:
-    """Sets +-inf in an angle or time column to NaN in place; returns how many there were."""
-    # +-inf in an angle or time: not a measurement; kept as a lost sample (NaN), counted
-    nonfinite = 0
-    for c in ("target_yaw_deg", "target_pitch_deg", "time_s", *CHANNELS):
-        if c in cols:
-            inf = np.isinf(df[c].to_numpy())
-            if inf.any():
-                nonfinite += int(inf.sum())
-                df.loc[inf, c] = np.nan
-    return nonfinite
 
 
 def _measured_joints(df: pd.DataFrame, cols: list, source: str) -> _Measured:
@@ -394,7 +442,17 @@ def _subjects(df: pd.DataFrame, source: str, csv: bool) -> None:
     if bad.any():
         i = int(np.flatnonzero(bad.to_numpy())[0])
         raise InputError(f"{source}: {_line(df, i, csv)}: column subject is empty")
-    df["subject"] = subj.astype(str)
+    df["subject"] = id_text(subj)
+
+
+def id_text(values: pd.Series) -> pd.Series:
+    """Ids as text, one spelling per id: spaces around them dropped (a CSV reader turns
+    " 7" into the number 7 but keeps " s7" as it is), and whole numbers without a decimal
+    point (a CSV column of numbers reads as floats: subject 7 is "7", not "7.0")."""
+    if values.dtype.kind == "f" and np.all(np.isfinite(values)) and np.all(
+            values == np.round(values)) and np.all(np.abs(values) < 2.0 ** 53):
+        return values.astype(np.int64).astype(str)
+    return values.astype(str).str.strip()
 
 
 def _trials(df: pd.DataFrame, source: str, csv: bool) -> None:
@@ -463,6 +521,20 @@ def _one_group_per_subject(df: pd.DataFrame, cols: list, source: str, csv: bool)
         raise InputError(f"{source}: {_line(df, i, csv)}: subject {s!r} is in group "
                          f"{df['group'].iloc[i]!r} but in {df['group'].iloc[j]!r} on "
                          f"{_line(df, j, csv)}{how}: a subject belongs to one group")
+    if "group" in cols and "age_years" in cols:
+        # the groups are the table's, but a subject's ages are still in one age band
+        band = pd.Series(age_band(df["age_years"].to_numpy()), index=df.index)
+        known = df["age_years"].notna()
+        first = band.where(known).groupby(df["subject"], sort=False).transform("first")
+        other = (known & first.notna() & (band != first)).to_numpy()
+        if other.any():
+            i = int(np.flatnonzero(other)[0])
+            s = df["subject"].iloc[i]
+            j = int(np.flatnonzero(((df["subject"] == s) & known).to_numpy())[0])
+            raise InputError(f"{source}: {_line(df, i, csv)}: subject {s!r} is "
+                             f"{df['age_years'].iloc[i]:g} years old, in age band {band.iloc[i]!r}"
+                             f", but {df['age_years'].iloc[j]:g} ({band.iloc[j]!r}) on "
+                             f"{_line(df, j, csv)}: a subject's ages lie in one age band")
 
 
 def _one_target_per_trial(df: pd.DataFrame, source: str, csv: bool) -> None:
@@ -509,11 +581,9 @@ def _usable_rows(df: pd.DataFrame, kind: str, measured: _Measured, source: str) 
     return usable
 
 
-def _notes(nonfinite: int, measured: _Measured) -> tuple:
-    """The report's notes on the table: infinite values dropped, joints not measured."""
+def _notes(measured: _Measured) -> tuple:
+    """The report's notes on the table: the joints not measured."""
     notes = []
-    if nonfinite:
-        notes.append(f"{nonfinite} infinite angle or time values treated as lost samples")
     if measured.fold:
         notes.append("no torso columns: the torso is folded into the head (the measured head "
                      "is head-in-world = head + torso); beta and b3, b4 cannot be separated")
@@ -552,6 +622,18 @@ def parse_flags(text) -> tuple:
             raise InputError(f"--exclude-flags: unknown quality flag {t!r} (known: "
                              f"{', '.join(QUALITY_FLAGS)}, or none)")
     return tuple(dict.fromkeys(items))
+
+
+def _check_quality(df: pd.DataFrame, cols: list, source: str, csv: bool) -> None:
+    """Refuses a ``quality`` flag that is not one of :data:`QUALITY_FLAGS` (a misspelt
+    ``locomotion`` would keep a trial the flag should leave out)."""
+    if "quality" not in cols:
+        return
+    for i, flags in enumerate(_flag_sets(df["quality"])):
+        unknown = sorted(flags - set(QUALITY_FLAGS))
+        if unknown:
+            raise InputError(f"{source}: {_line(df, i, csv)}: column quality: unknown flag "
+                             f"{unknown[0]!r} (known: {', '.join(QUALITY_FLAGS)}, or ok)")
 
 
 def _flag_sets(quality: pd.Series):

@@ -509,7 +509,10 @@ def fit_timing(share_result, recordings: pd.DataFrame | None = None, *,
     theta, share_std = _unit_shares(share_result, selection, models, tr["start"] is not None)
     sel = _select_trials(ids, tr, opts.max_trials, theta)
     if not (sel >= 0).any():
-        raise InputError("timing calibration: no trial has a detectable movement onset")
+        info = getattr(share_result, "info", None)
+        where = f"{info.source}: " if info is not None and info.source else ""
+        raise InputError(f"{where}timing calibration: no trial has a detectable movement "
+                         "onset (the eye and head do not move after the target's onset)")
     # a head-in-world table without a root turn: the head and the torso as one joint
     one_joint = opts.fold_torso and not np.isfinite(
         tr["obs"][..., CHANNELS.index("root_yaw_deg")]).any()

@@ -359,12 +359,70 @@ def _base():
     pytest.param(lambda d: d.drop(columns=["group"], errors="ignore").assign(
         age_years=np.where(np.arange(len(d)) % 2, 17.0, 30.0)),
                  "(groups from the age_years bands): a subject belongs", id="age-in-two-bands"),
+    pytest.param(lambda d: d.assign(group="g", age_years=np.where(np.arange(len(d)) % 2, 17.0,
+                                                                  30.0)),
+                 "a subject's ages lie in one age band", id="age-in-two-bands-with-groups"),
+    pytest.param(lambda d: d.assign(eye_yaw_deg=np.where(np.arange(len(d)) == 3, np.inf,
+                                                         d.eye_yaw_deg)),
+                 "line 5: column eye_yaw_deg: 'inf' is not a measurement", id="infinite-angle"),
+    pytest.param(lambda d: d.assign(root_yaw_deg=1e300),
+                 "column root_yaw_deg: 1e+300 is not an angle in degrees (|angle| <= 100000)",
+                 id="root-yaw-overflow"),
+    pytest.param(lambda d: d.assign(target_pitch_deg=200.0),
+                 "column target_pitch_deg: 200 is not an angle in degrees (|angle| <= 90)",
+                 id="pitch-beyond-90"),
+    pytest.param(lambda d: d.assign(eye_start_yaw_deg=1e300),
+                 "column eye_start_yaw_deg: 1e+300 is not an angle", id="start-overflow"),
+    pytest.param(lambda d: d.assign(quality=np.where(np.arange(len(d)) == 2, "lokomotion", "ok")),
+                 "line 4: column quality: unknown flag 'lokomotion'", id="unknown-quality-flag"),
 ])
 def test_bad_tables_are_one_line_errors(mutate, message):
     with pytest.raises(InputError) as exc:
         check_table(mutate(_base()), "cohort.csv")
     text = str(exc.value)
     assert message in text and text.startswith("cohort.csv") and "\n" not in text
+
+
+def test_subject_ids_have_one_spelling():
+    """" s00" is subject s00 (a CSV reader strips spaces from numbers, not from text), and a
+    numeric id read as a float is written without its ".0"."""
+    d = _base()
+    d.loc[3, "subject"] = " s00"
+    clean, _ = check_table(d, "c.csv")
+    assert set(clean["subject"]) == {"s00"}
+    clean, _ = check_table(_base().assign(subject=7.0), "c.csv")
+    assert set(clean["subject"]) == {"7"}
+
+
+def test_a_short_row_in_a_csv_is_refused(tmp_path):
+    """pandas fills a short row with NaN (lost samples): one cut in the middle of a file is
+    refused, naming its line, with or without quoted fields."""
+    from gazeshare.fitting import read_table
+
+    text = _base().to_csv(index=False).splitlines()
+    text[5] = ",".join(text[5].split(",")[:6])
+    for quote in ("", '"'):
+        path = tmp_path / "short.csv"
+        rows = [text[0].replace("subject", f"{quote}subject{quote}")] + text[1:]
+        path.write_text("\n".join(rows) + "\n")
+        with pytest.raises(InputError, match=r"short.csv: line 6: the row has 6 of the header's"):
+            read_table(path)
+
+
+def test_a_latin1_table_and_a_link_loop_are_named(tmp_path):
+    """Bytes that are not UTF-8: their offset and line; a loop of links: said so."""
+    from gazeshare.fitting import load_measurements, read_table
+
+    path = tmp_path / "latin1.csv"
+    text = _base().to_csv(index=False)
+    path.write_bytes(text.replace("s00", "s\xe900", 1).encode("latin-1"))
+    at = text.index("s00") + 1
+    with pytest.raises(InputError, match=rf"not UTF-8 text \(byte 0xe9 at offset {at}, line 2\)"):
+        read_table(path)
+    (tmp_path / "a.csv").symlink_to(tmp_path / "b.csv")
+    (tmp_path / "b.csv").symlink_to(tmp_path / "a.csv")
+    with pytest.raises(InputError, match=r"a.csv: a loop of symbolic links"):
+        load_measurements([tmp_path / "a.csv"])
 
 
 def test_csv_line_numbers_in_errors(tmp_path):
