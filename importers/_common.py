@@ -111,18 +111,36 @@ def canon(name: str) -> str:
 
 
 def find_column(columns, *aliases, required=True, path="", what=None):
-    """The first column whose folded name equals one of ``aliases`` (folded too)."""
-    folded = {canon(c): c for c in columns}
+    """The first column whose folded name equals one of ``aliases`` (folded too). Two
+    columns that fold alike (``azimuth [deg]`` and ``AZIMUTH [deg]``) are refused where one
+    is looked for, and so is a column whose unit in brackets is not the alias's
+    (``azimuth [rad]`` where ``azimuth [deg]`` is read)."""
+    folded = {}
+    for c in columns:
+        folded.setdefault(canon(c), []).append(c)
     for alias in aliases:
-        hit = folded.get(canon(alias))
-        if hit is not None:
-            return hit
+        hits = folded.get(canon(alias))
+        if hits:
+            if len(hits) > 1:
+                raise InputError(f"{path}: line 1: columns {hits[0]!r} and {hits[1]!r} are one "
+                                 "column (names are matched without case and unit): keep one")
+            want, got = _unit(alias), _unit(hits[0])
+            if want and got and want != got:
+                raise InputError(f"{path}: line 1: column {hits[0]!r} is in {got}, expected "
+                                 f"{want} ({alias!r})")
+            return hits[0]
     if required:
         raise InputError(
             f"{path}: no column {what or aliases[0]!r} (looked for {', '.join(map(repr, aliases))}; "
             f"header has {', '.join(map(str, list(columns)[:12]))}{' ...' if len(columns) > 12 else ''})"
         )
     return None
+
+
+def _unit(name) -> str:
+    """The unit in a column name's brackets (``"timestamp [ns]"`` -> ``"ns"``), lower case."""
+    m = re.search(r"\[([^\]]*)\]\s*$", str(name))
+    return m.group(1).strip().lower() if m else ""
 
 
 def read_csv_checked(path, *, min_columns=2, comment=None, dtype=None) -> pd.DataFrame:
@@ -168,9 +186,10 @@ def read_csv_checked(path, *, min_columns=2, comment=None, dtype=None) -> pd.Dat
     return df
 
 
-def numeric_column(df, column, path, *, allow_empty=True) -> np.ndarray:
+def numeric_column(df, column, path, *, allow_empty=True, limit=None) -> np.ndarray:
     """A column as float, naming the first row that is not a number (an empty cell or
-    ``nan`` is a lost sample; ``inf`` and anything but a plain decimal number are refused)."""
+    ``nan`` is a lost sample; ``inf`` and anything but a plain decimal number are refused);
+    ``limit``: the largest magnitude a value may have (an angle's range)."""
     raw = df[column]
     if raw.dtype.kind == "b":
         raise InputError(f"{path}: column {column!r} holds true/false, expected numbers")
@@ -189,6 +208,12 @@ def numeric_column(df, column, path, *, allow_empty=True) -> np.ndarray:
         )
     if not allow_empty and not np.isfinite(values).any():
         raise InputError(f"{path}: column {column!r} has no values (empty stream)")
+    if limit is not None:
+        out = np.abs(values) > limit  # NaN (lost) is not beyond
+        if out.any():
+            i = int(np.argmax(out))
+            raise InputError(f"{path}: line {i + 2}: column {column!r}: {quote(raw.iloc[i])} is "
+                             f"beyond +-{limit:g}, the column's range")
     return values
 
 
@@ -229,7 +254,7 @@ def check_time(time_s, path, column) -> np.ndarray:
         i = int(np.argmax(d < 0)) + 1
         raise InputError(
             f"{path}: line {i + 2}: column {column!r}: timestamp goes backwards "
-            f"({t[i - 1]!r} then {t[i]!r})"
+            f"({float(t[i - 1])!r} then {float(t[i])!r})"
         )
     return t
 

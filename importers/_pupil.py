@@ -54,6 +54,10 @@ from ._common import (
 from ._rotation import direction_yaw_pitch_deg, rotvec_matrix, unwrap_deg
 
 
+MAX_RATE_DEG_S = 1e4
+"""Largest gyro rate read (deg/s): a head turns at some hundreds."""
+
+
 def _ns_column(df, column, path):
     """Nanosecond timestamps as int64 (float64 would round UTC nanoseconds to 256 ns)."""
     raw = df[column]
@@ -101,8 +105,8 @@ def read_neon(
     t = _ns_column(g, c_t, gaze_path)
     c_az = col(g, gaze_path, "azimuth [deg]", "azimuth")
     c_el = col(g, gaze_path, "elevation [deg]", "elevation")
-    az = numeric_column(g, c_az, gaze_path, allow_empty=False)
-    el = numeric_column(g, c_el, gaze_path, allow_empty=False)
+    az = numeric_column(g, c_az, gaze_path, allow_empty=False, limit=180.0)
+    el = numeric_column(g, c_el, gaze_path, allow_empty=False, limit=90.0)
     check_degrees(az, gaze_path, c_az, enabled=check_units)
     check_degrees(el, gaze_path, c_el, enabled=check_units)
     lost = np.zeros(len(g), dtype=bool)
@@ -153,17 +157,18 @@ def _neon_imu(path, t0_ns, yaw_sign, check_units=True):
     c_t = col("timestamp [ns]", "timestamp")
     t = _ns_column(d, c_t, path)
     c_p = col("pitch [deg]", "pitch")
-    pitch = numeric_column(d, c_p, path, allow_empty=False)
+    pitch = numeric_column(d, c_p, path, allow_empty=False, limit=180.0)
     check_degrees(pitch, path, c_p, enabled=check_units)
     c_y = col("yaw [deg]", "yaw", required=False)
-    yaw = numeric_column(d, c_y, path) if c_y is not None else np.full(len(d), np.nan)
+    yaw = numeric_column(d, c_y, path, limit=360.0) if c_y is not None else np.full(len(d), np.nan)
     if np.isfinite(yaw).mean() > 0.5:
         check_degrees(yaw, path, c_y, enabled=check_units)
         head_yaw = yaw_sign * unwrap_deg(yaw)
         how = f"head yaw from the '{c_y}' column (sign {yaw_sign:+.0f})"
     else:
         c_g = [col(f"gyro {a} [deg/s]", f"gyro {a}", f"gyro_{a}") for a in "xyz"]
-        w = np.stack([numeric_column(d, c, path, allow_empty=False) for c in c_g], axis=1)
+        w = np.stack([numeric_column(d, c, path, allow_empty=False, limit=MAX_RATE_DEG_S)
+                      for c in c_g], axis=1)
         p = np.radians(pitch)
         up = np.stack([np.zeros_like(p), -np.cos(p), np.sin(p)], axis=1)
         rate = np.einsum("ij,ij->i", w, up)
@@ -179,7 +184,7 @@ def _neon_imu(path, t0_ns, yaw_sign, check_units=True):
     # down) and roll over +-90. The head's forward axis rises by atan2(sin p, |cos p|),
     # always within +-90; its up axis leans from the vertical by acos(cos p cos r).
     c_r = col("roll [deg]", "roll", required=False)
-    roll = numeric_column(d, c_r, path) if c_r is not None else np.zeros(len(d))
+    roll = numeric_column(d, c_r, path, limit=180.0) if c_r is not None else np.zeros(len(d))
     p_rad, r_rad = np.radians(pitch), np.radians(np.nan_to_num(roll))
     head_pitch = np.degrees(np.arctan2(np.sin(p_rad), np.abs(np.cos(p_rad))))
     tilt = np.degrees(np.arccos(np.clip(np.cos(p_rad) * np.cos(r_rad), -1, 1)))

@@ -43,6 +43,11 @@ from ._common import (
 from ._rotation import direction_yaw_pitch_deg, quaternion_matrix, unwrap_deg, wrap_deg
 
 
+
+MAX_VECTOR = 1e6
+"""Largest component of a direction or quaternion read (they are unit vectors, written in any
+scale: beyond it a value is an overflow or a corrupt field)."""
+
 def _unity_yaw_pitch(x, y, z):
     # Unity: x right, y up, z forward -> (forward, left, up) = (z, -x, y)
     yaw, pitch = direction_yaw_pitch_deg(z, -x, y)
@@ -190,10 +195,11 @@ def _dynamic(path, df, check_units=True):
     unity = numeric_column(df, c_u, path)
     t, scale = _ocular_time_s(numeric_column(df, c_o, path), unity, path, c_o)
     c_yaw, c_pitch = col("cam_yaw"), col("cam_pitch")
-    cam_yaw = numeric_column(df, c_yaw, path, allow_empty=False)
-    cam_pitch = numeric_column(df, c_pitch, path, allow_empty=False)
+    cam_yaw = numeric_column(df, c_yaw, path, allow_empty=False, limit=360.0)
+    cam_pitch = numeric_column(df, c_pitch, path, allow_empty=False, limit=360.0)
     check_degrees(cam_yaw, path, c_yaw, wrapped=True, enabled=check_units)
-    gx, gy, gz = (numeric_column(df, col(f"meanGazeDir.{a}"), path) for a in "xyz")
+    gx, gy, gz = (numeric_column(df, col(f"meanGazeDir.{a}"), path, limit=MAX_VECTOR)
+                  for a in "xyz")
     lval = _bools(df, col("Lval"), path)
     rval = _bools(df, col("Rval"), path)
     eye_yaw, eye_pitch = _unity_yaw_pitch(gx, gy, gz)
@@ -226,14 +232,16 @@ def _static(path, df):
     c_o, c_u = col("OcutimeStamp"), col("UnityTimeStamp")
     unity = numeric_column(df, c_u, path)
     t, scale = _ocular_time_s(numeric_column(df, c_o, path), unity, path, c_o)
-    q = [numeric_column(df, col(f"cameraRotation.{a}"), path, allow_empty=False) for a in "wxyz"]
+    q = [numeric_column(df, col(f"cameraRotation.{a}"), path, allow_empty=False, limit=MAX_VECTOR)
+         for a in "wxyz"]
     r = quaternion_matrix(*q)
     fwd = r[:, :, 2]  # the camera's forward (+z) in the world
     head_yaw, head_pitch = _unity_yaw_pitch(fwd[:, 0], fwd[:, 1], fwd[:, 2])
     head_yaw = unwrap_deg(head_yaw)
     dirs = []
     for side in ("left", "right"):
-        dirs.append([numeric_column(df, col(f"{side}EyeDirection.{a}"), path) for a in "xyz"])
+        dirs.append([numeric_column(df, col(f"{side}EyeDirection.{a}"), path, limit=MAX_VECTOR)
+                     for a in "xyz"])
     vl = _bools(df, col("valL"), path)
     vr = _bools(df, col("valR"), path)
     dl, dr = np.array(dirs[0]), np.array(dirs[1])

@@ -191,6 +191,12 @@ def test_pupil_core_hand_made_known_angles(tmp_path):
             "line 7: column 'timestamp \\[ns\\]': timestamp goes backwards",
             id="time-backwards",
         ),
+        pytest.param("twin-column", r"line 1: columns 'azimuth \[deg\]' and 'AZIMUTH \[deg\]' "
+                     "are one column", id="column-twice-in-another-case"),
+        pytest.param("rad-unit", r"line 1: column 'azimuth \[rad\]' is in rad, expected deg",
+                     id="unit-in-brackets"),
+        pytest.param("beyond", r"line 12: column 'azimuth \[deg\]': '1e\+300' is beyond \+-180",
+                     id="angle-beyond-range"),
     ],
 )
 def test_neon_malformed(tmp_path, damage, message):
@@ -215,6 +221,16 @@ def test_neon_malformed(tmp_path, damage, message):
         text = text.replace("azimuth [deg]", "azi [deg]", 1)
     elif damage == "backwards":
         lines[5], lines[6] = lines[6], lines[5]
+        text = "".join(lines)
+    elif damage == "twin-column":
+        text = "".join([lines[0].rstrip("\n") + ",AZIMUTH [deg]\n"]
+                       + [ln.rstrip("\n") + ",0\n" for ln in lines[1:]])
+    elif damage == "rad-unit":
+        text = text.replace("azimuth [deg]", "azimuth [rad]", 1)
+    elif damage == "beyond":
+        parts = lines[11].rstrip("\n").split(",")
+        parts[8] = "1e300"
+        lines[11] = ",".join(parts) + "\n"
         text = "".join(lines)
     path.write_text(text)
     with pytest.raises(InputError, match=message) as info:
