@@ -217,8 +217,16 @@ def run(args) -> int:
             + "); lower --onset-speed/--offset-speed/--min-amplitude, or --no-segment "
             "for the continuous table"
         )
+    per_trial = len(rec) == 0  # a column map without time_s: one row per trial, no recording
+    if per_trial:
+        from gazeshare.fitting import check_table
+
+        # what calibrate will check, before anything is written
+        check_table(end, f"{', '.join(map(str, args.files))} (through {args.columns})",
+                    csv=False)
     with output_set():  # the table, endpoints and sidecar replace the old ones as one set
-        written = write_tables(rec, end, info, args.out, endpoints_only=args.endpoints)
+        written = write_tables(rec, end, info, args.out,
+                               endpoints_only=args.endpoints or per_trial)
     record_files(written)
     if not args.quiet:
         for s in info["sources"]:

@@ -674,7 +674,13 @@ def read_mapped(path, cmap: ColumnMap | str | Path, *, subject=None):
         rows = {}
         for col, src in cmap.columns.items():
             if col in ("subject", "group", "importance"):
-                rows[col] = np.concatenate([np.asarray(v).astype(str) for v in table.get(src)])
+                text = pd.Series(np.concatenate([np.asarray(v, dtype=object)
+                                                 for v in table.get(src)]))
+                empty = text.isna() | (text.astype(str).str.strip() == "")
+                if col == "subject" and empty.any():
+                    raise InputError(f"{path}: map key 'subject': row {int(np.argmax(empty)) + 1}"
+                                     " is empty (every trial names its subject)")
+                rows[col] = text.where(~empty, "").astype(str).str.strip().to_numpy()
             else:
                 rows[col] = np.concatenate([series(src, k, angle=col in _ANGLE_KEYS)
                                             for k in range(len(get_trials(src)))])

@@ -390,6 +390,33 @@ def test_map_without_time_is_an_endpoint_table(tmp_path):
         read_recordings(tmp_path / "ends.tsv", columns=bad)
 
 
+def test_an_endpoint_map_writes_one_checked_table(tmp_path, capsys):
+    """A map without time_s gives one row per trial and no recording: ``-o`` is that
+    endpoint table, checked as calibrate checks it before anything is written (an age of
+    -5, a trial given twice, an empty subject: one line, no file)."""
+    m = _write_map(tmp_path / "m.json", {
+        "format": "gazeshare.columns", "subject": "S", "trial": "TR", "target_yaw_deg": "TY",
+        "target_pitch_deg": "TP", "eye_yaw_deg": "EY", "head_yaw_deg": "HY",
+        "age_years": "AGE"})
+    good = pd.DataFrame({"S": ["a", "a", "b"], "TR": [1, 2, 1], "TY": [30, 40, 50],
+                         "TP": [0, 0, 0], "EY": [20, 25, 28], "HY": [10, 15, 22],
+                         "AGE": [25, 25, 30]})
+    good.to_csv(tmp_path / "good.csv", index=False)
+    out = tmp_path / "out.csv"
+    assert main(["import", str(tmp_path / "good.csv"), "--columns", str(m), "-o", str(out),
+                 "--quiet"]) == 0
+    assert len(pd.read_csv(out)) == 3 and not (tmp_path / "out.endpoints.csv").exists()
+    for bad, message in ((good.assign(AGE=[-5, 25, 30]), "column age_years: -5 is not an age"),
+                         (good.assign(TR=[1, 1, 1]), "appears twice"),
+                         (good.assign(S=["a", None, "b"]), "map key 'subject': row 2 is empty")):
+        bad.to_csv(tmp_path / "bad.csv", index=False)
+        assert main(["import", str(tmp_path / "bad.csv"), "--columns", str(m), "-o",
+                     str(tmp_path / "bad_out.csv"), "--quiet"]) == 1
+        err = capsys.readouterr().err.strip()
+        assert message in err and "\n" not in err
+        assert not list(tmp_path.glob("bad_out*"))
+
+
 def test_several_files_of_one_subject_are_blocks_with_unique_trials(tmp_path, capsys):
     """Six-block labs: one continuous file per block, the same subject; the trial ids run on
     across the files and each trial keeps its file in the ``block`` column."""
