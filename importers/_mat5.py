@@ -54,6 +54,7 @@ def survey(data: bytes) -> Survey:
     where loadmat would crash, else return what the dry run found."""
     endian = "<" if bytes(data[126:128]) == b"IM" else ">"
     found: set = set()
+    names: dict = {}  # top-level variable name -> its byte
     pos = 128
     while pos < len(data):
         top = _Plain(data, pos, endian)
@@ -65,12 +66,23 @@ def survey(data: bytes) -> Survey:
             break
         nxt = top.pos + size
         where = f"the variable at byte {pos}"
+        if nxt > len(data):
+            # loadmat reads what is there: a cut copy would lose its last variable unseen
+            raise UnsafeMatFile(f"{where} declares {size} bytes but {len(data) - top.pos} "
+                                "follow: the file is cut short or damaged")
         try:
             body = _Inflated(data, top.pos, nxt, endian) if kind == MI_COMPRESSED else top
             if kind == MI_COMPRESSED:
                 kind, _ = body.full_tag()
             if kind == MI_MATRIX:
-                _array(body, _header(body), None, found, 0, where)
+                header = _header(body)
+                name = header.name.decode("latin-1")
+                if name in names:
+                    # loadmat keeps the last of two: the file says two things
+                    raise UnsafeMatFile(f"the variable {name!r} appears twice (at bytes "
+                                        f"{names[name]} and {pos}): give each once")
+                names[name] = pos
+                _array(body, header, None, found, 0, where)
         except _Stop:
             pass
         pos = nxt

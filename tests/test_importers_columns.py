@@ -100,6 +100,27 @@ def test_mat_v5_struct_array(tmp_path):
     assert set(r["trial"]) == set(range(len(trials)))
 
 
+def test_a_mat_with_a_variable_twice_or_cut_short_is_refused(tmp_path):
+    """loadmat keeps the last of two variables of one name, and reads a last variable that
+    declares more bytes than follow as far as it goes: both are refused, naming the byte."""
+    import scipy.io
+
+    m = _write_map(tmp_path / "map.json", {"format": "gazeshare.columns", "time_s": "time",
+                                           "eye_yaw_deg": "eye", "head_yaw_deg": "head"})
+    t = np.arange(0, 2, 0.01)
+    scipy.io.savemat(tmp_path / "a.mat", {"time": t, "eye": np.sin(t) * 10, "head": t * 0})
+    scipy.io.savemat(tmp_path / "b.mat", {"time": t * 0.5})
+    a = (tmp_path / "a.mat").read_bytes()
+    (tmp_path / "dup.mat").write_bytes(a + (tmp_path / "b.mat").read_bytes()[128:])
+    with pytest.raises(InputError, match=r"dup.mat: .*the variable 'time' appears twice \(at "
+                       r"bytes 128 and \d+\)"):
+        read_recordings(tmp_path / "dup.mat", columns=m)
+    (tmp_path / "cut.mat").write_bytes(a[:-40])
+    with pytest.raises(InputError, match=r"cut.mat: .*declares \d+ bytes but \d+ follow: the "
+                       "file is cut short"):
+        read_recordings(tmp_path / "cut.mat", columns=m)
+
+
 def test_mat_v73_struct_array(tmp_path):
     trials = _trials(seed=1)
     _write_mat73(tmp_path / "s02.mat", trials)
