@@ -187,11 +187,22 @@ def _run(args, worker) -> int:
     from gazeshare.fitting._output import inadequate_units
     from gazeshare.fitting._report import missing_joint_columns
 
+    from gazeshare.fitting._tables import EMPTY_COLUMNS_NOTE
+
+    empty = ""
+    for note in (result.info.notes if result.info is not None else ()):
+        if note.startswith(EMPTY_COLUMNS_NOTE):  # columns there, but without one value
+            empty = note
+            print(f"gazeshare calibrate: warning: {result.info.source}: {note}",
+                  file=sys.stderr)
     missing = missing_joint_columns(result.info) if result.info is not None else []
+    missing = [c for c in missing if c not in empty]
     if missing:
+        axes = result.info.axes if isinstance(result.info.axes, dict) else {}
+        measured = [f"{j}_{a}_deg" for j in result.info.joints for a in axes.get(j, ())]
         print(f"gazeshare calibrate: warning: {result.info.source}: no "
-              f"{', '.join(missing)} column{'s' if len(missing) > 1 else ''}; fitted with "
-              f"the joints measured ({', '.join(result.info.joints)})", file=sys.stderr)
+              f"{', '.join(missing)} column{'s' if len(missing) > 1 else ''}; fitted with the "
+              f"channels measured ({', '.join(measured)})", file=sys.stderr)
 
     failed = [str(u) for u, f in zip(result.ids, result.failed) if f] \
         if result.failed is not None else []

@@ -240,6 +240,7 @@ class _Measured:
     fold: bool  # no torso column: the torso is folded into the head
     has_root: bool
     columns: tuple  # the measured angle columns, root yaw included where measured
+    empty: tuple = ()  # angle columns the table has but that hold no value
 
 
 def check_table(df: pd.DataFrame, source: str = "table", *, csv: bool = True):
@@ -393,8 +394,10 @@ def _measured_joints(df: pd.DataFrame, cols: list, source: str) -> _Measured:
     has_root = "root_yaw_deg" in cols and np.isfinite(df["root_yaw_deg"].to_numpy()).any()
     columns = tuple(f"{j}_{a}_deg" for j in joints for a in axes[j]) + (
         ("root_yaw_deg",) if has_root else ())
+    empty = tuple(f"{j}_{a}_deg" for j in JOINTS for a in AXES if f"{j}_{a}_deg" in cols
+                  and f"{j}_{a}_deg" not in columns)
     return _Measured(axes=axes, joints=joints, fold="torso" not in joints, has_root=has_root,
-                     columns=columns)
+                     columns=columns, empty=empty)
 
 
 def _unmeasured_as_nan(df: pd.DataFrame, cols: list, measured: _Measured) -> None:
@@ -581,9 +584,15 @@ def _usable_rows(df: pd.DataFrame, kind: str, measured: _Measured, source: str) 
     return usable
 
 
+EMPTY_COLUMNS_NOTE = "columns without a value, fitted as not measured: "
+"""How the table's notes begin the line on its empty angle columns (the CLI warns with it)."""
+
+
 def _notes(measured: _Measured) -> tuple:
-    """The report's notes on the table: the joints not measured."""
+    """The report's notes on the table: empty angle columns, the joints not measured."""
     notes = []
+    if measured.empty:
+        notes.append(EMPTY_COLUMNS_NOTE + ", ".join(measured.empty))
     if measured.fold:
         notes.append("no torso columns: the torso is folded into the head (the measured head "
                      "is head-in-world = head + torso); beta and b3, b4 cannot be separated")

@@ -508,3 +508,15 @@ def test_missing_joint_column_warns_once(cohort_csv, tmp_path, capsys):
     err = [ln for ln in capsys.readouterr().err.splitlines() if "warning" in ln]
     assert len(err) == 1 and "head_yaw_deg" in err[0]
     assert "head (pitch only)" in (out / "report.md").read_text()
+
+
+def test_an_empty_joint_column_warns_as_empty(cohort_csv, tmp_path, capsys):
+    """A column that is there but holds no value is said to be empty (not missing), once,
+    with the channels the fit used."""
+    bad = tmp_path / "empty_eye_yaw.csv"
+    pd.read_csv(cohort_csv).assign(eye_yaw_deg=np.nan).to_csv(bad, index=False)
+    assert main(["calibrate", str(bad), "-o", str(tmp_path / "o"), "--no-figures",
+                 "--quiet"]) == 0
+    err = [ln for ln in capsys.readouterr().err.splitlines() if "warning" in ln]
+    assert len(err) == 1, err
+    assert "columns without a value, fitted as not measured: eye_yaw_deg" in err[0]
