@@ -320,6 +320,9 @@ def parse_scene(doc, source="<scene>") -> Scene:
             sk["user_offset_m"] = r.num(s["user_offset_m"], "screen.user_offset_m")
         if "window_px" in s:
             sk["window_px"] = r.vec(s["window_px"], "screen.window_px", 2, rule=_PIXELS)
+            for k, v in enumerate(sk["window_px"]):
+                if v != round(v):
+                    r.fail(f"screen.window_px[{k}]", f"must be whole pixels, got {v:g}")
         kw["screen"] = ScreenGeometry(**sk)
         if kw["screen"].height_m > kw["screen"].top_height_m:
             r.fail("screen.height_m", "the screen cannot be taller than its top edge's height "
@@ -364,6 +367,9 @@ def parse_scene(doc, source="<scene>") -> Scene:
         for i, name in enumerate(t):
             if not isinstance(name, str) or name not in pois:
                 r.fail(f"idle_targets[{i}]", f"{describe(name)} is not a point of interest")
+            if name in t[:i]:
+                r.fail(f"idle_targets[{i}]", f"'{name}' is named twice (also "
+                       f"idle_targets[{t.index(name)}])")
         kw["idle_targets"] = tuple(t)
     if "controller" in doc:
         c = r.obj(doc["controller"], "controller", set(ControllerSettings.__dataclass_fields__))
@@ -387,6 +393,7 @@ def parse_scene(doc, source="<scene>") -> Scene:
 def _parse_dialogue(r, d):
     r.obj(d, "dialogue", {"rules", "reply_delay_s"})
     rules = []
+    seen = {}  # phrase -> the first rule that has it
     raw = d.get("rules", [])
     if not isinstance(raw, list):
         r.fail("dialogue.rules", f"must be a list, got {describe(raw)}")
@@ -402,6 +409,13 @@ def _parse_dialogue(r, d):
             r.fail(f"{path}.match", "must be a phrase or a non-empty list of phrases")
         phrases = tuple(_normalise_text(r.text(m, f"{path}.match[{j}]"))
                         for j, m in enumerate(match))
+        for j, phrase in enumerate(phrases):
+            if not phrase:  # "" is in every line: the rule would answer everything
+                r.fail(f"{path}.match[{j}]", "holds no word (letters or digits)")
+            if phrase in seen:
+                r.fail(f"{path}.match[{j}]", f"'{phrase}' is also a phrase of "
+                       f"dialogue.rules[{seen[phrase]}], which answers it first")
+            seen[phrase] = i
         rules.append(DialogueRule(phrases, r.text(rule["reply"], f"{path}.reply"),
                                   r.num(rule["duration_s"], f"{path}.duration_s", positive=True)))
     delay = r.num(d.get("reply_delay_s", 0.4), "dialogue.reply_delay_s", nonneg=True)

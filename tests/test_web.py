@@ -335,7 +335,13 @@ def _scene_variants():
                         (("dialogue", "rules"), [{"match": [], "reply": "a", "duration_s": 1}]),
                         (("dialogue", "rules"), [{"match": "a", "reply": "", "duration_s": 1}]),
                         (("dialogue", "rules"), [{"match": "a", "reply": "b"}]),
-                        (("dialogue", "reply_delay_s"), -1), (("name",), "")]:
+                        (("dialogue", "reply_delay_s"), -1), (("name",), ""),
+                        (("idle_targets",), ["door", "shelf", "door"]),
+                        (("screen", "window_px"), [640.5, 480]),
+                        (("dialogue", "rules"), [{"match": "Hello!", "reply": "a", "duration_s": 1},
+                                                 {"match": ["x", "hello"], "reply": "b",
+                                                  "duration_s": 1}]),
+                        (("dialogue", "rules"), [{"match": "?!", "reply": "a", "duration_s": 1}])]:
         doc = copy.deepcopy(base)
         _set(doc, path, value)
         out.append(json.dumps(doc))

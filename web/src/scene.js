@@ -192,7 +192,12 @@ export function parseScene(doc, source = "<scene>") {
     for (const key of ["width_m", "height_m", "top_height_m", "user_distance_m", "user_eye_height_m"])
       if (s.has(key)) sk[key] = r.num(s.get(key), `screen.${key}`, { positive: true });
     if (s.has("user_offset_m")) sk.user_offset_m = r.num(s.get("user_offset_m"), "screen.user_offset_m");
-    if (s.has("window_px")) sk.window_px = r.vec(s.get("window_px"), "screen.window_px", 2, { rule: PIXELS });
+    if (s.has("window_px")) {
+      sk.window_px = r.vec(s.get("window_px"), "screen.window_px", 2, { rule: PIXELS });
+      sk.window_px.forEach((v, k) => {
+        if (v !== Math.round(v)) r.fail(`screen.window_px[${k}]`, `must be whole pixels, got ${pyG(v)}`);
+      });
+    }
     kw.screen = sk;
     if (sk.height_m > sk.top_height_m)
       r.fail("screen.height_m", "the screen cannot be taller than its top edge's height above the floor (screen.top_height_m)");
@@ -231,6 +236,7 @@ export function parseScene(doc, source = "<scene>") {
     if (!Array.isArray(t)) r.fail("idle_targets", `must be a list of point-of-interest names, got ${describe(t)}`);
     t.forEach((name, i) => {
       if (typeof name !== "string" || !pois.has(name)) r.fail(`idle_targets[${i}]`, `${describe(name)} is not a point of interest`);
+      if (t.slice(0, i).includes(name)) r.fail(`idle_targets[${i}]`, `'${name}' is named twice (also idle_targets[${t.indexOf(name)}])`);
     });
     kw.idle_targets = t.slice();
   }
@@ -253,6 +259,7 @@ export function parseScene(doc, source = "<scene>") {
 function parseDialogue(r, d) {
   r.sobj(d, "dialogue", ["rules", "reply_delay_s"]);
   const rules = [];
+  const seen = new Map(); // phrase -> the first rule that has it
   const raw = d.has("rules") ? d.get("rules") : [];
   if (!Array.isArray(raw)) r.fail("dialogue.rules", `must be a list, got ${describe(raw)}`);
   raw.forEach((rule, i) => {
@@ -263,6 +270,11 @@ function parseDialogue(r, d) {
     match = typeof match === "string" ? [match] : match;
     if (!Array.isArray(match) || !match.length) r.fail(`${path}.match`, "must be a phrase or a non-empty list of phrases");
     const phrases = match.map((m, j) => normaliseText(r.text(m, `${path}.match[${j}]`)));
+    phrases.forEach((phrase, j) => {
+      if (!phrase) r.fail(`${path}.match[${j}]`, "holds no word (letters or digits)");
+      if (seen.has(phrase)) r.fail(`${path}.match[${j}]`, `'${phrase}' is also a phrase of dialogue.rules[${seen.get(phrase)}], which answers it first`);
+      seen.set(phrase, i);
+    });
     rules.push(Object.freeze({
       match: phrases,
       reply: r.text(rule.get("reply"), `${path}.reply`),
