@@ -113,7 +113,7 @@ def read_table(path) -> pd.DataFrame:
         raise InputError(f"{path}: no such file")
     # a FIFO, a device, a folder or a symlink loop: one line at once, nothing read
     check_input(path, what="a measurement table (CSV or Parquet)", max_bytes=TABLE_MAX_BYTES)
-    from gazeshare._io import one_line, unique_names
+    from gazeshare._io import check_row_lengths, one_line, unique_names
 
     try:
         if path.suffix.lower() in (".parquet", ".pq"):
@@ -129,7 +129,7 @@ def read_table(path) -> pd.DataFrame:
                          f"{one_line(path)}: line 1")
         df = pd.read_csv(path, low_memory=False)
         _check_last_row(path, len(df.columns))
-        _check_row_lengths(path, len(df.columns))
+        check_row_lengths(path.read_bytes(), len(df.columns), one_line(path))
         return df
     except InputError:
         raise
@@ -172,32 +172,6 @@ def _check_last_row(path: Path, n_columns: int) -> None:
             lines += chunk.count(b"\n")
     raise InputError(f"{path}: line {lines + 1}: the last row has {last.count(b',') + 1} of "
                      f"{n_columns} fields and no line end: the file looks truncated")
-
-
-def _check_row_lengths(path: Path, n_columns: int) -> None:
-    """Every row has the header's fields: pandas fills a short row with NaN (lost
-    samples), so a row cut in the middle of a file would read as a trial with lost
-    channels. Blank lines are skipped, as pandas skips them."""
-    data = path.read_bytes()
-    if data.startswith(b"\xef\xbb\xbf"):
-        data = data[3:]
-    if b'"' not in data:  # no quoting: a row's fields are its commas plus one
-        for k, line in enumerate(data.split(b"\n")):
-            if line.strip() and line.count(b",") + 1 != n_columns:
-                _short_row(path, k + 1, line.count(b",") + 1, n_columns)
-        return
-    import csv
-    import io
-
-    rows = csv.reader(io.StringIO(data.decode("utf-8", errors="replace"), newline=""))
-    for row in rows:
-        if row and any(f.strip() for f in row) and len(row) != n_columns:
-            _short_row(path, rows.line_num, len(row), n_columns)
-
-
-def _short_row(path, line, n, n_columns):
-    raise InputError(f"{path}: line {line}: the row has {n} of the header's {n_columns} "
-                     "fields (a lost sample is an empty field between commas)")
 
 
 def looks_like_table(path) -> bool:

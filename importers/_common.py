@@ -14,7 +14,8 @@ import numpy as np
 import pandas as pd
 
 from gazeshare.errors import InputError
-from gazeshare._io import decode_utf8, one_line, quote, read_input_bytes, unique_names
+from gazeshare._io import check_row_lengths, decode_utf8, one_line, quote, read_input_bytes, \
+    unique_names
 from gazeshare.model import CHANNELS
 
 RECORDING_MAX_BYTES = 4 << 30
@@ -183,7 +184,16 @@ def read_csv_checked(path, *, min_columns=2, comment=None, dtype=None) -> pd.Dat
                 f"{path}: line {len(df) + 1}: row has {last.count(',') + 1} of {n_header} "
                 "fields and no line end: the file looks truncated"
             )
+    check_row_lengths(body, len(df.columns), one_line(path), comment=comment)
     return df
+
+
+def _overflows(v: int) -> bool:
+    try:
+        float(v)
+    except OverflowError:
+        return True
+    return False
 
 
 def numeric_column(df, column, path, *, allow_empty=True, limit=None) -> np.ndarray:
@@ -193,7 +203,12 @@ def numeric_column(df, column, path, *, allow_empty=True, limit=None) -> np.ndar
     raw = df[column]
     if raw.dtype.kind == "b":
         raise InputError(f"{path}: column {column!r} holds true/false, expected numbers")
-    values = pd.to_numeric(raw, errors="coerce").to_numpy(dtype=float)
+    try:
+        values = pd.to_numeric(raw, errors="coerce").to_numpy(dtype=float)
+    except OverflowError:  # an integer of hundreds of digits: beyond any float
+        i = next(k for k, v in enumerate(raw) if isinstance(v, int) and _overflows(v))
+        raise InputError(f"{path}: line {i + 2}: column {column!r}: {quote(str(raw.iloc[i]))} "
+                         "is not a finite number") from None
     if np.isinf(values).any():
         i = int(np.argmax(np.isinf(values)))
         raise InputError(f"{path}: line {i + 2}: column {column!r}: {quote(raw.iloc[i])} is "

@@ -541,7 +541,38 @@ def _json_mutate(rng, d, f):
     return json.dumps(doc).encode(), False, label
 
 
-BYTE_MUTATIONS = (_cut, _cut_mid_row, _flip, _insert, _delete, _duplicate, _non_utf8, _number,
+_ROW_FORMATS = ("table", "neon-csv", "salient360", "salient360-dyn", "head-track", "bvh")
+
+
+def _row_shape(rng, d, f):
+    """Two data rows joined on one line, or one split over two: the value count of the whole
+    file can stay right, the rows are not (a reader must refuse it)."""
+    if f.name not in _ROW_FORMATS:
+        return _number(rng, d, f)
+    lines = d.split(b"\n")
+    first = 1
+    if f.name == "bvh":  # the frames: after the Frame Time line
+        first = next((k + 1 for k, ln in enumerate(lines) if ln.lstrip().startswith(
+            b"Frame Time")), len(lines))
+    rows = [k for k in range(first, len(lines) - 2) if lines[k].strip() and lines[k + 1].strip()]
+    if not rows:
+        return _number(rng, d, f)
+    k = rng.choice(rows)
+    sep = b" " if f.name == "bvh" else b","
+    if rng.random() < 0.5:
+        lines[k:k + 2] = [lines[k].rstrip(b"\r") + sep + lines[k + 1]]
+        label = "two rows on one line"
+    else:
+        cuts = [m.start() for m in re.finditer(re.escape(sep), lines[k].strip())]
+        if not cuts:
+            return _number(rng, d, f)
+        at = rng.choice(cuts) + (len(lines[k]) - len(lines[k].lstrip()))
+        lines[k:k + 1] = [lines[k][:at], lines[k][at + 1:]]
+        label = "a row split over two lines"
+    return b"\n".join(lines), True, label
+
+
+BYTE_MUTATIONS = (_row_shape, _cut, _cut_mid_row, _flip, _insert, _delete, _duplicate, _non_utf8, _number,
                   _number, _number, _bom, _utf16, _empty, _header_only, _boundary, _boundary,
                   _type_confusion, _type_confusion, _unicode, _unicode, _duplicate_name,
                   _declared_size, _declared_size, _truncate_at_boundary, _xdf_structure,

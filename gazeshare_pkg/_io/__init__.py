@@ -44,6 +44,7 @@ from ._discipline import (
     parse_number as parse_number,
     parse_integer as parse_integer,
     unique_names as unique_names,
+    check_row_lengths as check_row_lengths,
     numeric_values as numeric_values,
     check_declared as check_declared,
     folded_warnings as folded_warnings,

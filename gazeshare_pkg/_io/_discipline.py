@@ -94,6 +94,34 @@ def unique_names(names, source: str, what: str = "column") -> None:
         seen.add(key)
 
 
+def check_row_lengths(data: bytes, n_columns: int, source: str, *, comment=None) -> None:
+    """Every row of the comma-separated ``data`` (a header and its rows) has the header's
+    ``n_columns`` fields: pandas fills a short row with NaN, which reads as lost samples.
+    Blank lines are skipped (pandas skips them), and lines starting with ``comment``."""
+    if data.startswith(b"\xef\xbb\xbf"):
+        data = data[3:]
+    mark = comment.encode() if comment else None
+    if b'"' not in data:  # no quoting: a row's fields are its commas plus one
+        for k, line in enumerate(data.split(b"\n")):
+            if line.strip() and not (mark and line.lstrip().startswith(mark)) and \
+                    line.count(b",") + 1 != n_columns:
+                _bad_row(source, k + 1, line.count(b",") + 1, n_columns)
+        return
+    import csv
+    import io
+
+    rows = csv.reader(io.StringIO(data.decode("utf-8", errors="replace"), newline=""))
+    for row in rows:
+        if row and any(f.strip() for f in row) and not (
+                comment and row[0].lstrip().startswith(comment)) and len(row) != n_columns:
+            _bad_row(source, rows.line_num, len(row), n_columns)
+
+
+def _bad_row(source, line, n, n_columns):
+    raise InputError(f"{source}: line {line}: the row has {n} of the header's {n_columns} "
+                     "fields (a lost sample is an empty field between commas)")
+
+
 def numeric_values(values, where: str, *, lost_ok: bool = True, what: str = "numbers"):
     """``values`` as a float64 array after the dtype gate; one line naming ``where`` if it
     holds complex, boolean, text or sparse data, or (``lost_ok=False``: NaN too) infinities."""
