@@ -197,7 +197,7 @@ def test_pupil_core_hand_made_known_angles(tmp_path):
                      id="unit-in-brackets"),
         pytest.param("beyond", r"line 12: column 'azimuth \[deg\]': '1e\+300' is beyond \+-180",
                      id="angle-beyond-range"),
-        pytest.param("huge-integer", r"line 12: column 'azimuth \[deg\]': '1111.*is not a finite "
+        pytest.param("huge-integer", r"line 12: column 'timestamp \[ns\]': '1111.*is not a finite "
                      "number", id="integer-beyond-any-float"),
         pytest.param("short-row", r"line 12: the row has 8 of the header's 10 fields",
                      id="short-row"),
@@ -233,8 +233,8 @@ def test_neon_malformed(tmp_path, damage, message):
         text = text.replace("azimuth [deg]", "azimuth [rad]", 1)
     elif damage in ("huge-integer", "short-row"):
         parts = lines[11].rstrip("\n").split(",")
-        if damage == "huge-integer":
-            parts[8] = "1" * 401
+        if damage == "huge-integer":  # a column of integers read as Python ints
+            parts[2] = "1" * 401
         else:
             parts = parts[:8]
         lines[11] = ",".join(parts) + "\n"
