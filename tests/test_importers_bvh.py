@@ -287,73 +287,46 @@ def _to_radians(text):
             "line 9: joint LHipJoint names a channel twice",
             id="channel-twice",
         ),
-        pytest.param(
-            lambda t: t.replace("0.0265 16.2134", "0.0265 1e999", 1),
-            r"line 188: '1e999' is not a motion value \(beyond",
-            id="overflow",
-        ),
-        pytest.param(
-            lambda t: _join_lines(t, 188),
-            r"line 188: frame has \d+ values, the hierarchy declares \d+ channels",
-            id="two-frames-on-a-line",
-        ),
-        pytest.param(
-            lambda t: t.replace("0.0265 16.2134", "0.0265\n16.2134", 1),
-            r"line 188: frame has 1 values, the hierarchy declares \d+ channels",
-            id="frame-split-over-two-lines",
-        ),
-        pytest.param(
-            lambda t: t.replace("\t\tCHANNELS 3 Zrotation Yrotation Xrotation\n",
-                                "\t\tCHANNELS 3 Zrotation Yrotation Xrotation\n"
-                                "\t\tCHANNELS 3 Xrotation Yrotation Zrotation\n", 1),
-            r"line 10: joint 'LHipJoint' has a second CHANNELS line \(the first on line 9\)",
-            id="channels-twice",
-        ),
-        pytest.param(
-            lambda t: t.replace("OFFSET 0.00000 -0.00000 1.01710",
-                                "OFFSET 0.00000 -0.00000 1.01710\nCHANNELS 1 Xrotation", 1),
-            r"CHANNELS inside the End Site of joint 'LeftToeBase'",
-            id="channels-in-end-site",
-        ),
-        pytest.param(
-            lambda t: t.replace("\t\tOFFSET 0 0 0\n", "\t\tOFFSET 0 0 0\n\t\tOFFSET 1 0 0\n", 1),
-            r"line 9: joint 'LHipJoint' has a second OFFSET",
-            id="offset-twice",
-        ),
-        pytest.param(
-            lambda t: t.replace("\t\tOFFSET 0 0 0\n", "", 1),
-            r"joint 'LHipJoint' has no OFFSET",
-            id="no-offset",
-        ),
-        pytest.param(lambda t: t.replace("End Site", "End Foo", 1), "expected 'End Site {'",
-                     id="end-foo"),
-        pytest.param(
-            lambda t: t.replace("\t\tJOINT LeftUpLeg", "\t\tEnd Site\n{\nOFFSET 0 0 1\n}\n"
-                                "\t\tJOINT LeftUpLeg", 1),
-            r"joint 'LHipJoint' has an End Site \(line 10\) and a child joint",
-            id="end-site-and-children",
-        ),
-        pytest.param(
-            lambda t: t.replace("Frame Time: .0083333", "Frame Time: .0083333 s"),
-            r"line 186: expected 'Frames: N' and 'Frame Time: T'",
-            id="frame-time-trailing-text",
-        ),
-        pytest.param(
-            lambda t: "HIERARCHY\nROOT J0\n{\nOFFSET 0 0 0\nCHANNELS 3 Zrotation Xrotation "
-            "Yrotation\n" + "".join(f"JOINT J{i}\n{{\nOFFSET 0 1 0\nCHANNELS 0\n"
-                                     for i in range(1, 300))
-            + "End Site\n{\nOFFSET 0 1 0\n}\n" + "}\n" * 300
-            + "MOTION\nFrames: 1\nFrame Time: 0.01\n0 0 0\n",
-            r"joints nested more than 256 deep",
-            id="nested-too-deep",
-        ),
-        pytest.param(
-            lambda t: "HIERARCHY\nROOT Hips\n{\nOFFSET 0 0 0\nCHANNELS 0\nEnd Site\n{\n"
-            "OFFSET 0 1 0\n}\n}\nMOTION\nFrames: 1000000000000\nFrame Time: 0.01\n",
-            r"the hierarchy declares no channels",
-            id="no-channels-many-frames",
-        ),
-    ],
+    ] + [pytest.param(mutate, message, id=name) for name, mutate, message in (
+        ("overflow", lambda t: t.replace("0.0265 16.2134", "0.0265 1e999", 1),
+         r"line 188: '1e999' is not a motion value \(beyond"),
+        ("two-frames-on-a-line", lambda t: _join_lines(t, 188),
+         r"line 188: frame has \d+ values, the hierarchy declares \d+ channels"),
+        ("frame-split-over-two-lines", lambda t: t.replace("0.0265 16.2134", "0.0265\n16.2134", 1),
+         r"line 188: frame has 1 values, the hierarchy declares \d+ channels"),
+        ("channels-twice", lambda t: t.replace(
+            "\t\tCHANNELS 3 Zrotation Yrotation Xrotation\n",
+            "\t\tCHANNELS 3 Zrotation Yrotation Xrotation\n"
+            "\t\tCHANNELS 3 Xrotation Yrotation Zrotation\n", 1),
+         r"line 10: joint 'LHipJoint' has a second CHANNELS line \(the first on line 9\)"),
+        ("channels-in-end-site", lambda t: t.replace(
+            "OFFSET 0.00000 -0.00000 1.01710",
+            "OFFSET 0.00000 -0.00000 1.01710\nCHANNELS 1 Xrotation", 1),
+         r"CHANNELS inside the End Site of joint 'LeftToeBase'"),
+        ("offset-twice", lambda t: t.replace("\t\tOFFSET 0 0 0\n",
+                                             "\t\tOFFSET 0 0 0\n\t\tOFFSET 1 0 0\n", 1),
+         r"line 9: joint 'LHipJoint' has a second OFFSET"),
+        ("no-offset", lambda t: t.replace("\t\tOFFSET 0 0 0\n", "", 1),
+         r"joint 'LHipJoint' has no OFFSET"),
+        ("end-foo", lambda t: t.replace("End Site", "End Foo", 1), "expected 'End Site {'"),
+        ("end-site-and-children", lambda t: t.replace(
+            "\t\tJOINT LeftUpLeg", "\t\tEnd Site\n{\nOFFSET 0 0 1\n}\n\t\tJOINT LeftUpLeg", 1),
+         r"joint 'LHipJoint' has an End Site \(line 10\) and a child joint"),
+        ("frame-time-trailing-text",
+         lambda t: t.replace("Frame Time: .0083333", "Frame Time: .0083333 s"),
+         r"line 186: expected 'Frames: N' and 'Frame Time: T'"),
+        ("nested-too-deep",
+         lambda t: "HIERARCHY\nROOT J0\n{\nOFFSET 0 0 0\nCHANNELS 3 Zrotation Xrotation "
+         "Yrotation\n" + "".join(f"JOINT J{i}\n{{\nOFFSET 0 1 0\nCHANNELS 0\n"
+                                  for i in range(1, 300))
+         + "End Site\n{\nOFFSET 0 1 0\n}\n" + "}\n" * 300
+         + "MOTION\nFrames: 1\nFrame Time: 0.01\n0 0 0\n",
+         r"joints nested more than 256 deep"),
+        ("no-channels-many-frames",
+         lambda t: "HIERARCHY\nROOT Hips\n{\nOFFSET 0 0 0\nCHANNELS 0\nEnd Site\n{\n"
+         "OFFSET 0 1 0\n}\n}\nMOTION\nFrames: 1000000000000\nFrame Time: 0.01\n",
+         r"the hierarchy declares no channels"),
+    )],
 )
 def test_malformed_bvh(tmp_path, mutate, message):
     path = tmp_path / "bad.bvh"
