@@ -780,6 +780,12 @@ def read_mapped(path, cmap: ColumnMap | str | Path, *, subject=None):
         notes.append(f"{n_tr} trials from per-trial vectors (struct or cell array entries)")
     else:
         t, angles, head_ref, extra = recs[0]
+        mapped = [c for c in ("target_yaw_deg", "target_pitch_deg") if c in extra]
+        if mapped:
+            raise InputError(f"{path}: map key '{mapped[0]}': a continuous recording (no trial "
+                             "column, no per-trial vectors) has no targets of its own: they "
+                             "come from the gaze shifts found in it; map 'trial' too, or leave "
+                             "the targets out")
         rec = Recording(subject=subj, streams=(Stream("mapped", t, angles, str(path)),),
                         head_reference=head_ref, source=str(path), notes=tuple(notes),
                         format=f"columns:{kind}")

@@ -438,6 +438,20 @@ def test_an_endpoint_map_writes_one_checked_table(tmp_path, capsys):
         assert not list(tmp_path.glob("bad_out*"))
 
 
+def test_a_target_mapped_in_a_continuous_recording_is_refused(tmp_path):
+    """Without trials the targets come from the shifts found: a mapped target would be
+    dropped unseen."""
+    t = np.arange(0, 4, 0.01)
+    pd.DataFrame({"t": t, "eye": np.sin(t) * 10, "head": t * 0, "tgt": 99.0}).to_csv(
+        tmp_path / "rec.csv", index=False)
+    m = _write_map(tmp_path / "m.json", {"format": "gazeshare.columns", "time_s": "t",
+                                         "eye_yaw_deg": "eye", "head_yaw_deg": "head",
+                                         "target_yaw_deg": "tgt"})
+    with pytest.raises(InputError, match=r"rec.csv: map key 'target_yaw_deg': a continuous "
+                       "recording .* has no targets of its own"):
+        read_recordings(tmp_path / "rec.csv", columns=m)
+
+
 def test_several_files_of_one_subject_are_blocks_with_unique_trials(tmp_path, capsys):
     """Six-block labs: one continuous file per block, the same subject; the trial ids run on
     across the files and each trial keeps its file in the ``block`` column."""
