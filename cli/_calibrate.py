@@ -174,9 +174,11 @@ def _run(args, worker) -> int:
                            all_starts=not args.rest_starts_only,
                            max_start_deg=args.max_start_deg, share_model=args.share_model,
                            render=render)
+        # the blink events are read (and refused) before anything is written
+        blinks = _blink_estimates(args)
         out = write_calibration(result, args.out, figures=not args.no_figures,
                                 progress=progress, replace=True, render=render)
-        blink_lines = _blinks(args, out)
+        blink_lines = _write_blinks(args, out, blinks)
     finally:
         if bar is not None:
             bar.close()
@@ -279,12 +281,18 @@ def _run(args, worker) -> int:
     return 0
 
 
-def _blinks(args, out):
-    """The eyes section from the recordings' blink events (fitting/_blinks.py), if any."""
+def _blink_estimates(args) -> list:
+    """The recordings' blink events as estimates (fitting/_blinks.py), if any."""
     if not args.data:
         return []
-    from gazeshare.fitting._blinks import estimate_blinks, write_blink_estimates
+    from gazeshare.fitting._blinks import estimate_blinks
 
-    estimates = estimate_blinks(args.data, format=args.format)
+    return estimate_blinks(args.data, format=args.format)
+
+
+def _write_blinks(args, out, estimates) -> list:
+    """The eyes section of the written parameter files from ``estimates``."""
+    from gazeshare.fitting._blinks import write_blink_estimates
+
     return [f"eyes: {line}" for line in write_blink_estimates(out, estimates,
                                                               states=args.blink_states)]

@@ -62,33 +62,14 @@ class BlinkEstimate:
 def read_pupil_blinks(folder) -> BlinkEvents | None:
     """``blinks.csv`` of a Pupil Labs Neon/Invisible export (``start timestamp [ns]``, ``end
     timestamp [ns]``) on the clock of its ``gaze.csv`` (None when there is no blinks.csv)."""
-    folder = Path(folder)
-    if folder.is_file():
-        folder = folder.parent
-    path, gaze = folder / "blinks.csv", folder / "gaze.csv"
-    if not (path.is_file() and gaze.is_file()):
+    from gazeshare.importers import read_neon_blinks
+
+    found = read_neon_blinks(folder)
+    if found is None:
         return None
-    import pandas as pd
-
-    def column(df, name, where):
-        by = {c.lower().split("[")[0].strip(): c for c in df.columns}
-        key = name.split("[")[0].strip()
-        if key not in by:
-            raise InputError(f"{where}: no column {name!r}")
-        return df[by[key]]
-
-    try:
-        b = pd.read_csv(path)
-        g = pd.read_csv(gaze, nrows=1)
-    except (pd.errors.ParserError, UnicodeDecodeError, pd.errors.EmptyDataError) as exc:
-        raise InputError(f"{path}: not a blinks CSV ({type(exc).__name__})") from None
-    t0 = int(column(g, "timestamp [ns]", gaze).iloc[0])
-    start = column(b, "start timestamp [ns]", path).to_numpy(dtype=np.int64)
-    end = column(b, "end timestamp [ns]", path).to_numpy(dtype=np.int64)
-    if len(start) and (np.any(end < start) or np.any(np.diff(start) < 0)):
-        raise InputError(f"{path}: blink times out of order (an end before its start, or a "
-                         "start before the previous one)")
-    return BlinkEvents(str(path), (start - t0) * 1e-9, (end - t0) * 1e-9)
+    folder = Path(folder)
+    path = (folder.parent if folder.is_file() else folder) / "blinks.csv"
+    return BlinkEvents(str(path), *found)
 
 
 def poisson_rate_ci95(count, minutes):

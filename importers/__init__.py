@@ -28,7 +28,8 @@ from ._columns import (
 )
 from ._common import Recording as Recording, Stream as Stream
 from ._detect import FORMATS as FORMATS, detect_format as detect_format
-from ._pupil import read_neon as read_neon, read_pupil_core as read_pupil_core
+from ._pupil import read_neon as read_neon, read_neon_blinks as read_neon_blinks, \
+    read_pupil_core as read_pupil_core
 from ._read import (
     read_recording as read_recording,
     read_recordings as read_recordings,

@@ -73,6 +73,35 @@ def _ns_column(df, column, path):
     return check_time(numeric_column(df, column, path), path, column).astype(np.int64)
 
 
+def read_neon_blinks(folder):
+    """``(start_s, end_s)`` of the blinks in a Neon/Invisible export's ``blinks.csv``
+    (``start timestamp [ns]``, ``end timestamp [ns]``), in seconds from the first sample of
+    its ``gaze.csv``; None when the folder has no blinks.csv. Read as the gaze is: the same
+    strict CSV, integer nanoseconds, units checked; blinks in order, each ending after it
+    starts, none before the recording."""
+    folder = Path(folder)
+    if folder.is_file():
+        folder = folder.parent
+    path, gaze = folder / "blinks.csv", folder / "gaze.csv"
+    if not (path.is_file() and gaze.is_file()):
+        return None
+    g = read_csv_checked(gaze, min_columns=3)
+    t0 = _ns_column(g, find_column(g.columns, "timestamp [ns]", "timestamp", path=gaze), gaze)[0]
+    b = read_csv_checked(path, min_columns=2)
+    col = lambda *a: find_column(b.columns, *a, path=path)  # noqa: E731
+    c_s, c_e = col("start timestamp [ns]"), col("end timestamp [ns]")
+    start, end = _ns_column(b, c_s, path), _ns_column(b, c_e, path)
+    bad = np.flatnonzero(end < start)
+    if len(bad):
+        raise InputError(f"{path}: line {int(bad[0]) + 2}: the blink ends before it starts")
+    early = np.flatnonzero(start < t0 - 1_000_000_000)
+    if len(early):
+        raise InputError(f"{path}: line {int(early[0]) + 2}: the blink starts "
+                         f"{(t0 - int(start[early[0]])) * 1e-9:.4g} s before the first gaze "
+                         f"sample of {gaze.name}: it is not this recording's")
+    return (start - t0) * 1e-9, (end - t0) * 1e-9
+
+
 def _locate(gaze_path, other_path, gaze_name, other_name):
     """``(gaze file, companion file or None)`` of an export given as its folder or its
     gaze CSV; the companion defaults to the file ``other_name`` beside the gaze CSV."""

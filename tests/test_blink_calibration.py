@@ -157,3 +157,40 @@ def test_pooled_estimates_keep_the_callers_window(tmp_path, simulated):
     from gazeshare.fitting._blinks import _pooled
 
     assert _pooled(ests).chance == pytest.approx(want)
+
+
+def test_a_bad_blinks_csv_is_refused_before_anything_is_written(tmp_path, capsys):
+    """A blinks.csv that is not one (a word for a time, a blink ending before it starts) is
+    one line, and an earlier calibration in the output
+    folder stays as it was: the events are read before the output is replaced."""
+    import shutil
+
+    from gazeshare.cli.main import main
+
+    assert main(["synth", "-o", str(tmp_path / "syn"), "--subjects", "1", "--trials", "4",
+                 "--lab-subjects", "1", "--format", "csv", "--quiet"]) == 0
+    lab = tmp_path / "lab"
+    shutil.copytree(tmp_path / "syn" / "lab" / "s0000", lab)
+    out = tmp_path / "cal"
+    assert main(["calibrate", str(lab), "-o", str(out), "--no-figures", "--quiet"]) == 0
+    before = {p.name: p.read_bytes() for p in (out / "params").iterdir()}
+    rows = (lab / "blinks.csv").read_text().splitlines()
+    head, first = rows[0], rows[1].split(",")
+    cases = {"word": (head, 3, "abc", r"line 2: column 'start timestamp \[ns\]': 'abc' is not "
+                                        "a number"),
+             "order": (head, 4, "1", r"line 2: the blink ends before it starts")}
+    for name, (header, k, value, message) in cases.items():
+        bad = tmp_path / f"lab_{name}"
+        shutil.copytree(lab, bad)
+        cells = list(first)
+        if value is not None:
+            cells[k] = value
+        (bad / "blinks.csv").write_text("\n".join([header, ",".join(cells)] + rows[2:]) + "\n")
+        capsys.readouterr()
+        assert main(["calibrate", str(bad), "-o", str(out), "--no-figures", "--quiet"]) == 1
+        err = capsys.readouterr().err.strip()
+        assert "\n" not in err and "blinks.csv" in err, err
+        import re
+
+        assert re.search(message, err), err
+        assert {p.name: p.read_bytes() for p in (out / "params").iterdir()} == before
