@@ -94,7 +94,7 @@ _SHA256_RE = re.compile(SHA256_PATTERN)
 
 _UNIT = Range(0.0, 1.0, meaning="a weight or rate")
 _POSITIVE = Range(0.0, low_open=True, meaning="a positive number")
-_DURATION = Range(0.0, meaning="a duration or latency, seconds")
+_DURATION = Range(0.0, 3600.0, meaning="a duration or latency, seconds")
 _PER_MIN = Range(0.0, 120.0, meaning="spontaneous blinks per minute in this state")
 
 # By dotted path, then by field name, then by unit suffix; anything else must be finite.
@@ -148,23 +148,23 @@ _PATH_RULES = {
 }
 _NAME_RULES = {
     "R": Range(0.0, 1.0, meaning="attention rate: share of time on the user"),
-    "L_s": Range(0.0, low_open=True, meaning="mean attention duration, seconds"),
+    "L_s": Range(0.0, 3600.0, low_open=True, meaning="mean attention duration, seconds"),
     "t0_motion_scale": Range(0.0, 1.0, low_open=True, meaning="factor on T_0 after sudden motion"),
-    "t0_speech_db_per_halving": Range(0.0, low_open=True,
+    "t0_speech_db_per_halving": Range(0.01, 200.0,
                                       meaning="dB of speech level that halve T_0"),
-    "eye_velocity_scale_deg": Range(0.0, low_open=True,
+    "eye_velocity_scale_deg": Range(0.01, 360.0,
                                     meaning="main-sequence amplitude scale, degrees"),
     "interval_mean_s": Range(0.05, 60.0, meaning="mean interval between face saccades, seconds"),
     "mouth_probability": Range(0.0, 1.0, meaning="share of face saccades to the user's mouth"),
 }
 _SUFFIX_RULES = (
-    ("_per_deg_s", Range(0.0, meaning="seconds per degree")),
+    ("_per_deg_s", Range(0.0, 1.0, meaning="seconds per degree")),
     ("_per_min", _PER_MIN),
     ("_deg_s", Range(0.0, 5000.0, low_open=True, meaning="a velocity, degrees per second")),
     ("_s", _DURATION),
-    ("_dbfs", Range(high=0.0, meaning="a level, dB full scale")),
+    ("_dbfs", Range(-200.0, 0.0, meaning="a level, dB full scale")),
     ("_scale", _POSITIVE),
-    ("_scale_deg", Range(0.0, low_open=True, meaning="an angle scale, degrees")),
+    ("_scale_deg", Range(0.01, 360.0, meaning="an angle scale, degrees")),
     ("_deg", Range(meaning="an angle, degrees")),
 )
 

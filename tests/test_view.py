@@ -601,7 +601,7 @@ def test_run_view_in_a_real_browser(tmp_path):
     states = {k: StateAttention(1.0, v.L_s) for k, v in p.attention.states.items()}
     params = tmp_path / "always_user.json"
     save_params(params, p.replace(attention=type(p.attention)(
-        states=states, mutual_gaze_aversion_after_s=1e6)))
+        states=states, mutual_gaze_aversion_after_s=3600.0)))
     # the user's face moves from the character's right to its left and back every 5 s
     log = tmp_path / "cues.jsonl"
     log.write_text("".join(json.dumps({"t": float(t), "type": "user_face",

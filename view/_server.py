@@ -34,8 +34,8 @@ def parse_address(text, default_port=DEFAULT_PORT):
 
 
 def _check_free(host, port):
-    if port == 0:
-        return
+    # port 0 too: any free port binds, but the host must be one this machine has (viser
+    # waits forever on an address it cannot bind)
     try:
         infos = socket.getaddrinfo(host, port, type=socket.SOCK_STREAM)
     except socket.gaierror as exc:

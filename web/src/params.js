@@ -105,21 +105,21 @@ const PATH_RULES = {
 };
 const NAME_RULES = {
   R: UNIT,
-  L_s: new Range({ low: 0, lowOpen: true }),
+  L_s: new Range({ low: 0, high: 3600, lowOpen: true }),
   t0_motion_scale: new Range({ low: 0, high: 1, lowOpen: true }),
-  t0_speech_db_per_halving: new Range({ low: 0, lowOpen: true }),
-  eye_velocity_scale_deg: new Range({ low: 0, lowOpen: true }),
+  t0_speech_db_per_halving: r(0.01, 200),
+  eye_velocity_scale_deg: r(0.01, 360),
   interval_mean_s: r(0.05, 60),
   mouth_probability: r(0, 1),
 };
 const SUFFIX_RULES = [
-  ["_per_deg_s", new Range({ low: 0 })],
+  ["_per_deg_s", r(0, 1)],
   ["_per_min", PER_MIN],
   ["_deg_s", r(0, 5000, true)],
-  ["_s", new Range({ low: 0 })],
-  ["_dbfs", new Range({ high: 0 })],
+  ["_s", r(0, 3600)],
+  ["_dbfs", r(-200, 0)],
   ["_scale", new Range({ low: 0, lowOpen: true })],
-  ["_scale_deg", new Range({ low: 0, lowOpen: true })],
+  ["_scale_deg", r(0.01, 360)],
   ["_deg", new Range()],
 ];
 
