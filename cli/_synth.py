@@ -22,14 +22,21 @@ def _int(text, minimum):
     return value
 
 
-def _float(text, *, positive):
+def _float(text, *, positive, most=None):
     try:
         value = float(text)
     except ValueError:
         raise _Bad(f"expected a number, got {text!r}") from None
     if not math.isfinite(value) or value < 0 or (positive and value == 0):
         raise _Bad(f"must be a {'positive' if positive else 'non-negative'} number, got {text!r}")
+    if most is not None and value > most:
+        raise _Bad(f"must be at most {most:g}, got {text!r}")
     return value
+
+
+MAX_NOISE_SCALE = 100.0
+"""The largest --noise-scale: a hundred times a lab's noise is no recording (1e6 wrote head
+pitches of millions of degrees)."""
 
 
 def _range(text, limit):
@@ -90,7 +97,7 @@ def _values(args):
         "rate": lambda v: _float(v, positive=True),
         "duration": lambda v: _float(v, positive=True), "seed": lambda v: _int(v, 0),
         "lab_subjects": lambda v: _int(v, 0),
-        "noise_scale": lambda v: _float(v, positive=False),
+        "noise_scale": lambda v: _float(v, positive=False, most=MAX_NOISE_SCALE),
         "yaw_range": lambda v: _range(v, 180), "pitch_range": lambda v: _range(v, 89),
     }
     out = {}

@@ -4,6 +4,7 @@ explorer (no file)."""
 from __future__ import annotations
 
 import argparse
+import math
 import sys
 import time
 
@@ -55,8 +56,8 @@ def run(args) -> int:
         for f in args.files:
             recordings += read_any(f, params=pfile.params if pfile else None, scene=scene,
                                    seed=args.seed, reactive=not args.no_reactive, warn=warn)
-        if args.at < 0:
-            raise InputError(f"--at must be >= 0, got {args.at:g}")
+        if not args.at >= 0 or not math.isfinite(args.at):
+            raise InputError(f"--at must be a finite number of seconds >= 0, got {args.at:g}")
         view = ReplayView(recordings, scene, host=args.serve[0], port=args.serve[1],
                           autoplay=not args.paused, start_s=args.at)
         what = ", ".join(r.name for r in recordings)

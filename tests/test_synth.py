@@ -529,6 +529,8 @@ def test_cli_end_to_end(tmp_path):
     pytest.param(["--pitch-range=-95,10"], 1, "--pitch-range", id="pitch-out-of-range"),
     pytest.param(["--duration", "0.001"], 1, "samples", id="too-short"),
     pytest.param(["--format", "xlsx"], 2, "--format", id="bad-format"),
+    pytest.param(["--noise-scale", "1e300"], 1, "--noise-scale: must be at most 100",
+                 id="noise-beyond-any-lab"),
 ])
 def test_cli_bad_arguments_give_one_line(tmp_path, capsys, args, code, needle):
     assert _main("synth", "-o", str(tmp_path / "x"), *args) == code

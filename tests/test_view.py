@@ -653,3 +653,33 @@ def test_run_view_in_a_real_browser(tmp_path):
     if target:  # the README's picture: `GAZESHARE_VIEW_SCREENSHOT=docs/img/view.png pytest ...`
         Path(target).write_bytes(shot)
 
+
+
+def test_traces_and_options_the_slider_cannot_take_are_one_line(tmp_path, capsys):
+    """A tick repeated or before the session's start, a character number in a digit that is
+    not ASCII, ``--at nan`` and an address this machine does not have (port 0 too: the
+    server waited forever) are refused before a server starts."""
+    from gazeshare.cli.main import main
+
+    good = tmp_path / "good.csv"
+    _head_trace(good, seconds=1.0)
+    rows = good.read_text().splitlines()
+    cases = {"repeated": [rows[0]] + [",".join(["0.0"] + r.split(",")[1:]) for r in rows[1:]],
+             "negative": [rows[0]] + [",".join([f"{float(r.split(',')[0]) - 5:.6f}"]
+                                               + r.split(",")[1:]) for r in rows[1:]],
+             "digit": ["character," + rows[0]] + ["\u00b2," + r for r in rows[1:]]}
+    messages = {"repeated": "line 3: column 't': time does not go on",
+                "negative": "line 2: column 't': -5 is not a session time",
+                "digit": "line 2: column 'character': not a character number"}
+    for name, lines in cases.items():
+        path = tmp_path / f"{name}.csv"
+        path.write_text("\n".join(lines) + "\n")
+        assert main(["view", str(path), "--seconds", "1", "--serve", "127.0.0.1:0"]) == 1
+        err = capsys.readouterr().err.strip()
+        assert messages[name] in err and "\n" not in err, err
+    line = _one_error_line(_view([str(good), "--at", "nan", "--seconds", "1", "--serve",
+                                  "127.0.0.1:0"], tmp_path))
+    assert "--at must be a finite number of seconds" in line
+    line = _one_error_line(_view([str(good), "--seconds", "1", "--serve", "192.0.2.1:0"],
+                                 tmp_path))
+    assert "view address 192.0.2.1:0: cannot listen there" in line

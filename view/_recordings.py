@@ -96,6 +96,10 @@ VIEW_MAX_BYTES = 1 << 30
 """Trace and BVH files larger than this are refused before they are read."""
 
 
+
+MAX_TRACE_S = 86400.0
+"""The latest tick time of a trace read (a day; the runtime's sessions are at most an hour)."""
+
 def read_trace(path, character=0) -> Recording:
     """A trace CSV of ``gazeshare run`` / ``demo``; with a ``character`` column (N
     characters), the rows of ``character``."""
@@ -149,7 +153,7 @@ def read_trace_characters(path) -> list:
                 who = 0
                 if char is not None:
                     text = row[char].strip()
-                    if not text.isdigit():
+                    if not (text.isascii() and text.isdigit()):  # "²" is a digit to isdigit
                         raise InputError(f"{path}: line {lineno}: column 'character': not a "
                                          f"character number: {text!r}")
                     who = int(text)
@@ -158,9 +162,12 @@ def read_trace_characters(path) -> list:
                 for name in num_cols:
                     vals.append(parse_number(row[col[name]],
                                              f"{path}: line {lineno}: column '{name}'"))
-                if nums and vals[0] < nums[-1][0]:
-                    raise InputError(f"{path}: line {lineno}: column 't': time goes back "
-                                     f"({vals[0]:g} after {nums[-1][0]:g})")
+                if not 0.0 <= vals[0] <= MAX_TRACE_S:
+                    raise InputError(f"{path}: line {lineno}: column 't': {vals[0]:g} is not a "
+                                     f"session time (0 to {MAX_TRACE_S:g} s)")
+                if nums and vals[0] <= nums[-1][0]:
+                    raise InputError(f"{path}: line {lineno}: column 't': time does not go on "
+                                     f"({vals[0]:g} after {nums[-1][0]:g}; one row per tick)")
                 nums.append(vals)
                 strs.append([row[col[name]].strip() for name in _STATE_COLUMNS])
                 lines.append(lineno)
