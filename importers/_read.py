@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import math
 import os
 from pathlib import Path
 
@@ -586,21 +587,27 @@ def _load_onsets(src, rec, alignment):
             raise InputError(
                 f"{where}: column {ns_col!r} needs a recording with nanosecond timestamps"
             )
-        ns = pd.to_numeric(df[ns_col], errors="coerce")
-        if ns.isna().any():
-            i = int(np.argmax(ns.isna().to_numpy()))
-            raise InputError(f"{where}: line {i + 2}: column {ns_col!r} is not a number")
-        t = (ns.to_numpy(dtype=np.int64) - rec.epoch_ns) * 1e-9
+        ns = _ns_integers(where, df[ns_col], ns_col)
+        _unique_onsets(where, np.array(ns, dtype=object), "onset time")  # exact, before floats
+        t = np.array([(v - rec.epoch_ns) * 1e-9 for v in ns], dtype=float)
     elif "onset_s" in cols:
         t = pd.to_numeric(df[cols["onset_s"]], errors="coerce").to_numpy(dtype=float)
         if np.isnan(t).any():
             i = int(np.argmax(np.isnan(t)))
             raise InputError(f"{where}: line {i + 2}: column 'onset_s' is not a number")
+        _unique_onsets(where, t, "onset time")
     else:
         raise InputError(
             f"{where}: no onset column (onset_s, onset_timestamp_ns or onset_gaze_timestamp_ns)"
         )
-    _unique_onsets(where, t, "onset time")
+    lo = min(float(st.time_s[0]) for st in rec.streams if len(st.time_s))
+    hi = max(float(st.time_s[-1]) for st in rec.streams if len(st.time_s))
+    far = np.flatnonzero(~((t >= lo - ONSET_SLACK_S) & (t <= hi + ONSET_SLACK_S)))
+    if len(far):
+        i = int(far[0])
+        raise InputError(f"{where}: line {i + 2}: the onset lies at {t[i]:.6g} s, outside the "
+                         f"recording ({lo:.6g} to {hi:.6g} s on its clock): it is not this "
+                         "recording's")
     out = {"time_s": t - alignment.start_s}
     if "trial" in cols:
         out["trial"] = _onset_trials(where, df[cols["trial"]])
@@ -614,6 +621,25 @@ def _load_onsets(src, rec, alignment):
             out[c] = _onset_numbers(where, df[cols[c]], c, limit)
     order = np.argsort(out["time_s"], kind="stable")
     return {k: np.asarray(v)[order] for k, v in out.items()}
+
+
+ONSET_SLACK_S = 60.0
+"""How far outside the recording an onset may lie (a trial that starts before the tracker
+does is left out and counted); beyond it the onset file is another recording's."""
+
+
+def _ns_integers(where, col, name) -> list:
+    """An onset file's nanosecond column as Python integers (exact: a float would round
+    them to 256 ns), each within int64; refuses text, infinities and fractions."""
+    out = []
+    for i, v in enumerate(col.tolist()):
+        if isinstance(v, float) and math.isfinite(v) and v == int(v):
+            v = int(v)  # a column with a blank cell reads as floats
+        if not isinstance(v, int) or isinstance(v, bool) or not -(1 << 63) <= v < (1 << 63):
+            raise InputError(f"{where}: line {i + 2}: column {name!r}: {str(v)[:30]!r} is not "
+                             "a nanosecond timestamp (an integer)")
+        out.append(v)
+    return out
 
 
 def _onset_numbers(where, col, name, limit):
@@ -635,6 +661,10 @@ def _onset_trials(where, col):
         i = int(np.argmax(frac))
         raise InputError(f"{where}: line {i + 2}: column 'trial': {str(col.iloc[i])[:30]!r} "
                          "is not an integer")
+    if (v < 0).any():
+        i = int(np.argmax(v < 0))
+        raise InputError(f"{where}: line {i + 2}: column 'trial': {str(col.iloc[i])[:30]!r} "
+                         "is not a trial id (ids are 0, 1, 2 ...)")
     _unique_onsets(where, v, "trial")
     return v.astype(np.int64)
 
@@ -642,7 +672,7 @@ def _onset_trials(where, col):
 def _unique_onsets(where, v, what):
     """Refuses an onset file that gives one onset time (or trial id) twice, or a time
     that is infinite: each would cut the same trial twice."""
-    if what == "onset time" and np.isinf(v).any():
+    if what == "onset time" and v.dtype != object and np.isinf(v).any():
         i = int(np.argmax(np.isinf(v)))
         raise InputError(f"{where}: line {i + 2}: column 'onset_s': {v[i]:g} is not a time")
     _, first, counts = np.unique(v, return_index=True, return_counts=True)

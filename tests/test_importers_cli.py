@@ -317,3 +317,28 @@ def test_an_output_under_a_file_is_named_for_what_it_is(synthetic_lab, tmp_path,
     err = capsys.readouterr().err
     assert code == 1 and f"{tmp_path / 'f'}: a file, where a folder of the output's path" in err
     assert (tmp_path / "f").read_text() == "x"
+
+
+@pytest.mark.parametrize("row, cell, value, message", [
+    (2, 3, "inf", r"column 'onset_gaze_timestamp_ns': 'inf' is not a nanosecond timestamp"),
+    (2, 3, "99999999999999999999999", r"'99999999999999999999999' is not a nanosecond"),
+    (2, 3, "-9223372036854775000", r"line 3: the onset lies at .* outside the recording"),
+    (2, 0, "-7", r"line 3: column 'trial': '-7' is not a trial id"),
+])
+def test_onsets_that_are_not_this_recordings_are_refused(synthetic_lab, tmp_path, capsys, row,
+                                                         cell, value, message):
+    """An onset time that is no integer nanosecond, lies outside the recording, or a trial id
+    below 0 (ids were shifted to make it 0): one line, not a trial silently left out."""
+    import re
+    import shutil
+
+    lab = tmp_path / "lab"
+    shutil.copytree(synthetic_lab / "lab" / "s0000", lab)
+    lines = (lab / "trials.csv").read_text().splitlines()
+    cells = lines[row].split(",")
+    cells[cell] = value
+    lines[row] = ",".join(cells)
+    (lab / "trials.csv").write_text("\n".join(lines) + "\n")
+    assert main(["import", str(lab), "-o", str(tmp_path / "o.csv"), "--quiet"]) == 1
+    err = capsys.readouterr().err.strip()
+    assert "\n" not in err and "trials.csv" in err and re.search(message, err), err
