@@ -17,6 +17,8 @@ def _refits(text):
     value = _count(text)
     if value > MAX_BOOTSTRAP:
         raise argparse.ArgumentTypeError(f"must be <= {MAX_BOOTSTRAP:,}, got {value:,}")
+    if value == 1:  # one refit has no spread: no interval to read
+        raise argparse.ArgumentTypeError("must be 0 (off) or at least 2 refits, got 1")
     return value
 
 
@@ -36,7 +38,8 @@ def _degrees(text):
     except ValueError:
         raise argparse.ArgumentTypeError(f"expected a number of degrees, got {text!r}") from None
     if not (0 < value < 180):
-        raise argparse.ArgumentTypeError(f"must be between 0 and 180 degrees, got {text!r}")
+        raise argparse.ArgumentTypeError(f"must be more than 0 and less than 180 degrees, got "
+                                         f"{text!r}")
     return value
 
 
@@ -46,6 +49,8 @@ def _states(text):
     if text == "all":
         return CONVERSATION_STATES
     states = tuple(s.strip() for s in text.split(",") if s.strip())
+    if "all" in states:
+        raise argparse.ArgumentTypeError(f"'all' stands alone (it is every state), got {text!r}")
     bad = [s for s in states if s not in CONVERSATION_STATES]
     if bad or not states:
         raise argparse.ArgumentTypeError(

@@ -220,6 +220,9 @@ def test_bootstrap_count_is_bounded(cohort_csv, tmp_path, capsys):
     err = capsys.readouterr().err
     assert exc.value.code == 2 and "argument --bootstrap: must be <= 100,000" in err
     assert not (tmp_path / "out").exists()
+    with pytest.raises(SystemExit) as exc:  # one refit has no spread
+        main(["calibrate", str(cohort_csv), "--bootstrap", "1", "-o", str(tmp_path / "out")])
+    assert exc.value.code == 2 and "must be 0 (off) or at least 2" in capsys.readouterr().err
 
 
 def test_usage_and_output_folder_errors(cohort_csv, tmp_path, capsys):
