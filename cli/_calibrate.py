@@ -194,7 +194,7 @@ def _run(args, worker) -> int:
     from gazeshare.fitting._output import inadequate_units
     from gazeshare.fitting._report import missing_joint_columns
 
-    from gazeshare.fitting._tables import EMPTY_COLUMNS_NOTE
+    from gazeshare.fitting import EMPTY_COLUMNS_NOTE
 
     empty = ""
     for note in (result.info.notes if result.info is not None else ()):

@@ -42,6 +42,7 @@ _LAZY = {
     "quality_filter": "._tables",
     "QUALITY_FLAGS": "._tables",
     "EXCLUDE_FLAGS": "._tables",
+    "EMPTY_COLUMNS_NOTE": "._tables",
     "SolverOptions": "._solver",
     "CHANNELS": "._solver",
     "PAPER_THETA": "._layout",
