@@ -24,6 +24,7 @@ Trials that are still moving at their end are left out and counted.
 
 from __future__ import annotations
 
+import io
 import os
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -32,7 +33,7 @@ import numpy as np
 import pandas as pd
 
 from gazeshare.errors import InputError
-from gazeshare.model import CHANNELS, IMPORTANCE_SCALE
+from gazeshare.model import CHANNELS, IMPORTANCE_SCALE, MAX_ANGLE_DEG
 from ._starts import START_COLUMNS
 
 JOINTS = ("eye", "head", "torso")
@@ -72,8 +73,6 @@ class TableInfo:
 
 MAX_ABS_ANGLE_DEG = 720.0
 """Largest angle accepted in a measurement table (two turns: unwrapped yaw may pass 360)."""
-MAX_ROOT_YAW_DEG = 1e5
-"""Largest whole-body yaw (some 280 turns: the body may turn many times in a session)."""
 MAX_ABS_TIME_S = 3600.0
 """Largest ``time_s`` from a target's onset (a session is at most an hour)."""
 TABLE_MAX_BYTES = 8 << 30
@@ -113,7 +112,7 @@ def read_table(path) -> pd.DataFrame:
         raise InputError(f"{path}: no such file")
     # a FIFO, a device, a folder or a symlink loop: one line at once, nothing read
     check_input(path, what="a measurement table (CSV or Parquet)", max_bytes=TABLE_MAX_BYTES)
-    from gazeshare._io import check_row_lengths, one_line, unique_names
+    from gazeshare._io import check_row_lengths, header_line, one_line, unique_names
 
     try:
         if path.suffix.lower() in (".parquet", ".pq"):
@@ -123,55 +122,32 @@ def read_table(path) -> pd.DataFrame:
             return pd.read_parquet(path)
         import csv
 
-        _refuse_nul_bytes(path)
-        with open(path, encoding="utf-8-sig", errors="replace", newline="") as fh:
-            unique_names(next(csv.reader([fh.readline(1 << 20)]), []),
-                         f"{one_line(path)}: line 1")
-        df = pd.read_csv(path, low_memory=False)
-        _check_last_row(path, len(df.columns))
-        check_row_lengths(path.read_bytes(), len(df.columns), one_line(path))
+        data = path.read_bytes()  # read once: the checks below and pandas parse these bytes
+        _refuse_nul_bytes(path, data)
+        unique_names(next(csv.reader([header_line(data)]), []), f"{one_line(path)}: line 1")
+        df = pd.read_csv(io.BytesIO(data), low_memory=False)
+        check_row_lengths(data, len(df.columns), one_line(path))
         return df
     except InputError:
         raise
     except UnicodeDecodeError:
         from gazeshare._io import decode_utf8
 
-        decode_utf8(path.read_bytes(), one_line(path))  # names the byte offset and the line
+        decode_utf8(data, one_line(path))  # names the byte offset and the line
         raise InputError(f"{path}: cannot read as a table: not UTF-8 text") from None
     except Exception as exc:  # noqa: BLE001 - any reader failure is bad input here
         msg = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
         raise InputError(f"{path}: cannot read as a table: {msg}") from None
 
 
-def _refuse_nul_bytes(path: Path) -> None:
+def _refuse_nul_bytes(path: Path, data: bytes) -> None:
     """A CSV whose first 64 KB hold NUL bytes is UTF-16 without a byte order mark or a
     binary file: refused by name (pandas would read it as one garbled column)."""
-    with open(path, "rb") as fh:
-        head = fh.read(65536)
+    head = data[:65536]
     if b"\x00" in head:
         line = head[:head.index(b"\x00")].count(b"\n") + 1
         raise InputError(f"{path}: line {line}: holds NUL bytes: not UTF-8 text (UTF-16, or "
                          "a binary file?); gazeshare reads UTF-8 CSV")
-
-
-def _check_last_row(path: Path, n_columns: int) -> None:
-    """A CSV whose last line has no line break and fewer fields than the header was cut
-    while it was written or copied: refused, naming the line (pandas fills it with NaN)."""
-    size = path.stat().st_size
-    with open(path, "rb") as fh:
-        fh.seek(max(0, size - 65536))
-        tail = fh.read()
-    if not tail or tail.endswith(b"\n"):
-        return
-    last = tail.rsplit(b"\n", 1)[-1]
-    if last.count(b",") + 1 >= n_columns:
-        return
-    lines = 0
-    with open(path, "rb") as fh:
-        while chunk := fh.read(1 << 24):
-            lines += chunk.count(b"\n")
-    raise InputError(f"{path}: line {lines + 1}: the last row has {last.count(b',') + 1} of "
-                     f"{n_columns} fields and no line end: the file looks truncated")
 
 
 def looks_like_table(path) -> bool:
@@ -308,11 +284,12 @@ def _numbers(df: pd.DataFrame, cols: list, source: str, csv: bool) -> None:
 
 def _angle_bound(column: str) -> float:
     """The largest magnitude a column's angle may have: a pitch lies within +-90 deg; a
-    yaw within :data:`MAX_ABS_ANGLE_DEG` (unwrapped), the whole body's within
-    :data:`MAX_ROOT_YAW_DEG`."""
+    yaw within :data:`MAX_ABS_ANGLE_DEG` (unwrapped), the whole body's (which may turn many
+    times in a session) within any recorded angle's bound
+    (:data:`gazeshare.model.MAX_ANGLE_DEG`)."""
     if "pitch" in column:
         return 90.0
-    return MAX_ROOT_YAW_DEG if column == "root_yaw_deg" else MAX_ABS_ANGLE_DEG
+    return MAX_ANGLE_DEG if column == "root_yaw_deg" else MAX_ABS_ANGLE_DEG
 
 
 def _check_angle_range(df: pd.DataFrame, cols: list, source: str, csv: bool) -> None:

@@ -33,9 +33,10 @@ import numpy as np
 import pandas as pd
 
 from gazeshare.errors import InputError
+from gazeshare.model import MAX_ANGLE_DEG
 from gazeshare._io import Checker, check_declared, numeric_values, quote, read_json
 
-from ._common import ANGLE_COLUMNS, MAX_ANGLE_DEG, RECORDING_MAX_BYTES, Recording, Stream, canon, \
+from ._common import ANGLE_COLUMNS, RECORDING_MAX_BYTES, Recording, Stream, canon, \
     clean_subject, library_read
 from ._rotation import unwrap_deg, wrap_deg
 

@@ -14,14 +14,11 @@ import numpy as np
 import pandas as pd
 
 from gazeshare.errors import InputError
-from gazeshare._io import check_row_lengths, decode_utf8, one_line, quote, read_input_bytes, \
-    unique_names
-from gazeshare.model import CHANNELS
+from gazeshare._io import check_row_lengths, decode_utf8, header_line, one_line, quote, \
+    read_input_bytes, unique_names
+from gazeshare.model import CHANNELS, MAX_ANGLE_DEG
 
 RECORDING_MAX_BYTES = 4 << 30
-MAX_ANGLE_DEG = 1e5
-"""Largest angle read from a recording (some 280 turns): beyond it the value is an
-overflow, a corrupt field, or the scale or unit is wrong."""
 """Recordings larger than this are refused before they are read."""
 
 ANGLE_COLUMNS = CHANNELS
@@ -157,8 +154,7 @@ def read_csv_checked(path, *, min_columns=2, comment=None, dtype=None) -> pd.Dat
     decode_utf8(raw, one_line(path))  # refuses what is not UTF-8, naming the line
     # pandas parses the bytes (no second copy as str); the checks below look at the ends only
     body = raw[3:] if raw.startswith(b"\xef\xbb\xbf") else raw
-    first = body[:body.find(b"\n")] if b"\n" in body[:1 << 20] else body[:1 << 20]
-    first = first.split(b"\r", 1)[0].decode("utf-8", errors="replace")
+    first = header_line(body)
     if first.count(",") + 1 < min_columns:
         for sep, name in ((";", "semicolons"), ("\t", "tabs"), ("|", "bars")):
             if first.count(sep) + 1 >= min_columns:
@@ -176,14 +172,6 @@ def read_csv_checked(path, *, min_columns=2, comment=None, dtype=None) -> pd.Dat
         raise InputError(f"{path}: {where}{str(exc).splitlines()[0]}") from None
     if len(df) == 0:
         raise InputError(f"{path}: no data rows after the header (empty stream)")
-    n_header = first.count(",") + 1
-    if not body.endswith((b"\n", b"\r")):
-        last = body[body.rfind(b"\n") + 1:].decode("utf-8", errors="replace")
-        if last.count(",") + 1 < n_header:
-            raise InputError(
-                f"{path}: line {len(df) + 1}: row has {last.count(',') + 1} of {n_header} "
-                "fields and no line end: the file looks truncated"
-            )
     check_row_lengths(body, len(df.columns), one_line(path), comment=comment)
     return df
 

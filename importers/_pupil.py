@@ -85,7 +85,10 @@ def read_neon_blinks(folder):
     path, gaze = folder / "blinks.csv", folder / "gaze.csv"
     if not (path.is_file() and gaze.is_file()):
         return None
-    g = read_csv_checked(gaze, min_columns=3)
+    import pandas as pd
+
+    # the clock's start only: the gaze file itself is read (and checked) with the recording
+    g = pd.read_csv(gaze, nrows=1)
     t0 = _ns_column(g, find_column(g.columns, "timestamp [ns]", "timestamp", path=gaze), gaze)[0]
     b = read_csv_checked(path, min_columns=2)
     col = lambda *a: find_column(b.columns, *a, path=path)  # noqa: E731

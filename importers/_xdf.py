@@ -23,10 +23,11 @@ from pathlib import Path
 import numpy as np
 
 from gazeshare.errors import InputError
+from gazeshare.model import MAX_ANGLE_DEG
 from gazeshare._io import check_declared, folded_warnings, numeric_values, open_input, \
     unique_names
 
-from ._common import (MAX_ANGLE_DEG, RECORDING_MAX_BYTES, Recording, Stream, check_degrees, clean_subject,
+from ._common import (RECORDING_MAX_BYTES, Recording, Stream, check_degrees, clean_subject,
                       library_read)
 
 _DEFAULT_PICK = {

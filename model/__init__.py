@@ -22,6 +22,7 @@ from ._params import (
     paper_params as paper_params,
 )
 from ._channels import (
+    MAX_ANGLE_DEG as MAX_ANGLE_DEG,
     CHANNELS as CHANNELS,
     N_CHANNELS as N_CHANNELS,
     PITCH_CHANNELS as PITCH_CHANNELS,

@@ -22,6 +22,10 @@ YAW_CHANNELS = tuple(c for c in CHANNELS if c.endswith("_yaw_deg"))
 """The yaw channels (eye, head, torso, root)."""
 PITCH_CHANNELS = tuple(c for c in CHANNELS if c.endswith("_pitch_deg"))
 """The pitch channels (eye, head, torso)."""
+MAX_ANGLE_DEG = 1e5
+"""Largest angle a recording or table may hold (some 280 turns: the whole body may turn many
+times in a session); beyond it a value is an overflow, a corrupt field, or its scale or unit
+is wrong."""
 
 
 def channel_index(*names) -> list:

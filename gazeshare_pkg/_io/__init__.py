@@ -45,6 +45,7 @@ from ._discipline import (
     parse_integer as parse_integer,
     unique_names as unique_names,
     check_row_lengths as check_row_lengths,
+    header_line as header_line,
     numeric_values as numeric_values,
     check_declared as check_declared,
     folded_warnings as folded_warnings,

@@ -94,12 +94,28 @@ def unique_names(names, source: str, what: str = "column") -> None:
         seen.add(key)
 
 
-def check_row_lengths(data: bytes, n_columns: int, source: str, *, comment=None) -> None:
-    """Every row of the comma-separated ``data`` (a header and its rows) has the header's
-    ``n_columns`` fields: pandas fills a short row with NaN, which reads as lost samples.
-    Blank lines are skipped (pandas skips them), and lines starting with ``comment``."""
+def header_line(data: bytes) -> str:
+    """The first line of a CSV's bytes as text (a byte-order mark and the line end dropped;
+    at most its first MiB)."""
     if data.startswith(b"\xef\xbb\xbf"):
         data = data[3:]
+    head = data[:data.find(b"\n")] if b"\n" in data[:1 << 20] else data[:1 << 20]
+    return head.split(b"\r", 1)[0].decode("utf-8", errors="replace")
+
+
+def check_row_lengths(data: bytes, n_columns: int, source: str, *, comment=None) -> None:
+    """Every row of the comma-separated ``data`` (a header and its rows) has the header's
+    ``n_columns`` fields: pandas fills a short row with NaN, which reads as lost samples
+    (a last row without a line end was cut while the file was written or copied). Blank
+    lines are skipped (pandas skips them), and lines starting with ``comment``."""
+    if data.startswith(b"\xef\xbb\xbf"):
+        data = data[3:]
+    last = data[data.rfind(b"\n") + 1:]
+    if last.strip() and last.count(b",") + 1 < n_columns:  # no line end: cut while written
+        line = data.count(b"\n") + 1
+        raise InputError(f"{source}: line {line}: row has "
+                         f"{last.count(b',') + 1} of {n_columns} fields and no line end: the "
+                         "file looks truncated")
     mark = comment.encode() if comment else None
     if b'"' not in data:  # no quoting: a row's fields are its commas plus one
         for k, line in enumerate(data.split(b"\n")):
